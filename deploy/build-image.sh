@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Builds the wavebreak runtime image offline: no registry, no base image to pull.
+#
+#   deploy/build-image.sh [--tag wavebreak:latest] [--base scratch|IMAGE] [--profile release|dev]
+#
+# It builds the `learner` and `worker` binaries with cargo, stages them with the shared libraries
+# `ldd` lists (for a scratch base), and runs `docker build` on deploy/Dockerfile.
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+top=$(cd "$here/.." && pwd)
+tag=wavebreak:latest
+base=scratch
+profile=release
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --tag) tag=$2; shift 2 ;;
+        --base) base=$2; shift 2 ;;
+        --profile) profile=$2; shift 2 ;;
+        -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+        *) echo "build-image.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+    esac
+done
+
+cd "$top"
+if [ "$profile" = release ]; then
+    cargo build --release -p server -p worker --bins
+    out=target/release
+else
+    cargo build -p server -p worker --bins
+    out=target/debug
+fi
+
+ctx=$(mktemp -d)
+trap 'rm -rf "$ctx"' EXIT
+mkdir -p "$ctx/bin" "$ctx/rootfs/etc/ssl/certs" "$ctx/rootfs/tmp" "$ctx/rootfs/runs"
+cp "$out/learner" "$out/worker" "$ctx/bin/"
+chmod 1777 "$ctx/rootfs/tmp"
+chmod 0777 "$ctx/rootfs/runs"
+if [ "$base" = scratch ]; then
+    # Every shared library the binaries load, at the same path, plus the dynamic loader.
+    for lib in $(ldd "$out/learner" "$out/worker" | grep -oE '/[^ ]+\.so[^ ]*' | sort -u); do
+        mkdir -p "$ctx/rootfs$(dirname "$lib")"
+        cp -L "$lib" "$ctx/rootfs$lib"
+    done
+    # glibc >= 2.34 has the files and dns NSS modules built in; this says to use them.
+    printf 'hosts: files dns\n' > "$ctx/rootfs/etc/nsswitch.conf"
+    printf 'root:x:0:0::/:/nonexistent\nwavebreak:x:65532:65532::/runs:/nonexistent\n' > "$ctx/rootfs/etc/passwd"
+    printf 'root:x:0:\nwavebreak:x:65532:\n' > "$ctx/rootfs/etc/group"
+    if [ -f /etc/ssl/certs/ca-certificates.crt ]; then
+        cp /etc/ssl/certs/ca-certificates.crt "$ctx/rootfs/etc/ssl/certs/"
+    fi
+fi
+cp "$here/Dockerfile" "$ctx/Dockerfile"
+docker build --build-arg "BASE=$base" -t "$tag" "$ctx"
+echo "built $tag"

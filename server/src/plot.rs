@@ -1,0 +1,288 @@
+//! PNG figures drawn on the server with plotters: no browser, no Python, no network.
+//!
+//! Text is rendered with DejaVu Sans, embedded in the binary (`assets/DejaVuSans.ttf`, Bitstream
+//! Vera licence, `assets/DejaVuSans-LICENSE.txt`), so figures look the same on a bare container.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// Errors while drawing a figure.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The data cannot be drawn (empty, ragged, or not finite).
+    #[error("cannot draw {figure}: {reason}")]
+    BadData {
+        /// Which figure.
+        figure: &'static str,
+        /// What is wrong with the data.
+        reason: String,
+    },
+    /// plotters failed (usually writing the file).
+    #[error("drawing {path}: {message}")]
+    Draw {
+        /// The output file.
+        path: String,
+        /// plotters' message.
+        message: String,
+    },
+}
+
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The font is compiled in, so failing to parse it is a build defect, not a user error;
+        // plotters then falls back to drawing no text, which keeps the figure usable.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// A space-time field to draw: `values[i][j]` is the value at time `times[i]` in cell `j`.
+pub struct TimeSpace<'a> {
+    /// Sample times (strictly increasing).
+    pub times: &'a [f64],
+    /// Cell centres along the road.
+    pub positions: &'a [f64],
+    /// `[time][cell]` values.
+    pub values: &'a [Vec<f64>],
+    /// Colour scale: values at or below `lo` get the first colour, at or above `hi` the last.
+    pub range: (f64, f64),
+    /// Road length (the y axis runs from 0 to this).
+    pub length: f64,
+    /// Label of the colour bar (for example "density [veh/km]").
+    pub value_label: &'a str,
+}
+
+/// One AV trajectory to draw over the field: (t, position) samples.
+pub struct Trajectory<'a> {
+    /// Label in the legend, e.g. "AV 0".
+    pub label: String,
+    /// Samples in time order.
+    pub points: &'a [(f64, f64)],
+}
+
+/// Maps u in [0, 1] to a perceptually ordered colour (the "turbo"-like ramp traffic engineers
+/// read as free flow = blue/green, jam = red), by linear interpolation of a short table.
+pub fn colormap(u: f64) -> RGBColor {
+    const STOPS: [(f64, (u8, u8, u8)); 6] = [
+        (0.0, (48, 18, 59)),
+        (0.2, (40, 120, 240)),
+        (0.4, (30, 210, 160)),
+        (0.6, (200, 230, 40)),
+        (0.8, (250, 130, 20)),
+        (1.0, (122, 4, 3)),
+    ];
+    let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 };
+    for w in STOPS.windows(2) {
+        let (u0, c0) = w[0];
+        let (u1, c1) = w[1];
+        if u <= u1 {
+            let s = (u - u0) / (u1 - u0);
+            let lerp = |a: u8, b: u8| (a as f64 + s * (b as f64 - a as f64)).round() as u8;
+            return RGBColor(lerp(c0.0, c1.0), lerp(c0.1, c1.1), lerp(c0.2, c1.2));
+        }
+    }
+    let c = STOPS[STOPS.len() - 1].1;
+    RGBColor(c.0, c.1, c.2)
+}
+
+fn check(field: &TimeSpace<'_>, figure: &'static str) -> Result<(), PlotError> {
+    let bad = |reason: String| PlotError::BadData { figure, reason };
+    if field.times.len() < 2 {
+        return Err(bad(format!("need at least 2 saved times, got {}", field.times.len())));
+    }
+    if field.positions.is_empty() {
+        return Err(bad("no cells".into()));
+    }
+    if field.values.len() != field.times.len() {
+        return Err(bad(format!(
+            "{} rows of values for {} times",
+            field.values.len(),
+            field.times.len()
+        )));
+    }
+    if let Some((i, row)) =
+        field.values.iter().enumerate().find(|(_, r)| r.len() != field.positions.len())
+    {
+        return Err(bad(format!(
+            "row {i} has {} values, expected {}",
+            row.len(),
+            field.positions.len()
+        )));
+    }
+    let (lo, hi) = field.range;
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return Err(bad(format!("colour range [{lo}, {hi}] is empty or not finite")));
+    }
+    Ok(())
+}
+
+/// Draws a time-space diagram (time on x, position on y, labelled colour bar) with the given
+/// trajectories over it, to a PNG of `width` x `height` pixels.
+pub fn time_space_png(
+    path: &Path,
+    title: &str,
+    field: &TimeSpace<'_>,
+    trajectories: &[Trajectory<'_>],
+    size: (u32, u32),
+) -> Result<(), PlotError> {
+    check(field, "time-space diagram")?;
+    register_font();
+    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(&e))?;
+    let (main, bar) = root.split_horizontally(size.0.saturating_sub(110));
+
+    let t0 = field.times[0];
+    let t1 = *field.times.last().unwrap_or(&t0);
+    let mut chart = ChartBuilder::on(&main)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(55)
+        .build_cartesian_2d(t0..t1, 0.0..field.length)
+        .map_err(|e| draw_err(&e))?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("time")
+        .y_desc("position")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| draw_err(&e))?;
+
+    // Each sample is a rectangle spanning half-way to its neighbours in time and space, so
+    // uneven saving intervals and cell sizes are drawn as they are.
+    let (lo, hi) = field.range;
+    let nt = field.times.len();
+    let nx = field.positions.len();
+    let edge = |v: &[f64], i: usize, lower: f64, upper: f64| -> (f64, f64) {
+        let a = if i == 0 { lower } else { 0.5 * (v[i - 1] + v[i]) };
+        let b = if i + 1 == v.len() { upper } else { 0.5 * (v[i] + v[i + 1]) };
+        (a, b)
+    };
+    chart
+        .draw_series((0..nt).flat_map(|i| {
+            let (ta, tb) = edge(field.times, i, t0, t1);
+            (0..nx).map(move |j| {
+                let (xa, xb) = edge(field.positions, j, 0.0, field.length);
+                let u = (field.values[i][j] - lo) / (hi - lo);
+                Rectangle::new([(ta, xa), (tb, xb)], colormap(u).filled())
+            })
+        }))
+        .map_err(|e| draw_err(&e))?;
+
+    for (k, traj) in trajectories.iter().enumerate() {
+        let colour = if k % 2 == 0 { WHITE } else { BLACK };
+        // A trajectory on a ring wraps around; break the line where it jumps back.
+        let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+        for w in traj.points.windows(2) {
+            if segments.last().is_some_and(|s| s.is_empty()) {
+                segments.last_mut().unwrap().push(w[0]);
+            }
+            if (w[1].1 - w[0].1).abs() > 0.5 * field.length {
+                segments.push(Vec::new());
+            } else {
+                segments.last_mut().unwrap().push(w[1]);
+            }
+        }
+        for (s, seg) in segments.into_iter().enumerate() {
+            let series = chart
+                .draw_series(LineSeries::new(seg, colour.stroke_width(2)))
+                .map_err(|e| draw_err(&e))?;
+            if s == 0 {
+                series.label(traj.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+            }
+        }
+    }
+    if !trajectories.is_empty() {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.7))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(|e| draw_err(&e))?;
+    }
+
+    // The colour bar: 100 bands from lo to hi with a labelled axis.
+    let mut cb = ChartBuilder::on(&bar)
+        .margin_top(40)
+        .margin_bottom(50)
+        .margin_right(10)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..1.0, lo..hi)
+        .map_err(|e| draw_err(&e))?;
+    cb.configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc(field.value_label)
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|e| draw_err(&e))?;
+    let bands = 100;
+    cb.draw_series((0..bands).map(|b| {
+        let a = lo + (hi - lo) * b as f64 / bands as f64;
+        let c = lo + (hi - lo) * (b + 1) as f64 / bands as f64;
+        Rectangle::new([(0.0, a), (1.0, c)], colormap((b as f64 + 0.5) / bands as f64).filled())
+    }))
+    .map_err(|e| draw_err(&e))?;
+    root.present().map_err(|e| draw_err(&e))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colormap_is_clamped_and_ordered_at_the_ends() {
+        assert_eq!(colormap(-1.0), colormap(0.0));
+        assert_eq!(colormap(2.0), colormap(1.0));
+        assert_eq!(colormap(f64::NAN), colormap(0.0));
+        assert_ne!(colormap(0.0), colormap(1.0));
+    }
+
+    #[test]
+    fn draws_a_png_and_rejects_ragged_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let times = [0.0, 0.5, 1.0];
+        let positions = [0.25, 0.75];
+        let values = vec![vec![0.1, 0.9], vec![0.5, 0.5], vec![0.9, 0.1]];
+        let field = TimeSpace {
+            times: &times,
+            positions: &positions,
+            values: &values,
+            range: (0.0, 1.0),
+            length: 1.0,
+            value_label: "density",
+        };
+        let traj = [(0.0, 0.1), (0.5, 0.3), (1.0, 0.6)];
+        let path = dir.path().join("ts.png");
+        time_space_png(
+            &path,
+            "test",
+            &field,
+            &[Trajectory { label: "AV 0".into(), points: &traj }],
+            (500, 300),
+        )
+        .unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+
+        let ragged = vec![vec![0.1, 0.9], vec![0.5], vec![0.9, 0.1]];
+        let bad = TimeSpace { values: &ragged, ..field };
+        let err = time_space_png(&path, "t", &bad, &[], (500, 300)).unwrap_err();
+        assert!(err.to_string().contains("row 1 has 1 values"), "{err}");
+    }
+}

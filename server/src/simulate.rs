@@ -1,0 +1,155 @@
+//! `learner simulate`: run one episode of a scenario and write what a traffic engineer looks at.
+//!
+//! Output files (in `--out DIR`, created if needed):
+//! - `density.csv`: header `t,c0,c1,...`, one row per saved time, cell averages in the
+//!   scenario's units;
+//! - `av.csv`: header `t,av,position,speed`, one row per AV per saved time;
+//! - `metrics.json`: the episode summary ([`sim::EpisodeSummary`]) plus what was run;
+//! - `time_space.png`: the density heatmap (time on x, position on y, labelled colour bar) with
+//!   the AV trajectories drawn over it.
+
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use sim::{EpisodeRecord, Scenario};
+
+use crate::UsageError;
+use crate::plot::{self, TimeSpace, Trajectory};
+
+/// Flags of `learner simulate`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct SimulateArgs {
+    /// A built-in scenario name (see `docs/scenarios.md`) or a path to a scenario TOML file.
+    #[arg(long, default_value = "shockwave")]
+    pub scenario: String,
+    /// Drive every AV at this constant desired speed, in the scenario's speed units
+    /// (a fraction of V_max in normalized units). Default: each AV's `speed` from the scenario.
+    #[arg(long, conflicts_with = "no_av")]
+    pub av_speed: Option<f64>,
+    /// Remove the AVs: pure human traffic on the same road and initial data.
+    #[arg(long)]
+    pub no_av: bool,
+    /// Seed of the episode's initial data (the same seed gives the same episode, bit for bit).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// What `metrics.json` holds.
+#[derive(serde::Serialize)]
+struct MetricsFile<'a> {
+    scenario: &'a str,
+    seed: u64,
+    controller: String,
+    summary: &'a sim::EpisodeSummary,
+}
+
+/// Runs `learner simulate`.
+pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+    let scenario = Scenario::load(&args.scenario)?;
+    let scenario = if args.no_av { scenario.without_avs() } else { scenario };
+    let (controller_name, speeds) = match args.av_speed {
+        Some(v) => {
+            if !v.is_finite() || v < 0.0 || v > scenario.v_max() {
+                return Err(UsageError(format!(
+                    "--av-speed {v}: expected a speed in [0, {}] (the scenario's v_max)",
+                    scenario.v_max()
+                ))
+                .into());
+            }
+            (format!("constant speed {v}"), vec![v / scenario.v_max(); scenario.n_avs()])
+        }
+        None if scenario.n_avs() == 0 => ("no AV".to_string(), Vec::new()),
+        None => ("scenario speeds".to_string(), scenario.av_speeds()),
+    };
+    tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %controller_name, "simulating");
+    let mut controller = |_obs: &[f32], actions: &mut [f32]| {
+        for (a, &s) in actions.iter_mut().zip(&speeds) {
+            *a = s as f32;
+        }
+    };
+    let record = sim::run_episode(&scenario, args.seed, &mut controller)?;
+    write_outputs(&args.out, &scenario, &record, args.seed, &controller_name)?;
+    let s = &record.summary;
+    println!(
+        "{}: avg flux {:.4}, min flux {:.4}, ego speed {:.4}, avg speed {:.4}, speed TV {:.4}, throughput {:.4}",
+        scenario.name(),
+        s.avg_flux,
+        s.min_flux,
+        s.ego_speed,
+        s.avg_speed,
+        s.speed_tv,
+        s.throughput
+    );
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Writes density.csv, av.csv, metrics.json and time_space.png for one recorded episode.
+pub fn write_outputs(
+    out: &Path,
+    scenario: &Scenario,
+    record: &EpisodeRecord,
+    seed: u64,
+    controller: &str,
+) -> anyhow::Result<()> {
+    fs::create_dir_all(out).with_context(|| format!("creating output directory {}", out.display()))?;
+
+    let mut csv = String::with_capacity(record.times.len() * (record.cell_centers.len() * 10 + 16));
+    csv.push('t');
+    for j in 0..record.cell_centers.len() {
+        let _ = write!(csv, ",c{j}");
+    }
+    csv.push('\n');
+    for (t, row) in record.times.iter().zip(&record.density) {
+        let _ = write!(csv, "{t}");
+        for v in row {
+            let _ = write!(csv, ",{v}");
+        }
+        csv.push('\n');
+    }
+    write_file(&out.join("density.csv"), csv.as_bytes())?;
+
+    let mut av = String::from("t,av,position,speed\n");
+    for s in &record.avs {
+        let _ = writeln!(av, "{},{},{},{}", s.t, s.av, s.position, s.speed);
+    }
+    write_file(&out.join("av.csv"), av.as_bytes())?;
+
+    let metrics = MetricsFile {
+        scenario: scenario.name(),
+        seed,
+        controller: controller.to_string(),
+        summary: &record.summary,
+    };
+    write_file(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+
+    let n_avs = record.avs.iter().map(|s| s.av + 1).max().unwrap_or(0);
+    let paths: Vec<Vec<(f64, f64)>> = (0..n_avs)
+        .map(|k| record.avs.iter().filter(|s| s.av == k).map(|s| (s.t, s.position)).collect())
+        .collect();
+    let trajectories: Vec<Trajectory<'_>> = paths
+        .iter()
+        .enumerate()
+        .map(|(k, p)| Trajectory { label: format!("AV {k}"), points: p })
+        .collect();
+    let field = TimeSpace {
+        times: &record.times,
+        positions: &record.cell_centers,
+        values: &record.density,
+        range: (0.0, record.rho_max),
+        length: record.length,
+        value_label: "density",
+    };
+    let title = format!("{} (seed {seed}, {controller})", scenario.name());
+    plot::time_space_png(&out.join("time_space.png"), &title, &field, &trajectories, (900, 520))?;
+    Ok(())
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
