@@ -1,0 +1,244 @@
+//! The per-run record on disk: `metrics.csv` and TensorBoard event files with the same scalars.
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::status::{EvalRow, UpdateRow};
+use crate::tensorboard::{EventWriter, TbError};
+
+/// Name of the CSV file in the run directory.
+pub const METRICS_CSV: &str = "metrics.csv";
+
+/// TensorBoard tag of each [`UpdateRow`] field (`version` included; `env_steps` is the step).
+///
+/// Tags are grouped the way the page groups its charts, so `tensorboard --logdir runs` shows
+/// the same sections.
+pub fn update_tag(field: &str) -> String {
+    let group = match field {
+        "mean_return" | "min_flux" | "avg_speed" | "speed_tv" => "episode",
+        "policy_loss" | "value_loss" | "entropy" | "approx_kl" | "clip_frac"
+        | "explained_variance" | "grad_norm" | "learning_rate" => "ppo",
+        _ => "throughput",
+    };
+    format!("{group}/{field}")
+}
+
+/// Errors of writing a run directory; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RunLogError {
+    /// A file of the run directory could not be created, read or written.
+    #[error("run log {path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: io::Error,
+    },
+    /// An existing metrics.csv has another header, so rows cannot be appended to it.
+    #[error("run log {path}: existing header {found:?} differs from the expected {expected:?}")]
+    HeaderMismatch {
+        /// The CSV file.
+        path: PathBuf,
+        /// Its first line.
+        found: String,
+        /// The header this version writes.
+        expected: String,
+    },
+    /// Writing the TensorBoard event file failed.
+    #[error(transparent)]
+    TensorBoard(#[from] TbError),
+}
+
+/// Writer of a run directory's `metrics.csv` and TensorBoard event file.
+///
+/// Every `append` is flushed, so `tail -f metrics.csv` and a running TensorBoard see each update
+/// as it happens and a crash loses nothing already appended.
+#[derive(Debug)]
+pub struct RunLog {
+    run_name: String,
+    csv_path: PathBuf,
+    csv: BufWriter<File>,
+    events: EventWriter,
+}
+
+impl RunLog {
+    /// Opens the run directory `run_dir` (created if missing) for run `run_name`.
+    ///
+    /// An existing `metrics.csv` with the same header is appended to (a resumed run keeps its
+    /// history); one with another header is an error. A new event file is started each time, as
+    /// TensorBoard merges all event files of a directory.
+    pub fn create(run_dir: &Path, run_name: &str) -> Result<RunLog, RunLogError> {
+        std::fs::create_dir_all(run_dir).map_err(|source| RunLogError::Io {
+            path: run_dir.to_owned(),
+            source,
+        })?;
+        let csv_path = run_dir.join(METRICS_CSV);
+        let io_err = |source| RunLogError::Io {
+            path: csv_path.clone(),
+            source,
+        };
+        let expected = UpdateRow::FIELDS.join(",");
+        let existing_header = match File::open(&csv_path) {
+            Ok(f) => {
+                let mut line = String::new();
+                BufReader::new(f).read_line(&mut line).map_err(io_err)?;
+                Some(line.trim_end().to_owned())
+            }
+            Err(e) if e.kind() == io::ErrorKind::NotFound => None,
+            Err(e) => return Err(io_err(e)),
+        };
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&csv_path)
+            .map_err(io_err)?;
+        let mut csv = BufWriter::new(file);
+        match existing_header {
+            Some(h) if h == expected => {}
+            Some(h) if h.is_empty() => writeln!(csv, "{expected}").map_err(io_err)?,
+            Some(found) => {
+                return Err(RunLogError::HeaderMismatch {
+                    path: csv_path,
+                    found,
+                    expected,
+                });
+            }
+            None => writeln!(csv, "{expected}").map_err(io_err)?,
+        }
+        csv.flush().map_err(io_err)?;
+        let events = EventWriter::create(run_dir)?;
+        Ok(RunLog {
+            run_name: run_name.to_owned(),
+            csv_path,
+            csv,
+            events,
+        })
+    }
+
+    /// The run's name.
+    pub fn run_name(&self) -> &str {
+        &self.run_name
+    }
+
+    /// Path of `metrics.csv`.
+    pub fn csv_path(&self) -> &Path {
+        &self.csv_path
+    }
+
+    /// Path of the TensorBoard event file being written.
+    pub fn events_path(&self) -> &Path {
+        self.events.path()
+    }
+
+    /// Records one update: a CSV row and one TensorBoard event at step `env_steps`.
+    pub fn append(&mut self, row: &UpdateRow) -> Result<(), RunLogError> {
+        let mut line = format!("{},{}", row.version, row.env_steps);
+        for (_, v) in row.scalars() {
+            line.push(',');
+            line.push_str(&csv_float(v));
+        }
+        let io_err = |source| RunLogError::Io {
+            path: self.csv_path.clone(),
+            source,
+        };
+        writeln!(self.csv, "{line}").map_err(io_err)?;
+        self.csv.flush().map_err(io_err)?;
+
+        let tags: Vec<(String, f64)> = std::iter::once(("version", row.version as f64))
+            .chain(row.scalars())
+            .map(|(f, v)| (update_tag(f), v))
+            .collect();
+        let scalars: Vec<(&str, f64)> = tags.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+        self.events
+            .write_scalars(step_of(row.env_steps), &scalars)?;
+        self.events.flush()?;
+        Ok(())
+    }
+
+    /// Records an evaluation in TensorBoard under `eval/` at step `env_steps`.
+    pub fn append_eval(&mut self, eval: &EvalRow) -> Result<(), RunLogError> {
+        let tags: Vec<(String, f64)> = eval
+            .scalars()
+            .iter()
+            .map(|&(f, v)| (format!("eval/{f}"), v))
+            .collect();
+        let scalars: Vec<(&str, f64)> = tags.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+        self.events
+            .write_scalars(step_of(eval.env_steps), &scalars)?;
+        self.events.flush()?;
+        Ok(())
+    }
+}
+
+fn step_of(env_steps: u64) -> i64 {
+    i64::try_from(env_steps).unwrap_or(i64::MAX)
+}
+
+/// A float as CSV text: shortest round-trip form, `NaN`, `inf`, `-inf` for the non-finite.
+fn csv_float(v: f64) -> String {
+    format!("{v}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensorboard::read_events;
+
+    fn row(v: u64) -> UpdateRow {
+        UpdateRow {
+            version: v,
+            env_steps: v * 1000,
+            mean_return: -10.0 + v as f64,
+            approx_kl: 0.01,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn csv_and_events_hold_the_same_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = RunLog::create(dir.path(), "t").unwrap();
+        for v in 1..=3 {
+            log.append(&row(v)).unwrap();
+        }
+        let text = std::fs::read_to_string(log.csv_path()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 4);
+        assert_eq!(lines[0], UpdateRow::FIELDS.join(","));
+        assert!(lines[3].starts_with("3,3000,0,-7,"), "{}", lines[3]);
+        assert_eq!(lines[3].split(',').count(), UpdateRow::FIELDS.len());
+
+        let evs = read_events(log.events_path()).unwrap();
+        assert_eq!(evs.len(), 4);
+        assert_eq!(evs[3].step, 3000);
+        let ret = evs[3]
+            .scalars
+            .iter()
+            .find(|s| s.tag == "episode/mean_return")
+            .unwrap();
+        assert_eq!(ret.value, -7.0);
+        assert_eq!(evs[3].scalars.len(), UpdateRow::FIELDS.len() - 1);
+    }
+
+    #[test]
+    fn reopening_appends_and_other_header_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        RunLog::create(dir.path(), "t")
+            .unwrap()
+            .append(&row(1))
+            .unwrap();
+        RunLog::create(dir.path(), "t")
+            .unwrap()
+            .append(&row(2))
+            .unwrap();
+        let text = std::fs::read_to_string(dir.path().join(METRICS_CSV)).unwrap();
+        assert_eq!(text.lines().count(), 3);
+
+        std::fs::write(dir.path().join(METRICS_CSV), "a,b\n1,2\n").unwrap();
+        let err = RunLog::create(dir.path(), "t").unwrap_err();
+        assert!(matches!(err, RunLogError::HeaderMismatch { .. }));
+        assert!(err.to_string().contains("metrics.csv"), "{err}");
+    }
+}
