@@ -2,27 +2,36 @@
 # Builds the wavebreak runtime image offline: no registry, no base image to pull.
 #
 #   deploy/build-image.sh [--tag wavebreak:latest] [--base scratch|IMAGE] [--profile release|dev]
+#                         [--bin-dir DIR]
 #
-# It builds the `learner` and `worker` binaries with cargo, stages them with the shared libraries
-# `ldd` lists (for a scratch base), and runs `docker build` on deploy/Dockerfile.
+# It builds the `learner` and `worker` binaries with cargo (or takes them from --bin-dir, as the
+# tests do), stages them with the shared libraries `ldd` lists (for a scratch base), and runs
+# `docker build` on deploy/Dockerfile.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 top=$(cd "$here/.." && pwd)
 tag=wavebreak:latest
 base=scratch
 profile=release
+bin_dir=
 while [ $# -gt 0 ]; do
     case "$1" in
         --tag) tag=$2; shift 2 ;;
         --base) base=$2; shift 2 ;;
         --profile) profile=$2; shift 2 ;;
-        -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+        --bin-dir) bin_dir=$2; shift 2 ;;
+        -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
         *) echo "build-image.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
 done
 
 cd "$top"
-if [ "$profile" = release ]; then
+if [ -n "$bin_dir" ]; then
+    out=$bin_dir
+    for b in learner worker; do
+        [ -x "$out/$b" ] || { echo "build-image.sh: $out/$b is missing or not executable" >&2; exit 2; }
+    done
+elif [ "$profile" = release ]; then
     cargo build --release -p server -p worker --bins
     out=target/release
 else

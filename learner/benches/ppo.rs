@@ -1,1 +1,88 @@
-fn main() {}
+//! PPO update throughput and batched inference, printed (no pass/fail).
+//!
+//! Shapes: batch 4 096 samples (64 envs x 64 steps), obs 52, act 1, actor and critic 64x64 tanh,
+//! 10 epochs x 32 minibatches (128 samples each). The update runs in a 1-thread rayon pool
+//! (`PpoConfig::threads`, the default); inference is plain Rust on the calling thread.
+//! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` to try a 2-thread pool).
+//! The PyTorch figure for the same shapes comes from `benches/ppo_torch.py`.
+
+use learner::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+const OBS: usize = 52;
+const ACT: usize = 1;
+const ENVS: usize = 64;
+const STEPS: usize = 64;
+
+fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
+    let n = ENVS * STEPS;
+    let raw: Vec<f32> = (0..n * OBS).map(|_| rng.random::<f32>()).collect();
+    let mut out = ActBatch::new();
+    policy.act(&raw, ActMode::Stochastic, rng, &mut out).unwrap();
+    let mut stats = RunningMeanStd::new(OBS);
+    stats.update(&raw);
+    Rollout {
+        policy_version: policy.version(),
+        n_steps: STEPS,
+        n_envs: ENVS,
+        obs_dim: OBS,
+        act_dim: ACT,
+        obs: out.obs_norm.clone(),
+        actions: out.actions.clone(),
+        logprobs: out.logprobs.clone(),
+        values: out.values.clone(),
+        rewards: (0..n).map(|_| rng.random::<f32>() - 0.5).collect(),
+        terminated: vec![false; n],
+        truncated: (0..n).map(|i| i / ENVS % 40 == 39).collect(),
+        truncation_values: vec![0.1; n],
+        last_values: vec![0.0; ENVS],
+        episodes: vec![],
+        obs_stats: stats,
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let threads = args.iter().position(|a| a == "--threads").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let cfg = PpoConfig { threads, anneal_lr: false, ..PpoConfig::default() };
+    let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+
+    // PPO update.
+    let policy = Policy::from_weights(&learner.weights()).unwrap();
+    let batch = rollout(&policy, &mut rng);
+    learner.update(std::slice::from_ref(&batch)).unwrap(); // warm-up
+    let reps = 5;
+    let mut times = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        let s = learner.update(std::slice::from_ref(&batch)).unwrap();
+        times.push(t.elapsed().as_secs_f64());
+        assert_eq!(s.epochs_run, 10);
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    let median = times[reps / 2];
+    let n = (ENVS * STEPS) as f64;
+    println!("ppo_update  batch 4096, obs 52, 64x64 tanh, 10 epochs x 32 minibatches, {threads} thread(s)");
+    println!("  median {:.1} ms/update (min {:.1}, max {:.1})", median * 1e3, times[0] * 1e3, times[reps - 1] * 1e3);
+    println!("  {:.0} samples/s (batch / update time), {:.0} sample-passes/s (x10 epochs)", n / median, 10.0 * n / median);
+    println!("  {:.0} us per minibatch step (forward + backward + clip + Adam)", median / 320.0 * 1e6);
+
+    // Batched inference, 64 envs.
+    let policy = Policy::from_weights(&learner.weights()).unwrap();
+    let obs: Vec<f32> = (0..ENVS * OBS).map(|_| rng.random::<f32>()).collect();
+    let mut out = ActBatch::new();
+    for _ in 0..100 {
+        policy.act(&obs, ActMode::Stochastic, &mut rng, &mut out).unwrap();
+    }
+    let iters = 20_000;
+    let t = Instant::now();
+    for _ in 0..iters {
+        policy.act(&obs, ActMode::Stochastic, &mut rng, &mut out).unwrap();
+    }
+    let per = t.elapsed().as_secs_f64() / iters as f64;
+    println!("policy_act  64 envs, obs 52, actor + critic 64x64, stochastic");
+    println!("  {:.1} us per call, {:.0} env-steps/s", per * 1e6, ENVS as f64 / per);
+}

@@ -1,1 +1,52 @@
-//! learner
+//! `learner`: PPO actor-critic on candle (CPU) for the wavebreak traffic-control problem: the
+//! policy, the update, the observation normaliser, versioned weights, checkpoints, and a
+//! single-process training loop over `sim::VecEnv`.
+//!
+//! It follows CleanRL's `ppo_continuous_action.py`: Gaussian policy with a state-independent
+//! log-std, GAE, clipped surrogate, optional value clipping, entropy bonus, per-minibatch advantage
+//! normalisation, global gradient-norm clipping, Adam (eps 1e-5) with linear learning-rate
+//! annealing, observation and reward normalisation. What candle-nn lacks (orthogonal init,
+//! gradient clipping, an Adam whose moments can be saved) is written here, small and tested.
+//!
+//! This crate knows nothing of the network, gRPC or async: the server broadcasts the bytes of
+//! [`PolicyWeights::to_bytes`] and feeds [`PpoLearner::update`] the [`Rollout`]s its workers
+//! produced with [`Collector`]; everything here is synchronous, seeded and deterministic.
+//!
+//! # Layout
+//! - [`config`]: [`PpoConfig`], [`TrainConfig`] (serde/TOML, validated), [`ConfigError`].
+//! - [`init`]: orthogonal initialisation.
+//! - [`normalize`]: [`RunningMeanStd`], mergeable across workers (parallel Welford).
+//! - [`optim`]: [`Adam`] with saveable moments, global gradient-norm clipping.
+//! - [`weights`]: [`PolicyWeights`] (safetensors bytes with format and policy versions), [`PolicyArch`].
+//! - [`policy`]: [`Policy`], batched inference without candle; action conventions (joint action,
+//!   clipping, initial mean) are documented there.
+//! - [`model`]: the trainable actor-critic on candle and the PPO loss as a function of tensors.
+//! - [`rollout`]: [`Rollout`] (one batch, `[steps, envs, ...]`) and GAE.
+//! - [`ppo`]: [`PpoLearner`] and the update, [`UpdateStats`], [`LearnerError`].
+//! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
+//! - [`collect`]: [`Collector`], `VecEnv` + `Policy` -> `Rollout` with reused buffers.
+//! - [`train`]: [`train_local`] and [`evaluate`].
+
+pub mod checkpoint;
+pub mod collect;
+pub mod config;
+pub mod init;
+pub mod model;
+pub mod normalize;
+pub mod optim;
+pub mod policy;
+pub mod ppo;
+pub mod rollout;
+pub mod train;
+pub mod weights;
+
+pub use checkpoint::{CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointStore};
+pub use collect::{CollectError, Collector};
+pub use config::{Activation, ConfigError, PpoConfig, TrainConfig};
+pub use normalize::RunningMeanStd;
+pub use optim::Adam;
+pub use policy::{ActBatch, ActMode, Policy, PolicyError};
+pub use ppo::{LearnerError, PpoLearner, UpdateStats};
+pub use rollout::{Rollout, RolloutError, compute_gae};
+pub use train::{TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return, train_local};
+pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

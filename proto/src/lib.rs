@@ -1,1 +1,39 @@
-//! proto
+//! The wire types of the wavebreak learner/worker protocol (package `wavebreak.v1`).
+//!
+//! This is the only crate that knows protobuf: it holds the prost messages and tonic stubs
+//! generated from `proto/wavebreak/v1/*.proto`, the descriptor set for gRPC reflection, the
+//! protocol constants, and the `From`/`TryFrom` conversions between wire messages and the
+//! `learner`/`sim` types, so `server` and `worker` never touch a protobuf field by hand. It knows
+//! nothing of tokio tasks, sockets, validation policy or PPO.
+//!
+//! # Layout
+//! - [`v1`]: generated messages, `learner_client::LearnerClient`, `learner_server::LearnerServer`.
+//! - [`convert`]: `Rollout` <-> [`v1::RolloutBatch`], `EpisodeSummary` <-> [`v1::EpisodeMetrics`].
+//! - constants: [`PROTOCOL_VERSION`], [`DEFAULT_MAX_MESSAGE_BYTES`], [`FILE_DESCRIPTOR_SET`].
+//!
+//! The protocol is described in docs/protocol.md.
+
+pub mod convert;
+
+/// Generated protobuf messages and gRPC stubs of `wavebreak.v1`.
+#[allow(missing_docs, clippy::all, clippy::pedantic)]
+pub mod v1 {
+    tonic::include_proto!("wavebreak.v1");
+}
+
+/// The protocol version this build speaks ([`v1::Join::protocol_version`]).
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Default limit on one encoded gRPC message, both directions, both sides: 64 MiB.
+///
+/// tonic's default decode limit is 4 MiB, which a large batch (many envs, long rollouts) can
+/// exceed; 64 MiB holds about 16 million floats and still bounds what a hostile peer can make us
+/// allocate per message.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
+/// Encoded `FileDescriptorSet` of the protocol, for tonic-reflection.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/wavebreak_descriptor.bin"));
+
+/// Metadata key of the shared-secret token (`authorization: Bearer <token>`).
+pub const AUTHORIZATION_HEADER: &str = "authorization";

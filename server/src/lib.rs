@@ -8,13 +8,38 @@
 //! # Layout
 //! - [`simulate`]: `learner simulate`, one episode to CSV, JSON and a time-space PNG.
 //! - [`plot`]: PNG figures drawn with plotters (time-space diagrams).
-//! - [`train`]: `learner train`, the training service and its local workers.
+//! - [`eval`]: `learner eval`, a checkpoint against the baselines on held-out seeds.
+//! - [`baselines`]: no control, constant speed and the density rule.
+//! - [`report`]: the tables (CSV, Markdown), the paper's Table 1 and relative changes.
+//! - [`paper`]: `learner paper`, the whole reproduction: training, evaluation, report folder.
+//! - [`train`]: `learner train`, flags and the default run (local workers, evaluation, summary).
+//! - [`serve`]: `serve(listener, config, shutdown)`, the learner service as a library function;
+//!   the trainer loop (sync barrier, async lag window, updates off the runtime, checkpoints).
+//! - [`service`]: the `wavebreak.v1.Learner` gRPC service, one session task per worker stream.
+//! - [`validate`]: the checks every batch passes before it may touch the model, reject reasons.
+//! - [`registry`]: the workers, their liveness and what they were sent.
+//! - [`auth`]: the bearer-token interceptor (constant-time compare).
+//! - [`status`]: the status snapshot the dashboard reads, reject counters.
+//! - [`config`]: the run file: `TrainConfig` plus a `[distributed]` table.
+//! - [`health`]: `learner health`, the gRPC health probe used by container healthchecks.
 //! - [`logging`]: tracing set-up shared by the subcommands.
 
+pub mod health;
+pub mod baselines;
+pub mod eval;
+pub mod paper;
+pub mod report;
+pub mod auth;
+pub mod config;
 pub mod logging;
 pub mod plot;
+pub mod registry;
+pub mod serve;
+pub mod service;
 pub mod simulate;
+pub mod status;
 pub mod train;
+pub mod validate;
 
 /// Errors that mean "the user gave bad input" (exit code 2) rather than a failure while running.
 #[derive(Debug, thiserror::Error)]

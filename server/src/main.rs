@@ -19,6 +19,12 @@ enum Command {
     Simulate(server::simulate::SimulateArgs),
     /// Train a policy: the learner service with local or remote workers (or --local, in-process).
     Train(server::train::TrainArgs),
+    /// Evaluate a checkpoint against the baselines on held-out seeds (metrics.csv, metrics.md).
+    Eval(server::eval::EvalArgs),
+    /// Reproduce the paper: train Table 1's configurations, evaluate, write a report folder.
+    Paper(server::paper::PaperArgs),
+    /// Probe a gRPC health service (exit 0 when SERVING): the container healthcheck.
+    Health(server::health::HealthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -29,6 +35,15 @@ fn main() -> std::process::ExitCode {
             server::simulate::run(&args)
         }
         Command::Train(args) => server::train::run_cli(args),
+        Command::Eval(args) => {
+            server::logging::init_cli();
+            server::eval::run(&args)
+        }
+        Command::Paper(args) => {
+            server::logging::init_cli();
+            server::paper::run(&args)
+        }
+        Command::Health(args) => server::health::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -241,6 +241,111 @@ pub fn time_space_png(
     Ok(())
 }
 
+/// One line of a [`line_chart_png`]: (x, y) points and, optionally, a shaded band (x, lo, hi)
+/// drawn under it (for example the spread over training seeds).
+pub struct Line<'a> {
+    /// Legend label.
+    pub label: String,
+    /// Points in x order.
+    pub points: &'a [(f64, f64)],
+    /// Optional band around the line, in x order.
+    pub band: Option<&'a [(f64, f64, f64)]>,
+}
+
+/// A few distinguishable colours for lines.
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// Draws line series (with optional bands) on common axes, with a legend, to a PNG.
+pub fn line_chart_png(
+    path: &Path,
+    title: &str,
+    axes: (&str, &str),
+    lines: &[Line<'_>],
+    size: (u32, u32),
+) -> Result<(), PlotError> {
+    let bad = |reason: String| PlotError::BadData { figure: "line chart", reason };
+    let all = lines
+        .iter()
+        .flat_map(|l| {
+            l.points.iter().copied().chain(
+                l.band.unwrap_or(&[]).iter().flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]),
+            )
+        })
+        .filter(|(x, y)| x.is_finite() && y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if !(x0.is_finite() && y0.is_finite()) {
+        return Err(bad("no finite points".into()));
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 0.5 };
+    let (y0, y1) = (y0 - pad, y1 + pad);
+    register_font();
+    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| draw_err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc(axes.0)
+        .y_desc(axes.1)
+        .label_style(("sans-serif", 14))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(|e| draw_err(&e))?;
+    for (k, line) in lines.iter().enumerate() {
+        let colour = PALETTE[k % PALETTE.len()];
+        if let Some(band) = line.band.filter(|b| b.len() >= 2) {
+            let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, _, hi)| (x, hi)).collect();
+            poly.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.2).filled())))
+                .map_err(|e| draw_err(&e))?;
+        }
+        let pts: Vec<(f64, f64)> = line.points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
+        chart
+            .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+            .map_err(|e| draw_err(&e))?
+            .label(line.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(|e| draw_err(&e))?;
+    root.present().map_err(|e| draw_err(&e))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -31,6 +31,14 @@ pub struct SimulateArgs {
     /// Remove the AVs: pure human traffic on the same road and initial data.
     #[arg(long)]
     pub no_av: bool,
+    /// Who drives the AVs: `checkpoint:DIR` (a trained policy, its mean action unless
+    /// --stochastic; DIR as for `learner eval --checkpoint`), `no-control` (V_max), `constant:V`
+    /// (V a fraction of V_max) or `rule` (the density rule of `learner eval`, default parameters).
+    #[arg(long, conflicts_with_all = ["no_av", "av_speed"])]
+    pub policy: Option<String>,
+    /// With `--policy checkpoint:DIR`: sample the actions (noise seeded by --seed).
+    #[arg(long, requires = "policy")]
+    pub stochastic: bool,
     /// Seed of the episode's initial data (the same seed gives the same episode, bit for bit).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -66,13 +74,42 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         None if scenario.n_avs() == 0 => ("no AV".to_string(), Vec::new()),
         None => ("scenario speeds".to_string(), scenario.av_speeds()),
     };
-    tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %controller_name, "simulating");
-    let mut controller = |_obs: &[f32], actions: &mut [f32]| {
-        for (a, &s) in actions.iter_mut().zip(&speeds) {
-            *a = s as f32;
+    let loaded = match args.policy.as_deref().and_then(|p| p.strip_prefix("checkpoint:")) {
+        Some(dir) => {
+            let loaded = crate::eval::load_policy(Path::new(dir), crate::eval::Select::Latest)
+                .map_err(|e| UsageError(e.to_string()))?;
+            crate::eval::check_compatible(&loaded.policy, &scenario, &loaded.checkpoint)
+                .map_err(|e| UsageError(e.to_string()))?;
+            Some(loaded)
         }
+        None => None,
     };
-    let record = sim::run_episode(&scenario, args.seed, &mut controller)?;
+    let (controller_name, mut driver): (String, Box<dyn FnMut(&[f32], &mut [f32]) + '_>) =
+        match (args.policy.as_deref(), &loaded) {
+            (_, Some(l)) => {
+                let mode = if args.stochastic { learner::ActMode::Stochastic } else { learner::ActMode::Deterministic };
+                let name = format!(
+                    "policy v{} ({})",
+                    l.weights.version,
+                    if args.stochastic { "stochastic" } else { "deterministic" }
+                );
+                (name, Box::new(crate::eval::policy_controller(&l.policy, mode, args.seed)))
+            }
+            (Some(p), None) => {
+                let b = parse_baseline(p)?;
+                (b.describe(), b.controller(&scenario))
+            }
+            (None, None) => (
+                controller_name,
+                Box::new(move |_obs: &[f32], actions: &mut [f32]| {
+                    for (a, &s) in actions.iter_mut().zip(&speeds) {
+                        *a = s as f32;
+                    }
+                }),
+            ),
+        };
+    tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %controller_name, "simulating");
+    let record = sim::run_episode(&scenario, args.seed, &mut driver)?;
     write_outputs(&args.out, &scenario, &record, args.seed, &controller_name)?;
     let s = &record.summary;
     println!(
@@ -87,6 +124,25 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     );
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// Parses `--policy` values other than `checkpoint:DIR`.
+fn parse_baseline(p: &str) -> Result<crate::baselines::Baseline, UsageError> {
+    use crate::baselines::{Baseline, RuleParams};
+    let bad = || {
+        UsageError(format!(
+            "--policy {p}: expected checkpoint:DIR, no-control, constant:V (V in [0, 1]) or rule"
+        ))
+    };
+    match p {
+        "no-control" => Ok(Baseline::NoControl),
+        "rule" => Ok(Baseline::Rule(RuleParams::default())),
+        _ => {
+            let v: f64 = p.strip_prefix("constant:").ok_or_else(bad)?.parse().map_err(|_| bad())?;
+            crate::baselines::validate_constant(v).map_err(|_| bad())?;
+            Ok(Baseline::Constant(v))
+        }
+    }
 }
 
 /// Writes density.csv, av.csv, metrics.json and time_space.png for one recorded episode.

@@ -1,1 +1,117 @@
-fn main() {}
+//! `cargo bench -p sim`: throughput and memory of the simulator, printed as figures.
+//!
+//! - cell updates/s of one PDE step for 200, 1 000 and 10 000 cells on one core (shockwave data,
+//!   with and without the AV), beside a plain streaming loop over an array of the same length
+//!   (one read and one write per cell: the floor a PDE step cannot beat);
+//! - VecEnv env-steps/s at the default shockwave settings (64 envs, 200 cells, 10 substeps per
+//!   control step), with and without the AV;
+//! - heap bytes of a VecEnv of 1 024 default envs.
+//!
+//! This is a bench binary (harness = false): it measures and prints, it never passes or fails on
+//! a wall-clock number. Figures are recorded in docs/bench/sim.md.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use sim::{Scenario, Simulation, VecEnv};
+
+/// Runs `f` repeatedly for at least `budget`, returns (calls, seconds).
+fn time_for(budget: Duration, mut f: impl FnMut()) -> (u64, f64) {
+    // Warm-up.
+    for _ in 0..3 {
+        f();
+    }
+    let start = Instant::now();
+    let mut calls = 0u64;
+    while start.elapsed() < budget {
+        for _ in 0..16 {
+            f();
+        }
+        calls += 16;
+    }
+    (calls, start.elapsed().as_secs_f64())
+}
+
+fn shockwave_with_cells(cells: usize) -> Scenario {
+    let base = Scenario::load("shockwave").expect("built-in");
+    let text = base.to_toml_string().replace("cells = 200", &format!("cells = {cells}"));
+    Scenario::from_toml_str(&text, "bench").expect("valid")
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; a filter argument is accepted and ignored.
+    let budget = Duration::from_millis(
+        std::env::var("SIM_BENCH_MS").ok().and_then(|s| s.parse().ok()).unwrap_or(1500),
+    );
+    println!("sim benchmark (one core, {} ms per figure)", budget.as_millis());
+    println!();
+    println!("| cells | PDE step, no AV (cell updates/s) | PDE step, 1 AV (cell updates/s) | streaming loop (cells/s) | no-AV cost / streaming cost |");
+    println!("|---|---|---|---|---|");
+    for cells in [200usize, 1_000, 10_000] {
+        let sc = shockwave_with_cells(cells);
+        let inner = (200_000 / cells).max(1);
+        let mut rates = [0.0f64; 2];
+        for (k, scn) in [sc.without_avs(), sc.clone()].iter().enumerate() {
+            let mut s = Simulation::new(scn, 0);
+            let mut steps = 0u64;
+            let (calls, secs) = time_for(budget, || {
+                for _ in 0..inner {
+                    s.substep();
+                }
+                steps += inner as u64;
+                // Keep the road busy: restart the episode before the wave leaves.
+                if steps > 4_000 {
+                    s.reset(steps);
+                    steps = 0;
+                }
+            });
+            rates[k] = (calls * inner as u64 * cells as u64) as f64 / secs;
+            black_box(s.density());
+        }
+        // The floor: one read and one write of every cell of an array of the same length.
+        let mut x = vec![0.5f64; cells];
+        let (calls, secs) = time_for(budget, || {
+            for _ in 0..inner {
+                for v in x.iter_mut() {
+                    *v = *v * 0.999_999 + 1e-7;
+                }
+                black_box(&mut x);
+            }
+        });
+        let stream = (calls * inner as u64 * cells as u64) as f64 / secs;
+        println!(
+            "| {cells} | {:.3e} | {:.3e} | {:.3e} | {:.2}x |",
+            rates[0],
+            rates[1],
+            stream,
+            stream / rates[0]
+        );
+    }
+
+    println!();
+    println!("| VecEnv (shockwave defaults) | envs | env-steps/s | PDE cell updates/s |");
+    println!("|---|---|---|---|");
+    let sc = Scenario::load("shockwave").expect("built-in");
+    for (label, scn) in [("with AV", sc.clone()), ("without AV", sc.without_avs())] {
+        let n_envs = 64;
+        let mut v = VecEnv::new(&scn, n_envs, 0);
+        let actions = vec![0.6f32; n_envs * scn.act_dim()];
+        let (calls, secs) = time_for(budget, || {
+            v.step(&actions).expect("valid actions");
+            black_box(v.rewards());
+        });
+        let env_steps = (calls * n_envs as u64) as f64 / secs;
+        let cell_rate = env_steps * (scn.substeps() * scn.cells()) as f64;
+        println!("| {label} | {n_envs} | {env_steps:.3e} | {cell_rate:.3e} |");
+    }
+
+    let big = VecEnv::new(&sc, 1_024, 0);
+    let bytes = big.heap_bytes();
+    println!();
+    println!(
+        "VecEnv of 1024 shockwave envs: {} heap bytes ({:.2} MiB; {} B per env)",
+        bytes,
+        bytes as f64 / (1024.0 * 1024.0),
+        bytes / 1_024
+    );
+}

@@ -1,1 +1,128 @@
-fn main() {}
+//! The `worker` binary: flags, logging, signals, then `worker::run`.
+//!
+//! Exit codes: 0 when the learner finished training or on SIGINT/SIGTERM, 2 for bad flags or a
+//! refusal that retrying cannot fix (wrong token, incompatible protocol), 1 otherwise.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+
+/// A stateless wavebreak simulation worker: everything it runs comes from the learner.
+#[derive(Parser, Debug)]
+#[command(name = "worker", version, about, long_about = None)]
+struct Args {
+    /// The learner's address, e.g. http://127.0.0.1:50051 (https:// needs --tls-ca).
+    #[arg(long)]
+    connect: String,
+    /// Most environments to host (the learner may assign fewer).
+    #[arg(long, default_value_t = 16)]
+    envs: usize,
+    /// Shared secret the learner expects.
+    #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Name shown by the learner (default: the host name).
+    #[arg(long)]
+    name: Option<String>,
+    /// PEM file of the CA that signed the learner's certificate (turns TLS on).
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+    /// Name to expect in the learner's certificate (default: the host of --connect).
+    #[arg(long)]
+    tls_domain: Option<String>,
+    /// Log format on standard error.
+    #[arg(long, value_enum, default_value = "text")]
+    log_format: LogFormat,
+    /// Largest delay between reconnection attempts, milliseconds.
+    #[arg(long, default_value_t = 10_000)]
+    max_backoff_ms: u64,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let _ = match format {
+        LogFormat::Text => builder.with_target(false).try_init(),
+        LogFormat::Json => builder.json().try_init(),
+    };
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = ctrl_c.await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    init_logging(args.log_format);
+    let mut config = worker::WorkerConfig::new(args.connect);
+    config.envs = args.envs;
+    config.token = args.token.filter(|t| !t.is_empty());
+    if let Some(name) = args.name {
+        config.name = name;
+    }
+    config.tls_domain = args.tls_domain;
+    config.backoff_max = std::time::Duration::from_millis(args.max_backoff_ms.max(1));
+    config.backoff_initial = config.backoff_initial.min(config.backoff_max);
+    if let Some(path) = &args.tls_ca {
+        match worker::read_pem(path) {
+            Ok(pem) => config.tls_ca = Some(pem),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let result = runtime.block_on(worker::run(config, shutdown_signal()));
+    // A batch being collected on a blocking thread is abandoned rather than awaited.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+    match result {
+        Ok(outcome) => {
+            tracing::info!(?outcome, "worker stopped");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            let code = match e {
+                worker::WorkerError::Unauthenticated(_)
+                | worker::WorkerError::Incompatible(_)
+                | worker::WorkerError::Refused { .. }
+                | worker::WorkerError::Config(_) => 2,
+                _ => 1,
+            };
+            ExitCode::from(code)
+        }
+    }
+}

@@ -1,0 +1,161 @@
+//! [`Collector`]: steps a `sim::VecEnv` with a [`Policy`] and fills a [`Rollout`].
+//!
+//! All buffers (the rollout's and the policy's scratch) are sized on the first call and reused:
+//! the step loop allocates nothing once warm. Episodes continue across calls (the env is not
+//! reset between batches), as in CleanRL.
+
+use crate::policy::{ActBatch, ActMode, Policy, PolicyError};
+use crate::rollout::Rollout;
+use rand::Rng;
+use sim::{Scenario, VecEnv};
+
+/// Why collection failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    /// The simulator refused an action (cannot happen with a finite policy; reported, not hidden).
+    #[error("simulator refused the actions: {0}")]
+    Action(#[from] sim::ActionError),
+    /// The policy refused an observation.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    /// The policy was built for another scenario.
+    #[error("policy has obs_dim {policy_obs}, act_dim {policy_act}; the scenario has {env_obs}, {env_act}")]
+    Mismatch {
+        /// Policy's obs_dim.
+        policy_obs: usize,
+        /// Policy's act_dim.
+        policy_act: usize,
+        /// Env's obs_dim.
+        env_obs: usize,
+        /// Env's act_dim.
+        env_act: usize,
+    },
+    /// `n_steps` was 0.
+    #[error("a rollout needs at least one step")]
+    NoSteps,
+}
+
+/// A `VecEnv` plus reused buffers.
+pub struct Collector {
+    env: VecEnv,
+    /// Policy outputs for the current step, `[n_envs, ...]`.
+    act: ActBatch,
+    /// Values of final observations / of the last observations.
+    val: ActBatch,
+    /// Raw final observations of truncated envs, `[n_truncated, obs_dim]`.
+    final_rows: Vec<f32>,
+    /// Indices of truncated envs in this step.
+    final_idx: Vec<usize>,
+    /// Welford sum of squared deviations for the batch's observation statistics, `[obs_dim]`.
+    m2: Vec<f64>,
+}
+
+impl Collector {
+    /// `n_envs` environments of `scenario`, seeded from `seed` (see `sim::episode_seed`).
+    pub fn new(scenario: &Scenario, n_envs: usize, seed: u64) -> Collector {
+        let env = VecEnv::new(scenario, n_envs, seed);
+        let od = env.obs_dim();
+        Collector {
+            env,
+            act: ActBatch::new(),
+            val: ActBatch::new(),
+            final_rows: Vec::with_capacity(n_envs * od),
+            final_idx: Vec::with_capacity(n_envs),
+            m2: vec![0.0; od],
+        }
+    }
+
+    /// Number of environments.
+    pub fn n_envs(&self) -> usize {
+        self.env.n_envs()
+    }
+    /// Observation length of one env.
+    pub fn obs_dim(&self) -> usize {
+        self.env.obs_dim()
+    }
+    /// Action length of one env.
+    pub fn act_dim(&self) -> usize {
+        self.env.act_dim()
+    }
+
+    /// Runs `n_steps` control steps of every env with `policy` (stochastic) into `out`.
+    pub fn collect(&mut self, policy: &Policy, n_steps: usize, rng: &mut impl Rng, out: &mut Rollout) -> Result<(), CollectError> {
+        let (ne, od, ad) = (self.env.n_envs(), self.env.obs_dim(), self.env.act_dim());
+        if policy.obs_dim() != od || policy.act_dim() != ad {
+            return Err(CollectError::Mismatch { policy_obs: policy.obs_dim(), policy_act: policy.act_dim(), env_obs: od, env_act: ad });
+        }
+        if n_steps == 0 {
+            return Err(CollectError::NoSteps);
+        }
+        let n = n_steps * ne;
+        out.policy_version = policy.version();
+        out.n_steps = n_steps;
+        out.n_envs = ne;
+        out.obs_dim = od;
+        out.act_dim = ad;
+        out.obs.resize(n * od, 0.0);
+        out.actions.resize(n * ad, 0.0);
+        out.logprobs.resize(n, 0.0);
+        out.values.resize(n, 0.0);
+        out.rewards.resize(n, 0.0);
+        out.terminated.resize(n, false);
+        out.truncated.resize(n, false);
+        out.truncation_values.resize(n, 0.0);
+        out.last_values.resize(ne, 0.0);
+        out.episodes.clear();
+        out.obs_stats.mean.resize(od, 0.0);
+        out.obs_stats.var.resize(od, 0.0);
+        out.obs_stats.mean.fill(0.0);
+        out.obs_stats.count = 0.0;
+        self.m2.fill(0.0);
+
+        for t in 0..n_steps {
+            let rows = t * ne..(t + 1) * ne;
+            // Raw-observation statistics of the batch (Welford, one row at a time).
+            for row in self.env.obs().chunks_exact(od) {
+                out.obs_stats.count += 1.0;
+                let c = out.obs_stats.count;
+                for ((m, m2), &x) in out.obs_stats.mean.iter_mut().zip(self.m2.iter_mut()).zip(row) {
+                    let d = x as f64 - *m;
+                    *m += d / c;
+                    *m2 += d * (x as f64 - *m);
+                }
+            }
+            policy.act(self.env.obs(), ActMode::Stochastic, rng, &mut self.act)?;
+            out.obs[rows.start * od..rows.end * od].copy_from_slice(&self.act.obs_norm);
+            out.actions[rows.start * ad..rows.end * ad].copy_from_slice(&self.act.actions);
+            out.logprobs[rows.clone()].copy_from_slice(&self.act.logprobs);
+            out.values[rows.clone()].copy_from_slice(&self.act.values);
+
+            self.env.step(&self.act.env_actions)?;
+            out.rewards[rows.clone()].copy_from_slice(self.env.rewards());
+            out.terminated[rows.clone()].copy_from_slice(self.env.terminated());
+            out.truncated[rows.clone()].copy_from_slice(self.env.truncated());
+            out.truncation_values[rows.clone()].fill(0.0);
+            out.episodes.extend(self.env.finished().iter().map(|(_, s)| *s));
+
+            // V(final obs) of truncated envs, batched (a truncation is bootstrapped, see GAE).
+            self.final_idx.clear();
+            self.final_rows.clear();
+            for (e, (&tr, &te)) in self.env.truncated().iter().zip(self.env.terminated()).enumerate() {
+                if tr && !te {
+                    self.final_idx.push(e);
+                    self.final_rows.extend_from_slice(&self.env.final_obs()[e * od..(e + 1) * od]);
+                }
+            }
+            if !self.final_idx.is_empty() {
+                policy.values(&self.final_rows, &mut self.val)?;
+                for (k, &e) in self.final_idx.iter().enumerate() {
+                    out.truncation_values[rows.start + e] = self.val.values[k];
+                }
+            }
+        }
+        policy.values(self.env.obs(), &mut self.val)?;
+        out.last_values.copy_from_slice(&self.val.values);
+        let c = out.obs_stats.count;
+        for (v, m2) in out.obs_stats.var.iter_mut().zip(&self.m2) {
+            *v = m2 / c;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,311 @@
+//! [`Policy`]: batched inference in plain Rust (no candle, no allocation once warm).
+//!
+//! Design choices, stated once:
+//! - **Joint action.** One Gaussian per AV: the actor maps one env's whole observation to
+//!   `act_dim = n_avs` means, with a state-independent log-std per AV. Every AV sees the whole road,
+//!   which is what a coordinated wave-damping controller needs; the cost is that the policy is tied
+//!   to the scenario's number of AVs.
+//! - **Clipping, not squashing.** The env executes `clip(a, 0, 1)` of the raw Gaussian sample `a`
+//!   and the rollout stores `a` and `log N(a; mu, sigma)` (CleanRL's convention). This is
+//!   consistent: the clip is part of the environment's dynamics, the policy is the Gaussian over
+//!   the unbounded `a`, and the importance ratio of PPO compares two Gaussians on the same sample,
+//!   so the policy gradient is unbiased for that MDP. (Squashing with tanh would need the Jacobian
+//!   correction and saturates at the bounds, where "drive at V_max" lives.)
+//! - **Initial mean.** The mean head starts with near-zero weights (orthogonal, gain 0.01) and bias
+//!   `init_action_mean` (0.75): the first policy drives at three quarters of V_max with noise
+//!   std e^-1 ~ 0.37, so it explores both braking and cruising without most samples being clipped at
+//!   0 (a stopped AV blocks the road) or at 1 (no control). A zero bias would start at 0 = stopped.
+//! - **Two forward implementations.** Training runs on candle (autograd); inference here is a few
+//!   explicit loops, because with 64 envs and 64-wide layers candle's per-op allocation and
+//!   dispatch cost more than the arithmetic. A test checks they agree.
+
+use crate::config::Activation;
+use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+/// How [`Policy::act`] picks actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActMode {
+    /// Sample from the Gaussian (training).
+    Stochastic,
+    /// Take the mean (evaluation): no oscillation from exploration noise.
+    Deterministic,
+}
+
+/// Why [`Policy::act`] refused its input.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The observation slice is not a whole number of rows of `obs_dim`.
+    #[error("observation buffer of length {len} is not a multiple of obs_dim = {obs_dim}")]
+    ObsShape {
+        /// Length received.
+        len: usize,
+        /// Expected row length.
+        obs_dim: usize,
+    },
+    /// An observation holds NaN or infinity.
+    #[error("observation row {row} holds a non-finite value")]
+    NonFinite {
+        /// The offending row (env index).
+        row: usize,
+    },
+}
+
+/// Outputs of [`Policy::act`] for `n` envs, reused across calls (no allocation once sized).
+#[derive(Clone, Debug, Default)]
+pub struct ActBatch {
+    /// Normalised, clipped observations, `[n, obs_dim]`: what the networks saw.
+    pub obs_norm: Vec<f32>,
+    /// Raw Gaussian actions, `[n, act_dim]` (log-probs are of these).
+    pub actions: Vec<f32>,
+    /// Actions clipped to [0, 1], `[n, act_dim]`: what the env executes.
+    pub env_actions: Vec<f32>,
+    /// Log-probabilities of `actions`, `[n]`.
+    pub logprobs: Vec<f32>,
+    /// Critic values, `[n]`.
+    pub values: Vec<f32>,
+    /// Hidden activations scratch, ping-pong `[n, max hidden]`.
+    scratch_a: Vec<f32>,
+    scratch_b: Vec<f32>,
+    /// Action means `[n, act_dim]`.
+    means: Vec<f32>,
+}
+
+impl ActBatch {
+    /// Empty buffers; they grow on first use.
+    pub fn new() -> ActBatch {
+        ActBatch::default()
+    }
+}
+
+struct Layer {
+    /// Transposed weight `[in, out]`, so that the inner loop runs over outputs (vectorises).
+    wt: Vec<f32>,
+    b: Vec<f32>, // [out]
+    n_in: usize,
+    n_out: usize,
+}
+
+/// Inference-only policy built from [`PolicyWeights`].
+pub struct Policy {
+    version: u64,
+    arch: PolicyArch,
+    actor: Vec<Layer>,
+    critic: Vec<Layer>,
+    log_std: Vec<f32>,
+    std: Vec<f32>,
+    /// `-sum(log_std) - act_dim/2 ln(2 pi)`: the log-density at the mean.
+    logp_const: f32,
+    /// 1 / std, `[act_dim]`.
+    inv_std: Vec<f32>,
+    /// Observation mean, `[obs_dim]`, from the weights' statistics.
+    obs_mean: Vec<f32>,
+    /// 1 / sqrt(var + 1e-8), `[obs_dim]`.
+    obs_scale: Vec<f32>,
+}
+
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+impl Policy {
+    /// Builds the policy; fails when the weights' shapes do not match their architecture.
+    pub fn from_weights(w: &PolicyWeights) -> Result<Policy, WeightsError> {
+        let specs = w.arch.param_specs();
+        if specs.len() != w.params.len() {
+            return Err(WeightsError::Mismatch(format!("{} parameter tensors, expected {}", w.params.len(), specs.len())));
+        }
+        for ((name, shape), p) in specs.iter().zip(&w.params) {
+            if p.len() != shape.iter().product::<usize>() {
+                return Err(WeightsError::Shape {
+                    name: name.clone(),
+                    expected: format!("{shape:?}"),
+                    found: format!("{} elements", p.len()),
+                });
+            }
+        }
+        if w.obs_rms.dim() != w.arch.obs_dim || w.obs_rms.var.len() != w.arch.obs_dim || !w.obs_rms.is_valid() {
+            return Err(WeightsError::Mismatch("observation statistics do not match obs_dim".into()));
+        }
+        let n_actor = w.arch.actor_hidden.len() + 1;
+        let layer = |i: usize| Layer {
+            wt: transpose(&w.params[i], specs[i].1[0], specs[i].1[1]),
+            b: w.params[i + 1].clone(),
+            n_in: specs[i].1[1],
+            n_out: specs[i].1[0],
+        };
+        let actor: Vec<Layer> = (0..n_actor).map(|l| layer(2 * l)).collect();
+        let log_std = w.params[w.arch.log_std_index()].clone();
+        let critic_start = w.arch.log_std_index() + 1;
+        let critic: Vec<Layer> = (0..w.arch.critic_hidden.len() + 1).map(|l| layer(critic_start + 2 * l)).collect();
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let logp_const = -log_std.iter().sum::<f32>() - w.arch.act_dim as f32 * HALF_LN_2PI;
+        Ok(Policy {
+            version: w.version,
+            arch: w.arch.clone(),
+            actor,
+            critic,
+            inv_std: std.iter().map(|s| 1.0 / s).collect(),
+            std,
+            log_std,
+            logp_const,
+            // Normalising in f32 with a precomputed 1/sqrt(var + eps) may differ from
+            // RunningMeanStd::normalize_into by an ulp; the rollout stores what was computed here.
+            obs_mean: w.obs_rms.mean.iter().map(|&m| m as f32).collect(),
+            obs_scale: w.obs_rms.var.iter().map(|&v| (1.0 / (v + 1e-8).sqrt()) as f32).collect(),
+        })
+    }
+
+    /// Policy version the weights came from.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+    /// Observation length of one env.
+    pub fn obs_dim(&self) -> usize {
+        self.arch.obs_dim
+    }
+    /// Action length of one env (one desired speed per AV).
+    pub fn act_dim(&self) -> usize {
+        self.arch.act_dim
+    }
+    /// The state-independent log standard deviations, `[act_dim]`.
+    pub fn log_std(&self) -> &[f32] {
+        &self.log_std
+    }
+
+    /// Normalises `obs_raw` (`[n, obs_dim]`), runs actor and critic, and fills `out`.
+    pub fn act(&self, obs_raw: &[f32], mode: ActMode, rng: &mut impl Rng, out: &mut ActBatch) -> Result<(), PolicyError> {
+        let n = self.prepare(obs_raw, out)?;
+        let ad = self.arch.act_dim;
+        self.forward_value(n, out);
+        // Actor: means [n, act_dim].
+        let mut means = std::mem::take(&mut out.means);
+        self.mlp(&self.actor, n, out, &mut means);
+        out.actions.resize(n * ad, 0.0);
+        out.env_actions.resize(n * ad, 0.0);
+        out.logprobs.resize(n, 0.0);
+        for e in 0..n {
+            let mut sq = 0.0f32;
+            for j in 0..ad {
+                let mu = means[e * ad + j];
+                let a = match mode {
+                    ActMode::Stochastic => mu + self.std[j] * rng.sample::<f32, _>(StandardNormal),
+                    ActMode::Deterministic => mu,
+                };
+                let z = (a - mu) * self.inv_std[j];
+                sq += z * z;
+                out.actions[e * ad + j] = a;
+                out.env_actions[e * ad + j] = a.clamp(0.0, 1.0);
+            }
+            out.logprobs[e] = self.logp_const - 0.5 * sq;
+        }
+        out.means = means;
+        Ok(())
+    }
+
+    /// Critic values only: fills `out.obs_norm` and `out.values` for the rows of `obs_raw`.
+    pub fn values(&self, obs_raw: &[f32], out: &mut ActBatch) -> Result<(), PolicyError> {
+        let n = self.prepare(obs_raw, out)?;
+        self.forward_value(n, out);
+        Ok(())
+    }
+
+    /// The deterministic action means for `obs_raw`, written to `out.actions` (clipped copy in
+    /// `out.env_actions`); no randomness involved.
+    pub fn mean_actions(&self, obs_raw: &[f32], out: &mut ActBatch) -> Result<(), PolicyError> {
+        let n = self.prepare(obs_raw, out)?;
+        let mut means = std::mem::take(&mut out.means);
+        self.mlp(&self.actor, n, out, &mut means);
+        out.actions.clear();
+        out.actions.extend_from_slice(&means);
+        out.env_actions.clear();
+        out.env_actions.extend(means.iter().map(|a| a.clamp(0.0, 1.0)));
+        out.means = means;
+        Ok(())
+    }
+
+    fn prepare(&self, obs_raw: &[f32], out: &mut ActBatch) -> Result<usize, PolicyError> {
+        let od = self.arch.obs_dim;
+        if obs_raw.len() % od != 0 {
+            return Err(PolicyError::ObsShape { len: obs_raw.len(), obs_dim: od });
+        }
+        let n = obs_raw.len() / od;
+        out.obs_norm.resize(n * od, 0.0);
+        let clip = self.arch.obs_clip;
+        for (e, (x, z)) in obs_raw.chunks_exact(od).zip(out.obs_norm.chunks_exact_mut(od)).enumerate() {
+            for i in 0..od {
+                if !x[i].is_finite() {
+                    return Err(PolicyError::NonFinite { row: e });
+                }
+                z[i] = ((x[i] - self.obs_mean[i]) * self.obs_scale[i]).clamp(-clip, clip);
+            }
+        }
+        Ok(n)
+    }
+
+    fn forward_value(&self, n: usize, out: &mut ActBatch) {
+        let mut values = std::mem::take(&mut out.values);
+        self.mlp(&self.critic, n, out, &mut values);
+        out.values = values;
+    }
+
+    /// Runs `layers` on `out.obs_norm` (`[n, obs_dim]`), writing the last layer to `dst`.
+    fn mlp(&self, layers: &[Layer], n: usize, out: &mut ActBatch, dst: &mut Vec<f32>) {
+        let last = layers.len() - 1;
+        let (mut a, mut b) = (std::mem::take(&mut out.scratch_a), std::mem::take(&mut out.scratch_b));
+        for (l, layer) in layers.iter().enumerate() {
+            let input: &[f32] = if l == 0 { &out.obs_norm } else { &a };
+            let target: &mut Vec<f32> = if l == last { &mut *dst } else { &mut b };
+            target.resize(n * layer.n_out, 0.0);
+            dense(input, layer, n, target);
+            if l != last {
+                match self.arch.activation {
+                    Activation::Tanh => target.iter_mut().for_each(|x| *x = tanh(*x)),
+                    Activation::Relu => target.iter_mut().for_each(|x| *x = x.max(0.0)),
+                }
+                std::mem::swap(&mut a, &mut b);
+            }
+        }
+        out.scratch_a = a;
+        out.scratch_b = b;
+    }
+}
+
+/// `[rows, cols]` -> `[cols, rows]`.
+fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; w.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = w[r * cols + c];
+        }
+    }
+    t
+}
+
+/// `out[r, :] = b + sum_i x[r, i] wt[i, :]`: row-times-matrix as a sum of scaled weight rows,
+/// whose inner loop over the outputs has no reduction and vectorises.
+fn dense(x: &[f32], layer: &Layer, n: usize, out: &mut [f32]) {
+    let (ni, no) = (layer.n_in, layer.n_out);
+    for r in 0..n {
+        let xr = &x[r * ni..(r + 1) * ni];
+        let orow = &mut out[r * no..(r + 1) * no];
+        orow.copy_from_slice(&layer.b);
+        for (i, &xi) in xr.iter().enumerate() {
+            let wrow = &layer.wt[i * no..(i + 1) * no];
+            for (o, &w) in orow.iter_mut().zip(wrow) {
+                *o += xi * w;
+            }
+        }
+    }
+}
+
+/// tanh through one `exp` (libm's `tanhf` is about twice as slow); absolute error < 2e-7,
+/// relative error < 2e-5 (a cubic Taylor branch near 0 avoids the cancellation).
+#[inline]
+fn tanh(x: f32) -> f32 {
+    if x.abs() < 0.01 {
+        x - x * x * x / 3.0
+    } else {
+        let e = (2.0 * x.clamp(-15.0, 15.0)).exp();
+        1.0 - 2.0 / (e + 1.0)
+    }
+}

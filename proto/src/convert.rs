@@ -1,0 +1,140 @@
+//! Conversions between the wire messages and the `learner`/`sim` types.
+//!
+//! They only move data (the big vectors are moved, not copied); they never judge it. Whether a
+//! batch is usable (shapes against the assignment, finite numbers, versions) is the learner
+//! service's decision, made on the converted [`learner::Rollout`].
+
+use crate::v1;
+use learner::normalize::RunningMeanStd;
+use learner::Rollout;
+use sim::EpisodeSummary;
+
+/// A rollout with the envelope fields of a [`v1::RolloutBatch`].
+#[derive(Clone, Debug)]
+pub struct TaggedRollout {
+    /// The sender's worker id (from its assignment).
+    pub worker_id: u64,
+    /// Per-stream sequence number of the batch.
+    pub sequence: u64,
+    /// The experience.
+    pub rollout: Rollout,
+}
+
+/// A wire batch that cannot even be turned into a [`Rollout`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ConvertError {
+    /// A required sub-message is absent.
+    #[error("field `{0}` is missing")]
+    Missing(&'static str),
+}
+
+impl From<EpisodeSummary> for v1::EpisodeMetrics {
+    fn from(s: EpisodeSummary) -> Self {
+        v1::EpisodeMetrics {
+            episode_return: s.episode_return,
+            length: s.length,
+            avg_flux: s.avg_flux,
+            min_flux: s.min_flux,
+            ego_speed: s.ego_speed,
+            avg_speed: s.avg_speed,
+            speed_tv: s.speed_tv,
+            speed_std: s.speed_std,
+            throughput: s.throughput,
+        }
+    }
+}
+
+impl From<v1::EpisodeMetrics> for EpisodeSummary {
+    fn from(m: v1::EpisodeMetrics) -> Self {
+        EpisodeSummary {
+            episode_return: m.episode_return,
+            length: m.length,
+            avg_flux: m.avg_flux,
+            min_flux: m.min_flux,
+            ego_speed: m.ego_speed,
+            avg_speed: m.avg_speed,
+            speed_tv: m.speed_tv,
+            speed_std: m.speed_std,
+            throughput: m.throughput,
+        }
+    }
+}
+
+impl From<&RunningMeanStd> for v1::ObsStatistics {
+    fn from(s: &RunningMeanStd) -> Self {
+        v1::ObsStatistics {
+            count: s.count,
+            mean: s.mean.clone(),
+            m2: s.var.iter().map(|v| v * s.count).collect(),
+        }
+    }
+}
+
+impl From<v1::ObsStatistics> for RunningMeanStd {
+    fn from(s: v1::ObsStatistics) -> Self {
+        // An empty summary keeps the "variance 1 while empty" convention of RunningMeanStd.
+        let var = if s.count > 0.0 {
+            s.m2.iter().map(|m2| m2 / s.count).collect()
+        } else {
+            vec![1.0; s.m2.len()]
+        };
+        RunningMeanStd { mean: s.mean, var, count: s.count }
+    }
+}
+
+impl From<TaggedRollout> for v1::RolloutBatch {
+    fn from(t: TaggedRollout) -> Self {
+        let r = t.rollout;
+        v1::RolloutBatch {
+            worker_id: t.worker_id,
+            sequence: t.sequence,
+            policy_version: r.policy_version,
+            n_steps: saturate_u32(r.n_steps),
+            n_envs: saturate_u32(r.n_envs),
+            obs_dim: saturate_u32(r.obs_dim),
+            act_dim: saturate_u32(r.act_dim),
+            obs_stats: Some(v1::ObsStatistics::from(&r.obs_stats)),
+            obs: r.obs,
+            actions: r.actions,
+            logprobs: r.logprobs,
+            values: r.values,
+            rewards: r.rewards,
+            terminated: r.terminated,
+            truncated: r.truncated,
+            truncation_values: r.truncation_values,
+            last_values: r.last_values,
+            episodes: r.episodes.into_iter().map(v1::EpisodeMetrics::from).collect(),
+        }
+    }
+}
+
+impl TryFrom<v1::RolloutBatch> for TaggedRollout {
+    type Error = ConvertError;
+
+    fn try_from(b: v1::RolloutBatch) -> Result<Self, Self::Error> {
+        let obs_stats = b.obs_stats.ok_or(ConvertError::Missing("obs_stats"))?;
+        let rollout = Rollout {
+            policy_version: b.policy_version,
+            n_steps: b.n_steps as usize,
+            n_envs: b.n_envs as usize,
+            obs_dim: b.obs_dim as usize,
+            act_dim: b.act_dim as usize,
+            obs: b.obs,
+            actions: b.actions,
+            logprobs: b.logprobs,
+            values: b.values,
+            rewards: b.rewards,
+            terminated: b.terminated,
+            truncated: b.truncated,
+            truncation_values: b.truncation_values,
+            last_values: b.last_values,
+            episodes: b.episodes.into_iter().map(EpisodeSummary::from).collect(),
+            obs_stats: RunningMeanStd::from(obs_stats),
+        };
+        Ok(TaggedRollout { worker_id: b.worker_id, sequence: b.sequence, rollout })
+    }
+}
+
+fn saturate_u32(n: usize) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
+}

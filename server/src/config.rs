@@ -1,0 +1,224 @@
+//! Configuration of the learner service: the training run ([`TrainConfig`], shared with the
+//! single-process path) plus the distributed settings of a `[distributed]` table.
+//!
+//! A `--config` file is a `TrainConfig` TOML that may carry one extra `[distributed]` table:
+//!
+//! ```toml
+//! scenario = "shockwave"
+//! n_envs = 8
+//! [distributed]
+//! mode = "sync"
+//! sync_timeout_secs = 30.0
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use learner::TrainConfig;
+use serde::{Deserialize, Serialize};
+
+/// How the learner turns batches into updates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Synchronous on-policy PPO: every worker collects one batch with version k, the learner
+    /// updates once, publishes k+1. A batch of any other version is stale.
+    #[default]
+    Sync,
+    /// Asynchronous: workers collect back to back; the learner updates whenever it holds
+    /// `async_batches` batches no older than `max_policy_lag` versions.
+    Async,
+}
+
+/// The `[distributed]` table: settings that only the networked path has.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DistributedConfig {
+    /// Synchronous (default) or asynchronous collection.
+    pub mode: Mode,
+    /// Async mode: a batch collected with version v is used while `current - v <= max_policy_lag`.
+    /// Sync mode ignores it (lag 0).
+    pub max_policy_lag: u64,
+    /// Async mode: batches per update.
+    pub async_batches: usize,
+    /// Sync mode: once the first batch of version k is in, wait at most this long for the other
+    /// workers before updating with what arrived; a vanished worker cannot stall training.
+    pub sync_timeout_secs: f64,
+    /// Interval of worker heartbeats, announced in the assignment.
+    pub heartbeat_secs: u32,
+    /// A worker silent for this long (no batch, no heartbeat) is dropped from the registry.
+    pub worker_timeout_secs: f64,
+    /// Largest encoded gRPC message accepted or sent, bytes (both directions).
+    pub max_message_bytes: usize,
+    /// Stop after this many updates even if `total_env_steps` is not reached (0: no limit).
+    pub max_updates: u64,
+    /// Refuse joins beyond this many live workers.
+    pub max_workers: usize,
+}
+
+impl Default for DistributedConfig {
+    fn default() -> Self {
+        DistributedConfig {
+            mode: Mode::Sync,
+            max_policy_lag: 2,
+            async_batches: 2,
+            sync_timeout_secs: 30.0,
+            heartbeat_secs: 5,
+            worker_timeout_secs: 30.0,
+            max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
+            max_updates: 0,
+            max_workers: 256,
+        }
+    }
+}
+
+/// A configuration value that is out of range, or a file that does not parse.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// Reading the file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML does not parse, or a `[distributed]` field is wrong.
+    #[error("{origin}: {message}")]
+    Invalid {
+        /// File name (or "defaults").
+        origin: String,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+    /// A TrainConfig field is wrong.
+    #[error(transparent)]
+    Train(#[from] learner::ConfigError),
+}
+
+impl DistributedConfig {
+    /// Checks ranges; the error names the field, the value and what was expected.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigFileError> {
+        let bad = |field: &str, value: String, expected: &str| ConfigFileError::Invalid {
+            origin: origin.to_string(),
+            message: format!("distributed.{field} = {value}: expected {expected}"),
+        };
+        if !(self.sync_timeout_secs.is_finite() && self.sync_timeout_secs > 0.0) {
+            return Err(bad("sync_timeout_secs", self.sync_timeout_secs.to_string(), "a positive number of seconds"));
+        }
+        if !(self.worker_timeout_secs.is_finite() && self.worker_timeout_secs > 0.0) {
+            return Err(bad("worker_timeout_secs", self.worker_timeout_secs.to_string(), "a positive number of seconds"));
+        }
+        if self.heartbeat_secs == 0 || f64::from(self.heartbeat_secs) >= self.worker_timeout_secs {
+            return Err(bad("heartbeat_secs", self.heartbeat_secs.to_string(), "at least 1 and below worker_timeout_secs"));
+        }
+        if self.max_message_bytes < 64 * 1024 {
+            return Err(bad("max_message_bytes", self.max_message_bytes.to_string(), "at least 65536"));
+        }
+        if self.async_batches == 0 {
+            return Err(bad("async_batches", "0".into(), "at least 1"));
+        }
+        if self.max_workers == 0 {
+            return Err(bad("max_workers", "0".into(), "at least 1"));
+        }
+        Ok(())
+    }
+
+    /// The sync barrier's timeout.
+    pub fn sync_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.sync_timeout_secs)
+    }
+
+    /// How long a silent worker stays registered.
+    pub fn worker_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.worker_timeout_secs)
+    }
+
+    /// The largest policy lag accepted in the current mode.
+    pub fn effective_max_lag(&self) -> u64 {
+        match self.mode {
+            Mode::Sync => 0,
+            Mode::Async => self.max_policy_lag,
+        }
+    }
+}
+
+/// A training run file: TrainConfig fields at the top level plus an optional `[distributed]`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunConfig {
+    /// The training run (same meaning as for `--local`).
+    pub train: TrainConfig,
+    /// The networked path's settings.
+    pub distributed: DistributedConfig,
+}
+
+impl RunConfig {
+    /// Parses the text of a run file (see the module docs); `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<RunConfig, ConfigFileError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigFileError::Invalid {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let distributed = match table.remove("distributed") {
+            None => DistributedConfig::default(),
+            Some(value) => value.try_into().map_err(|e: toml::de::Error| ConfigFileError::Invalid {
+                origin: origin.to_string(),
+                message: format!("[distributed]: {e}"),
+            })?,
+        };
+        let rest = toml::to_string(&table).map_err(|e| ConfigFileError::Invalid {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let train = TrainConfig::from_toml_str(&rest, origin)?;
+        distributed.validate(origin)?;
+        Ok(RunConfig { train, distributed })
+    }
+
+    /// Reads a run file.
+    pub fn load(path: &Path) -> Result<RunConfig, ConfigFileError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigFileError::Io { path: path.to_path_buf(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Serialises back to the run-file format (written to the run directory as config.toml).
+    pub fn to_toml_string(&self) -> String {
+        let mut text = self.train.to_toml_string();
+        if let Ok(dist) = toml::to_string(&self.distributed) {
+            text.push_str("\n[distributed]\n");
+            text.push_str(&dist);
+        }
+        text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distributed_table_is_split_off() {
+        let cfg = RunConfig::from_toml_str(
+            "n_envs = 3\n[distributed]\nmode = \"async\"\nmax_policy_lag = 4\n",
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(cfg.train.n_envs, 3);
+        assert_eq!(cfg.distributed.mode, Mode::Async);
+        assert_eq!(cfg.distributed.max_policy_lag, 4);
+    }
+
+    #[test]
+    fn unknown_distributed_field_is_an_error() {
+        let err = RunConfig::from_toml_str("[distributed]\nmood = 1\n", "t.toml").unwrap_err();
+        assert!(err.to_string().contains("mood"), "{err}");
+    }
+
+    #[test]
+    fn round_trips() {
+        let cfg = RunConfig::default();
+        let back = RunConfig::from_toml_str(&cfg.to_toml_string(), "x").unwrap();
+        assert_eq!(back, cfg);
+    }
+}

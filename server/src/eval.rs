@@ -1,0 +1,501 @@
+//! `learner eval`: a trained policy against the baselines on fixed held-out seeds.
+//!
+//! Held-out seeds: episode i of an evaluation starts from seed `HELD_OUT_SEED_BASE + i`
+//! (`--seed` moves the base). Training never uses these: `learner::train_local` draws its
+//! training episodes from SplitMix64 hashes of the master seed (`sim::episode_seed`, effectively
+//! random 64-bit numbers; the chance that one of a run's ~10^5 training episodes lands in a window
+//! of a few hundred consecutive seeds is ~10^-12) and evaluates its checkpoints on
+//! `TrainConfig::eval_seed + i` = 1 000 000 + i, which is where checkpoint selection happens.
+//! The held-out window starts at 7 000 000 000, far from both.
+//!
+//! Output (in `--out DIR`): `metrics.csv` (one row per controller, mean and standard deviation
+//! over episodes of every metric), `metrics.md` (the same as a Markdown table, Table 1's columns
+//! first), `eval.json` (what was run: checkpoint, scenario, seeds, mode, baselines).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use learner::{ActBatch, ActMode, CheckpointError, CheckpointMeta, CheckpointStore, Policy, PolicyWeights, PpoLearner, TrainConfig};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use sim::{EpisodeSummary, Scenario};
+
+use crate::UsageError;
+use crate::baselines::{self, Baseline, RuleParams};
+use crate::report;
+
+/// First held-out evaluation seed (see the module documentation).
+pub const HELD_OUT_SEED_BASE: u64 = 7_000_000_000;
+
+/// Default number of held-out evaluation episodes.
+pub const DEFAULT_EPISODES: usize = 32;
+
+/// The held-out seeds `base, base + 1, ..., base + n - 1`.
+pub fn held_out_seeds(base: u64, n: usize) -> Vec<u64> {
+    (0..n as u64).map(|i| base.wrapping_add(i)).collect()
+}
+
+/// One metric of [`EpisodeSummary`], in the order tables show them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Metric {
+    /// Mean over steps of the spatial mean flux (Table 1's "Avg. flux").
+    AvgFlux,
+    /// Mean over steps of min_x f (the reward's Phi).
+    MinFlux,
+    /// Mean AV speed (Table 1's "Ego speed").
+    EgoSpeed,
+    /// Speed of all vehicles, sum rho v / sum rho (Table 1's "Avg. speed").
+    AvgSpeed,
+    /// Total variation of speed (Table 1's "Avg. deviation").
+    SpeedTv,
+    /// Spatial standard deviation of speed.
+    SpeedStd,
+    /// Downstream (detector) flux.
+    Throughput,
+    /// Episode return under the scenario's reward weights.
+    Return,
+}
+
+/// Every metric, Table 1's first.
+pub const METRICS: [Metric; 8] = [
+    Metric::AvgFlux,
+    Metric::MinFlux,
+    Metric::EgoSpeed,
+    Metric::AvgSpeed,
+    Metric::SpeedTv,
+    Metric::SpeedStd,
+    Metric::Throughput,
+    Metric::Return,
+];
+
+impl Metric {
+    /// Column name in CSV files.
+    pub fn key(self) -> &'static str {
+        match self {
+            Metric::AvgFlux => "avg_flux",
+            Metric::MinFlux => "min_flux",
+            Metric::EgoSpeed => "ego_speed",
+            Metric::AvgSpeed => "avg_speed",
+            Metric::SpeedTv => "speed_tv",
+            Metric::SpeedStd => "speed_std",
+            Metric::Throughput => "throughput",
+            Metric::Return => "return",
+        }
+    }
+
+    /// Column title in Markdown tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Metric::AvgFlux => "Avg. flux",
+            Metric::MinFlux => "Min flux",
+            Metric::EgoSpeed => "Ego speed",
+            Metric::AvgSpeed => "Avg. speed",
+            Metric::SpeedTv => "Avg. deviation (TV)",
+            Metric::SpeedStd => "Speed std",
+            Metric::Throughput => "Throughput",
+            Metric::Return => "Return",
+        }
+    }
+
+    /// The metric's value in one episode summary.
+    pub fn get(self, s: &EpisodeSummary) -> f64 {
+        match self {
+            Metric::AvgFlux => s.avg_flux,
+            Metric::MinFlux => s.min_flux,
+            Metric::EgoSpeed => s.ego_speed,
+            Metric::AvgSpeed => s.avg_speed,
+            Metric::SpeedTv => s.speed_tv,
+            Metric::SpeedStd => s.speed_std,
+            Metric::Throughput => s.throughput,
+            Metric::Return => s.episode_return,
+        }
+    }
+}
+
+/// Mean and sample standard deviation (0 for fewer than two values; NaN mean when empty).
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0);
+    (mean, var.sqrt())
+}
+
+/// One controller's episodes on the held-out seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerEval {
+    /// Row name: `no-control`, `constant-0.4`, `rule`, `ppo`, ...
+    pub name: String,
+    /// The reward weights it was trained with (None for baselines).
+    pub weights: Option<[f64; 3]>,
+    /// A one-line description.
+    pub description: String,
+    /// One summary per held-out episode, in seed order.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+impl ControllerEval {
+    /// Mean and standard deviation of `m` over the episodes.
+    pub fn stats(&self, m: Metric) -> (f64, f64) {
+        let xs: Vec<f64> = self.episodes.iter().map(|e| m.get(e)).collect();
+        mean_std(&xs)
+    }
+
+    /// Mean of `m` over the episodes.
+    pub fn mean(&self, m: Metric) -> f64 {
+        self.stats(m).0
+    }
+}
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The checkpoint path does not exist.
+    #[error("checkpoint {path}: no such file or directory")]
+    NotFound {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// The path exists but holds no checkpoint.
+    #[error(
+        "checkpoint {path}: not a checkpoint (expected a ckpt-* directory with meta.json, a store of them, or a run directory with checkpoints/)"
+    )]
+    NotACheckpoint {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// The checkpoint exists but cannot be read (corrupt, wrong format version, bad weights).
+    #[error("checkpoint {path}: {source}")]
+    Checkpoint {
+        /// The checkpoint directory.
+        path: PathBuf,
+        /// What is wrong with it.
+        source: CheckpointError,
+    },
+    /// The policy's shapes are not the scenario's.
+    #[error(
+        "the policy in {path} has obs_dim {policy_obs} and act_dim {policy_act}, but scenario `{scenario}` has {scenario_obs} and {scenario_act}"
+    )]
+    Shape {
+        /// The checkpoint directory.
+        path: PathBuf,
+        /// Scenario name.
+        scenario: String,
+        /// The policy's observation length.
+        policy_obs: usize,
+        /// The policy's action length.
+        policy_act: usize,
+        /// The scenario's observation length.
+        scenario_obs: usize,
+        /// The scenario's action length.
+        scenario_act: usize,
+    },
+    /// The simulator refused an action (a NaN from the policy).
+    #[error("simulating {controller}: {source}")]
+    Sim {
+        /// The controller's name.
+        controller: String,
+        /// The simulator's error.
+        source: sim::ActionError,
+    },
+}
+
+/// Which checkpoint of a store to load.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Select {
+    /// The newest checkpoint that loads (damaged ones are skipped with a warning).
+    #[default]
+    Latest,
+    /// The checkpoint with the best evaluation return (on the training run's evaluation seeds).
+    Best,
+}
+
+/// A policy loaded from a checkpoint directory.
+pub struct LoadedPolicy {
+    /// Inference-only policy.
+    pub policy: Policy,
+    /// Its weights.
+    pub weights: PolicyWeights,
+    /// The checkpoint directory it came from.
+    pub checkpoint: PathBuf,
+    /// The checkpoint's metadata.
+    pub meta: CheckpointMeta,
+}
+
+impl LoadedPolicy {
+    /// The scenario the checkpoint was trained on (from its TrainConfig), if recorded.
+    pub fn train_scenario(&self) -> Option<String> {
+        let text = self.meta.train_config.as_deref()?;
+        TrainConfig::from_toml_str(text, "meta.json train_config").ok().map(|c| c.scenario)
+    }
+}
+
+/// Loads the policy weights of a checkpoint through `learner`'s checkpoint API (digests verified).
+///
+/// `path` may be one checkpoint directory (`ckpt-*` with `meta.json`), a store of them, or a
+/// training run directory holding `checkpoints/`.
+pub fn load_policy(path: &Path, select: Select) -> Result<LoadedPolicy, EvalError> {
+    if !path.exists() {
+        return Err(EvalError::NotFound { path: path.to_path_buf() });
+    }
+    let ckpt_err = |p: &Path| {
+        let p = p.to_path_buf();
+        move |source| EvalError::Checkpoint { path: p, source }
+    };
+    let (store, candidates) = if path.join("meta.json").is_file() {
+        let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let store = CheckpointStore::new(parent, 1).map_err(ckpt_err(path))?;
+        (store, vec![path.to_path_buf()])
+    } else {
+        let dir = if path.join("checkpoints").is_dir() { path.join("checkpoints") } else { path.to_path_buf() };
+        if !dir.is_dir() {
+            return Err(EvalError::NotACheckpoint { path: path.to_path_buf() });
+        }
+        let store = CheckpointStore::new(&dir, 1).map_err(ckpt_err(&dir))?;
+        let list = match select {
+            Select::Latest => store.list().map_err(ckpt_err(&dir))?,
+            Select::Best => match store.best().map_err(ckpt_err(&dir))? {
+                Some(best) => vec![best],
+                None => store.list().map_err(ckpt_err(&dir))?,
+            },
+        };
+        (store, list)
+    };
+    if candidates.is_empty() {
+        return Err(EvalError::NotACheckpoint { path: path.to_path_buf() });
+    }
+    let mut first_error = None;
+    for ckpt in &candidates {
+        match PpoLearner::load_checkpoint(&store, ckpt) {
+            Ok((learner, meta)) => {
+                let weights = learner.weights();
+                let policy = Policy::from_weights(&weights)
+                    .map_err(|e| EvalError::Checkpoint { path: ckpt.clone(), source: CheckpointError::Weights { path: ckpt.join("weights.safetensors"), source: e } })?;
+                if first_error.is_some() {
+                    tracing::warn!(checkpoint = %ckpt.display(), "using an older checkpoint: the newer ones do not load");
+                }
+                return Ok(LoadedPolicy { policy, weights, checkpoint: ckpt.clone(), meta });
+            }
+            Err(e) => {
+                tracing::warn!(checkpoint = %ckpt.display(), error = %e, "skipping unreadable checkpoint");
+                first_error.get_or_insert(EvalError::Checkpoint { path: ckpt.clone(), source: e });
+            }
+        }
+    }
+    Err(first_error.unwrap_or(EvalError::NotACheckpoint { path: path.to_path_buf() }))
+}
+
+/// Checks that `policy` can drive `scenario`.
+pub fn check_compatible(policy: &Policy, scenario: &Scenario, path: &Path) -> Result<(), EvalError> {
+    if policy.obs_dim() != scenario.obs_dim() || policy.act_dim() != scenario.act_dim() {
+        return Err(EvalError::Shape {
+            path: path.to_path_buf(),
+            scenario: scenario.name().to_string(),
+            policy_obs: policy.obs_dim(),
+            policy_act: policy.act_dim(),
+            scenario_obs: scenario.obs_dim(),
+            scenario_act: scenario.act_dim(),
+        });
+    }
+    Ok(())
+}
+
+/// A controller driven by `policy`: the Gaussian's mean (deterministic) or a sample from it
+/// (stochastic, noise drawn from a `StdRng` seeded with `seed`). An observation the policy
+/// refuses leaves the pre-filled default speeds, as `learner::deterministic_controller` does.
+pub fn policy_controller(policy: &Policy, mode: ActMode, seed: u64) -> impl FnMut(&[f32], &mut [f32]) + '_ {
+    let mut buf = ActBatch::new();
+    let mut rng = StdRng::seed_from_u64(seed);
+    move |obs, actions| {
+        let ok = match mode {
+            ActMode::Deterministic => policy.mean_actions(obs, &mut buf).is_ok(),
+            ActMode::Stochastic => policy.act(obs, mode, &mut rng, &mut buf).is_ok(),
+        };
+        if ok {
+            actions.copy_from_slice(&buf.env_actions);
+        }
+    }
+}
+
+/// Runs `controller` on every seed and collects the summaries.
+pub fn evaluate_controller(
+    scenario: &Scenario,
+    name: &str,
+    description: &str,
+    weights: Option<[f64; 3]>,
+    controller: &mut dyn FnMut(&[f32], &mut [f32]),
+    seeds: &[u64],
+) -> Result<ControllerEval, EvalError> {
+    let episodes = learner::evaluate(scenario, controller, seeds)
+        .map_err(|source| EvalError::Sim { controller: name.to_string(), source })?;
+    Ok(ControllerEval { name: name.to_string(), weights, description: description.to_string(), episodes })
+}
+
+/// Evaluates each baseline on `seeds`.
+pub fn evaluate_baselines(scenario: &Scenario, list: &[Baseline], seeds: &[u64]) -> Result<Vec<ControllerEval>, EvalError> {
+    list.iter()
+        .map(|b| evaluate_controller(scenario, &b.name(), &b.describe(), None, &mut b.controller(scenario), seeds))
+        .collect()
+}
+
+/// Flags of the baselines, shared by `learner eval` and `learner paper`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BaselineArgs {
+    /// Speed of the constant-speed baseline, as a fraction of V_max.
+    #[arg(long, default_value_t = baselines::DEFAULT_CONSTANT_SPEED)]
+    pub constant_speed: f64,
+    /// Density rule: fraction of the road looked at ahead of the AV.
+    #[arg(long, default_value_t = RuleParams::default().lookahead)]
+    pub rule_lookahead: f64,
+    /// Density rule: density (fraction of rho_max) above which the AV slows down.
+    #[arg(long, default_value_t = RuleParams::default().threshold)]
+    pub rule_threshold: f64,
+    /// Density rule: speed commanded while slowing down, as a fraction of V_max.
+    #[arg(long, default_value_t = RuleParams::default().slow)]
+    pub rule_slow: f64,
+}
+
+impl BaselineArgs {
+    /// The three baselines (no control, constant speed, rule), validated.
+    pub fn baselines(&self) -> Result<Vec<Baseline>, UsageError> {
+        baselines::validate_constant(self.constant_speed).map_err(|e| UsageError(e.to_string()))?;
+        let rule = RuleParams { lookahead: self.rule_lookahead, threshold: self.rule_threshold, slow: self.rule_slow };
+        rule.validate().map_err(|e| UsageError(e.to_string()))?;
+        Ok(vec![Baseline::NoControl, Baseline::Constant(self.constant_speed), Baseline::Rule(rule)])
+    }
+}
+
+/// Flags of `learner eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalArgs {
+    /// A checkpoint directory (`ckpt-*`), a checkpoint store, or a training run directory.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Which checkpoint of a store to evaluate.
+    #[arg(long, value_enum, default_value_t = Select::Latest)]
+    pub select: Select,
+    /// Scenario (built-in name or TOML path). Default: the one the checkpoint was trained on.
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Held-out episodes per controller.
+    #[arg(long, default_value_t = DEFAULT_EPISODES)]
+    pub episodes: usize,
+    /// Act with the Gaussian's mean (the default).
+    #[arg(long, conflicts_with = "stochastic")]
+    pub deterministic: bool,
+    /// Sample actions from the policy's Gaussian (noise seeded by --seed).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// First held-out seed: episode i starts from seed + i.
+    #[arg(long, default_value_t = HELD_OUT_SEED_BASE)]
+    pub seed: u64,
+    /// Baseline parameters.
+    #[command(flatten)]
+    pub baselines: BaselineArgs,
+    /// Output directory (metrics.csv, metrics.md, eval.json).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// What `eval.json` records.
+#[derive(serde::Serialize)]
+struct EvalManifest<'a> {
+    checkpoint: String,
+    policy_version: u64,
+    env_steps: u64,
+    scenario: &'a str,
+    mode: &'a str,
+    seeds: &'a [u64],
+    baselines: Vec<String>,
+}
+
+/// The scenario to evaluate on: `--scenario`, else the checkpoint's training scenario, else the
+/// default benchmark.
+fn resolve_scenario(requested: Option<&str>, loaded: &LoadedPolicy) -> anyhow::Result<Scenario> {
+    if let Some(s) = requested {
+        return Ok(Scenario::load(s)?);
+    }
+    match loaded.train_scenario() {
+        Some(s) => Scenario::load(&s).map_err(|e| {
+            UsageError(format!(
+                "checkpoint {} was trained on scenario `{s}`, which cannot be loaded ({e}); pass --scenario",
+                loaded.checkpoint.display()
+            ))
+            .into()
+        }),
+        None => Ok(Scenario::default()),
+    }
+}
+
+/// Runs `learner eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    if args.episodes == 0 {
+        return Err(UsageError("--episodes 0: expected at least 1 episode".into()).into());
+    }
+    let list = args.baselines.baselines()?;
+    // A scenario given on the command line is checked before the checkpoint, so that a typo in
+    // it is reported as such.
+    if let Some(s) = &args.scenario {
+        Scenario::load(s)?;
+    }
+    let loaded = load_policy(&args.checkpoint, args.select).map_err(|e| UsageError(e.to_string()))?;
+    let scenario = resolve_scenario(args.scenario.as_deref(), &loaded)?;
+    check_compatible(&loaded.policy, &scenario, &loaded.checkpoint).map_err(|e| UsageError(e.to_string()))?;
+    let mode = if args.stochastic { ActMode::Stochastic } else { ActMode::Deterministic };
+    let mode_name = if args.stochastic { "stochastic" } else { "deterministic" };
+    let seeds = held_out_seeds(args.seed, args.episodes);
+    tracing::info!(checkpoint = %loaded.checkpoint.display(), scenario = scenario.name(), episodes = seeds.len(), mode = mode_name, "evaluating");
+
+    let mut rows = evaluate_baselines(&scenario, &list, &seeds)?;
+    let mut controller = policy_controller(&loaded.policy, mode, args.seed);
+    let name = format!("ppo-{mode_name}");
+    let description = format!("policy v{} from {}", loaded.weights.version, loaded.checkpoint.display());
+    rows.push(evaluate_controller(&scenario, &name, &description, Some(scenario.reward_weights()), &mut controller, &seeds)?);
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating output directory {}", args.out.display()))?;
+    let title = format!(
+        "{}: {} episodes on held-out seeds {}..{}, policy {mode_name}",
+        scenario.name(),
+        seeds.len(),
+        args.seed,
+        args.seed + seeds.len() as u64 - 1
+    );
+    report::write(&args.out.join("metrics.csv"), &report::metrics_csv(&rows))?;
+    let md = report::metrics_md(&title, &rows);
+    report::write(&args.out.join("metrics.md"), &md)?;
+    let manifest = EvalManifest {
+        checkpoint: loaded.checkpoint.display().to_string(),
+        policy_version: loaded.meta.policy_version,
+        env_steps: loaded.meta.env_steps,
+        scenario: scenario.name(),
+        mode: mode_name,
+        seeds: &seeds,
+        baselines: list.iter().map(|b| b.describe()).collect(),
+    };
+    report::write(&args.out.join("eval.json"), &serde_json::to_string_pretty(&manifest)?)?;
+    print!("{md}");
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_sample_std() {
+        let (m, s) = mean_std(&[1.0, 2.0, 3.0]);
+        assert!((m - 2.0).abs() < 1e-12 && (s - 1.0).abs() < 1e-12);
+        assert_eq!(mean_std(&[4.0]), (4.0, 0.0));
+    }
+
+    #[test]
+    fn held_out_seeds_are_consecutive_and_far_from_training_eval_seeds() {
+        let s = held_out_seeds(HELD_OUT_SEED_BASE, 3);
+        assert_eq!(s, vec![HELD_OUT_SEED_BASE, HELD_OUT_SEED_BASE + 1, HELD_OUT_SEED_BASE + 2]);
+        let train_eval = TrainConfig::default().eval_seed;
+        assert!(HELD_OUT_SEED_BASE > train_eval + 1_000_000);
+    }
+}

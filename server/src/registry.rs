@@ -1,0 +1,212 @@
+//! The workers the learner knows: who joined, what they were sent, what they delivered, and
+//! when they were last heard from. Plain data behind the service's mutex; no IO, no clocks of its
+//! own (callers pass `now`), so it is tested without a network.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use crate::status::{WorkerState, WorkerStatus};
+use crate::validate::RejectReason;
+
+/// One worker stream.
+#[derive(Clone, Debug)]
+pub struct WorkerEntry {
+    /// Name from the Join.
+    pub name: String,
+    /// Peer address.
+    pub addr: Option<SocketAddr>,
+    /// Assigned environments.
+    pub envs: usize,
+    /// 0-based order of the join over the learner's life; seeds derive from it so that the same
+    /// joins in the same order get the same seeds (reproducible runs).
+    pub join_index: u64,
+    /// When the stream was accepted.
+    pub joined: Instant,
+    /// Last message of any kind.
+    pub last_seen: Instant,
+    /// Accepted batches.
+    pub batches: u64,
+    /// Accepted env steps.
+    pub env_steps: u64,
+    /// Newest policy version sent down the stream.
+    pub sent_version: Option<u64>,
+    /// Policy version of the newest accepted batch.
+    pub delivered_version: Option<u64>,
+    /// Sequence number of the newest judged batch (accepted or not).
+    pub last_sequence: Option<u64>,
+    /// Set when the stream ended.
+    pub gone_at: Option<Instant>,
+}
+
+impl WorkerEntry {
+    /// Whether the stream is still open.
+    pub fn is_live(&self) -> bool {
+        self.gone_at.is_none()
+    }
+}
+
+/// All worker streams, live and recently gone.
+#[derive(Debug)]
+pub struct Registry {
+    workers: BTreeMap<u64, WorkerEntry>,
+    joins: u64,
+    max_workers: usize,
+}
+
+/// How long a gone worker stays listed in the status.
+pub const KEEP_GONE: Duration = Duration::from_secs(120);
+
+impl Registry {
+    /// An empty registry that admits at most `max_workers` live workers.
+    pub fn new(max_workers: usize) -> Registry {
+        Registry { workers: BTreeMap::new(), joins: 0, max_workers }
+    }
+
+    /// Registers a new stream; returns its worker id (ids start at 1 and are never reused).
+    pub fn join(
+        &mut self,
+        name: String,
+        addr: Option<SocketAddr>,
+        envs: usize,
+        now: Instant,
+    ) -> Result<(u64, &WorkerEntry), RejectReason> {
+        if self.live().count() >= self.max_workers {
+            return Err(RejectReason::TooManyWorkers);
+        }
+        let join_index = self.joins;
+        self.joins += 1;
+        let id = join_index + 1;
+        let entry = WorkerEntry {
+            name,
+            addr,
+            envs,
+            join_index,
+            joined: now,
+            last_seen: now,
+            batches: 0,
+            env_steps: 0,
+            sent_version: None,
+            delivered_version: None,
+            last_sequence: None,
+            gone_at: None,
+        };
+        self.workers.insert(id, entry);
+        self.prune(now);
+        Ok((id, &self.workers[&id]))
+    }
+
+    /// The entry of `id`.
+    pub fn get(&self, id: u64) -> Option<&WorkerEntry> {
+        self.workers.get(&id)
+    }
+
+    /// Live entries.
+    pub fn live(&self) -> impl Iterator<Item = (u64, &WorkerEntry)> {
+        self.workers.iter().filter(|(_, w)| w.is_live()).map(|(id, w)| (*id, w))
+    }
+
+    /// Notes a message from `id`.
+    pub fn seen(&mut self, id: u64, now: Instant) {
+        if let Some(w) = self.workers.get_mut(&id) {
+            w.last_seen = now;
+        }
+    }
+
+    /// Notes that `version` was sent to `id`.
+    pub fn sent(&mut self, id: u64, version: u64) {
+        if let Some(w) = self.workers.get_mut(&id) {
+            w.sent_version = Some(version);
+        }
+    }
+
+    /// Notes a judged batch's sequence number.
+    pub fn judged(&mut self, id: u64, sequence: u64) {
+        if let Some(w) = self.workers.get_mut(&id) {
+            w.last_sequence = Some(sequence);
+        }
+    }
+
+    /// Notes an accepted batch.
+    pub fn accepted(&mut self, id: u64, version: u64, env_steps: u64) {
+        if let Some(w) = self.workers.get_mut(&id) {
+            w.batches += 1;
+            w.env_steps += env_steps;
+            w.delivered_version = Some(version);
+        }
+    }
+
+    /// Marks the stream of `id` closed.
+    pub fn leave(&mut self, id: u64, now: Instant) {
+        if let Some(w) = self.workers.get_mut(&id) {
+            w.gone_at.get_or_insert(now);
+        }
+    }
+
+    /// Live workers that were sent `version` (the sync barrier waits for exactly these).
+    pub fn expected_for(&self, version: u64) -> Vec<u64> {
+        self.live().filter(|(_, w)| w.sent_version == Some(version)).map(|(id, _)| id).collect()
+    }
+
+    /// Forgets workers gone for longer than [`KEEP_GONE`].
+    pub fn prune(&mut self, now: Instant) {
+        self.workers.retain(|_, w| w.gone_at.is_none_or(|t| now.duration_since(t) < KEEP_GONE));
+    }
+
+    /// Status rows for the dashboard.
+    pub fn statuses(&self, now: Instant) -> Vec<WorkerStatus> {
+        self.workers
+            .iter()
+            .map(|(id, w)| {
+                let alive_for = w.gone_at.unwrap_or(now).duration_since(w.joined).as_secs_f64();
+                let state = if !w.is_live() {
+                    WorkerState::Gone
+                } else if w.sent_version.is_some() && w.delivered_version == w.sent_version {
+                    WorkerState::Waiting
+                } else {
+                    WorkerState::Collecting
+                };
+                WorkerStatus {
+                    id: *id,
+                    name: w.name.clone(),
+                    addr: w.addr.map(|a| a.to_string()),
+                    envs: w.envs,
+                    batches: w.batches,
+                    env_steps: w.env_steps,
+                    steps_per_sec: if alive_for > 0.0 { w.env_steps as f64 / alive_for } else { 0.0 },
+                    last_seen_secs: now.duration_since(w.last_seen).as_secs_f64(),
+                    policy_version: w.sent_version,
+                    state,
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joins_get_fresh_ids_and_the_barrier_tracks_versions() {
+        let now = Instant::now();
+        let mut reg = Registry::new(2);
+        let (a, _) = reg.join("a".into(), None, 4, now).unwrap();
+        let (b, _) = reg.join("b".into(), None, 4, now).unwrap();
+        assert_eq!((a, b), (1, 2));
+        assert_eq!(reg.join("c".into(), None, 4, now).unwrap_err(), RejectReason::TooManyWorkers);
+        reg.sent(a, 0);
+        reg.sent(b, 0);
+        assert_eq!(reg.expected_for(0), vec![1, 2]);
+        reg.leave(b, now);
+        assert_eq!(reg.expected_for(0), vec![1]);
+        let (c, entry) = reg.join("c".into(), None, 4, now).unwrap();
+        assert_eq!((c, entry.join_index), (3, 2));
+        reg.accepted(a, 0, 100);
+        let rows = reg.statuses(now);
+        assert_eq!(rows[0].state, WorkerState::Waiting);
+        assert_eq!(rows[1].state, WorkerState::Gone);
+        reg.prune(now + KEEP_GONE);
+        assert!(reg.get(b).is_none());
+    }
+}

@@ -1,0 +1,315 @@
+//! Tables of the evaluation and the paper reproduction: CSV and Markdown text, the paper's
+//! Table 1, and relative changes against no control.
+//!
+//! Everything here turns numbers into text; nothing runs a simulation.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Context as _;
+
+use crate::eval::{ControllerEval, METRICS, Metric, mean_std};
+
+/// Header of `table.csv` (Table 1's layout), exactly.
+pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,avg_flux,min_flux,ego_speed,avg_speed,speed_tv";
+
+/// One row of the paper's Table 1 (normalized units).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperRow {
+    /// Reward weights, None for "No control".
+    pub weights: Option<[f64; 3]>,
+    /// Avg. flux.
+    pub avg_flux: f64,
+    /// Ego speed.
+    pub ego_speed: f64,
+    /// Avg. speed.
+    pub avg_speed: f64,
+    /// Avg. deviation (total variation of speed).
+    pub speed_tv: f64,
+}
+
+/// The paper's Table 1, as DESIGN section 2 quotes it.
+pub const PAPER_TABLE1: [PaperRow; 5] = [
+    PaperRow { weights: None, avg_flux: 0.2055, ego_speed: 0.3318, avg_speed: 0.3318, speed_tv: 0.1220 },
+    PaperRow { weights: Some([0.2, 0.5, 0.3]), avg_flux: 0.2381, ego_speed: 0.2440, avg_speed: 0.3912, speed_tv: 0.0429 },
+    PaperRow { weights: Some([0.2, 0.3, 0.5]), avg_flux: 0.2433, ego_speed: 0.2679, avg_speed: 0.4183, speed_tv: 0.0582 },
+    PaperRow { weights: Some([0.1, 0.0, 0.9]), avg_flux: 0.2346, ego_speed: 0.2105, avg_speed: 0.3714, speed_tv: 0.0317 },
+    PaperRow { weights: Some([0.9, 0.0, 0.1]), avg_flux: 0.1855, ego_speed: 0.2982, avg_speed: 0.2461, speed_tv: 0.0952 },
+];
+
+/// The paper's headline claims against no control, as fractions: min flux, avg speed, deviation.
+pub const PAPER_CLAIMS: [(Metric, f64); 3] = [(Metric::MinFlux, 0.15), (Metric::AvgSpeed, 0.17), (Metric::SpeedTv, -0.35)];
+
+/// The paper's row for these weights, if Table 1 has one.
+pub fn paper_row(weights: Option<[f64; 3]>) -> Option<&'static PaperRow> {
+    PAPER_TABLE1.iter().find(|r| match (r.weights, weights) {
+        (None, None) => true,
+        (Some(a), Some(b)) => a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-9),
+        _ => false,
+    })
+}
+
+/// Writes a text file, naming it in the error.
+pub fn write(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Formats weights as `[0.2, 0.3, 0.5]`.
+pub fn weights_label(w: &[f64; 3]) -> String {
+    format!("[{}, {}, {}]", w[0], w[1], w[2])
+}
+
+/// `metrics.csv`: `controller,episodes,<metric>_mean,<metric>_std,...`, one row per controller.
+pub fn metrics_csv(rows: &[ControllerEval]) -> String {
+    let mut s = String::from("controller,episodes");
+    for m in METRICS {
+        let _ = write!(s, ",{k}_mean,{k}_std", k = m.key());
+    }
+    s.push('\n');
+    for r in rows {
+        let _ = write!(s, "{},{}", r.name, r.episodes.len());
+        for m in METRICS {
+            let (mean, std) = r.stats(m);
+            let _ = write!(s, ",{mean},{std}");
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// `metrics.md`: a title line and a table of mean ± std per metric, one row per controller.
+pub fn metrics_md(title: &str, rows: &[ControllerEval]) -> String {
+    let mut s = format!("# {title}\n\nMean ± standard deviation over episodes (normalized units).\n\n| controller |");
+    for m in METRICS {
+        let _ = write!(s, " {} |", m.label());
+    }
+    s.push_str("\n|---|");
+    for _ in METRICS {
+        s.push_str("---:|");
+    }
+    s.push('\n');
+    for r in rows {
+        let _ = write!(s, "| {} |", r.name);
+        for m in METRICS {
+            let (mean, std) = r.stats(m);
+            let _ = write!(s, " {mean:.4} ± {std:.4} |");
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+    for r in rows {
+        let _ = writeln!(s, "- `{}`: {}", r.name, r.description);
+    }
+    s
+}
+
+/// One controller of the reproduction: its evaluations, one per training seed (one for a
+/// baseline, which has no training seed).
+#[derive(Clone, Debug)]
+pub struct TableEntry {
+    /// Row name (`no-control`, `ppo-0.2-0.3-0.5`, ...).
+    pub name: String,
+    /// Reward weights (None for baselines).
+    pub weights: Option<[f64; 3]>,
+    /// One evaluation per training seed.
+    pub per_seed: Vec<ControllerEval>,
+}
+
+impl TableEntry {
+    /// Mean over training seeds of the per-seed episode means.
+    pub fn mean(&self, m: Metric) -> f64 {
+        let xs: Vec<f64> = self.per_seed.iter().map(|e| e.mean(m)).collect();
+        mean_std(&xs).0
+    }
+
+    /// Mean, min and max over training seeds of the relative change of `m` against `base`.
+    pub fn relative_change(&self, m: Metric, base: f64) -> Spread {
+        let xs: Vec<f64> = self.per_seed.iter().map(|e| (e.mean(m) - base) / base).collect();
+        Spread::of(&xs)
+    }
+}
+
+/// Mean, sample standard deviation, min and max of a few values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Spread {
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation (0 for one value).
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Spread {
+    /// The spread of `xs` (NaNs everywhere when empty).
+    pub fn of(xs: &[f64]) -> Spread {
+        let (mean, std) = mean_std(xs);
+        let min = xs.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if xs.is_empty() {
+            return Spread { mean: f64::NAN, std: f64::NAN, min: f64::NAN, max: f64::NAN };
+        }
+        Spread { mean, std, min, max }
+    }
+}
+
+/// `table.csv`: [`TABLE_CSV_HEADER`], one row per controller, means over episodes and training
+/// seeds; the weights are empty for baselines.
+pub fn table_csv(entries: &[TableEntry]) -> String {
+    let mut s = format!("{TABLE_CSV_HEADER}\n");
+    for e in entries {
+        let w = match e.weights {
+            Some(w) => format!("{},{},{}", w[0], w[1], w[2]),
+            None => ",,".to_string(),
+        };
+        let _ = writeln!(
+            s,
+            "{},{w},{},{},{},{},{}",
+            e.name,
+            e.mean(Metric::AvgFlux),
+            e.mean(Metric::MinFlux),
+            e.mean(Metric::EgoSpeed),
+            e.mean(Metric::AvgSpeed),
+            e.mean(Metric::SpeedTv)
+        );
+    }
+    s
+}
+
+fn pct(x: f64) -> String {
+    if x.is_finite() { format!("{:+.1}%", 100.0 * x) } else { "n/a".to_string() }
+}
+
+/// `table.md`: Table 1's layout, ours beside the paper's, then the relative changes against no
+/// control with their spread over training seeds and the paper's claims.
+pub fn table_md(entries: &[TableEntry], episodes: usize, seeds: usize) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "## Table 1: ours vs the paper\n\nOurs: mean over {episodes} held-out episodes and {seeds} training seed(s) \
+         (deterministic policy); paper: Table 1. Normalized units.\n"
+    );
+    s.push_str("| controller | [w1, w2, w3] | Avg. flux (ours / paper) | Min flux (ours) | Ego speed (ours / paper) | Avg. speed (ours / paper) | Avg. deviation (ours / paper) |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|\n");
+    for e in entries {
+        let paper = if e.name == "no-control" || e.weights.is_some() { paper_row(e.weights) } else { None };
+        let cell = |ours: f64, theirs: Option<f64>| match theirs {
+            Some(t) => format!("{ours:.4} / {t:.4}"),
+            None => format!("{ours:.4} / –"),
+        };
+        let w = e.weights.map(|w| weights_label(&w)).unwrap_or_else(|| "–".into());
+        let _ = writeln!(
+            s,
+            "| {} | {w} | {} | {:.4} | {} | {} | {} |",
+            e.name,
+            cell(e.mean(Metric::AvgFlux), paper.map(|p| p.avg_flux)),
+            e.mean(Metric::MinFlux),
+            cell(e.mean(Metric::EgoSpeed), paper.map(|p| p.ego_speed)),
+            cell(e.mean(Metric::AvgSpeed), paper.map(|p| p.avg_speed)),
+            cell(e.mean(Metric::SpeedTv), paper.map(|p| p.speed_tv)),
+        );
+    }
+    s.push('\n');
+    s.push_str(&relative_md(entries));
+    s
+}
+
+/// The relative changes against the `no-control` entry, with spread over seeds, and the claims.
+pub fn relative_md(entries: &[TableEntry]) -> String {
+    let mut s = String::new();
+    let Some(base) = entries.iter().find(|e| e.name == "no-control") else {
+        return "(no no-control row: relative changes not computed)\n".into();
+    };
+    s.push_str(
+        "## Relative change against no control\n\nMean over training seeds [min, max]; the paper's \
+         claims (for its policy, reported for [0.2, 0.3, 0.5] in the issue) are min flux +15%, avg speed +17%, \
+         deviation -35%. The paper's Table 1 implies the changes in parentheses for avg speed and deviation.\n\n",
+    );
+    s.push_str("| controller | Min flux | Avg. speed | Avg. deviation | Avg. flux | Ego speed | meets the claims? |\n");
+    s.push_str("|---|---:|---:|---:|---:|---:|---|\n");
+    let nc_paper = paper_row(None);
+    for e in entries.iter().filter(|e| e.name != "no-control") {
+        let mut cells = Vec::new();
+        let mut verdict = Vec::new();
+        for m in [Metric::MinFlux, Metric::AvgSpeed, Metric::SpeedTv, Metric::AvgFlux, Metric::EgoSpeed] {
+            let r = e.relative_change(m, base.mean(m));
+            let mut c = if e.per_seed.len() > 1 {
+                format!("{} [{}, {}]", pct(r.mean), pct(r.min), pct(r.max))
+            } else {
+                pct(r.mean)
+            };
+            let implied = match (paper_row(e.weights).filter(|_| e.weights.is_some()), nc_paper) {
+                (Some(p), Some(nc)) => match m {
+                    Metric::AvgSpeed => Some((p.avg_speed - nc.avg_speed) / nc.avg_speed),
+                    Metric::SpeedTv => Some((p.speed_tv - nc.speed_tv) / nc.speed_tv),
+                    Metric::AvgFlux => Some((p.avg_flux - nc.avg_flux) / nc.avg_flux),
+                    Metric::EgoSpeed => Some((p.ego_speed - nc.ego_speed) / nc.ego_speed),
+                    _ => None,
+                },
+                _ => None,
+            };
+            if let Some(i) = implied {
+                let _ = write!(c, " ({})", pct(i));
+            }
+            cells.push(c);
+            if let Some(&(_, claim)) = PAPER_CLAIMS.iter().find(|(cm, _)| *cm == m) {
+                let gap = r.mean - claim;
+                let met = if claim > 0.0 { r.mean >= claim } else { r.mean <= claim };
+                verdict.push(format!(
+                    "{} {} ({} pts {})",
+                    m.key(),
+                    if met { "yes" } else { "no" },
+                    format!("{:.1}", (100.0 * gap).abs()),
+                    if (gap >= 0.0) == (claim > 0.0) { "better" } else { "short" }
+                ));
+            }
+        }
+        let _ = writeln!(s, "| {} | {} | {} |", e.name, cells.join(" | "), verdict.join("; "));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim::EpisodeSummary;
+
+    fn entry(name: &str, weights: Option<[f64; 3]>, speeds: &[f64]) -> TableEntry {
+        TableEntry {
+            name: name.into(),
+            weights,
+            per_seed: speeds
+                .iter()
+                .map(|&v| ControllerEval {
+                    name: name.into(),
+                    weights,
+                    description: String::new(),
+                    episodes: vec![EpisodeSummary { avg_speed: v, min_flux: v, speed_tv: 1.0 - v, avg_flux: v, ego_speed: v, ..Default::default() }],
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn table_csv_has_the_exact_header_and_empty_weights_for_baselines() {
+        let rows = [entry("no-control", None, &[0.5]), entry("ppo-0.2-0.3-0.5", Some([0.2, 0.3, 0.5]), &[0.6, 0.7])];
+        let csv = table_csv(&rows);
+        let mut lines = csv.lines();
+        assert_eq!(lines.next(), Some(TABLE_CSV_HEADER));
+        assert!(lines.next().unwrap().starts_with("no-control,,,,0.5,"));
+        let ppo = lines.next().unwrap();
+        assert!(ppo.starts_with("ppo-0.2-0.3-0.5,0.2,0.3,0.5,0.6499999"), "{ppo}");
+        let md = table_md(&rows, 1, 2);
+        assert!(md.contains("0.2055"), "{md}");
+        assert!(md.contains("+30.0% [+20.0%, +40.0%]"), "{md}");
+    }
+
+    #[test]
+    fn paper_rows_are_found_by_weights() {
+        assert_eq!(paper_row(Some([0.1, 0.0, 0.9])).unwrap().speed_tv, 0.0317);
+        assert!(paper_row(Some([0.3, 0.3, 0.4])).is_none());
+        assert_eq!(paper_row(None).unwrap().avg_flux, 0.2055);
+    }
+}

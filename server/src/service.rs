@@ -1,0 +1,407 @@
+//! The `wavebreak.v1.Learner` gRPC service: one task per worker stream.
+//!
+//! A session reads the worker's Join, registers it, sends the Assignment and the current
+//! weights, then loops: forward every newly published [`Published`] version, judge every incoming
+//! batch ([`crate::validate`]) and hand the accepted ones to the trainer, note heartbeats, and
+//! drop the worker when it goes silent. Outgoing messages go through a bounded mpsc feeding a
+//! `ReceiverStream` (the tonic streaming example's shape): a failed send means the peer is gone,
+//! so the session logs and stops. This is the only module that builds `tonic::Status` values for
+//! peers; nothing a peer sends can make it panic.
+
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use learner::Rollout;
+use prost::bytes::Bytes;
+use proto::convert::TaggedRollout;
+use proto::v1::{self, learner_message, worker_message};
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::config::{DistributedConfig, Mode};
+use crate::registry::Registry;
+use crate::status::Counters;
+use crate::validate::{Expectation, Reject, RejectReason, check_batch};
+
+/// A policy version as published by the trainer (watched by every session).
+#[derive(Clone, Debug)]
+pub struct Published {
+    /// The version.
+    pub version: u64,
+    /// `PolicyWeights::to_bytes`, shared by all sessions without copying.
+    pub weights: Bytes,
+    /// Training is over: sessions send `Finished` and close.
+    pub finished: bool,
+}
+
+/// A batch that passed validation, on its way to the trainer.
+#[derive(Debug)]
+pub struct Accepted {
+    /// Sender.
+    pub worker_id: u64,
+    /// The sender's sequence number.
+    pub sequence: u64,
+    /// The experience.
+    pub rollout: Rollout,
+}
+
+/// What every assignment shares.
+#[derive(Clone, Debug)]
+pub struct AssignmentTemplate {
+    /// `Scenario::to_toml_string`.
+    pub scenario_toml: String,
+    /// Environments per worker (capped by the worker's `max_envs`).
+    pub n_envs: usize,
+    /// Steps per batch.
+    pub rollout_steps: usize,
+    /// Fewest environments a worker must host for its batch to fill an update's minibatches.
+    pub min_envs: usize,
+    /// The scenario's observation length.
+    pub obs_dim: usize,
+    /// The scenario's action length.
+    pub act_dim: usize,
+    /// Master seed; worker seeds derive from it and the join index.
+    pub seed: u64,
+}
+
+/// State shared by the sessions and the trainer.
+pub struct Shared {
+    /// Distributed settings.
+    pub dist: DistributedConfig,
+    /// Assignment parameters.
+    pub template: AssignmentTemplate,
+    /// Rejects by reason.
+    pub counters: Arc<Counters>,
+    /// Workers.
+    pub registry: Mutex<Registry>,
+    /// Newest version; sessions subscribe.
+    pub published: watch::Sender<Published>,
+    /// Accepted batches to the trainer (bounded: a slow trainer back-pressures the streams).
+    pub batches: mpsc::Sender<Accepted>,
+    /// Becomes true when the service shuts down.
+    pub shutdown: watch::Receiver<bool>,
+}
+
+impl Shared {
+    /// Locks the registry (a poisoned lock is still usable: the data is plain counters).
+    pub fn registry(&self) -> std::sync::MutexGuard<'_, Registry> {
+        self.registry.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// The tonic service.
+#[derive(Clone)]
+pub struct LearnerService {
+    shared: Arc<Shared>,
+}
+
+impl LearnerService {
+    /// A service over shared state.
+    pub fn new(shared: Arc<Shared>) -> LearnerService {
+        LearnerService { shared }
+    }
+}
+
+/// How long a new stream may take to send its Join.
+pub const JOIN_TIMEOUT: Duration = Duration::from_secs(10);
+/// Outgoing messages buffered per worker. Policy updates are coalesced by the watch channel, so
+/// a few slots are plenty.
+const OUTBOUND_CAPACITY: usize = 4;
+
+/// SplitMix64: derives independent seeds from the master seed and a join index.
+pub fn derive_seed(seed: u64, stream: u64) -> u64 {
+    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+type Outbound = mpsc::Sender<Result<v1::LearnerMessage, Status>>;
+
+#[tonic::async_trait]
+impl v1::learner_server::Learner for LearnerService {
+    type SessionStream = Pin<Box<dyn tokio_stream::Stream<Item = Result<v1::LearnerMessage, Status>> + Send>>;
+
+    async fn session(
+        &self,
+        request: Request<Streaming<v1::WorkerMessage>>,
+    ) -> Result<Response<Self::SessionStream>, Status> {
+        let addr = request.remote_addr();
+        let mut inbound = request.into_inner();
+        let shared = &self.shared;
+        let first = match tokio::time::timeout(JOIN_TIMEOUT, inbound.message()).await {
+            Err(_) => return Err(reject(shared, RejectReason::Protocol, "no Join within 10 s")),
+            Ok(Err(status)) => return Err(inbound_error(shared, status)),
+            Ok(Ok(None)) => return Err(reject(shared, RejectReason::Protocol, "stream closed before Join")),
+            Ok(Ok(Some(m))) => m,
+        };
+        let Some(worker_message::Kind::Join(join)) = first.kind else {
+            return Err(reject(shared, RejectReason::Protocol, "the first message must be a Join"));
+        };
+        if join.protocol_version != proto::PROTOCOL_VERSION {
+            return Err(reject(
+                shared,
+                RejectReason::ProtocolVersion,
+                &format!(
+                    "incompatible protocol version: the learner speaks {}, the worker {}",
+                    proto::PROTOCOL_VERSION,
+                    join.protocol_version
+                ),
+            ));
+        }
+        if join.max_envs == 0 {
+            return Err(reject(shared, RejectReason::Protocol, "Join.max_envs must be at least 1"));
+        }
+        let t = &shared.template;
+        if (join.max_envs as usize) < t.min_envs {
+            return Err(reject(
+                shared,
+                RejectReason::Protocol,
+                &format!("this run needs workers with at least {} environments, the worker offers {}", t.min_envs, join.max_envs),
+            ));
+        }
+        let n_envs = t.n_envs.min(join.max_envs as usize);
+        let name: String = join.name.chars().take(64).collect();
+        let (worker_id, join_index) = {
+            let mut reg = shared.registry();
+            match reg.join(name.clone(), addr, n_envs, Instant::now()) {
+                Ok((id, entry)) => (id, entry.join_index),
+                Err(reason) => return Err(reject(shared, reason, "the learner has its maximum number of workers")),
+            }
+        };
+        let assignment = v1::Assignment {
+            worker_id,
+            scenario_toml: t.scenario_toml.clone(),
+            n_envs: n_envs as u32,
+            rollout_steps: t.rollout_steps as u32,
+            env_seed: derive_seed(t.seed, 2 * join_index),
+            action_seed: derive_seed(t.seed, 2 * join_index + 1),
+            mode: match shared.dist.mode {
+                Mode::Sync => v1::CollectMode::Sync,
+                Mode::Async => v1::CollectMode::Async,
+            } as i32,
+            heartbeat_secs: shared.dist.heartbeat_secs,
+            max_message_bytes: shared.dist.max_message_bytes as u64,
+        };
+        tracing::info!(worker_id, name = %name, addr = ?addr, n_envs, "worker joined");
+        let (tx, rx) = mpsc::channel(OUTBOUND_CAPACITY);
+        // The channel is empty and has room for both, so these cannot fail.
+        let _ = tx.try_send(Ok(message(learner_message::Kind::Assignment(assignment))));
+        let session = Session { shared: self.shared.clone(), worker_id, addr, tx };
+        tokio::spawn(session.run(inbound));
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
+
+fn message(kind: learner_message::Kind) -> v1::LearnerMessage {
+    v1::LearnerMessage { kind: Some(kind) }
+}
+
+fn reject(shared: &Shared, reason: RejectReason, detail: &str) -> Status {
+    shared.counters.count(reason);
+    tracing::warn!(%reason, detail, "refused a stream");
+    Status::new(reason.code(), detail.to_string())
+}
+
+/// Maps an error of the incoming stream to the status sent back; counts oversized messages.
+fn inbound_error(shared: &Shared, status: Status) -> Status {
+    // tonic's decoder reports a message above the limit as OUT_OF_RANGE "... too large ...".
+    if status.code() == tonic::Code::OutOfRange && status.message().contains("too large") {
+        shared.counters.count(RejectReason::Oversized);
+        return Status::resource_exhausted(format!(
+            "message above the limit of {} bytes: {}",
+            shared.dist.max_message_bytes,
+            status.message()
+        ));
+    }
+    if status.code() == tonic::Code::Internal && status.message().contains("decode") {
+        shared.counters.count(RejectReason::Malformed);
+        return Status::invalid_argument(status.message().to_string());
+    }
+    status
+}
+
+/// One worker's stream.
+struct Session {
+    shared: Arc<Shared>,
+    worker_id: u64,
+    addr: Option<SocketAddr>,
+    tx: Outbound,
+}
+
+/// Why a session ended.
+enum End {
+    /// Tell the peer this and close.
+    Status(Status),
+    /// The peer is gone or closed; nothing to say.
+    Quiet,
+}
+
+impl Session {
+    async fn run(mut self, mut inbound: Streaming<v1::WorkerMessage>) {
+        let mut published = self.shared.published.subscribe();
+        let mut shutdown = self.shared.shutdown.clone();
+        let heartbeat = Duration::from_secs(u64::from(self.shared.dist.heartbeat_secs.max(1)));
+        let mut liveness = tokio::time::interval(heartbeat);
+        liveness.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // The current weights go out right after the assignment.
+        let first = published.borrow_and_update().clone();
+        let end = match self.send_published(&first).await {
+            Err(end) => end,
+            Ok(()) => loop {
+                tokio::select! {
+                    _ = stopped(&mut shutdown) => {
+                        break End::Status(Status::unavailable("the learner is shutting down; reconnect"));
+                    }
+                    changed = published.changed() => {
+                        if changed.is_err() {
+                            break End::Status(Status::unavailable("the learner is shutting down; reconnect"));
+                        }
+                        let p = published.borrow_and_update().clone();
+                        if let Err(end) = self.send_published(&p).await {
+                            break end;
+                        }
+                    }
+                    msg = inbound.message() => match msg {
+                        Ok(Some(msg)) => {
+                            if let Err(end) = self.handle(msg).await {
+                                break end;
+                            }
+                        }
+                        Ok(None) => {
+                            tracing::info!(worker_id = self.worker_id, "worker closed its stream");
+                            break End::Quiet;
+                        }
+                        Err(status) => {
+                            let status = inbound_error(&self.shared, status);
+                            tracing::info!(worker_id = self.worker_id, code = ?status.code(), msg = status.message(), "worker stream failed");
+                            break End::Status(status);
+                        }
+                    },
+                    _ = liveness.tick() => {
+                        let silent = self.shared.registry().get(self.worker_id).map(|w| w.last_seen.elapsed());
+                        if silent.is_some_and(|s| s > self.shared.dist.worker_timeout()) {
+                            tracing::warn!(worker_id = self.worker_id, "worker silent too long, dropping it");
+                            break End::Status(Status::deadline_exceeded("no message within the worker timeout"));
+                        }
+                    }
+                }
+            },
+        };
+        if let End::Status(status) = end {
+            // Best effort: the peer may already be gone.
+            let _ = self.tx.send(Err(status)).await;
+        }
+        self.shared.registry().leave(self.worker_id, Instant::now());
+        tracing::info!(worker_id = self.worker_id, addr = ?self.addr, "worker left");
+    }
+
+    async fn send(&self, kind: learner_message::Kind) -> Result<(), End> {
+        if self.tx.send(Ok(message(kind))).await.is_err() {
+            tracing::info!(worker_id = self.worker_id, "worker gone (send failed)");
+            return Err(End::Quiet);
+        }
+        Ok(())
+    }
+
+    async fn send_published(&self, p: &Published) -> Result<(), End> {
+        if p.finished {
+            self.send(learner_message::Kind::Finished(v1::Finished { version: p.version })).await?;
+            return Err(End::Quiet);
+        }
+        self.send(learner_message::Kind::Policy(v1::PolicyUpdate {
+            version: p.version,
+            weights: p.weights.clone(),
+        }))
+        .await?;
+        self.shared.registry().sent(self.worker_id, p.version);
+        Ok(())
+    }
+
+    async fn handle(&mut self, msg: v1::WorkerMessage) -> Result<(), End> {
+        self.shared.registry().seen(self.worker_id, Instant::now());
+        match msg.kind {
+            Some(worker_message::Kind::Heartbeat(_)) => Ok(()),
+            Some(worker_message::Kind::Join(_)) => Err(self.fatal(Reject::new(RejectReason::Protocol, "a second Join"))),
+            None => Err(self.fatal(Reject::new(RejectReason::Protocol, "an empty WorkerMessage"))),
+            Some(worker_message::Kind::Batch(batch)) => self.handle_batch(batch).await,
+        }
+    }
+
+    fn fatal(&self, reject: Reject) -> End {
+        self.shared.counters.count(reject.reason);
+        tracing::warn!(worker_id = self.worker_id, reason = %reject.reason, detail = %reject.detail, "rejected a message, closing the stream");
+        End::Status(reject.to_status())
+    }
+
+    async fn handle_batch(&mut self, batch: v1::RolloutBatch) -> Result<(), End> {
+        let sequence = batch.sequence;
+        let tagged = match TaggedRollout::try_from(batch) {
+            Ok(t) => t,
+            Err(e) => return Err(self.fatal(Reject::new(RejectReason::Malformed, e.to_string()))),
+        };
+        let expectation = {
+            let reg = self.shared.registry();
+            let Some(w) = reg.get(self.worker_id) else {
+                return Err(self.fatal(Reject::new(RejectReason::UnknownWorker, "worker not registered")));
+            };
+            Expectation {
+                worker_id: self.worker_id,
+                last_sequence: w.last_sequence,
+                n_steps: self.shared.template.rollout_steps,
+                n_envs: w.envs,
+                obs_dim: self.shared.template.obs_dim,
+                act_dim: self.shared.template.act_dim,
+                current_version: self.shared.published.borrow().version,
+                sent_version: w.sent_version,
+                max_lag: self.shared.dist.effective_max_lag(),
+            }
+        };
+        let verdict = check_batch(tagged.worker_id, tagged.sequence, &tagged.rollout, &expectation)
+            .and_then(|()| {
+                // Belt and braces: the learner crate's own structural check.
+                tagged.rollout.validate().map_err(|e| Reject::new(RejectReason::Shape, e.to_string()))
+            });
+        if !matches!(&verdict, Err(r) if r.reason == RejectReason::UnknownWorker || r.reason == RejectReason::Sequence) {
+            self.shared.registry().judged(self.worker_id, sequence);
+        }
+        match verdict {
+            Ok(()) => {}
+            Err(reject) if reject.reason.is_fatal() => return Err(self.fatal(reject)),
+            Err(reject) => {
+                self.shared.counters.count(reject.reason);
+                tracing::debug!(worker_id = self.worker_id, %reject, "batch not used");
+                return self
+                    .send(learner_message::Kind::Rejected(v1::BatchRejected {
+                        sequence,
+                        code: reject.reason.code() as i32,
+                        reason: reject.reason.as_str().to_string(),
+                        message: reject.detail,
+                    }))
+                    .await;
+            }
+        }
+        self.shared.registry().accepted(self.worker_id, tagged.rollout.policy_version, tagged.rollout.samples() as u64);
+        let accepted = Accepted { worker_id: self.worker_id, sequence, rollout: tagged.rollout };
+        let mut shutdown = self.shared.shutdown.clone();
+        tokio::select! {
+            sent = self.shared.batches.send(accepted) => {
+                if sent.is_err() {
+                    return Err(End::Status(Status::unavailable("the learner is shutting down; reconnect")));
+                }
+            }
+            _ = stopped(&mut shutdown) => {
+                return Err(End::Status(Status::unavailable("the learner is shutting down; reconnect")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Resolves when the stop flag is set (or its sender is gone); the guard is dropped inside.
+async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|s| *s).await;
+}

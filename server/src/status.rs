@@ -1,0 +1,172 @@
+//! What the learner is doing, readable at any time: counters of rejected requests and a
+//! [`StatusSnapshot`] (policy version, env steps, workers, rejects, the last update's PPO
+//! diagnostics). The dashboard of issue 6 serves [`StatusHandle::snapshot`] as `/api/status`;
+//! `learner train` writes it to `<run-dir>/status.json` after every update.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Mode;
+use crate::validate::RejectReason;
+
+/// Rejected requests and batches by reason; shared by the interceptor and the service.
+#[derive(Debug, Default)]
+pub struct Counters {
+    rejects: Mutex<BTreeMap<&'static str, u64>>,
+}
+
+impl Counters {
+    /// Counts one reject.
+    pub fn count(&self, reason: RejectReason) {
+        let mut map = self.rejects.lock().unwrap_or_else(|p| p.into_inner());
+        *map.entry(reason.as_str()).or_default() += 1;
+    }
+
+    /// Counts one request refused for want of a valid token.
+    pub fn count_unauthenticated(&self) {
+        self.count(RejectReason::Unauthenticated);
+    }
+
+    /// Rejects so far, by reason (reasons never seen are absent).
+    pub fn rejects(&self) -> BTreeMap<&'static str, u64> {
+        self.rejects.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+/// Lifecycle of a registered worker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorkerState {
+    /// Joined, has weights, is expected to deliver a batch.
+    Collecting,
+    /// Delivered its batch for the current version (sync mode), waits for the next.
+    Waiting,
+    /// Stream closed or silent too long; kept for the record.
+    Gone,
+}
+
+/// One worker as the dashboard shows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorkerStatus {
+    /// Stream-scoped id (a reconnecting worker gets a new one).
+    pub id: u64,
+    /// The name the worker gave.
+    pub name: String,
+    /// Peer address, if known.
+    pub addr: Option<String>,
+    /// Assigned environments.
+    pub envs: usize,
+    /// Accepted batches.
+    pub batches: u64,
+    /// Accepted env steps.
+    pub env_steps: u64,
+    /// Accepted env steps per second since the worker joined.
+    pub steps_per_sec: f64,
+    /// Seconds since the last message from the worker.
+    pub last_seen_secs: f64,
+    /// Newest policy version sent to it.
+    pub policy_version: Option<u64>,
+    /// Lifecycle state.
+    pub state: WorkerState,
+}
+
+/// Means of the episodes that finished in one update's batches.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMeans {
+    /// Episodes averaged.
+    pub episodes: usize,
+    /// Mean episode return.
+    pub episode_return: f64,
+    /// Mean of avg_flux.
+    pub avg_flux: f64,
+    /// Mean of min_flux.
+    pub min_flux: f64,
+    /// Mean of ego_speed.
+    pub ego_speed: f64,
+    /// Mean of avg_speed.
+    pub avg_speed: f64,
+    /// Mean of speed_tv.
+    pub speed_tv: f64,
+}
+
+impl EpisodeMeans {
+    /// Means of `episodes` (all zero for none).
+    pub fn of<'a>(episodes: impl IntoIterator<Item = &'a sim::EpisodeSummary>) -> EpisodeMeans {
+        let mut m = EpisodeMeans::default();
+        for e in episodes {
+            m.episodes += 1;
+            m.episode_return += e.episode_return;
+            m.avg_flux += e.avg_flux;
+            m.min_flux += e.min_flux;
+            m.ego_speed += e.ego_speed;
+            m.avg_speed += e.avg_speed;
+            m.speed_tv += e.speed_tv;
+        }
+        if m.episodes > 0 {
+            let n = m.episodes as f64;
+            m.episode_return /= n;
+            m.avg_flux /= n;
+            m.min_flux /= n;
+            m.ego_speed /= n;
+            m.avg_speed /= n;
+            m.speed_tv /= n;
+        }
+        m
+    }
+}
+
+/// Everything the dashboard shows; a plain value, cloned out of the shared state.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StatusSnapshot {
+    /// Newest published policy version.
+    pub policy_version: u64,
+    /// Env steps used for updates so far (including before a resume).
+    pub env_steps: u64,
+    /// PPO updates done in this process.
+    pub updates: u64,
+    /// Collection mode.
+    pub mode: Option<Mode>,
+    /// Seconds since the service started.
+    pub elapsed_secs: f64,
+    /// Env steps per second used for updates, over this process's life.
+    pub env_steps_per_sec: f64,
+    /// Batches used for updates.
+    pub batches_used: u64,
+    /// Env steps used for updates by this process (the rate's numerator).
+    pub steps_this_process: u64,
+    /// Workers, live and gone (gone ones are forgotten after a while).
+    pub workers: Vec<WorkerStatus>,
+    /// Rejected requests and batches by reason.
+    pub rejects: BTreeMap<String, u64>,
+    /// Diagnostics of the newest update.
+    pub last_update: Option<learner::UpdateStats>,
+    /// Episode metrics of the newest update's batches.
+    pub last_episodes: Option<EpisodeMeans>,
+    /// Set once training is over.
+    pub finished: bool,
+}
+
+/// Shared, cheaply cloned access to the current [`StatusSnapshot`].
+#[derive(Clone, Debug, Default)]
+pub struct StatusHandle {
+    inner: Arc<Mutex<StatusSnapshot>>,
+}
+
+impl StatusHandle {
+    /// A handle on an empty snapshot.
+    pub fn new() -> StatusHandle {
+        StatusHandle::default()
+    }
+
+    /// A copy of the current status.
+    pub fn snapshot(&self) -> StatusSnapshot {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Changes the status in place.
+    pub fn update(&self, f: impl FnOnce(&mut StatusSnapshot)) {
+        f(&mut self.inner.lock().unwrap_or_else(|p| p.into_inner()));
+    }
+}

@@ -1,0 +1,411 @@
+//! Every batch is judged here before it can reach the model.
+//!
+//! [`check_batch`] compares a converted [`Rollout`] with what the sender was assigned and what the
+//! learner has published. A failure is a [`Reject`]: a [`RejectReason`] (counted by the service,
+//! mapped to a gRPC code) and a human-readable detail. Nothing here panics on hostile input:
+//! lengths are checked before anything is indexed, and arithmetic on peer-supplied sizes is checked.
+
+use learner::Rollout;
+
+/// Why a batch (or a whole request) was refused. The string form is the counter's key.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum RejectReason {
+    /// No or wrong bearer token (counted by the interceptor).
+    Unauthenticated,
+    /// A batch before Join, a second Join, or an empty message.
+    Protocol,
+    /// The Join's protocol version differs from ours.
+    ProtocolVersion,
+    /// The batch names a worker id other than the stream's.
+    UnknownWorker,
+    /// Sequence numbers must strictly increase per stream.
+    Sequence,
+    /// n_steps/n_envs/obs_dim/act_dim differ from the assignment, or an array has the wrong length.
+    Shape,
+    /// NaN or infinity anywhere.
+    NonFinite,
+    /// A finite number outside the plausible range (actions, log-probabilities, observations).
+    OutOfRange,
+    /// Observation statistics inconsistent (negative M2, wrong count).
+    ObsStats,
+    /// A policy version the learner has not published (or not sent to this worker).
+    FutureVersion,
+    /// A version older than the policy lag allows; the stream goes on.
+    StaleVersion,
+    /// A sync-mode batch for a version this worker already delivered; the stream goes on.
+    Duplicate,
+    /// A message above the size limit.
+    Oversized,
+    /// A message that could not be decoded or converted.
+    Malformed,
+    /// The learner is full.
+    TooManyWorkers,
+}
+
+impl RejectReason {
+    /// Every reason, for reports that list zeros too.
+    pub const ALL: [RejectReason; 15] = [
+        RejectReason::Unauthenticated,
+        RejectReason::Protocol,
+        RejectReason::ProtocolVersion,
+        RejectReason::UnknownWorker,
+        RejectReason::Sequence,
+        RejectReason::Shape,
+        RejectReason::NonFinite,
+        RejectReason::OutOfRange,
+        RejectReason::ObsStats,
+        RejectReason::FutureVersion,
+        RejectReason::StaleVersion,
+        RejectReason::Duplicate,
+        RejectReason::Oversized,
+        RejectReason::Malformed,
+        RejectReason::TooManyWorkers,
+    ];
+
+    /// Counter key, also sent as `BatchRejected.reason`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RejectReason::Unauthenticated => "unauthenticated",
+            RejectReason::Protocol => "protocol",
+            RejectReason::ProtocolVersion => "protocol_version",
+            RejectReason::UnknownWorker => "unknown_worker",
+            RejectReason::Sequence => "sequence",
+            RejectReason::Shape => "shape",
+            RejectReason::NonFinite => "non_finite",
+            RejectReason::OutOfRange => "out_of_range",
+            RejectReason::ObsStats => "obs_stats",
+            RejectReason::FutureVersion => "future_version",
+            RejectReason::StaleVersion => "stale_version",
+            RejectReason::Duplicate => "duplicate",
+            RejectReason::Oversized => "oversized",
+            RejectReason::Malformed => "malformed",
+            RejectReason::TooManyWorkers => "too_many_workers",
+        }
+    }
+
+    /// The gRPC status code that fits.
+    pub fn code(self) -> tonic::Code {
+        use tonic::Code;
+        match self {
+            RejectReason::Unauthenticated => Code::Unauthenticated,
+            RejectReason::Protocol
+            | RejectReason::ProtocolVersion
+            | RejectReason::UnknownWorker
+            | RejectReason::Sequence
+            | RejectReason::StaleVersion
+            | RejectReason::Duplicate => Code::FailedPrecondition,
+            RejectReason::Shape
+            | RejectReason::NonFinite
+            | RejectReason::OutOfRange
+            | RejectReason::ObsStats
+            | RejectReason::FutureVersion
+            | RejectReason::Malformed => Code::InvalidArgument,
+            RejectReason::Oversized | RejectReason::TooManyWorkers => Code::ResourceExhausted,
+        }
+    }
+
+    /// Whether the stream is ended. An honest worker can send a stale batch (the barrier moved on
+    /// while it was collecting), so that only earns a `BatchRejected` message; everything else
+    /// means a broken or hostile peer.
+    pub fn is_fatal(self) -> bool {
+        !matches!(self, RejectReason::StaleVersion | RejectReason::Duplicate)
+    }
+}
+
+impl std::fmt::Display for RejectReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A refused batch.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{reason}: {detail}")]
+pub struct Reject {
+    /// Counter key and status code.
+    pub reason: RejectReason,
+    /// What exactly was wrong, for the peer and the logs.
+    pub detail: String,
+}
+
+impl Reject {
+    /// A reject with a detail message.
+    pub fn new(reason: RejectReason, detail: impl Into<String>) -> Reject {
+        Reject { reason, detail: detail.into() }
+    }
+
+    /// The gRPC status sent to the peer.
+    pub fn to_status(&self) -> tonic::Status {
+        tonic::Status::new(self.reason.code(), format!("batch rejected ({}): {}", self.reason, self.detail))
+    }
+}
+
+/// What a batch from one stream must match.
+#[derive(Clone, Debug)]
+pub struct Expectation {
+    /// The stream's worker id.
+    pub worker_id: u64,
+    /// Sequence number of the last accepted-or-judged batch on this stream, if any.
+    pub last_sequence: Option<u64>,
+    /// Assigned shape.
+    pub n_steps: usize,
+    /// Assigned number of environments.
+    pub n_envs: usize,
+    /// The scenario's observation length.
+    pub obs_dim: usize,
+    /// The scenario's action length.
+    pub act_dim: usize,
+    /// The newest version published.
+    pub current_version: u64,
+    /// The newest version sent to this worker (a batch cannot be newer).
+    pub sent_version: Option<u64>,
+    /// The largest `current_version - policy_version` accepted.
+    pub max_lag: u64,
+}
+
+/// Largest |value| of a normalised observation. The learner clips at `obs_clip` (10 by
+/// default); anything far beyond is not what our policy saw.
+pub const OBS_LIMIT: f32 = 1.0e3;
+/// Largest |raw action|. Env actions are fractions of v_max in [0, 1]; a Gaussian sample a
+/// thousand units away is not one our policy drew.
+pub const ACTION_LIMIT: f32 = 1.0e3;
+/// Log-density bounds per action dimension: a Gaussian with log-std >= -20 has log-density
+/// at most 20 - 0.92 per dimension; below -1e6 the sample is absurd.
+pub const LOGPROB_MAX_PER_DIM: f32 = 20.0;
+/// See [`LOGPROB_MAX_PER_DIM`].
+pub const LOGPROB_MIN: f32 = -1.0e6;
+/// Largest |reward|, |value|.
+pub const VALUE_LIMIT: f32 = 1.0e7;
+
+/// Judges one batch; `Ok` means it may be used for an update.
+pub fn check_batch(worker_id: u64, sequence: u64, r: &Rollout, e: &Expectation) -> Result<(), Reject> {
+    use RejectReason as R;
+    if worker_id != e.worker_id {
+        return Err(Reject::new(
+            R::UnknownWorker,
+            format!("worker id {worker_id} is not this stream's ({})", e.worker_id),
+        ));
+    }
+    if let Some(last) = e.last_sequence
+        && sequence <= last
+    {
+        return Err(Reject::new(R::Sequence, format!("sequence {sequence} after {last}")));
+    }
+    // Versions before shapes: a future version is a protocol lie whatever the payload.
+    let newest_allowed = e.sent_version.unwrap_or(0).min(e.current_version);
+    if r.policy_version > newest_allowed {
+        return Err(Reject::new(
+            R::FutureVersion,
+            format!("policy version {} but only {} was published to this worker", r.policy_version, newest_allowed),
+        ));
+    }
+    check_shape(r, e)?;
+    check_numbers(r)?;
+    check_obs_stats(r)?;
+    // Last, because the only non-fatal reason should only be given to an otherwise good batch.
+    let lag = e.current_version - r.policy_version;
+    if lag > e.max_lag {
+        return Err(Reject::new(
+            R::StaleVersion,
+            format!(
+                "policy version {} is {lag} behind {} (max lag {})",
+                r.policy_version, e.current_version, e.max_lag
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
+    let shape = |detail: String| Reject::new(RejectReason::Shape, detail);
+    for (name, got, want) in [
+        ("n_steps", r.n_steps, e.n_steps),
+        ("n_envs", r.n_envs, e.n_envs),
+        ("obs_dim", r.obs_dim, e.obs_dim),
+        ("act_dim", r.act_dim, e.act_dim),
+    ] {
+        if got != want {
+            return Err(shape(format!("{name} = {got}, assigned {want}")));
+        }
+    }
+    // The expected sizes come from our own assignment, so they cannot overflow once equal.
+    let se = e.n_steps * e.n_envs;
+    let lens: [(&str, usize, usize); 10] = [
+        ("obs", r.obs.len(), se * e.obs_dim),
+        ("actions", r.actions.len(), se * e.act_dim),
+        ("logprobs", r.logprobs.len(), se),
+        ("values", r.values.len(), se),
+        ("rewards", r.rewards.len(), se),
+        ("terminated", r.terminated.len(), se),
+        ("truncated", r.truncated.len(), se),
+        ("truncation_values", r.truncation_values.len(), se),
+        ("last_values", r.last_values.len(), e.n_envs),
+        ("obs_stats.mean", r.obs_stats.mean.len(), e.obs_dim),
+    ];
+    for (name, got, want) in lens {
+        if got != want {
+            return Err(shape(format!("{name} has {got} elements, expected {want}")));
+        }
+    }
+    if r.obs_stats.var.len() != e.obs_dim {
+        return Err(shape(format!("obs_stats.m2 has {} elements, expected {}", r.obs_stats.var.len(), e.obs_dim)));
+    }
+    // Every env can finish at most one episode per step.
+    if r.episodes.len() > se {
+        return Err(shape(format!("{} episodes in {se} env steps", r.episodes.len())));
+    }
+    Ok(())
+}
+
+fn check_numbers(r: &Rollout) -> Result<(), Reject> {
+    fn all_within(name: &str, xs: &[f32], lo: f32, hi: f32) -> Result<(), Reject> {
+        if let Some((i, x)) = xs.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(Reject::new(RejectReason::NonFinite, format!("{name}[{i}] = {x}")));
+        }
+        if let Some((i, x)) = xs.iter().enumerate().find(|(_, x)| !(lo..=hi).contains(*x)) {
+            return Err(Reject::new(
+                RejectReason::OutOfRange,
+                format!("{name}[{i}] = {x}, expected within [{lo}, {hi}]"),
+            ));
+        }
+        Ok(())
+    }
+    all_within("obs", &r.obs, -OBS_LIMIT, OBS_LIMIT)?;
+    all_within("actions", &r.actions, -ACTION_LIMIT, ACTION_LIMIT)?;
+    let lp_max = LOGPROB_MAX_PER_DIM * r.act_dim.max(1) as f32;
+    all_within("logprobs", &r.logprobs, LOGPROB_MIN, lp_max)?;
+    all_within("values", &r.values, -VALUE_LIMIT, VALUE_LIMIT)?;
+    all_within("rewards", &r.rewards, -VALUE_LIMIT, VALUE_LIMIT)?;
+    all_within("truncation_values", &r.truncation_values, -VALUE_LIMIT, VALUE_LIMIT)?;
+    all_within("last_values", &r.last_values, -VALUE_LIMIT, VALUE_LIMIT)?;
+    for (i, ep) in r.episodes.iter().enumerate() {
+        let fields = [
+            ep.episode_return,
+            ep.avg_flux,
+            ep.min_flux,
+            ep.ego_speed,
+            ep.avg_speed,
+            ep.speed_tv,
+            ep.speed_std,
+            ep.throughput,
+        ];
+        if fields.iter().any(|x| !x.is_finite()) {
+            return Err(Reject::new(RejectReason::NonFinite, format!("episodes[{i}] has a non-finite metric")));
+        }
+    }
+    Ok(())
+}
+
+fn check_obs_stats(r: &Rollout) -> Result<(), Reject> {
+    let s = &r.obs_stats;
+    if !s.count.is_finite() || s.mean.iter().chain(&s.var).any(|x| !x.is_finite()) {
+        return Err(Reject::new(RejectReason::NonFinite, "obs_stats has a non-finite value"));
+    }
+    if s.var.iter().any(|v| *v < 0.0) {
+        return Err(Reject::new(RejectReason::ObsStats, "obs_stats.m2 is negative"));
+    }
+    let samples = (r.n_steps * r.n_envs) as f64;
+    if s.count != samples {
+        return Err(Reject::new(
+            RejectReason::ObsStats,
+            format!("obs_stats.count = {}, expected n_steps * n_envs = {samples}", s.count),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use learner::normalize::RunningMeanStd;
+
+    fn expectation() -> Expectation {
+        Expectation {
+            worker_id: 7,
+            last_sequence: Some(3),
+            n_steps: 2,
+            n_envs: 3,
+            obs_dim: 4,
+            act_dim: 1,
+            current_version: 5,
+            sent_version: Some(5),
+            max_lag: 0,
+        }
+    }
+
+    fn good() -> Rollout {
+        let (t, e, o, a) = (2, 3, 4, 1);
+        let mut stats = RunningMeanStd::new(o);
+        stats.update(&vec![0.5; t * e * o]);
+        Rollout {
+            policy_version: 5,
+            n_steps: t,
+            n_envs: e,
+            obs_dim: o,
+            act_dim: a,
+            obs: vec![0.1; t * e * o],
+            actions: vec![0.7; t * e * a],
+            logprobs: vec![-1.0; t * e],
+            values: vec![0.0; t * e],
+            rewards: vec![0.5; t * e],
+            terminated: vec![false; t * e],
+            truncated: vec![false; t * e],
+            truncation_values: vec![0.0; t * e],
+            last_values: vec![0.0; e],
+            episodes: vec![],
+            obs_stats: stats,
+        }
+    }
+
+    fn reason(r: &Rollout) -> Option<RejectReason> {
+        check_batch(7, 4, r, &expectation()).err().map(|e| e.reason)
+    }
+
+    #[test]
+    fn accepts_a_good_batch() {
+        assert_eq!(reason(&good()), None);
+    }
+
+    #[test]
+    fn rejects_each_kind_of_bad_batch() {
+        use RejectReason as R;
+        let mut r = good();
+        r.obs.pop();
+        assert_eq!(reason(&r), Some(R::Shape));
+        let mut r = good();
+        r.n_envs = 4;
+        assert_eq!(reason(&r), Some(R::Shape));
+        let mut r = good();
+        r.values[2] = f32::NAN;
+        assert_eq!(reason(&r), Some(R::NonFinite));
+        let mut r = good();
+        r.actions[0] = f32::INFINITY;
+        assert_eq!(reason(&r), Some(R::NonFinite));
+        let mut r = good();
+        r.actions[0] = 1e9;
+        assert_eq!(reason(&r), Some(R::OutOfRange));
+        let mut r = good();
+        r.logprobs[0] = 1e4;
+        assert_eq!(reason(&r), Some(R::OutOfRange));
+        let mut r = good();
+        r.policy_version = 6;
+        assert_eq!(reason(&r), Some(R::FutureVersion));
+        let mut r = good();
+        r.policy_version = 4;
+        assert_eq!(reason(&r), Some(R::StaleVersion));
+        let mut r = good();
+        r.obs_stats.count = 1.0;
+        assert_eq!(reason(&r), Some(R::ObsStats));
+        let r = good();
+        assert_eq!(check_batch(8, 4, &r, &expectation()).unwrap_err().reason, R::UnknownWorker);
+        assert_eq!(check_batch(7, 3, &r, &expectation()).unwrap_err().reason, R::Sequence);
+    }
+
+    #[test]
+    fn only_staleness_is_survivable() {
+        for r in RejectReason::ALL {
+            assert_eq!(r.is_fatal(), !matches!(r, RejectReason::StaleVersion | RejectReason::Duplicate));
+        }
+        assert_eq!(RejectReason::Oversized.code(), tonic::Code::ResourceExhausted);
+    }
+}

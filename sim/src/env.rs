@@ -1,0 +1,303 @@
+//! The RL environment: [`Simulation`] (raw PDE access), [`Env`] (one Gymnasium-like
+//! environment) and the control step they share with [`crate::VecEnv`].
+//!
+//! Action convention: one desired speed per AV as a fraction of V_max, held for one control
+//! interval. NaN or infinite entries are rejected with [`ActionError::NotFinite`] before anything
+//! moves; finite entries outside [0, 1] are clamped to [0, 1].
+//!
+//! Episodes end only by the time limit (`truncated = true, terminated = false`): the road has no
+//! terminal state, and the value should be bootstrapped at a truncation.
+
+use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
+use crate::scenario::{Config, Scenario};
+use crate::solver::{self, Batch, EnvMut};
+
+/// An action that cannot be applied.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ActionError {
+    /// The action slice has the wrong length.
+    #[error("expected {expected} action values (n_envs * act_dim), got {got}")]
+    WrongLength {
+        /// n_envs * act_dim.
+        expected: usize,
+        /// What was passed.
+        got: usize,
+    },
+    /// A NaN or infinite desired speed.
+    #[error("env {env}, AV {av}: desired speed {value} is not finite (expected a fraction of V_max in [0, 1])")]
+    NotFinite {
+        /// Environment index.
+        env: usize,
+        /// AV index.
+        av: usize,
+        /// The value.
+        value: f32,
+    },
+    /// `Env::step` after the episode's time limit; call `reset` first.
+    #[error("the episode has ended (time limit); call reset before stepping again")]
+    EpisodeOver,
+}
+
+/// Checks a joint action buffer `[n_envs * act_dim]`.
+pub(crate) fn check_actions(actions: &[f32], n_envs: usize, act_dim: usize) -> Result<(), ActionError> {
+    if actions.len() != n_envs * act_dim {
+        return Err(ActionError::WrongLength { expected: n_envs * act_dim, got: actions.len() });
+    }
+    if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+        return Err(ActionError::NotFinite { env: k / act_dim.max(1), av: k % act_dim.max(1), value: actions[k] });
+    }
+    Ok(())
+}
+
+/// Runs one control step of one environment (actions already checked): sets the desired speeds,
+/// runs the PDE substeps (calling `hook` after each) and returns the step's metrics.
+pub(crate) fn control_step(
+    cfg: &Config,
+    s: &mut EnvMut<'_>,
+    actions: &[f32],
+    mut hook: impl FnMut(&Config, &EnvMut<'_>),
+) -> StepMetrics {
+    let v_max = cfg.fd.v_max;
+    for (i, &a) in actions.iter().enumerate() {
+        // Out-of-range actions are clamped to [0, 1] (documented convention).
+        s.av_v[i] = (a as f64).clamp(0.0, 1.0) * v_max;
+        s.av_y0[i] = s.av_y[i];
+    }
+    let out0 = *s.mass_out;
+    for _ in 0..cfg.substeps {
+        solver::substep(cfg, s);
+        hook(cfg, s);
+    }
+    let cdt = cfg.control_dt;
+    let na = cfg.avs.len();
+    let mut ego = 0.0;
+    for i in 0..na {
+        // The AV's actual speed over the control step; also what the observation reports.
+        let v = (s.av_y[i] - s.av_y0[i]) / cdt;
+        s.av_speed[i] = v;
+        ego += v / v_max;
+    }
+    let ego = if na > 0 { Some(ego / na as f64) } else { None };
+    let throughput = (*s.mass_out - out0) / cdt / (v_max * cfg.fd.rho_max);
+    metrics::measure(cfg, s.rho, s.cap, ego, throughput)
+}
+
+/// One environment's raw PDE-ODE state, for tests, benchmarks and tools: step the scheme one
+/// PDE time step at a time and read the fields.
+#[derive(Clone, Debug)]
+pub struct Simulation {
+    scenario: Scenario,
+    batch: Batch,
+}
+
+impl Simulation {
+    /// A simulation of `scenario` with the initial data drawn from `seed`.
+    pub fn new(scenario: &Scenario, seed: u64) -> Simulation {
+        let mut sim = Simulation { scenario: scenario.clone(), batch: Batch::new(scenario.config(), 1) };
+        sim.reset(seed);
+        sim
+    }
+
+    /// Draws new initial data from `seed`.
+    pub fn reset(&mut self, seed: u64) {
+        let cfg = self.scenario.config();
+        solver::reset(cfg, &mut self.batch.env(cfg, 0), seed);
+    }
+
+    /// Sets each AV's desired speed, as a fraction of V_max (clamped to [0, 1]; non-finite values
+    /// are rejected).
+    pub fn set_desired_speeds(&mut self, fractions: &[f64]) -> Result<(), ActionError> {
+        let n = self.scenario.n_avs();
+        if fractions.len() != n {
+            return Err(ActionError::WrongLength { expected: n, got: fractions.len() });
+        }
+        for (i, &f) in fractions.iter().enumerate() {
+            if !f.is_finite() {
+                return Err(ActionError::NotFinite { env: 0, av: i, value: f as f32 });
+            }
+            self.batch.av_v[i] = f.clamp(0.0, 1.0) * self.scenario.v_max();
+        }
+        Ok(())
+    }
+
+    /// Advances one PDE time step `dt`.
+    pub fn substep(&mut self) {
+        let cfg = self.scenario.config();
+        solver::substep(cfg, &mut self.batch.env(cfg, 0));
+    }
+
+    /// Cell averages of the density, physical units.
+    pub fn density(&self) -> &[f64] {
+        &self.batch.rho
+    }
+
+    /// Capacity factor of each cell at the current time (all 1 without capacity zones).
+    pub fn capacity_factors(&self) -> Vec<f64> {
+        if self.batch.cap.is_empty() { vec![1.0; self.scenario.cells()] } else { self.batch.cap.clone() }
+    }
+
+    /// AV positions (on a ring: unwrapped, i.e. they keep growing past L).
+    pub fn av_positions(&self) -> &[f64] {
+        &self.batch.av_y
+    }
+
+    /// AV speeds over the last PDE step, physical units.
+    pub fn av_speeds(&self) -> &[f64] {
+        &self.batch.av_speed
+    }
+
+    /// Simulated time.
+    pub fn time(&self) -> f64 {
+        self.batch.t[0]
+    }
+
+    /// Total mass sum rho_j dx.
+    pub fn mass(&self) -> f64 {
+        solver::mass(self.scenario.config(), &self.batch.rho)
+    }
+
+    /// Cumulative mass that entered through the upstream face since the reset.
+    pub fn mass_in(&self) -> f64 {
+        self.batch.mass_in[0]
+    }
+
+    /// Cumulative mass that left through the downstream face (ring: crossed x = L) since the reset.
+    pub fn mass_out(&self) -> f64 {
+        self.batch.mass_out[0]
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+}
+
+/// What one [`Env::step`] returns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOutcome {
+    /// The observation after the step, `[obs_dim]`, entries in [0, 1].
+    pub obs: Vec<f32>,
+    /// r = w1 Phi + w2 V_ego - w3 TV(v).
+    pub reward: f64,
+    /// Always false: the road has no terminal state.
+    pub terminated: bool,
+    /// True on the step that reaches the time limit.
+    pub truncated: bool,
+    /// The step's metrics.
+    pub metrics: StepMetrics,
+}
+
+/// One environment, Gymnasium-like: `reset(seed)`, then `step(actions)` until `truncated`.
+#[derive(Clone, Debug)]
+pub struct Env {
+    scenario: Scenario,
+    batch: Batch,
+    obs: Vec<f32>,
+    acc: EpisodeAcc,
+    steps: u32,
+}
+
+impl Env {
+    /// An environment of `scenario`, reset with seed 0.
+    pub fn new(scenario: &Scenario) -> Env {
+        let mut env = Env {
+            scenario: scenario.clone(),
+            batch: Batch::new(scenario.config(), 1),
+            obs: vec![0.0; scenario.obs_dim()],
+            acc: EpisodeAcc::default(),
+            steps: 0,
+        };
+        env.reset(0);
+        env
+    }
+
+    /// Starts an episode whose initial data are drawn from `seed`; returns the first observation.
+    pub fn reset(&mut self, seed: u64) -> &[f32] {
+        let cfg = self.scenario.config();
+        solver::reset(cfg, &mut self.batch.env(cfg, 0), seed);
+        self.acc = EpisodeAcc::default();
+        self.steps = 0;
+        metrics::observe(cfg, &self.batch.rho, &self.batch.av_y, &self.batch.av_speed, &mut self.obs);
+        &self.obs
+    }
+
+    /// Applies one joint action (one desired speed per AV, fraction of V_max) for one control step.
+    pub fn step(&mut self, actions: &[f32]) -> Result<StepOutcome, ActionError> {
+        self.step_with(actions, |_, _| {})
+    }
+
+    /// [`Env::step`] with a hook called after every PDE substep (used by [`crate::run_episode`]).
+    pub(crate) fn step_with(
+        &mut self,
+        actions: &[f32],
+        hook: impl FnMut(&Config, &EnvMut<'_>),
+    ) -> Result<StepOutcome, ActionError> {
+        let cfg = self.scenario.config();
+        if self.steps >= cfg.episode_steps {
+            return Err(ActionError::EpisodeOver);
+        }
+        check_actions(actions, 1, cfg.avs.len())?;
+        let m = control_step(cfg, &mut self.batch.env(cfg, 0), actions, hook);
+        let reward = m.reward(&cfg.weights);
+        self.acc.add(&m, reward);
+        self.steps += 1;
+        metrics::observe(cfg, &self.batch.rho, &self.batch.av_y, &self.batch.av_speed, &mut self.obs);
+        Ok(StepOutcome {
+            obs: self.obs.clone(),
+            reward,
+            terminated: false,
+            truncated: self.steps >= cfg.episode_steps,
+            metrics: m,
+        })
+    }
+
+    /// The current observation.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// The summary of the episode so far.
+    pub fn summary(&self) -> EpisodeSummary {
+        self.acc.summary()
+    }
+
+    /// Cell averages of the density, physical units.
+    pub fn density(&self) -> &[f64] {
+        &self.batch.rho
+    }
+
+    /// AV positions (unwrapped on a ring).
+    pub fn av_positions(&self) -> &[f64] {
+        &self.batch.av_y
+    }
+
+    /// AV speeds (over the last control step after a step), physical units.
+    pub fn av_speeds(&self) -> &[f64] {
+        &self.batch.av_speed
+    }
+
+    /// Simulated time.
+    pub fn time(&self) -> f64 {
+        self.batch.t[0]
+    }
+
+    /// Control steps taken in this episode.
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Observation length.
+    pub fn obs_dim(&self) -> usize {
+        self.scenario.obs_dim()
+    }
+
+    /// Action length (one per AV).
+    pub fn act_dim(&self) -> usize {
+        self.scenario.act_dim()
+    }
+}

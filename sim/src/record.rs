@@ -1,0 +1,93 @@
+//! [`run_episode`]: one whole episode recorded for `learner simulate` (density.csv, av.csv).
+
+use crate::env::{ActionError, Env};
+use crate::metrics::EpisodeSummary;
+use crate::scenario::{Config, Scenario};
+use crate::solver::EnvMut;
+
+/// One AV sample of an [`EpisodeRecord`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AvSample {
+    /// Time.
+    pub t: f64,
+    /// AV index (upstream first).
+    pub av: usize,
+    /// Position (wrapped into [0, L) on a ring; at most L on an open road).
+    pub position: f64,
+    /// Actual speed over the last PDE step, scenario units.
+    pub speed: f64,
+}
+
+/// What one recorded episode holds, in the scenario's physical units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    /// Saved times: 0, then every `time.save_every` (on the PDE time grid).
+    pub times: Vec<f64>,
+    /// Cell centres.
+    pub cell_centers: Vec<f64>,
+    /// `[saved time][cell]` densities.
+    pub density: Vec<Vec<f64>>,
+    /// Every AV at every saved time.
+    pub avs: Vec<AvSample>,
+    /// The episode summary (normalized units).
+    pub summary: EpisodeSummary,
+    /// Road length.
+    pub length: f64,
+    /// Jam density.
+    pub rho_max: f64,
+    /// Free-flow speed.
+    pub v_max: f64,
+}
+
+fn save(cfg: &Config, t: f64, rho: &[f64], av_y: &[f64], av_speed: &[f64], rec: &mut EpisodeRecord) {
+    rec.times.push(t);
+    rec.density.push(rho.to_vec());
+    for (i, (&y, &v)) in av_y.iter().zip(av_speed).enumerate() {
+        let position = if cfg.ring { y.rem_euclid(cfg.length) } else { y.min(cfg.length) };
+        rec.avs.push(AvSample { t, av: i, position, speed: v });
+    }
+}
+
+/// Runs one whole episode from `seed`. Before each control step `controller(obs, actions)` is
+/// called with `actions` pre-filled with each AV's configured speed (fraction of V_max); it may
+/// overwrite them. Returns the recording, or the first invalid action.
+pub fn run_episode(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut dyn FnMut(&[f32], &mut [f32]),
+) -> Result<EpisodeRecord, ActionError> {
+    let cfg = scenario.config();
+    let mut env = Env::new(scenario);
+    env.reset(seed);
+    let mut rec = EpisodeRecord {
+        times: Vec::new(),
+        cell_centers: (0..cfg.cells).map(|j| (j as f64 + 0.5) * cfg.dx).collect(),
+        density: Vec::new(),
+        avs: Vec::new(),
+        summary: EpisodeSummary::default(),
+        length: cfg.length,
+        rho_max: cfg.fd.rho_max,
+        v_max: cfg.fd.v_max,
+    };
+    save(cfg, 0.0, env.density(), env.av_positions(), env.av_speeds(), &mut rec);
+    let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
+    let mut actions = defaults.clone();
+    let mut obs = env.obs().to_vec();
+    let mut next_save = cfg.save_every;
+    let eps = 1e-9 * cfg.dt;
+    for _ in 0..cfg.episode_steps {
+        actions.copy_from_slice(&defaults);
+        controller(&obs, &mut actions);
+        let out = env.step_with(&actions, |cfg: &Config, s: &EnvMut<'_>| {
+            if *s.t >= next_save - eps {
+                save(cfg, *s.t, s.rho, s.av_y, s.av_speed, &mut rec);
+                while next_save <= *s.t + eps {
+                    next_save += cfg.save_every;
+                }
+            }
+        })?;
+        obs.copy_from_slice(&out.obs);
+    }
+    rec.summary = env.summary();
+    Ok(rec)
+}

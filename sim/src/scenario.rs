@@ -1,0 +1,912 @@
+//! Scenario files: the TOML schema, its validation into [`Scenario`], and the built-in scenarios.
+//!
+//! A scenario is parsed with serde (`deny_unknown_fields` everywhere) into a raw mirror of the
+//! file, then validated once into a [`Config`] whose fields the solver uses without re-checking.
+//! The raw mirror is kept so that [`Scenario::to_toml_string`] round-trips. Every validation
+//! error names the file, the field path, the offending value and what was expected. The schema
+//! is documented field by field in `docs/scenarios.md`.
+
+use std::fmt;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::flux::Greenshields;
+
+/// Built-in scenarios, embedded from `scenarios/*.toml`; the first is the default.
+const BUILTINS: &[(&str, &str)] = &[
+    ("shockwave", include_str!("../../scenarios/shockwave.toml")),
+    ("ring", include_str!("../../scenarios/ring.toml")),
+    ("bottleneck", include_str!("../../scenarios/bottleneck.toml")),
+    ("peak-hour", include_str!("../../scenarios/peak-hour.toml")),
+    ("incident", include_str!("../../scenarios/incident.toml")),
+    ("variable-demand", include_str!("../../scenarios/variable-demand.toml")),
+];
+
+const BUILTIN_NAMES: &[&str] =
+    &["shockwave", "ring", "bottleneck", "peak-hour", "incident", "variable-demand"];
+
+/// Substeps per control step when `[control] interval` is not given.
+pub const DEFAULT_SUBSTEPS: usize = 10;
+/// Sensor bins of the observation when `[control] sensors` is not given.
+pub const DEFAULT_SENSORS: usize = 50;
+/// Reward weights [w1, w2, w3] when `[control] reward_weights` is not given.
+pub const DEFAULT_REWARD_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
+
+/// A scenario that could not be loaded: every variant names the file (`origin`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// Neither a built-in name nor an existing file.
+    #[error("unknown scenario `{name}`: expected a built-in name ({known}) or a path to a .toml file")]
+    UnknownScenario {
+        /// What was asked for.
+        name: String,
+        /// The built-in names, comma separated.
+        known: String,
+    },
+    /// The file could not be read.
+    #[error("{origin}: cannot read the scenario file: {message}")]
+    Io {
+        /// The path.
+        origin: String,
+        /// The OS error.
+        message: String,
+    },
+    /// TOML syntax, an unknown or missing key, or a value of the wrong type.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// The parser's message (it names the key, the line and, for unknown keys, the allowed ones).
+        message: String,
+    },
+    /// A value that parses but is out of range or inconsistent.
+    #[error("{origin}: field `{field}` = {value}: expected {expected}")]
+    Invalid {
+        /// The file.
+        origin: String,
+        /// The field path, e.g. `road.cells` or `av[1].alpha`.
+        field: String,
+        /// The offending value as written.
+        value: String,
+        /// What would have been accepted.
+        expected: String,
+    },
+}
+
+// ---------------------------------------------------------------------------------------------
+// The raw file, as serde reads it.
+
+/// Road boundary condition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum BoundaryKind {
+    /// An open road: transparent ends unless `[inflow]`/`[outflow]` are given.
+    #[default]
+    Open,
+    /// A ring road (periodic), as in the Sugiyama experiment.
+    Ring,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    description: Option<String>,
+    road: RawRoad,
+    initial: RawInitial,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    av: Vec<RawAv>,
+    time: RawTime,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    control: Option<RawControl>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    inflow: Option<RawProfile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    outflow: Option<RawProfile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    capacity: Option<RawCapacity>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRoad {
+    #[serde(default = "one")]
+    length: f64,
+    cells: i64,
+    #[serde(default = "one")]
+    v_max: f64,
+    #[serde(default = "one")]
+    rho_max: f64,
+    #[serde(default)]
+    boundary: BoundaryKind,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInitial {
+    segments: Vec<RawSegment>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    shift_range: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    noise: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSegment {
+    from: f64,
+    to: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rho: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rho_range: Option<[f64; 2]>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAv {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    position: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    position_range: Option<[f64; 2]>,
+    alpha: f64,
+    speed: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTime {
+    horizon: f64,
+    cfl: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    save_every: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawControl {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    interval: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sensors: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    reward_weights: Option<[f64; 3]>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProfile {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    points: Option<Vec<RawPoint>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    random: Option<RawRandom>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPoint {
+    t: f64,
+    flux: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRandom {
+    every: f64,
+    min: f64,
+    max: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCapacity {
+    zones: Vec<RawZone>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawZone {
+    from: f64,
+    to: f64,
+    factor: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    start: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    end: Option<f64>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// The validated configuration the solver reads.
+
+/// A value or a uniform range drawn from the reset seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Range {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl Range {
+    fn fixed(v: f64) -> Range {
+        Range { lo: v, hi: v }
+    }
+    /// Draws from the range; a fixed value consumes no randomness so that adding a range to one
+    /// field does not change the draws of the others.
+    pub fn draw(&self, rng: &mut impl rand::Rng) -> f64 {
+        if self.hi > self.lo { rng.random_range(self.lo..self.hi) } else { self.lo }
+    }
+}
+
+/// One initial segment, in physical units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Segment {
+    pub from: f64,
+    pub to: f64,
+    pub rho: Range,
+}
+
+/// One AV's configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct AvConfig {
+    pub position: Range,
+    pub alpha: f64,
+    /// Desired speed when no policy drives the AV, physical units.
+    pub speed: f64,
+}
+
+/// A boundary flux profile (upstream demand or downstream supply), in flux units.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Profile {
+    /// Piecewise linear through (t, flux), constant before the first and after the last point.
+    Points(Vec<(f64, f64)>),
+    /// Piecewise linear through knots every `every`, each knot uniform in [lo, hi] from the seed.
+    Random { every: f64, lo: f64, hi: f64, knots: usize },
+}
+
+impl Profile {
+    /// Number of per-episode random knots this profile needs.
+    pub fn knots(&self) -> usize {
+        match self {
+            Profile::Points(_) => 0,
+            Profile::Random { knots, .. } => *knots,
+        }
+    }
+
+    /// The profile value at time `t`; `knots` are this episode's random knot values.
+    #[inline]
+    pub fn value(&self, t: f64, knots: &[f64]) -> f64 {
+        match self {
+            Profile::Points(p) => {
+                if t <= p[0].0 {
+                    return p[0].1;
+                }
+                for w in p.windows(2) {
+                    let ((t0, q0), (t1, q1)) = (w[0], w[1]);
+                    if t < t1 {
+                        return q0 + (q1 - q0) * (t - t0) / (t1 - t0);
+                    }
+                }
+                p[p.len() - 1].1
+            }
+            Profile::Random { every, .. } => {
+                let s = (t / every).max(0.0);
+                let k = (s.floor() as usize).min(knots.len() - 1);
+                if k + 1 >= knots.len() {
+                    return knots[knots.len() - 1];
+                }
+                let w = s - k as f64;
+                knots[k] + (knots[k + 1] - knots[k]) * w
+            }
+        }
+    }
+}
+
+/// A capacity zone: cells whose centre lies in [from, to) keep a fraction `factor` of the
+/// capacity (scaled rho_max) while start <= t < end.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Zone {
+    pub from: f64,
+    pub to: f64,
+    pub factor: f64,
+    pub start: f64,
+    pub end: f64,
+}
+
+/// The validated configuration: everything the solver needs, checked once.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Config {
+    pub name: String,
+    pub fd: Greenshields,
+    pub length: f64,
+    pub cells: usize,
+    pub dx: f64,
+    pub ring: bool,
+    pub segments: Vec<Segment>,
+    pub shift: Range,
+    pub noise: f64,
+    pub avs: Vec<AvConfig>,
+    /// Horizon actually simulated: `episode_steps * control_dt`.
+    pub horizon: f64,
+    pub cfl: f64,
+    /// PDE time step; V_max dt / dx <= cfl.
+    pub dt: f64,
+    pub substeps: usize,
+    pub control_dt: f64,
+    pub episode_steps: u32,
+    pub save_every: f64,
+    pub sensors: usize,
+    pub weights: [f64; 3],
+    pub inflow: Option<Profile>,
+    pub outflow: Option<Profile>,
+    pub zones: Vec<Zone>,
+}
+
+/// A validated scenario (cheap to clone: the configuration is shared).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    raw: RawScenario,
+    origin: String,
+    cfg: Arc<Config>,
+}
+
+struct Check<'a> {
+    origin: &'a str,
+}
+
+impl Check<'_> {
+    fn err(&self, field: impl Into<String>, value: impl fmt::Display, expected: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            origin: self.origin.to_string(),
+            field: field.into(),
+            value: value.to_string(),
+            expected: expected.into(),
+        }
+    }
+    fn finite(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() { Ok(v) } else { Err(self.err(field, v, "a finite number")) }
+    }
+    fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 { Ok(v) } else { Err(self.err(field, v, "a finite number > 0")) }
+    }
+    fn within(&self, field: &str, v: f64, lo: f64, hi: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(self.err(field, v, format!("a number in [{lo}, {hi}]")))
+        }
+    }
+    fn range(&self, field: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<Range, ConfigError> {
+        let shown = format!("[{}, {}]", r[0], r[1]);
+        if !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1] && r[0] >= lo && r[1] <= hi) {
+            return Err(self.err(field, shown, format!("[lo, hi] with {lo} <= lo <= hi <= {hi}")));
+        }
+        Ok(Range { lo: r[0], hi: r[1] })
+    }
+}
+
+/// Finds the `[table]` header that precedes byte offset `at`, to name the table of a parse error.
+fn table_at(text: &str, at: usize) -> Option<String> {
+    // Include the line the error points at: a missing key points at its table's header.
+    let at = at.min(text.len());
+    let end = text[at..].find('\n').map_or(text.len(), |k| at + k);
+    let head = text.get(..end)?;
+    head.lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.to_string())
+}
+
+fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
+    let c = Check { origin };
+    if raw.name.trim().is_empty() {
+        return Err(c.err("name", "\"\"", "a non-empty name"));
+    }
+    // [road]
+    let r = &raw.road;
+    let length = c.positive("road.length", r.length)?;
+    if r.cells <= 0 || r.cells > 1_000_000 {
+        return Err(c.err("road.cells", r.cells, "an integer in [1, 1000000]"));
+    }
+    let cells = r.cells as usize;
+    let v_max = c.positive("road.v_max", r.v_max)?;
+    let rho_max = c.positive("road.rho_max", r.rho_max)?;
+    let fd = Greenshields { v_max, rho_max };
+    let ring = r.boundary == BoundaryKind::Ring;
+    let dx = length / cells as f64;
+    let tol = 1e-9 * length;
+
+    // [initial]
+    let segs = &raw.initial.segments;
+    if segs.is_empty() {
+        return Err(c.err("initial.segments", "[]", "at least one segment covering [0, road.length]"));
+    }
+    let mut segments = Vec::with_capacity(segs.len());
+    for (i, s) in segs.iter().enumerate() {
+        let f = format!("initial.segments[{i}]");
+        let from = c.finite(&format!("{f}.from"), s.from)?;
+        let to = c.finite(&format!("{f}.to"), s.to)?;
+        if to <= from {
+            return Err(c.err(format!("{f}.to"), to, format!("a position > from = {from}")));
+        }
+        let expected_from = if i == 0 { 0.0 } else { segs[i - 1].to };
+        if (from - expected_from).abs() > tol {
+            let what = if i == 0 {
+                "0 (the first segment starts at the road's start)".to_string()
+            } else if from < expected_from {
+                format!("{expected_from}: it overlaps segment {} which ends there", i - 1)
+            } else {
+                format!("{expected_from}: it leaves a gap after segment {} which ends there", i - 1)
+            };
+            return Err(c.err(format!("{f}.from"), from, what));
+        }
+        if i + 1 == segs.len() && (to - length).abs() > tol {
+            return Err(c.err(
+                format!("{f}.to"),
+                to,
+                format!("road.length = {length} (the last segment ends at the road's end)"),
+            ));
+        }
+        let rho = match (s.rho, s.rho_range) {
+            (Some(v), None) => Range::fixed(c.within(&format!("{f}.rho"), v, 0.0, rho_max)?),
+            (None, Some(rg)) => c.range(&format!("{f}.rho_range"), rg, 0.0, rho_max)?,
+            (Some(v), Some(_)) => {
+                return Err(c.err(format!("{f}.rho"), v, "either `rho` or `rho_range`, not both"));
+            }
+            (None, None) => {
+                return Err(c.err(format!("{f}.rho"), "(missing)", format!("a density in [0, {rho_max}]")));
+            }
+        };
+        segments.push(Segment { from: if i == 0 { 0.0 } else { from }, to, rho });
+    }
+    if let Some(last) = segments.last_mut() {
+        last.to = length;
+    }
+    let shift = match raw.initial.shift_range {
+        None => Range::fixed(0.0),
+        Some(rg) => {
+            let rg = c.range("initial.shift_range", rg, -length, length)?;
+            if !ring && segments.len() > 1 {
+                // Interior breakpoints move by the shift; the first and last segments must stay non-empty.
+                let room_lo = -(segments[0].to - segments[0].from);
+                let last = segments[segments.len() - 1];
+                let room_hi = last.to - last.from;
+                if rg.lo <= room_lo || rg.hi >= room_hi {
+                    return Err(c.err(
+                        "initial.shift_range",
+                        format!("[{}, {}]", rg.lo, rg.hi),
+                        format!("a range inside ({room_lo}, {room_hi}) so that the first and last segments stay non-empty"),
+                    ));
+                }
+            }
+            rg
+        }
+    };
+    let noise = match raw.initial.noise {
+        None => 0.0,
+        Some(v) => c.within("initial.noise", v, 0.0, rho_max)?,
+    };
+
+    // [[av]]
+    let mut avs = Vec::with_capacity(raw.av.len());
+    for (i, a) in raw.av.iter().enumerate() {
+        let f = format!("av[{i}]");
+        let on_road = |field: &str, v: f64| -> Result<f64, ConfigError> {
+            if v.is_finite() && v >= 0.0 && v < length {
+                Ok(v)
+            } else {
+                Err(c.err(field, v, format!("a position on the road, in [0, {length})")))
+            }
+        };
+        let position = match (a.position, a.position_range) {
+            (Some(p), None) => Range::fixed(on_road(&format!("{f}.position"), p)?),
+            (None, Some(rg)) => {
+                on_road(&format!("{f}.position_range"), rg[0])?;
+                on_road(&format!("{f}.position_range"), rg[1])?;
+                c.range(&format!("{f}.position_range"), rg, 0.0, length)?
+            }
+            (Some(p), Some(_)) => {
+                return Err(c.err(format!("{f}.position"), p, "either `position` or `position_range`, not both"));
+            }
+            (None, None) => {
+                return Err(c.err(format!("{f}.position"), "(missing)", format!("a position in [0, {length})")));
+            }
+        };
+        if !(a.alpha.is_finite() && a.alpha > 0.0 && a.alpha < 1.0) {
+            return Err(c.err(format!("{f}.alpha"), a.alpha, "a lane fraction in the open interval (0, 1)"));
+        }
+        let speed = c.within(&format!("{f}.speed"), a.speed, 0.0, v_max)?;
+        if let Some(prev) = avs.last() {
+            let prev: &AvConfig = prev;
+            if position.lo < prev.position.hi || (position.lo == prev.position.hi && position.hi == position.lo) {
+                return Err(c.err(
+                    format!("{f}.position"),
+                    position.lo,
+                    format!(
+                        "a position beyond av[{}] (at most {}): AVs are listed from upstream to downstream and never overtake",
+                        i - 1,
+                        prev.position.hi
+                    ),
+                ));
+            }
+        }
+        avs.push(AvConfig { position, alpha: a.alpha, speed });
+    }
+
+    // [time] and [control]
+    let t = &raw.time;
+    let horizon_req = c.positive("time.horizon", t.horizon)?;
+    if !(t.cfl.is_finite() && t.cfl > 0.0 && t.cfl < 1.0) {
+        return Err(c.err("time.cfl", t.cfl, "a CFL number in (0, 1): V_max dt / dx <= cfl < 1"));
+    }
+    let cfl = t.cfl;
+    let dt_max = cfl * dx / v_max;
+    let ctl = raw.control.clone().unwrap_or_default();
+    let control_dt = match ctl.interval {
+        Some(iv) => c.positive("control.interval", iv)?,
+        None => {
+            // Default: about DEFAULT_SUBSTEPS substeps per control step, and a whole number of
+            // control steps in the horizon.
+            let n = (horizon_req / (DEFAULT_SUBSTEPS as f64 * dt_max) - 1e-9).ceil().max(1.0);
+            horizon_req / n
+        }
+    };
+    if control_dt > horizon_req * (1.0 + 1e-9) {
+        return Err(c.err("control.interval", control_dt, format!("at most time.horizon = {horizon_req}")));
+    }
+    let substeps = ((control_dt / dt_max) - 1e-9).ceil().max(1.0) as usize;
+    let dt = control_dt / substeps as f64;
+    // The CFL condition is a precondition of the scheme, checked here once.
+    debug_assert!(v_max * dt / dx <= cfl * (1.0 + 1e-12));
+    let steps_f = (horizon_req / control_dt - 1e-9).ceil().max(1.0);
+    if steps_f > u32::MAX as f64 / 2.0 || substeps > 100_000_000 {
+        return Err(c.err("time.horizon", horizon_req, "a horizon of fewer than 2^31 control steps"));
+    }
+    let episode_steps = steps_f as u32;
+    let horizon = episode_steps as f64 * control_dt;
+    let save_every = match t.save_every {
+        Some(s) => c.positive("time.save_every", s)?,
+        None => control_dt,
+    };
+    let sensors = match ctl.sensors {
+        None => DEFAULT_SENSORS,
+        Some(s) if (1..=100_000).contains(&s) => s as usize,
+        Some(s) => return Err(c.err("control.sensors", s, "an integer in [1, 100000]")),
+    };
+    let weights = ctl.reward_weights.unwrap_or(DEFAULT_REWARD_WEIGHTS);
+    for (k, w) in weights.iter().enumerate() {
+        c.finite(&format!("control.reward_weights[{k}]"), *w)?;
+    }
+
+    // [inflow], [outflow]
+    let profile = |name: &str, p: &Option<RawProfile>| -> Result<Option<Profile>, ConfigError> {
+        let Some(p) = p else { return Ok(None) };
+        if ring {
+            return Err(c.err(name, "(a table)", "no boundary profile on a ring road (road.boundary = \"ring\")"));
+        }
+        match (&p.points, &p.random) {
+            (Some(pts), None) => {
+                if pts.is_empty() {
+                    return Err(c.err(format!("{name}.points"), "[]", "at least one { t, flux } point"));
+                }
+                let mut out = Vec::with_capacity(pts.len());
+                for (k, q) in pts.iter().enumerate() {
+                    let tk = c.finite(&format!("{name}.points[{k}].t"), q.t)?;
+                    let fk = c.within(&format!("{name}.points[{k}].flux"), q.flux, 0.0, f64::MAX)?;
+                    if let Some(&(tp, _)) = out.last()
+                        && tk <= tp
+                    {
+                        return Err(c.err(format!("{name}.points[{k}].t"), tk, format!("a time > {tp} (points in increasing time)")));
+                    }
+                    out.push((tk, fk));
+                }
+                Ok(Some(Profile::Points(out)))
+            }
+            (None, Some(rd)) => {
+                let every = c.positive(&format!("{name}.random.every"), rd.every)?;
+                let lo = c.within(&format!("{name}.random.min"), rd.min, 0.0, f64::MAX)?;
+                let hi = c.within(&format!("{name}.random.max"), rd.max, lo, f64::MAX)?;
+                let knots = (horizon / every).ceil() as usize + 2;
+                if knots > 1_000_000 {
+                    return Err(c.err(format!("{name}.random.every"), every, "at most 10^6 knots over the horizon"));
+                }
+                Ok(Some(Profile::Random { every, lo, hi, knots }))
+            }
+            _ => Err(c.err(name, "(a table)", "exactly one of `points` or `random`")),
+        }
+    };
+    let inflow = profile("inflow", &raw.inflow)?;
+    let outflow = profile("outflow", &raw.outflow)?;
+
+    // [capacity]
+    let mut zones = Vec::new();
+    if let Some(cap) = &raw.capacity {
+        if cap.zones.len() > 64 {
+            return Err(c.err("capacity.zones", cap.zones.len(), "at most 64 zones"));
+        }
+        for (k, z) in cap.zones.iter().enumerate() {
+            let f = format!("capacity.zones[{k}]");
+            let from = c.within(&format!("{f}.from"), z.from, 0.0, length)?;
+            let to = c.within(&format!("{f}.to"), z.to, 0.0, length)?;
+            if to <= from {
+                return Err(c.err(format!("{f}.to"), to, format!("a position > from = {from}")));
+            }
+            if !(z.factor.is_finite() && z.factor > 0.0 && z.factor <= 1.0) {
+                return Err(c.err(format!("{f}.factor"), z.factor, "a capacity fraction in (0, 1]"));
+            }
+            let start = c.finite(&format!("{f}.start"), z.start.unwrap_or(0.0))?;
+            let end = match z.end {
+                None => f64::INFINITY,
+                Some(e) if e.is_finite() && e > start => e,
+                Some(e) => return Err(c.err(format!("{f}.end"), e, format!("a time > start = {start}"))),
+            };
+            zones.push(Zone { from, to, factor: z.factor, start, end });
+        }
+    }
+
+    Ok(Config {
+        name: raw.name.clone(),
+        fd,
+        length,
+        cells,
+        dx,
+        ring,
+        segments,
+        shift,
+        noise,
+        avs,
+        horizon,
+        cfl,
+        dt,
+        substeps,
+        control_dt,
+        episode_steps,
+        save_every,
+        sensors,
+        weights,
+        inflow,
+        outflow,
+        zones,
+    })
+}
+
+impl Scenario {
+    /// Parses and validates a scenario; `origin` (a file name) prefixes every error.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ConfigError> {
+        let raw: RawScenario = toml::from_str(text).map_err(|e| {
+            let table = e.span().and_then(|s| table_at(text, s.start));
+            let mut message = e.message().trim().to_string();
+            if let Some(t) = table {
+                message = format!("in table {t}: {message}");
+            } else {
+                message = format!("at top level: {message}");
+            }
+            if let Some(span) = e.span() {
+                let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+                let snippet = text.lines().nth(line - 1).unwrap_or("").trim();
+                message = format!("line {line} (`{snippet}`), {message}");
+            }
+            ConfigError::Parse { origin: origin.to_string(), message }
+        })?;
+        Scenario::from_raw(raw, origin)
+    }
+
+    fn from_raw(raw: RawScenario, origin: &str) -> Result<Scenario, ConfigError> {
+        let cfg = validate(&raw, origin)?;
+        Ok(Scenario { raw, origin: origin.to_string(), cfg: Arc::new(cfg) })
+    }
+
+    /// Loads a built-in scenario by name, or a scenario file by path.
+    pub fn load(name_or_path: &str) -> Result<Scenario, ConfigError> {
+        if let Some((name, text)) = BUILTINS.iter().find(|(n, _)| *n == name_or_path) {
+            return Scenario::from_toml_str(text, &format!("scenarios/{name}.toml (built-in)"));
+        }
+        let path = std::path::Path::new(name_or_path);
+        if path.is_file() {
+            // Reading the scenario file is the only IO this crate does.
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| ConfigError::Io { origin: name_or_path.to_string(), message: e.to_string() })?;
+            return Scenario::from_toml_str(&text, name_or_path);
+        }
+        if name_or_path.ends_with(".toml") || name_or_path.contains(std::path::MAIN_SEPARATOR) {
+            return Err(ConfigError::Io { origin: name_or_path.to_string(), message: "no such file".to_string() });
+        }
+        Err(ConfigError::UnknownScenario { name: name_or_path.to_string(), known: BUILTIN_NAMES.join(", ") })
+    }
+
+    /// The built-in scenario names; "shockwave" first, the default.
+    pub fn builtin_names() -> &'static [&'static str] {
+        BUILTIN_NAMES
+    }
+
+    /// The built-in scenario's TOML text, if `name` is one.
+    pub fn builtin_text(name: &str) -> Option<&'static str> {
+        BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+    }
+
+    /// Serializes the scenario; [`Scenario::from_toml_str`] reads it back to an equal scenario.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(&self.raw).unwrap_or_else(|e| format!("# cannot serialize scenario: {e}\n"))
+    }
+
+    /// The scenario's name.
+    pub fn name(&self) -> &str {
+        &self.cfg.name
+    }
+
+    /// Where it was read from (a path or `scenarios/<name>.toml (built-in)`).
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// Number of AVs.
+    pub fn n_avs(&self) -> usize {
+        self.cfg.avs.len()
+    }
+
+    /// The same road, initial data and time settings, without any AV (the `--no-av` case).
+    pub fn without_avs(&self) -> Scenario {
+        let mut raw = self.raw.clone();
+        raw.av.clear();
+        self.rebuilt(raw)
+    }
+
+    /// The same scenario with reward weights [w1, w2, w3].
+    pub fn with_reward_weights(&self, w: [f64; 3]) -> Scenario {
+        let mut raw = self.raw.clone();
+        raw.control.get_or_insert_with(RawControl::default).reward_weights = Some(w);
+        self.rebuilt(raw)
+    }
+
+    fn rebuilt(&self, raw: RawScenario) -> Scenario {
+        match validate(&raw, &self.origin) {
+            Ok(cfg) => Scenario { raw, origin: self.origin.clone(), cfg: Arc::new(cfg) },
+            // Removing AVs or changing finite weights cannot invalidate a valid scenario; a
+            // non-finite weight keeps the previous configuration.
+            Err(_) => self.clone(),
+        }
+    }
+
+    /// Observation length of one env: sensor bins + 2 per AV.
+    pub fn obs_dim(&self) -> usize {
+        self.cfg.sensors + 2 * self.cfg.avs.len()
+    }
+
+    /// Action length of one env: one desired speed per AV.
+    pub fn act_dim(&self) -> usize {
+        self.cfg.avs.len()
+    }
+
+    /// Free-flow speed V_max in the scenario's units.
+    pub fn v_max(&self) -> f64 {
+        self.cfg.fd.v_max
+    }
+
+    /// Jam density rho_max in the scenario's units.
+    pub fn rho_max(&self) -> f64 {
+        self.cfg.fd.rho_max
+    }
+
+    /// Road length.
+    pub fn length(&self) -> f64 {
+        self.cfg.length
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.cfg.cells
+    }
+
+    /// True on a ring road.
+    pub fn is_ring(&self) -> bool {
+        self.cfg.ring
+    }
+
+    /// Each AV's configured desired speed as a fraction of V_max (the "no policy" action).
+    pub fn av_speeds(&self) -> Vec<f64> {
+        self.cfg.avs.iter().map(|a| a.speed / self.cfg.fd.v_max).collect()
+    }
+
+    /// Reward weights [w1, w2, w3].
+    pub fn reward_weights(&self) -> [f64; 3] {
+        self.cfg.weights
+    }
+
+    /// Control steps per episode (the time limit).
+    pub fn episode_steps(&self) -> u32 {
+        self.cfg.episode_steps
+    }
+
+    /// Simulated time per control step.
+    pub fn control_interval(&self) -> f64 {
+        self.cfg.control_dt
+    }
+
+    /// PDE substeps per control step.
+    pub fn substeps(&self) -> usize {
+        self.cfg.substeps
+    }
+
+    /// PDE time step.
+    pub fn dt(&self) -> f64 {
+        self.cfg.dt
+    }
+
+    /// Simulated episode length (`episode_steps * control_interval`).
+    pub fn horizon(&self) -> f64 {
+        self.cfg.horizon
+    }
+
+    /// Number of observation sensor bins.
+    pub fn sensors(&self) -> usize {
+        self.cfg.sensors
+    }
+
+    pub(crate) fn config(&self) -> &Config {
+        &self.cfg
+    }
+}
+
+impl Default for Scenario {
+    /// The default built-in scenario, `shockwave`.
+    fn default() -> Scenario {
+        Scenario::load(BUILTIN_NAMES[0]).expect("built-in scenarios are valid (tested)")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load_and_round_trip() {
+        for name in Scenario::builtin_names() {
+            let s = Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(s.name(), *name);
+            let back = Scenario::from_toml_str(&s.to_toml_string(), "round-trip").unwrap();
+            assert_eq!(back.cfg, s.cfg, "{name}");
+        }
+        assert_eq!(Scenario::builtin_names()[0], "shockwave");
+    }
+
+    #[test]
+    fn shockwave_defaults() {
+        let s = Scenario::load("shockwave").unwrap();
+        assert_eq!(s.cells(), 200);
+        assert_eq!(s.n_avs(), 1);
+        assert_eq!(s.obs_dim(), 52);
+        assert_eq!(s.act_dim(), 1);
+        assert_eq!(s.substeps(), 10);
+        assert_eq!(s.reward_weights(), [0.2, 0.3, 0.5]);
+        assert!(s.v_max() * s.dt() / (s.length() / s.cells() as f64) <= s.cfg.cfl + 1e-12);
+    }
+
+    #[test]
+    fn without_avs_and_weights() {
+        let s = Scenario::load("shockwave").unwrap();
+        let n = s.without_avs();
+        assert_eq!(n.n_avs(), 0);
+        assert_eq!(n.obs_dim(), 50);
+        assert_eq!(n.act_dim(), 0);
+        let w = s.with_reward_weights([0.9, 0.0, 0.1]);
+        assert_eq!(w.reward_weights(), [0.9, 0.0, 0.1]);
+        let back = Scenario::from_toml_str(&w.to_toml_string(), "x").unwrap();
+        assert_eq!(back.reward_weights(), [0.9, 0.0, 0.1]);
+    }
+
+    #[test]
+    fn profile_interpolates() {
+        let p = Profile::Points(vec![(0.0, 1.0), (1.0, 3.0)]);
+        assert_eq!(p.value(-1.0, &[]), 1.0);
+        assert_eq!(p.value(0.5, &[]), 2.0);
+        assert_eq!(p.value(2.0, &[]), 3.0);
+        let r = Profile::Random { every: 1.0, lo: 0.0, hi: 1.0, knots: 3 };
+        assert_eq!(r.value(0.5, &[0.0, 1.0, 1.0]), 0.5);
+        assert_eq!(r.value(10.0, &[0.0, 1.0, 0.25]), 0.25);
+    }
+}

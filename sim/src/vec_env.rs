@@ -1,0 +1,229 @@
+//! [`VecEnv`]: many environments of one scenario, stepped together, with auto-reset.
+//!
+//! All state is struct-of-arrays (see [`crate::solver::Batch`]) and every output buffer
+//! (`obs`, `final_obs`, `rewards`, `terminated`, `truncated`, `finished`) is allocated once in
+//! [`VecEnv::new`]; [`VecEnv::step`] allocates nothing (tested with a counting allocator).
+//!
+//! Seeds: episode k of env e starts from `episode_seed(seed, e, k)`, a SplitMix64 mix, so a
+//! `VecEnv` built with the same seed and fed the same actions is bit-identical.
+
+use crate::env::{self, ActionError};
+use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
+use crate::scenario::Scenario;
+use crate::solver::{self, Batch};
+
+/// SplitMix64 finaliser (Steele, Lea & Flood 2014): a bijective mix of 64 bits.
+#[inline]
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The reset seed of episode `k` of env `e` in a [`VecEnv`] built with `seed`.
+pub fn episode_seed(seed: u64, env: usize, k: u64) -> u64 {
+    splitmix64(splitmix64(seed ^ splitmix64(env as u64)) ^ k)
+}
+
+/// Many environments of one scenario, with auto-reset.
+#[derive(Clone, Debug)]
+pub struct VecEnv {
+    scenario: Scenario,
+    seed: u64,
+    batch: Batch,
+    obs_dim: usize,
+    act_dim: usize,
+    /// `[n_envs * obs_dim]`; for an env that just ended, the first obs of its next episode.
+    obs: Vec<f32>,
+    /// `[n_envs * obs_dim]`; the last obs of the episode that just ended (where done).
+    final_obs: Vec<f32>,
+    /// `[n_envs]`
+    rewards: Vec<f32>,
+    /// `[n_envs]`, always false (no terminal states).
+    terminated: Vec<bool>,
+    /// `[n_envs]`, true where the time limit was reached in the last step.
+    truncated: Vec<bool>,
+    /// Episodes that ended in the last step; capacity n_envs, never reallocated.
+    finished: Vec<(usize, EpisodeSummary)>,
+    /// `[n_envs]` metrics of the last step.
+    metrics: Vec<StepMetrics>,
+    /// `[n_envs]` running sums of the current episodes.
+    acc: Vec<EpisodeAcc>,
+    /// `[n_envs]` control steps taken in the current episodes.
+    steps: Vec<u32>,
+    /// `[n_envs]` index of the current episode of each env.
+    episode: Vec<u64>,
+}
+
+impl VecEnv {
+    /// `n_envs` environments of `scenario`, reset with seeds derived from `seed`.
+    pub fn new(scenario: &Scenario, n_envs: usize, seed: u64) -> VecEnv {
+        let cfg = scenario.config();
+        let obs_dim = scenario.obs_dim();
+        let act_dim = scenario.act_dim();
+        let mut v = VecEnv {
+            scenario: scenario.clone(),
+            seed,
+            batch: Batch::new(cfg, n_envs),
+            obs_dim,
+            act_dim,
+            obs: vec![0.0; n_envs * obs_dim],
+            final_obs: vec![0.0; n_envs * obs_dim],
+            rewards: vec![0.0; n_envs],
+            terminated: vec![false; n_envs],
+            truncated: vec![false; n_envs],
+            finished: Vec::with_capacity(n_envs),
+            metrics: vec![StepMetrics::default(); n_envs],
+            acc: vec![EpisodeAcc::default(); n_envs],
+            steps: vec![0; n_envs],
+            episode: vec![0; n_envs],
+        };
+        for e in 0..n_envs {
+            v.reset_env(e);
+        }
+        v
+    }
+
+    fn reset_env(&mut self, e: usize) {
+        let cfg = self.scenario.config();
+        let seed = episode_seed(self.seed, e, self.episode[e]);
+        let mut s = self.batch.env(cfg, e);
+        solver::reset(cfg, &mut s, seed);
+        metrics::observe(cfg, s.rho, s.av_y, s.av_speed, &mut self.obs[e * self.obs_dim..(e + 1) * self.obs_dim]);
+        self.acc[e] = EpisodeAcc::default();
+        self.steps[e] = 0;
+    }
+
+    /// Number of environments.
+    pub fn n_envs(&self) -> usize {
+        self.batch.n
+    }
+
+    /// Observation length of one env.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Action length of one env (one desired speed per AV).
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    /// Starts a new episode in every environment (the next seed of each); returns `obs`.
+    pub fn reset(&mut self) -> &[f32] {
+        for e in 0..self.batch.n {
+            self.episode[e] += 1;
+            self.reset_env(e);
+        }
+        self.finished.clear();
+        self.terminated.fill(false);
+        self.truncated.fill(false);
+        &self.obs
+    }
+
+    /// Steps every env by one control step with `actions` `[n_envs * act_dim]` (fractions of
+    /// V_max; NaN/inf rejected before anything moves, out of [0, 1] clamped). Envs that reach the
+    /// time limit are truncated, their summary pushed to `finished`, their last observation
+    /// written to `final_obs`, and they are reset: `obs` holds their next episode's first obs.
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), ActionError> {
+        env::check_actions(actions, self.batch.n, self.act_dim)?;
+        self.finished.clear();
+        let od = self.obs_dim;
+        let ad = self.act_dim;
+        for e in 0..self.batch.n {
+            let cfg = self.scenario.config();
+            let mut s = self.batch.env(cfg, e);
+            let m = env::control_step(cfg, &mut s, &actions[e * ad..(e + 1) * ad], |_, _| {});
+            let reward = m.reward(&cfg.weights);
+            self.rewards[e] = reward as f32;
+            self.metrics[e] = m;
+            self.acc[e].add(&m, reward);
+            self.steps[e] += 1;
+            self.terminated[e] = false;
+            let obs = &mut self.obs[e * od..(e + 1) * od];
+            metrics::observe(cfg, s.rho, s.av_y, s.av_speed, obs);
+            if self.steps[e] >= cfg.episode_steps {
+                self.truncated[e] = true;
+                self.final_obs[e * od..(e + 1) * od].copy_from_slice(obs);
+                self.finished.push((e, self.acc[e].summary()));
+                self.episode[e] += 1;
+                self.reset_env(e);
+            } else {
+                self.truncated[e] = false;
+            }
+        }
+        Ok(())
+    }
+
+    /// `[n_envs * obs_dim]` current observations.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// `[n_envs * obs_dim]`; row e is meaningful only where `terminated[e] || truncated[e]`.
+    pub fn final_obs(&self) -> &[f32] {
+        &self.final_obs
+    }
+
+    /// `[n_envs]` rewards of the last step.
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards
+    }
+
+    /// `[n_envs]` (always false).
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    /// `[n_envs]` time-limit truncations of the last step.
+    pub fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    /// Episodes that ended in the last step: (env index, summary).
+    pub fn finished(&self) -> &[(usize, EpisodeSummary)] {
+        &self.finished
+    }
+
+    /// `[n_envs]` metrics of the last step.
+    pub fn metrics(&self) -> &[StepMetrics] {
+        &self.metrics
+    }
+
+    /// Cell densities of env `e`, physical units.
+    pub fn density(&self, e: usize) -> &[f64] {
+        let n = self.scenario.cells();
+        &self.batch.rho[e * n..(e + 1) * n]
+    }
+
+    /// AV positions of env `e`.
+    pub fn av_positions(&self, e: usize) -> &[f64] {
+        let n = self.act_dim;
+        &self.batch.av_y[e * n..(e + 1) * n]
+    }
+
+    /// Control steps taken in env `e`'s current episode.
+    pub fn episode_steps_taken(&self, e: usize) -> u32 {
+        self.steps[e]
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Heap bytes held by this VecEnv's buffers (state and outputs).
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.batch.heap_bytes()
+            + (self.obs.capacity() + self.final_obs.capacity() + self.rewards.capacity()) * size_of::<f32>()
+            + self.terminated.capacity()
+            + self.truncated.capacity()
+            + self.finished.capacity() * size_of::<(usize, EpisodeSummary)>()
+            + self.metrics.capacity() * size_of::<StepMetrics>()
+            + self.acc.capacity() * size_of::<EpisodeAcc>()
+            + self.steps.capacity() * size_of::<u32>()
+            + self.episode.capacity() * size_of::<u64>()
+    }
+}

@@ -1,0 +1,244 @@
+//! Authentication and hostile peers: the learner refuses, counts, and keeps training.
+
+use std::time::Duration;
+
+use proto::v1::{self, learner_client::LearnerClient, learner_message, worker_message};
+use tests::*;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Code, Request};
+
+const TOKEN: &str = "correct horse battery staple";
+
+fn bearer<T>(mut req: Request<T>, token: &str) -> Request<T> {
+    req.metadata_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
+    req
+}
+
+/// A raw protocol session, as a hostile client would hold it.
+struct RawSession {
+    tx: mpsc::Sender<v1::WorkerMessage>,
+    inbound: tonic::Streaming<v1::LearnerMessage>,
+    assignment: v1::Assignment,
+    version: u64,
+}
+
+fn join_msg(protocol_version: u32) -> v1::WorkerMessage {
+    v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Join(v1::Join { name: "hostile".into(), max_envs: 2, protocol_version })),
+    }
+}
+
+async fn open(url: &str, token: Option<&str>, first: v1::WorkerMessage) -> Result<tonic::Streaming<v1::LearnerMessage>, tonic::Status> {
+    let mut client = LearnerClient::connect(url.to_string()).await.expect("connect");
+    let (tx, rx) = mpsc::channel(4);
+    tx.send(first).await.unwrap();
+    let mut req = Request::new(ReceiverStream::new(rx));
+    if let Some(t) = token {
+        req = bearer(req, t);
+    }
+    // Keep the sender alive for the call by leaking it into the stream's lifetime: the test
+    // sessions that need to send more use `join` below.
+    let resp = client.session(req).await;
+    drop(tx);
+    resp.map(|r| r.into_inner())
+}
+
+async fn join(url: &str) -> RawSession {
+    let mut client = LearnerClient::connect(url.to_string()).await.expect("connect");
+    let (tx, rx) = mpsc::channel(4);
+    tx.send(join_msg(proto::PROTOCOL_VERSION)).await.unwrap();
+    let mut inbound = client.session(bearer(Request::new(ReceiverStream::new(rx)), TOKEN)).await.expect("join").into_inner();
+    let Some(learner_message::Kind::Assignment(assignment)) = inbound.message().await.unwrap().and_then(|m| m.kind) else {
+        panic!("no assignment")
+    };
+    let Some(learner_message::Kind::Policy(p)) = inbound.message().await.unwrap().and_then(|m| m.kind) else {
+        panic!("no weights")
+    };
+    RawSession { tx, inbound, assignment, version: p.version }
+}
+
+/// A batch that passes every check, shaped after the assignment.
+fn good_batch(s: &RawSession, obs_dim: usize, act_dim: usize) -> v1::RolloutBatch {
+    let (t, e) = (s.assignment.rollout_steps as usize, s.assignment.n_envs as usize);
+    let n = t * e;
+    v1::RolloutBatch {
+        worker_id: s.assignment.worker_id,
+        sequence: 0,
+        policy_version: s.version,
+        n_steps: t as u32,
+        n_envs: e as u32,
+        obs_dim: obs_dim as u32,
+        act_dim: act_dim as u32,
+        obs: vec![0.0; n * obs_dim],
+        actions: vec![0.5; n * act_dim],
+        logprobs: vec![-1.0; n],
+        values: vec![0.0; n],
+        rewards: vec![0.0; n],
+        terminated: vec![false; n],
+        truncated: vec![false; n],
+        truncation_values: vec![0.0; n],
+        last_values: vec![0.0; e],
+        episodes: vec![],
+        obs_stats: Some(v1::ObsStatistics { count: n as f64, mean: vec![0.0; obs_dim], m2: vec![0.0; obs_dim] }),
+    }
+}
+
+/// Sends `batch` on a fresh session and returns how the learner answered: the status that ended
+/// the stream, or the code of a BatchRejected message.
+async fn answer_to(url: &str, mutate: impl FnOnce(&mut v1::RolloutBatch, &RawSession)) -> (Code, String) {
+    let mut s = join(url).await;
+    let scenario = sim::Scenario::from_toml_str(&s.assignment.scenario_toml, "assignment").unwrap();
+    let mut batch = good_batch(&s, scenario.obs_dim(), scenario.act_dim());
+    mutate(&mut batch, &s);
+    s.tx.send(v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) }).await.unwrap();
+    loop {
+        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message()).await.expect("an answer within 20 s") {
+            Err(status) => return (status.code(), status.message().to_string()),
+            Ok(None) => panic!("stream closed without a status"),
+            Ok(Some(m)) => match m.kind {
+                Some(learner_message::Kind::Rejected(r)) => return (Code::from(r.code), r.reason),
+                Some(learner_message::Kind::Policy(p)) => s.version = p.version,
+                other => panic!("unexpected {other:?}"),
+            },
+        }
+    }
+}
+
+/// (4) A missing or wrong token: UNAUTHENTICATED, counted, no effect on training.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn missing_or_wrong_token_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut learner = start_learner(&run, &tiny_config("", "max_updates = 8\n"), None, &["--token", TOKEN]);
+    let url = learner.url();
+    let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
+
+    // A worker process with the wrong token exits at once with a clear message, no retry loop.
+    let mut bad = start_worker(dir.path(), &url, "intruder", &["--token", "guess"]);
+    let status = bad.wait_timeout(Duration::from_secs(15));
+    assert_eq!(status.and_then(|s| s.code()), Some(2), "{}", bad.log_tail(10));
+    assert!(bad.log_text().contains("UNAUTHENTICATED"), "{}", bad.log_tail(10));
+    // Without a token (env var cleared by start_worker).
+    let mut anon = start_worker(dir.path(), &url, "anonymous", &[]);
+    assert_eq!(anon.wait_timeout(Duration::from_secs(15)).and_then(|s| s.code()), Some(2), "{}", anon.log_tail(10));
+
+    // Raw clients.
+    let err = open(&url, None, join_msg(proto::PROTOCOL_VERSION)).await.unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+    let err = open(&url, Some("Bearer-not"), join_msg(proto::PROTOCOL_VERSION)).await.unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+
+    let exit = tokio::task::spawn_blocking(move || {
+        let s = learner.proc.wait_timeout(Duration::from_secs(60));
+        (s, learner.proc.log_tail(30))
+    })
+    .await
+    .unwrap();
+    assert!(exit.0.is_some_and(|s| s.success()), "{:?}\n{}", exit.0, exit.1);
+    let updates = read_updates(&run);
+    assert_eq!(updates.len(), 8);
+    assert_sync_updates(&updates);
+    let status = read_status(&run).unwrap();
+    assert!(rejects(&status, "unauthenticated") >= 4, "{status}");
+    let names: Vec<&str> = status["workers"].as_array().unwrap().iter().map(|w| w["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["good"], "refused peers never registered");
+}
+
+/// (5) A hostile client sends wrong lengths, NaN/inf, out-of-range actions, stale and future
+/// versions, an unknown worker id, an oversized message: each gets a fitting status code,
+/// training goes on, and the rejects are counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let cfg = tiny_config("", "max_updates = 10\nsync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n");
+    let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
+    let url = learner.url();
+    let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
+
+    let cases: Vec<(&str, Code, Box<dyn FnOnce(&mut v1::RolloutBatch, &RawSession)>)> = vec![
+        ("short obs", Code::InvalidArgument, Box::new(|b, _| {
+            b.obs.pop();
+        })),
+        ("wrong n_envs", Code::InvalidArgument, Box::new(|b, _| b.n_envs += 1)),
+        ("NaN value", Code::InvalidArgument, Box::new(|b, _| b.values[3] = f32::NAN)),
+        ("inf reward", Code::InvalidArgument, Box::new(|b, _| b.rewards[0] = f32::INFINITY)),
+        ("NaN obs stats", Code::InvalidArgument, Box::new(|b, _| b.obs_stats.as_mut().unwrap().mean[0] = f64::NAN)),
+        ("action out of range", Code::InvalidArgument, Box::new(|b, _| b.actions[1] = 1.0e9)),
+        ("log-prob out of range", Code::InvalidArgument, Box::new(|b, _| b.logprobs[1] = 1.0e6)),
+        ("future version", Code::InvalidArgument, Box::new(|b, _| b.policy_version += 5)),
+        ("unknown worker id", Code::FailedPrecondition, Box::new(|b, _| b.worker_id += 1000)),
+        ("no obs stats", Code::InvalidArgument, Box::new(|b, _| b.obs_stats = None)),
+        ("oversized", Code::ResourceExhausted, Box::new(|b, _| b.obs = vec![0.0; 400_000])),
+    ];
+    for (what, want, mutate) in cases {
+        let (code, msg) = answer_to(&url, mutate).await;
+        assert_eq!(code, want, "{what}: got {code:?} ({msg})");
+    }
+
+    // Stale: wait until the learner has moved past a version, then send a batch of the old one.
+    let mut s = join(&url).await;
+    let old = s.version;
+    while s.version == old {
+        match tokio::time::timeout(Duration::from_secs(30), s.inbound.message()).await.expect("a new version") {
+            Ok(Some(v1::LearnerMessage { kind: Some(learner_message::Kind::Policy(p)) })) => s.version = p.version,
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    let scenario = sim::Scenario::from_toml_str(&s.assignment.scenario_toml, "a").unwrap();
+    let mut batch = good_batch(&s, scenario.obs_dim(), scenario.act_dim());
+    batch.policy_version = old;
+    s.tx.send(v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) }).await.unwrap();
+    let rejected = loop {
+        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message()).await.expect("an answer") {
+            Ok(Some(v1::LearnerMessage { kind: Some(learner_message::Kind::Rejected(r)) })) => break r,
+            Ok(Some(_)) => continue,
+            other => panic!("stale batch should get a BatchRejected, got {other:?}"),
+        }
+    };
+    assert_eq!(Code::from(rejected.code), Code::FailedPrecondition);
+    assert_eq!(rejected.reason, "stale_version");
+    drop(s);
+
+    // Protocol errors at join time.
+    let err = open(&url, Some(TOKEN), join_msg(99)).await.unwrap_err();
+    assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+    let heartbeat = v1::WorkerMessage { kind: Some(worker_message::Kind::Heartbeat(v1::Heartbeat { unix_millis: 0 })) };
+    let err = open(&url, Some(TOKEN), heartbeat).await.unwrap_err();
+    assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+
+    let exit = tokio::task::spawn_blocking(move || {
+        let s = learner.proc.wait_timeout(Duration::from_secs(90));
+        (s, learner.proc.log_tail(30))
+    })
+    .await
+    .unwrap();
+    assert!(exit.0.is_some_and(|s| s.success()), "{:?}\n{}", exit.0, exit.1);
+    let updates = read_updates(&run);
+    assert_eq!(updates.len(), 10, "training went on");
+    assert_sync_updates(&updates);
+    let hostile_ids: Vec<u64> = {
+        let status = read_status(&run).unwrap();
+        status["workers"].as_array().unwrap().iter().filter(|w| w["name"] == "hostile").map(|w| w["id"].as_u64().unwrap()).collect()
+    };
+    assert!(
+        updates.iter().all(|u| u["batches"].as_array().unwrap().iter().all(|b| !hostile_ids.contains(&b["worker_id"].as_u64().unwrap()))),
+        "no hostile batch reached the model"
+    );
+    let status = read_status(&run).unwrap();
+    for (reason, at_least) in [
+        ("shape", 2),
+        ("non_finite", 3),
+        ("out_of_range", 2),
+        ("future_version", 1),
+        ("unknown_worker", 1),
+        ("malformed", 1),
+        ("oversized", 1),
+        ("stale_version", 1),
+        ("protocol_version", 1),
+        ("protocol", 1),
+    ] {
+        assert!(rejects(&status, reason) >= at_least, "{reason}: {status}");
+    }
+}

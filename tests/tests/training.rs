@@ -1,0 +1,117 @@
+//! End-to-end training over loopback with real learner and worker processes.
+
+use std::time::Duration;
+
+use tests::*;
+
+/// (1) A learner and 2 workers train at least 5 versions; versions rise monotonically; each batch
+/// carries the version that produced it; the workers leave when training is over.
+#[test]
+fn two_workers_train_five_versions() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut learner = start_learner(&run, &tiny_config("", ""), None, &[]);
+    let mut a = start_worker(dir.path(), &learner.url(), "wa", &[]);
+    let mut b = start_worker(dir.path(), &learner.url(), "wb", &[]);
+    let status = learner.proc.wait_timeout(Duration::from_secs(90));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "learner did not finish: {status:?}\n{}\n{}\n{}",
+        learner.proc.log_tail(30),
+        a.log_tail(10),
+        b.log_tail(10)
+    );
+    let updates = read_updates(&run);
+    assert_eq!(updates.len(), 6, "max_updates = 6");
+    assert_sync_updates(&updates);
+    assert_eq!(updates.last().unwrap()["version"].as_u64(), Some(6));
+    let workers_used: std::collections::BTreeSet<u64> = updates
+        .iter()
+        .flat_map(|u| u["batches"].as_array().unwrap().iter().map(|b| b["worker_id"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(workers_used.len(), 2, "both workers contributed: {workers_used:?}");
+    // Once both are in, every update waits for both.
+    assert!(updates.iter().skip(2).all(|u| u["batches"].as_array().unwrap().len() == 2), "{updates:?}");
+    // Finished: the workers exit on their own, successfully.
+    for w in [&mut a, &mut b] {
+        let s = w.wait_timeout(Duration::from_secs(10));
+        assert!(s.is_some_and(|s| s.success()), "worker did not exit cleanly: {s:?}\n{}", w.log_tail(20));
+    }
+    let status = read_status(&run).expect("status.json");
+    assert_eq!(status["policy_version"].as_u64(), Some(6));
+    assert_eq!(status["finished"].as_bool(), Some(true));
+    let rejected: u64 = status["rejects"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(rejected, 0, "honest workers are never rejected: {status}");
+}
+
+/// (2) A worker killed with SIGKILL mid-run: the learner notes the loss and the iteration
+/// completes with the other worker within the configured timeout; a worker joining mid-run gets
+/// the current weights (its batches are accepted by the sync barrier, which only takes batches
+/// of the current version).
+#[test]
+fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    // Bigger batches so that a worker is most likely mid-batch when it is killed.
+    let cfg = tiny_config("", "max_updates = 12\nsync_timeout_secs = 3.0\n").replace("rollout_steps = 16", "rollout_steps = 200");
+    let mut learner = start_learner(&run, &cfg, None, &[]);
+    let _a = start_worker(dir.path(), &learner.url(), "steady", &[]);
+    let mut b = start_worker(dir.path(), &learner.url(), "doomed", &[]);
+    assert!(
+        wait_until(Duration::from_secs(60), || read_updates(&run).len() >= 3),
+        "no progress\n{}",
+        learner.proc.log_tail(30)
+    );
+    b.kill();
+    let killed_at = read_updates(&run).len();
+    assert!(
+        wait_until(Duration::from_secs(30), || read_updates(&run).len() >= killed_at + 2),
+        "training stalled after the kill\n{}",
+        learner.proc.log_tail(30)
+    );
+    let after_kill = read_updates(&run);
+    // The update right after the kill waited at most the barrier timeout (plus slack).
+    for u in &after_kill[killed_at..] {
+        assert!(u["wait_secs"].as_f64().unwrap() < 3.0 + 2.0, "waited too long: {u}");
+    }
+    let c = start_worker(dir.path(), &learner.url(), "newcomer", &[]);
+    let status = learner.proc.wait_timeout(Duration::from_secs(90));
+    assert!(status.is_some_and(|s| s.success()), "learner did not finish: {status:?}\n{}", learner.proc.log_tail(30));
+    let updates = read_updates(&run);
+    assert_eq!(updates.len(), 12);
+    assert_sync_updates(&updates);
+    let status = read_status(&run).unwrap();
+    let workers = status["workers"].as_array().unwrap();
+    let id_of = |name: &str| workers.iter().find(|w| w["name"] == name).map(|w| w["id"].as_u64().unwrap());
+    let doomed = id_of("doomed").expect("the killed worker is listed");
+    let newcomer = id_of("newcomer").expect("the newcomer is listed");
+    let doomed_row = workers.iter().find(|w| w["name"] == "doomed").unwrap();
+    assert_eq!(doomed_row["state"], "gone", "{doomed_row}");
+    // No batch of the killed worker after the kill; the newcomer's batches were used.
+    assert!(updates[killed_at + 1..].iter().all(|u| u["batches"].as_array().unwrap().iter().all(|b| b["worker_id"] != doomed)));
+    let newcomer_batches: Vec<&serde_json::Value> = updates
+        .iter()
+        .flat_map(|u| u["batches"].as_array().unwrap().iter())
+        .filter(|b| b["worker_id"] == newcomer)
+        .collect();
+    assert!(!newcomer_batches.is_empty(), "the newcomer contributed\n{}", c.log_tail(20));
+    assert!(c.log_text().contains("joined the learner"), "{}", c.log_tail(20));
+}
+
+/// (6) Synchronous mode with one worker and fixed seeds is reproducible: the same final weights
+/// twice.
+#[test]
+fn sync_mode_with_one_worker_is_reproducible() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut finals = Vec::new();
+    for i in 0..2 {
+        let run = dir.path().join(format!("run{i}"));
+        let mut learner = start_learner(&run, &tiny_config("", "max_updates = 4\n"), None, &[]);
+        let _w = start_worker(dir.path(), &learner.url(), &format!("solo{i}"), &[]);
+        let status = learner.proc.wait_timeout(Duration::from_secs(60));
+        assert!(status.is_some_and(|s| s.success()), "{status:?}\n{}", learner.proc.log_tail(30));
+        let ckpt = run.join("checkpoints").join("ckpt-000000000004").join("weights.safetensors");
+        finals.push(std::fs::read(&ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display())));
+    }
+    assert!(finals[0] == finals[1], "the two runs ended with different weights");
+}

@@ -1,0 +1,279 @@
+//! One stream to the learner: Join, Assignment, weights, then batches until the stream ends.
+//!
+//! The simulator and the policy run on a blocking thread (`spawn_blocking`), one batch at a time,
+//! so the async side keeps reading policy updates and sending heartbeats while a batch is being
+//! collected. Outgoing messages go through a bounded mpsc behind a `ReceiverStream`: a failed send
+//! means the learner is gone and the session ends (to be retried).
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use learner::{Collector, Policy, PolicyWeights, Rollout};
+use proto::convert::TaggedRollout;
+use proto::v1::{self, learner_client::LearnerClient, learner_message, worker_message};
+use rand::{SeedableRng, rngs::StdRng};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::metadata::AsciiMetadataValue;
+use tonic::transport::Endpoint;
+use tonic::{Code, Request, Status};
+
+use crate::{Outcome, WorkerConfig, WorkerError};
+
+/// The bearer-token interceptor of the client.
+#[derive(Clone)]
+pub struct Auth {
+    header: Option<AsciiMetadataValue>,
+}
+
+impl Auth {
+    /// Checks the token's characters once, up front.
+    pub fn new(token: Option<&str>) -> Result<Auth, WorkerError> {
+        let header = match token {
+            None => None,
+            Some(t) => Some(
+                AsciiMetadataValue::try_from(format!("Bearer {t}"))
+                    .map_err(|_| WorkerError::Config("the token must be printable ASCII".into()))?,
+            ),
+        };
+        Ok(Auth { header })
+    }
+}
+
+impl tonic::service::Interceptor for Auth {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(h) = &self.header {
+            req.metadata_mut().insert(proto::AUTHORIZATION_HEADER, h.clone());
+        }
+        Ok(req)
+    }
+}
+
+/// How a session ended without an error.
+pub enum End {
+    /// Stop the worker.
+    Outcome(Outcome),
+}
+
+/// How a session failed.
+pub enum SessionError {
+    /// Stop the worker with this error.
+    Fatal(WorkerError),
+    /// Reconnect after a backoff; `joined` says the session got an assignment (resets backoff).
+    Retry {
+        /// For the log.
+        reason: String,
+        /// Got as far as an assignment.
+        joined: bool,
+    },
+}
+
+/// Counters over the worker's life (across reconnects).
+#[derive(Debug, Default)]
+pub struct Totals {
+    /// Batches sent.
+    pub batches: u64,
+    /// Env steps sent.
+    pub env_steps: u64,
+}
+
+/// What the blocking collection thread owns between batches.
+struct SimState {
+    collector: Collector,
+    rng: StdRng,
+    out: Rollout,
+}
+
+/// A collection job's result: the state back, the outcome, the time it took.
+type JobResult = (SimState, Result<(), learner::CollectError>, Duration);
+
+fn retry(reason: impl Into<String>, joined: bool) -> SessionError {
+    SessionError::Retry { reason: reason.into(), joined }
+}
+
+/// Classifies a status received while joining: refusals that retrying cannot fix are fatal.
+fn join_error(status: Status) -> SessionError {
+    match status.code() {
+        Code::Unauthenticated | Code::PermissionDenied => {
+            SessionError::Fatal(WorkerError::Unauthenticated(status.message().to_string()))
+        }
+        Code::FailedPrecondition if status.message().contains("protocol version") => {
+            SessionError::Fatal(WorkerError::Incompatible(status.message().to_string()))
+        }
+        Code::FailedPrecondition | Code::InvalidArgument => {
+            SessionError::Fatal(WorkerError::Refused { code: status.code(), message: status.message().to_string() })
+        }
+        _ => retry(format!("{:?}: {}", status.code(), status.message()), false),
+    }
+}
+
+/// Runs one session; `Ok` ends the worker, `Err(Retry)` reconnects.
+pub async fn run_session(
+    config: &WorkerConfig,
+    endpoint: &Endpoint,
+    auth: &Auth,
+    totals: &mut Totals,
+    shutdown: &mut Pin<&mut (impl Future<Output = ()> + Send)>,
+) -> Result<End, SessionError> {
+    let channel = tokio::select! {
+        c = endpoint.connect() => c.map_err(|e| retry(format!("connect {}: {e}", config.connect), false))?,
+        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+    };
+    let mut client = LearnerClient::with_interceptor(channel, auth.clone())
+        .max_decoding_message_size(config.max_message_bytes)
+        .max_encoding_message_size(config.max_message_bytes);
+    let (tx, rx) = mpsc::channel::<v1::WorkerMessage>(4);
+    let join = v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Join(v1::Join {
+            name: config.name.clone(),
+            max_envs: u32::try_from(config.envs).unwrap_or(u32::MAX),
+            protocol_version: proto::PROTOCOL_VERSION,
+        })),
+    };
+    // Room for it: the channel is new.
+    let _ = tx.try_send(join);
+    let response = tokio::select! {
+        r = client.session(ReceiverStream::new(rx)) => r.map_err(join_error)?,
+        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+    };
+    let mut inbound = response.into_inner();
+
+    // The assignment comes first.
+    let first = tokio::select! {
+        m = inbound.message() => m.map_err(join_error)?,
+        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+    };
+    let assignment = match first.and_then(|m| m.kind) {
+        Some(learner_message::Kind::Assignment(a)) => a,
+        Some(other) => return Err(retry(format!("expected an Assignment first, got {other:?}"), false)),
+        None => return Err(retry("the learner closed the stream before assigning work", false)),
+    };
+    let worker_id = assignment.worker_id;
+    let scenario = sim::Scenario::from_toml_str(&assignment.scenario_toml, "assignment")
+        .map_err(|e| SessionError::Fatal(WorkerError::Assignment(e.to_string())))?;
+    let n_envs = assignment.n_envs as usize;
+    let n_steps = assignment.rollout_steps as usize;
+    let sync = match v1::CollectMode::try_from(assignment.mode) {
+        Ok(v1::CollectMode::Sync) => true,
+        Ok(v1::CollectMode::Async) => false,
+        _ => return Err(SessionError::Fatal(WorkerError::Assignment(format!("unknown collect mode {}", assignment.mode)))),
+    };
+    if n_envs == 0 || n_steps == 0 {
+        return Err(SessionError::Fatal(WorkerError::Assignment("zero envs or zero rollout steps".into())));
+    }
+    tracing::info!(worker_id, scenario = scenario.name(), n_envs, n_steps, sync, "joined the learner");
+    let heartbeat = Duration::from_secs(u64::from(assignment.heartbeat_secs.max(1)));
+    let mut sim = Some(SimState {
+        collector: Collector::new(&scenario, n_envs, assignment.env_seed),
+        rng: StdRng::seed_from_u64(assignment.action_seed),
+        out: Rollout::default(),
+    });
+
+    let mut latest: Option<Arc<Policy>> = None;
+    let mut last_collected: Option<u64> = None;
+    let mut job: Option<tokio::task::JoinHandle<JobResult>> = None;
+    let mut sequence: u64 = 0;
+    let mut beat = tokio::time::interval(heartbeat);
+    beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut report = tokio::time::interval(Duration::from_secs(10));
+    report.tick().await;
+    let since = Instant::now();
+    let session_start_steps = totals.env_steps;
+
+    loop {
+        // Start a batch when idle and there is a policy to collect with (in sync mode: a version
+        // this worker has not collected with yet).
+        if job.is_none()
+            && let Some(policy) = &latest
+            && (!sync || last_collected != Some(policy.version()))
+            && let Some(mut state) = sim.take()
+        {
+            let policy = policy.clone();
+            last_collected = Some(policy.version());
+            job = Some(tokio::task::spawn_blocking(move || {
+                let t0 = Instant::now();
+                let r = state.collector.collect(&policy, n_steps, &mut state.rng, &mut state.out);
+                (state, r, t0.elapsed())
+            }));
+        }
+        tokio::select! {
+            _ = shutdown.as_mut() => {
+                tracing::info!(worker_id, "shutting down: leaving the learner");
+                // Dropping the sender ends our half of the stream: the learner sees a clean close.
+                return Ok(End::Outcome(Outcome::Stopped));
+            }
+            msg = inbound.message() => match msg {
+                Err(status) => {
+                    return Err(match status.code() {
+                        Code::Unauthenticated | Code::PermissionDenied => join_error(status),
+                        code => retry(format!("stream failed ({code:?}): {}", status.message()), true),
+                    });
+                }
+                Ok(None) => return Err(retry("the learner closed the stream", true)),
+                Ok(Some(m)) => match m.kind {
+                    Some(learner_message::Kind::Policy(update)) => {
+                        let policy = PolicyWeights::from_bytes(&update.weights)
+                            .map_err(|e| e.to_string())
+                            .and_then(|w| Policy::from_weights(&w).map_err(|e| e.to_string()))
+                            .map_err(|e| SessionError::Fatal(WorkerError::Assignment(format!("policy version {}: {e}", update.version))))?;
+                        tracing::debug!(worker_id, version = update.version, "new policy");
+                        latest = Some(Arc::new(policy));
+                    }
+                    Some(learner_message::Kind::Finished(f)) => {
+                        tracing::info!(worker_id, version = f.version, batches = totals.batches, "the learner finished training");
+                        return Ok(End::Outcome(Outcome::Finished(f.version)));
+                    }
+                    Some(learner_message::Kind::Rejected(r)) => {
+                        tracing::info!(worker_id, sequence = r.sequence, reason = %r.reason, message = %r.message, "batch not used by the learner");
+                    }
+                    Some(learner_message::Kind::Assignment(_)) | None => {
+                        return Err(retry("unexpected message from the learner", true));
+                    }
+                },
+            },
+            done = async { job.as_mut().expect("guarded by the branch condition").await }, if job.is_some() => {
+                job = None;
+                let (mut state, result, took) = done.map_err(|e| SessionError::Fatal(WorkerError::Config(format!("collection thread: {e}"))))?;
+                result.map_err(|e| SessionError::Fatal(WorkerError::Collect(e)))?;
+                let rollout = std::mem::take(&mut state.out);
+                let steps = rollout.samples() as u64;
+                let version = rollout.policy_version;
+                sim = Some(state);
+                let batch = v1::RolloutBatch::from(TaggedRollout { worker_id, sequence, rollout });
+                let msg = v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) };
+                tokio::select! {
+                    sent = tx.send(msg) => if sent.is_err() {
+                        return Err(retry("the learner is gone (send failed)", true));
+                    },
+                    _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+                }
+                tracing::debug!(worker_id, sequence, version, steps, collect_ms = took.as_millis() as u64, "sent batch");
+                sequence += 1;
+                totals.batches += 1;
+                totals.env_steps += steps;
+                if config.max_batches > 0 && totals.batches >= config.max_batches {
+                    return Ok(End::Outcome(Outcome::BatchLimit));
+                }
+            }
+            _ = beat.tick() => {
+                let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0);
+                let hb = v1::WorkerMessage { kind: Some(worker_message::Kind::Heartbeat(v1::Heartbeat { unix_millis: now })) };
+                // A full queue already tells the learner we are alive (a batch is on its way).
+                if let Err(mpsc::error::TrySendError::Closed(_)) = tx.try_send(hb) {
+                    return Err(retry("the learner is gone (heartbeat failed)", true));
+                }
+            }
+            _ = report.tick() => {
+                let secs = since.elapsed().as_secs_f64();
+                tracing::info!(
+                    worker_id,
+                    batches = totals.batches,
+                    env_steps_per_sec = ((totals.env_steps - session_start_steps) as f64 / secs).round(),
+                    "worker progress"
+                );
+            }
+        }
+    }
+}
