@@ -20,7 +20,9 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
     let n = ENVS * STEPS;
     let raw: Vec<f32> = (0..n * OBS).map(|_| rng.random::<f32>()).collect();
     let mut out = ActBatch::new();
-    policy.act(&raw, ActMode::Stochastic, rng, &mut out).unwrap();
+    policy
+        .act(&raw, ActMode::Stochastic, rng, &mut out)
+        .unwrap();
     let mut stats = RunningMeanStd::new(OBS);
     stats.update(&raw);
     Rollout {
@@ -45,44 +47,86 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let threads = args.iter().position(|a| a == "--threads").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let cfg = PpoConfig { threads, anneal_lr: false, ..PpoConfig::default() };
+    let threads = args
+        .iter()
+        .position(|a| a == "--threads")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    let only = args
+        .iter()
+        .position(|a| a == "--only")
+        .and_then(|i| args.get(i + 1))
+        .cloned()
+        .unwrap_or_default();
+    let cfg = PpoConfig {
+        threads,
+        anneal_lr: false,
+        ..PpoConfig::default()
+    };
     let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
 
     // PPO update.
-    let policy = Policy::from_weights(&learner.weights()).unwrap();
-    let batch = rollout(&policy, &mut rng);
-    learner.update(std::slice::from_ref(&batch)).unwrap(); // warm-up
-    let reps = 5;
-    let mut times = Vec::new();
-    for _ in 0..reps {
-        let t = Instant::now();
-        let s = learner.update(std::slice::from_ref(&batch)).unwrap();
-        times.push(t.elapsed().as_secs_f64());
-        assert_eq!(s.epochs_run, 10);
+    if only != "act" {
+        let policy = Policy::from_weights(&learner.weights()).unwrap();
+        let batch = rollout(&policy, &mut rng);
+        learner.update(std::slice::from_ref(&batch)).unwrap(); // warm-up
+        let reps = 5;
+        let mut times = Vec::new();
+        for _ in 0..reps {
+            let t = Instant::now();
+            let s = learner.update(std::slice::from_ref(&batch)).unwrap();
+            times.push(t.elapsed().as_secs_f64());
+            assert_eq!(s.epochs_run, 10);
+        }
+        times.sort_by(|a, b| a.total_cmp(b));
+        let median = times[reps / 2];
+        let n = (ENVS * STEPS) as f64;
+        println!(
+            "ppo_update  batch 4096, obs 52, 64x64 tanh, 10 epochs x 32 minibatches, {threads} thread(s)"
+        );
+        println!(
+            "  median {:.1} ms/update (min {:.1}, max {:.1})",
+            median * 1e3,
+            times[0] * 1e3,
+            times[reps - 1] * 1e3
+        );
+        println!(
+            "  {:.0} samples/s (batch / update time), {:.0} sample-passes/s (x10 epochs)",
+            n / median,
+            10.0 * n / median
+        );
+        println!(
+            "  {:.0} us per minibatch step (forward + backward + clip + Adam)",
+            median / 320.0 * 1e6
+        );
     }
-    times.sort_by(|a, b| a.total_cmp(b));
-    let median = times[reps / 2];
-    let n = (ENVS * STEPS) as f64;
-    println!("ppo_update  batch 4096, obs 52, 64x64 tanh, 10 epochs x 32 minibatches, {threads} thread(s)");
-    println!("  median {:.1} ms/update (min {:.1}, max {:.1})", median * 1e3, times[0] * 1e3, times[reps - 1] * 1e3);
-    println!("  {:.0} samples/s (batch / update time), {:.0} sample-passes/s (x10 epochs)", n / median, 10.0 * n / median);
-    println!("  {:.0} us per minibatch step (forward + backward + clip + Adam)", median / 320.0 * 1e6);
 
     // Batched inference, 64 envs.
+    if only == "update" {
+        return;
+    }
     let policy = Policy::from_weights(&learner.weights()).unwrap();
     let obs: Vec<f32> = (0..ENVS * OBS).map(|_| rng.random::<f32>()).collect();
     let mut out = ActBatch::new();
     for _ in 0..100 {
-        policy.act(&obs, ActMode::Stochastic, &mut rng, &mut out).unwrap();
+        policy
+            .act(&obs, ActMode::Stochastic, &mut rng, &mut out)
+            .unwrap();
     }
     let iters = 20_000;
     let t = Instant::now();
     for _ in 0..iters {
-        policy.act(&obs, ActMode::Stochastic, &mut rng, &mut out).unwrap();
+        policy
+            .act(&obs, ActMode::Stochastic, &mut rng, &mut out)
+            .unwrap();
     }
     let per = t.elapsed().as_secs_f64() / iters as f64;
     println!("policy_act  64 envs, obs 52, actor + critic 64x64, stochastic");
-    println!("  {:.1} us per call, {:.0} env-steps/s", per * 1e6, ENVS as f64 / per);
+    println!(
+        "  {:.1} us per call, {:.0} env-steps/s",
+        per * 1e6,
+        ENVS as f64 / per
+    );
 }

@@ -77,11 +77,17 @@ pub enum CheckpointError {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io { path: path.to_path_buf(), source }
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn corrupt(path: &Path, problem: impl Into<String>) -> CheckpointError {
-    CheckpointError::Corrupt { path: path.to_path_buf(), problem: problem.into() }
+    CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        problem: problem.into(),
+    }
 }
 
 /// Length and digest of one file of a checkpoint.
@@ -124,7 +130,13 @@ pub struct CheckpointMeta {
 
 impl CheckpointMeta {
     /// Metadata with the caller's fields; the rest is filled in by `save_checkpoint`.
-    pub fn new(env_steps: u64, seeds: Vec<u64>, wall_time_s: f64, eval_return: Option<f64>, train_config: Option<String>) -> CheckpointMeta {
+    pub fn new(
+        env_steps: u64,
+        seeds: Vec<u64>,
+        wall_time_s: f64,
+        eval_return: Option<f64>,
+        train_config: Option<String>,
+    ) -> CheckpointMeta {
         CheckpointMeta {
             format_version: CHECKPOINT_FORMAT_VERSION,
             policy_version: 0,
@@ -164,15 +176,23 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 }
 
 fn sync_dir(path: &Path) -> Result<(), CheckpointError> {
-    fs::File::open(path).and_then(|f| f.sync_all()).map_err(io(path))
+    fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io(path))
 }
 
 impl CheckpointStore {
     /// A store in `dir` (created if needed) keeping the `keep_last` newest checkpoints and the best.
-    pub fn new(dir: impl Into<PathBuf>, keep_last: usize) -> Result<CheckpointStore, CheckpointError> {
+    pub fn new(
+        dir: impl Into<PathBuf>,
+        keep_last: usize,
+    ) -> Result<CheckpointStore, CheckpointError> {
         let dir = dir.into();
         fs::create_dir_all(&dir).map_err(io(&dir))?;
-        Ok(CheckpointStore { dir, keep_last: keep_last.max(1) })
+        Ok(CheckpointStore {
+            dir,
+            keep_last: keep_last.max(1),
+        })
     }
 
     /// The store's directory.
@@ -186,14 +206,18 @@ impl CheckpointStore {
         for entry in fs::read_dir(&self.dir).map_err(io(&self.dir))? {
             let entry = entry.map_err(io(&self.dir))?;
             let name = entry.file_name();
-            let Some(v) = name.to_str().and_then(|n| n.strip_prefix(PREFIX)).and_then(|v| v.parse::<u64>().ok()) else {
+            let Some(v) = name
+                .to_str()
+                .and_then(|n| n.strip_prefix(PREFIX))
+                .and_then(|v| v.parse::<u64>().ok())
+            else {
                 continue;
             };
             if entry.path().is_dir() {
                 found.push((v, entry.path()));
             }
         }
-        found.sort_by(|a, b| b.0.cmp(&a.0));
+        found.sort_by_key(|f| std::cmp::Reverse(f.0));
         Ok(found.into_iter().map(|(_, p)| p).collect())
     }
 
@@ -201,23 +225,46 @@ impl CheckpointStore {
     pub fn read_meta(&self, ckpt: &Path) -> Result<CheckpointMeta, CheckpointError> {
         let path = ckpt.join(META_FILE);
         let text = fs::read(&path).map_err(io(&path))?;
-        let meta: CheckpointMeta = serde_json::from_slice(&text).map_err(|e| corrupt(&path, e.to_string()))?;
+        let meta: CheckpointMeta =
+            serde_json::from_slice(&text).map_err(|e| corrupt(&path, e.to_string()))?;
         if meta.format_version != CHECKPOINT_FORMAT_VERSION {
-            return Err(CheckpointError::FormatVersion { path, found: meta.format_version, expected: CHECKPOINT_FORMAT_VERSION });
+            return Err(CheckpointError::FormatVersion {
+                path,
+                found: meta.format_version,
+                expected: CHECKPOINT_FORMAT_VERSION,
+            });
         }
         Ok(meta)
     }
 
-    fn read_verified(ckpt: &Path, meta: &CheckpointMeta, name: &str) -> Result<Vec<u8>, CheckpointError> {
+    fn read_verified(
+        ckpt: &Path,
+        meta: &CheckpointMeta,
+        name: &str,
+    ) -> Result<Vec<u8>, CheckpointError> {
         let path = ckpt.join(name);
-        let digest = meta.files.iter().find(|f| f.name == name).ok_or_else(|| corrupt(&path, "not listed in meta.json"))?;
+        let digest = meta
+            .files
+            .iter()
+            .find(|f| f.name == name)
+            .ok_or_else(|| corrupt(&path, "not listed in meta.json"))?;
         let bytes = fs::read(&path).map_err(io(&path))?;
         if bytes.len() as u64 != digest.len {
-            return Err(corrupt(&path, format!("length {} but meta.json says {} (truncated?)", bytes.len(), digest.len)));
+            return Err(corrupt(
+                &path,
+                format!(
+                    "length {} but meta.json says {} (truncated?)",
+                    bytes.len(),
+                    digest.len
+                ),
+            ));
         }
         let got = fnv1a64(&bytes);
         if got != digest.fnv1a64 {
-            return Err(corrupt(&path, format!("digest {got} but meta.json says {}", digest.fnv1a64)));
+            return Err(corrupt(
+                &path,
+                format!("digest {got} but meta.json says {}", digest.fnv1a64),
+            ));
         }
         Ok(bytes)
     }
@@ -228,7 +275,11 @@ impl CheckpointStore {
         let all = self.list()?;
         let best = all
             .iter()
-            .filter_map(|p| self.read_meta(p).ok().and_then(|m| m.eval_return.map(|r| (r, p.clone()))))
+            .filter_map(|p| {
+                self.read_meta(p)
+                    .ok()
+                    .and_then(|m| m.eval_return.map(|r| (r, p.clone())))
+            })
             .filter(|(r, _)| r.is_finite())
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, p)| p);
@@ -238,7 +289,11 @@ impl CheckpointStore {
             }
         }
         for entry in fs::read_dir(&self.dir).map_err(io(&self.dir))?.flatten() {
-            if entry.file_name().to_str().is_some_and(|n| n.starts_with(".tmp-")) {
+            if entry
+                .file_name()
+                .to_str()
+                .is_some_and(|n| n.starts_with(".tmp-"))
+            {
                 let _ = fs::remove_dir_all(entry.path());
             }
         }
@@ -250,7 +305,11 @@ impl CheckpointStore {
         Ok(self
             .list()?
             .into_iter()
-            .filter_map(|p| self.read_meta(&p).ok().and_then(|m| m.eval_return.map(|r| (r, p))))
+            .filter_map(|p| {
+                self.read_meta(&p)
+                    .ok()
+                    .and_then(|m| m.eval_return.map(|r| (r, p)))
+            })
             .filter(|(r, _)| r.is_finite())
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, p)| p))
@@ -263,24 +322,43 @@ fn f32_view(data: &[f32]) -> Vec<u8> {
 
 impl PpoLearner {
     /// Writes a checkpoint atomically and prunes the store; returns its directory.
-    pub fn save_checkpoint(&self, store: &CheckpointStore, meta: &CheckpointMeta) -> Result<PathBuf, CheckpointError> {
+    pub fn save_checkpoint(
+        &self,
+        store: &CheckpointStore,
+        meta: &CheckpointMeta,
+    ) -> Result<PathBuf, CheckpointError> {
         let weights = self.weights().to_bytes();
         let optimizer = self.optimizer_bytes();
         let mut meta = meta.clone();
         meta.format_version = CHECKPOINT_FORMAT_VERSION;
         meta.policy_version = self.version;
-        meta.created_unix_s = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        meta.created_unix_s = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
         meta.ppo_config = toml::to_string(&self.cfg).unwrap_or_default();
         meta.learner_seed = self.seed;
         meta.files = [(WEIGHTS_FILE, &weights), (OPTIMIZER_FILE, &optimizer)]
             .iter()
-            .map(|(name, b)| FileDigest { name: name.to_string(), len: b.len() as u64, fnv1a64: fnv1a64(b) })
+            .map(|(name, b)| FileDigest {
+                name: name.to_string(),
+                len: b.len() as u64,
+                fnv1a64: fnv1a64(b),
+            })
             .collect();
-        let meta_json = serde_json::to_vec_pretty(&meta).map_err(|e| corrupt(store.dir(), e.to_string()))?;
+        let meta_json =
+            serde_json::to_vec_pretty(&meta).map_err(|e| corrupt(store.dir(), e.to_string()))?;
 
         let final_dir = store.dir.join(format!("{PREFIX}{:012}", self.version));
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
-        let tmp = store.dir.join(format!(".tmp-{PREFIX}{:012}-{}-{nanos}", self.version, std::process::id()));
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let tmp = store.dir.join(format!(
+            ".tmp-{PREFIX}{:012}-{}-{nanos}",
+            self.version,
+            std::process::id()
+        ));
         fs::create_dir(&tmp).map_err(io(&tmp))?;
         write_synced(&tmp.join(WEIGHTS_FILE), &weights)?;
         write_synced(&tmp.join(OPTIMIZER_FILE), &optimizer)?;
@@ -299,36 +377,62 @@ impl PpoLearner {
     }
 
     /// Loads one checkpoint directory, verifying digests, versions, names and shapes.
-    pub fn load_checkpoint(store: &CheckpointStore, ckpt: &Path) -> Result<(PpoLearner, CheckpointMeta), CheckpointError> {
+    pub fn load_checkpoint(
+        store: &CheckpointStore,
+        ckpt: &Path,
+    ) -> Result<(PpoLearner, CheckpointMeta), CheckpointError> {
         let meta = store.read_meta(ckpt)?;
         let wpath = ckpt.join(WEIGHTS_FILE);
         let opath = ckpt.join(OPTIMIZER_FILE);
         let mpath = ckpt.join(META_FILE);
         let wbytes = CheckpointStore::read_verified(ckpt, &meta, WEIGHTS_FILE)?;
         let obytes = CheckpointStore::read_verified(ckpt, &meta, OPTIMIZER_FILE)?;
-        let weights = PolicyWeights::from_bytes(&wbytes).map_err(|source| CheckpointError::Weights { path: wpath.clone(), source })?;
+        let weights =
+            PolicyWeights::from_bytes(&wbytes).map_err(|source| CheckpointError::Weights {
+                path: wpath.clone(),
+                source,
+            })?;
         if weights.version != meta.policy_version {
-            return Err(corrupt(&mpath, format!("policy_version {} but the weights say {}", meta.policy_version, weights.version)));
+            return Err(corrupt(
+                &mpath,
+                format!(
+                    "policy_version {} but the weights say {}",
+                    meta.policy_version, weights.version
+                ),
+            ));
         }
-        let cfg: PpoConfig = toml::from_str(&meta.ppo_config).map_err(|e| corrupt(&mpath, format!("ppo_config: {e}")))?;
+        let cfg: PpoConfig = toml::from_str(&meta.ppo_config)
+            .map_err(|e| corrupt(&mpath, format!("ppo_config: {e}")))?;
         let sizes: Vec<usize> = weights.params.iter().map(|p| p.len()).collect();
         let state = parse_optimizer(&obytes, &weights, &cfg).map_err(|p| corrupt(&opath, p))?;
         let mut adam = Adam::new(&sizes, cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps);
         adam.step = state.adam_step;
         adam.m = state.m;
         adam.v = state.v;
-        let learner = PpoLearner::from_parts(cfg, meta.learner_seed, weights, Some(adam), state.ret_rms, state.env_steps, state.rng)
-            .map_err(|e| corrupt(&mpath, e.to_string()))?;
+        let learner = PpoLearner::from_parts(
+            cfg,
+            meta.learner_seed,
+            weights,
+            Some(adam),
+            state.ret_rms,
+            state.env_steps,
+            state.rng,
+        )
+        .map_err(|e| corrupt(&mpath, e.to_string()))?;
         Ok((learner, meta))
     }
 
     /// The newest checkpoint that loads; damaged ones are skipped with a warning. `None` if the
     /// store holds no loadable checkpoint.
-    pub fn load_latest(store: &CheckpointStore) -> Result<Option<(PpoLearner, CheckpointMeta)>, CheckpointError> {
+    pub fn load_latest(
+        store: &CheckpointStore,
+    ) -> Result<Option<(PpoLearner, CheckpointMeta)>, CheckpointError> {
         for ckpt in store.list()? {
             match PpoLearner::load_checkpoint(store, &ckpt) {
                 Ok(loaded) => return Ok(Some(loaded)),
-                Err(e) => tracing::warn!(checkpoint = %ckpt.display(), error = %e, "skipping unreadable checkpoint"),
+                Err(e) => {
+                    tracing::warn!(checkpoint = %ckpt.display(), error = %e, "skipping unreadable checkpoint")
+                }
             }
         }
         Ok(None)
@@ -338,17 +442,44 @@ impl PpoLearner {
         let specs = self.arch.param_specs();
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (i, (name, shape)) in specs.iter().enumerate() {
-            owned.push((format!("adam.m.{name}"), Dtype::F32, shape.clone(), f32_view(&self.adam.m[i])));
-            owned.push((format!("adam.v.{name}"), Dtype::F32, shape.clone(), f32_view(&self.adam.v[i])));
+            owned.push((
+                format!("adam.m.{name}"),
+                Dtype::F32,
+                shape.clone(),
+                f32_view(&self.adam.m[i]),
+            ));
+            owned.push((
+                format!("adam.v.{name}"),
+                Dtype::F32,
+                shape.clone(),
+                f32_view(&self.adam.v[i]),
+            ));
         }
         let rms = &self.ret_rms;
         let f64b = |v: &[f64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         owned.push(("ret_rms.mean".into(), Dtype::F64, vec![1], f64b(&rms.mean)));
         owned.push(("ret_rms.var".into(), Dtype::F64, vec![1], f64b(&rms.var)));
-        owned.push(("ret_rms.count".into(), Dtype::F64, vec![1], f64b(&[rms.count])));
-        let views: Vec<(String, TensorView<'_>)> =
-            owned.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).expect("shape matches data"))).collect();
-        let seed: String = self.rng.get_seed().iter().map(|b| format!("{b:02x}")).collect();
+        owned.push((
+            "ret_rms.count".into(),
+            Dtype::F64,
+            vec![1],
+            f64b(&[rms.count]),
+        ));
+        let views: Vec<(String, TensorView<'_>)> = owned
+            .iter()
+            .map(|(n, d, s, b)| {
+                (
+                    n.clone(),
+                    TensorView::new(*d, s.clone(), b).expect("shape matches data"),
+                )
+            })
+            .collect();
+        let seed: String = self
+            .rng
+            .get_seed()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         let meta: HashMap<String, String> = [
             ("adam_step", self.adam.step.to_string()),
             ("env_steps", self.env_steps.to_string()),
@@ -359,7 +490,8 @@ impl PpoLearner {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        safetensors::serialize(views, Some(meta)).expect("serialising in-memory tensors cannot fail")
+        safetensors::serialize(views, Some(meta))
+            .expect("serialising in-memory tensors cannot fail")
     }
 }
 
@@ -372,36 +504,62 @@ struct OptimizerState {
     rng: ChaCha8Rng,
 }
 
-fn parse_optimizer(bytes: &[u8], weights: &PolicyWeights, _cfg: &PpoConfig) -> Result<OptimizerState, String> {
+fn parse_optimizer(
+    bytes: &[u8],
+    weights: &PolicyWeights,
+    _cfg: &PpoConfig,
+) -> Result<OptimizerState, String> {
     use rand::SeedableRng;
     let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
     let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
     let empty = HashMap::new();
     let meta = header.metadata().as_ref().unwrap_or(&empty);
     let get = |k: &str| meta.get(k).ok_or_else(|| format!("metadata `{k}` missing"));
-    let num = |k: &str| get(k).and_then(|s| s.parse::<u64>().map_err(|_| format!("metadata `{k}` = `{s}` is not an integer")));
-    let word_pos: u128 = get("rng_word_pos")?.parse().map_err(|_| "metadata `rng_word_pos` is not an integer".to_string())?;
+    let num = |k: &str| {
+        get(k).and_then(|s| {
+            s.parse::<u64>()
+                .map_err(|_| format!("metadata `{k}` = `{s}` is not an integer"))
+        })
+    };
+    let word_pos: u128 = get("rng_word_pos")?
+        .parse()
+        .map_err(|_| "metadata `rng_word_pos` is not an integer".to_string())?;
     let seed_hex = get("rng_seed")?;
     if seed_hex.len() != 64 || !seed_hex.is_ascii() {
         return Err("metadata `rng_seed` is not 64 hex digits".into());
     }
     let mut seed = [0u8; 32];
     for (i, b) in seed.iter_mut().enumerate() {
-        *b = u8::from_str_radix(&seed_hex[2 * i..2 * i + 2], 16).map_err(|_| "metadata `rng_seed` is not hex".to_string())?;
+        *b = u8::from_str_radix(&seed_hex[2 * i..2 * i + 2], 16)
+            .map_err(|_| "metadata `rng_seed` is not hex".to_string())?;
     }
     let mut rng = ChaCha8Rng::from_seed(seed);
     rng.set_stream(num("rng_stream")?);
     rng.set_word_pos(word_pos);
 
     let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<Vec<u8>, String> {
-        let t = st.tensor(name).map_err(|_| format!("tensor `{name}` missing"))?;
+        let t = st
+            .tensor(name)
+            .map_err(|_| format!("tensor `{name}` missing"))?;
         if t.dtype() != dtype || t.shape() != shape {
-            return Err(format!("tensor `{name}`: expected {dtype:?} {shape:?}, found {:?} {:?}", t.dtype(), t.shape()));
+            return Err(format!(
+                "tensor `{name}`: expected {dtype:?} {shape:?}, found {:?} {:?}",
+                t.dtype(),
+                t.shape()
+            ));
         }
         Ok(t.data().to_vec())
     };
-    let f32s = |b: Vec<u8>| b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect::<Vec<f32>>();
-    let f64s = |b: Vec<u8>| b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect::<Vec<f64>>();
+    let f32s = |b: Vec<u8>| {
+        b.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect::<Vec<f32>>()
+    };
+    let f64s = |b: Vec<u8>| {
+        b.chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect::<Vec<f64>>()
+    };
     let (mut m, mut v) = (Vec::new(), Vec::new());
     for (name, shape) in weights.arch.param_specs() {
         m.push(f32s(tensor(&format!("adam.m.{name}"), Dtype::F32, &shape)?));
@@ -415,5 +573,12 @@ fn parse_optimizer(bytes: &[u8], weights: &PolicyWeights, _cfg: &PpoConfig) -> R
     if !ret_rms.is_valid() || m.iter().chain(&v).flatten().any(|x| !x.is_finite()) {
         return Err("non-finite optimizer state".into());
     }
-    Ok(OptimizerState { adam_step: num("adam_step")?, env_steps: num("env_steps")?, m, v, ret_rms, rng })
+    Ok(OptimizerState {
+        adam_step: num("adam_step")?,
+        env_steps: num("env_steps")?,
+        m,
+        v,
+        ret_rms,
+        rng,
+    })
 }

@@ -19,7 +19,9 @@ pub enum CollectError {
     #[error(transparent)]
     Policy(#[from] PolicyError),
     /// The policy was built for another scenario.
-    #[error("policy has obs_dim {policy_obs}, act_dim {policy_act}; the scenario has {env_obs}, {env_act}")]
+    #[error(
+        "policy has obs_dim {policy_obs}, act_dim {policy_act}; the scenario has {env_obs}, {env_act}"
+    )]
     Mismatch {
         /// Policy's obs_dim.
         policy_obs: usize,
@@ -79,10 +81,21 @@ impl Collector {
     }
 
     /// Runs `n_steps` control steps of every env with `policy` (stochastic) into `out`.
-    pub fn collect(&mut self, policy: &Policy, n_steps: usize, rng: &mut impl Rng, out: &mut Rollout) -> Result<(), CollectError> {
+    pub fn collect(
+        &mut self,
+        policy: &Policy,
+        n_steps: usize,
+        rng: &mut impl Rng,
+        out: &mut Rollout,
+    ) -> Result<(), CollectError> {
         let (ne, od, ad) = (self.env.n_envs(), self.env.obs_dim(), self.env.act_dim());
         if policy.obs_dim() != od || policy.act_dim() != ad {
-            return Err(CollectError::Mismatch { policy_obs: policy.obs_dim(), policy_act: policy.act_dim(), env_obs: od, env_act: ad });
+            return Err(CollectError::Mismatch {
+                policy_obs: policy.obs_dim(),
+                policy_act: policy.act_dim(),
+                env_obs: od,
+                env_act: ad,
+            });
         }
         if n_steps == 0 {
             return Err(CollectError::NoSteps);
@@ -115,7 +128,13 @@ impl Collector {
             for row in self.env.obs().chunks_exact(od) {
                 out.obs_stats.count += 1.0;
                 let c = out.obs_stats.count;
-                for ((m, m2), &x) in out.obs_stats.mean.iter_mut().zip(self.m2.iter_mut()).zip(row) {
+                for ((m, m2), &x) in out
+                    .obs_stats
+                    .mean
+                    .iter_mut()
+                    .zip(self.m2.iter_mut())
+                    .zip(row)
+                {
                     let d = x as f64 - *m;
                     *m += d / c;
                     *m2 += d * (x as f64 - *m);
@@ -132,15 +151,23 @@ impl Collector {
             out.terminated[rows.clone()].copy_from_slice(self.env.terminated());
             out.truncated[rows.clone()].copy_from_slice(self.env.truncated());
             out.truncation_values[rows.clone()].fill(0.0);
-            out.episodes.extend(self.env.finished().iter().map(|(_, s)| *s));
+            out.episodes
+                .extend(self.env.finished().iter().map(|(_, s)| *s));
 
             // V(final obs) of truncated envs, batched (a truncation is bootstrapped, see GAE).
             self.final_idx.clear();
             self.final_rows.clear();
-            for (e, (&tr, &te)) in self.env.truncated().iter().zip(self.env.terminated()).enumerate() {
+            for (e, (&tr, &te)) in self
+                .env
+                .truncated()
+                .iter()
+                .zip(self.env.terminated())
+                .enumerate()
+            {
                 if tr && !te {
                     self.final_idx.push(e);
-                    self.final_rows.extend_from_slice(&self.env.final_obs()[e * od..(e + 1) * od]);
+                    self.final_rows
+                        .extend_from_slice(&self.env.final_obs()[e * od..(e + 1) * od]);
                 }
             }
             if !self.final_idx.is_empty() {

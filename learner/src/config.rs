@@ -162,7 +162,12 @@ impl Default for PpoConfig {
     }
 }
 
-fn invalid(origin: &str, field: &str, value: impl std::fmt::Display, expected: &str) -> ConfigError {
+fn invalid(
+    origin: &str,
+    field: &str,
+    value: impl std::fmt::Display,
+    expected: &str,
+) -> ConfigError {
     ConfigError::Invalid {
         origin: origin.to_string(),
         field: field.to_string(),
@@ -187,39 +192,149 @@ impl PpoConfig {
 
     fn validate_in(&self, origin: &str, prefix: &str) -> Result<(), ConfigError> {
         let f = |name: &str| format!("{prefix}{name}");
-        for (name, hidden) in [("actor_hidden", &self.actor_hidden), ("critic_hidden", &self.critic_hidden)] {
+        for (name, hidden) in [
+            ("actor_hidden", &self.actor_hidden),
+            ("critic_hidden", &self.critic_hidden),
+        ] {
             if hidden.is_empty() || hidden.len() > 8 || hidden.iter().any(|&h| h == 0 || h > 4096) {
-                return Err(invalid(origin, &f(name), format!("{hidden:?}"), "1 to 8 widths, each in 1..=4096"));
+                return Err(invalid(
+                    origin,
+                    &f(name),
+                    format!("{hidden:?}"),
+                    "1 to 8 widths, each in 1..=4096",
+                ));
             }
         }
         let m = self.init_action_mean as f64;
-        check_f(origin, &f("init_action_mean"), m, (0.0..=1.0).contains(&m), "a speed fraction in [0, 1]")?;
+        check_f(
+            origin,
+            &f("init_action_mean"),
+            m,
+            (0.0..=1.0).contains(&m),
+            "a speed fraction in [0, 1]",
+        )?;
         let s = self.init_log_std as f64;
-        check_f(origin, &f("init_log_std"), s, (-10.0..=2.0).contains(&s), "a log std in [-10, 2]")?;
-        check_f(origin, &f("learning_rate"), self.learning_rate, self.learning_rate > 0.0 && self.learning_rate < 1.0, "a rate in (0, 1)")?;
-        check_f(origin, &f("adam_eps"), self.adam_eps, self.adam_eps > 0.0, "a positive epsilon")?;
-        for (name, v) in [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)] {
-            check_f(origin, &f(name), v, (0.0..1.0).contains(&v), "a decay in [0, 1)")?;
+        check_f(
+            origin,
+            &f("init_log_std"),
+            s,
+            (-10.0..=2.0).contains(&s),
+            "a log std in [-10, 2]",
+        )?;
+        check_f(
+            origin,
+            &f("learning_rate"),
+            self.learning_rate,
+            self.learning_rate > 0.0 && self.learning_rate < 1.0,
+            "a rate in (0, 1)",
+        )?;
+        check_f(
+            origin,
+            &f("adam_eps"),
+            self.adam_eps,
+            self.adam_eps > 0.0,
+            "a positive epsilon",
+        )?;
+        for (name, v) in [
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+        ] {
+            check_f(
+                origin,
+                &f(name),
+                v,
+                (0.0..1.0).contains(&v),
+                "a decay in [0, 1)",
+            )?;
         }
-        check_f(origin, &f("gamma"), self.gamma, (0.0..=1.0).contains(&self.gamma), "a discount in [0, 1]")?;
-        check_f(origin, &f("gae_lambda"), self.gae_lambda, (0.0..=1.0).contains(&self.gae_lambda), "a lambda in [0, 1]")?;
+        check_f(
+            origin,
+            &f("gamma"),
+            self.gamma,
+            (0.0..=1.0).contains(&self.gamma),
+            "a discount in [0, 1]",
+        )?;
+        check_f(
+            origin,
+            &f("gae_lambda"),
+            self.gae_lambda,
+            (0.0..=1.0).contains(&self.gae_lambda),
+            "a lambda in [0, 1]",
+        )?;
         if self.update_epochs == 0 || self.update_epochs > 1000 {
-            return Err(invalid(origin, &f("update_epochs"), self.update_epochs, "1..=1000 epochs"));
+            return Err(invalid(
+                origin,
+                &f("update_epochs"),
+                self.update_epochs,
+                "1..=1000 epochs",
+            ));
         }
         if self.n_minibatches == 0 || self.n_minibatches > 65536 {
-            return Err(invalid(origin, &f("n_minibatches"), self.n_minibatches, "1..=65536 minibatches"));
+            return Err(invalid(
+                origin,
+                &f("n_minibatches"),
+                self.n_minibatches,
+                "1..=65536 minibatches",
+            ));
         }
-        check_f(origin, &f("clip_coef"), self.clip_coef, self.clip_coef > 0.0 && self.clip_coef < 1.0, "a clip coefficient in (0, 1)")?;
-        check_f(origin, &f("ent_coef"), self.ent_coef, self.ent_coef >= 0.0, "a non-negative weight")?;
-        check_f(origin, &f("vf_coef"), self.vf_coef, self.vf_coef >= 0.0, "a non-negative weight")?;
-        check_f(origin, &f("max_grad_norm"), self.max_grad_norm, self.max_grad_norm > 0.0, "a positive norm")?;
+        check_f(
+            origin,
+            &f("clip_coef"),
+            self.clip_coef,
+            self.clip_coef > 0.0 && self.clip_coef < 1.0,
+            "a clip coefficient in (0, 1)",
+        )?;
+        check_f(
+            origin,
+            &f("ent_coef"),
+            self.ent_coef,
+            self.ent_coef >= 0.0,
+            "a non-negative weight",
+        )?;
+        check_f(
+            origin,
+            &f("vf_coef"),
+            self.vf_coef,
+            self.vf_coef >= 0.0,
+            "a non-negative weight",
+        )?;
+        check_f(
+            origin,
+            &f("max_grad_norm"),
+            self.max_grad_norm,
+            self.max_grad_norm > 0.0,
+            "a positive norm",
+        )?;
         if let Some(kl) = self.target_kl {
-            check_f(origin, &f("target_kl"), kl, kl > 0.0, "a positive KL (or leave it out)")?;
+            check_f(
+                origin,
+                &f("target_kl"),
+                kl,
+                kl > 0.0,
+                "a positive KL (or leave it out)",
+            )?;
         }
-        check_f(origin, &f("reward_clip"), self.reward_clip, self.reward_clip > 0.0, "a positive bound")?;
-        check_f(origin, &f("obs_clip"), self.obs_clip, self.obs_clip > 0.0, "a positive bound")?;
+        check_f(
+            origin,
+            &f("reward_clip"),
+            self.reward_clip,
+            self.reward_clip > 0.0,
+            "a positive bound",
+        )?;
+        check_f(
+            origin,
+            &f("obs_clip"),
+            self.obs_clip,
+            self.obs_clip > 0.0,
+            "a positive bound",
+        )?;
         if self.threads == 0 || self.threads > 256 {
-            return Err(invalid(origin, &f("threads"), self.threads, "1..=256 threads"));
+            return Err(invalid(
+                origin,
+                &f("threads"),
+                self.threads,
+                "1..=256 threads",
+            ));
         }
         Ok(())
     }
@@ -286,16 +401,36 @@ impl TrainConfig {
 
     fn validate_in(&self, origin: &str) -> Result<(), ConfigError> {
         if self.scenario.trim().is_empty() {
-            return Err(invalid(origin, "scenario", "\"\"", "a built-in scenario name or a path"));
+            return Err(invalid(
+                origin,
+                "scenario",
+                "\"\"",
+                "a built-in scenario name or a path",
+            ));
         }
         if self.n_envs == 0 || self.n_envs > 65536 {
-            return Err(invalid(origin, "n_envs", self.n_envs, "1..=65536 environments"));
+            return Err(invalid(
+                origin,
+                "n_envs",
+                self.n_envs,
+                "1..=65536 environments",
+            ));
         }
         if self.rollout_steps == 0 || self.rollout_steps > 1_000_000 {
-            return Err(invalid(origin, "rollout_steps", self.rollout_steps, "1..=1000000 steps"));
+            return Err(invalid(
+                origin,
+                "rollout_steps",
+                self.rollout_steps,
+                "1..=1000000 steps",
+            ));
         }
         if self.total_env_steps == 0 {
-            return Err(invalid(origin, "total_env_steps", self.total_env_steps, "a positive number of env steps"));
+            return Err(invalid(
+                origin,
+                "total_env_steps",
+                self.total_env_steps,
+                "a positive number of env steps",
+            ));
         }
         let batch = self.n_envs * self.rollout_steps;
         if batch < self.ppo.n_minibatches {
@@ -365,11 +500,22 @@ mod tests {
     fn errors_name_field_value_and_expectation() {
         let err = TrainConfig::from_toml_str("[ppo]\nclip_coef = 1.5\n", "run.toml").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("run.toml") && msg.contains("ppo.clip_coef") && msg.contains("1.5"), "{msg}");
+        assert!(
+            msg.contains("run.toml") && msg.contains("ppo.clip_coef") && msg.contains("1.5"),
+            "{msg}"
+        );
         assert!(msg.contains("expected"), "{msg}");
         let err = TrainConfig::from_toml_str("n_env = 3\n", "run.toml").unwrap_err();
         assert!(err.to_string().contains("n_env"), "{err}");
-        let cfg = PpoConfig { actor_hidden: vec![], ..PpoConfig::default() };
-        assert!(cfg.validate().unwrap_err().to_string().contains("actor_hidden"));
+        let cfg = PpoConfig {
+            actor_hidden: vec![],
+            ..PpoConfig::default()
+        };
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("actor_hidden")
+        );
     }
 }

@@ -13,9 +13,15 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut impl Rng) -> Ve
         return Vec::new();
     }
     // Work on a tall matrix `[tall, wide]` (tall >= wide) whose columns we orthonormalise.
-    let (tall, wide, transpose) = if rows >= cols { (rows, cols, false) } else { (cols, rows, true) };
+    let (tall, wide, transpose) = if rows >= cols {
+        (rows, cols, false)
+    } else {
+        (cols, rows, true)
+    };
     // Column-major storage: column j is a[j * tall .. (j + 1) * tall].
-    let mut a: Vec<f64> = (0..tall * wide).map(|_| rng.sample::<f64, _>(StandardNormal)).collect();
+    let mut a: Vec<f64> = (0..tall * wide)
+        .map(|_| rng.sample::<f64, _>(StandardNormal))
+        .collect();
     for j in 0..wide {
         let (done, rest) = a.split_at_mut(j * tall);
         let col = &mut rest[..tall];
@@ -36,7 +42,11 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut impl Rng) -> Ve
     for r in 0..rows {
         for c in 0..cols {
             // Element (r, c) of the result; in the tall frame it is (r, c) or (c, r).
-            let v = if transpose { a[r * tall + c] } else { a[c * tall + r] };
+            let v = if transpose {
+                a[r * tall + c]
+            } else {
+                a[c * tall + r]
+            };
             w[r * cols + c] = (gain * v) as f32;
         }
     }
@@ -54,9 +64,13 @@ mod tests {
         for i in 0..n {
             for j in 0..n {
                 g[i * n + j] = if by_rows {
-                    (0..cols).map(|k| w[i * cols + k] as f64 * w[j * cols + k] as f64).sum()
+                    (0..cols)
+                        .map(|k| w[i * cols + k] as f64 * w[j * cols + k] as f64)
+                        .sum()
                 } else {
-                    (0..rows).map(|k| w[k * cols + i] as f64 * w[k * cols + j] as f64).sum()
+                    (0..rows)
+                        .map(|k| w[k * cols + i] as f64 * w[k * cols + j] as f64)
+                        .sum()
                 };
             }
         }
@@ -66,7 +80,12 @@ mod tests {
     #[test]
     fn orthogonal_with_the_right_gain() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        for &(rows, cols, gain) in &[(64usize, 52usize, 2f64.sqrt()), (64, 64, 2f64.sqrt()), (1, 64, 1.0), (2, 64, 0.01)] {
+        for &(rows, cols, gain) in &[
+            (64usize, 52usize, 2f64.sqrt()),
+            (64, 64, 2f64.sqrt()),
+            (1, 64, 1.0),
+            (2, 64, 0.01),
+        ] {
             let w = orthogonal(rows, cols, gain, &mut rng);
             let by_rows = rows <= cols;
             let g = gram(&w, rows, cols, by_rows);
@@ -74,7 +93,11 @@ mod tests {
             for i in 0..n {
                 for j in 0..n {
                     let want = if i == j { gain * gain } else { 0.0 };
-                    assert!((g[i * n + j] - want).abs() < 1e-5 * gain.max(1.0).powi(2), "{rows}x{cols} ({i},{j}) {}", g[i * n + j]);
+                    assert!(
+                        (g[i * n + j] - want).abs() < 1e-5 * gain.max(1.0).powi(2),
+                        "{rows}x{cols} ({i},{j}) {}",
+                        g[i * n + j]
+                    );
                 }
             }
         }

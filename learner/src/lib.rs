@@ -48,5 +48,7 @@ pub use optim::Adam;
 pub use policy::{ActBatch, ActMode, Policy, PolicyError};
 pub use ppo::{LearnerError, PpoLearner, UpdateStats};
 pub use rollout::{Rollout, RolloutError, compute_gae};
-pub use train::{TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return, train_local};
+pub use train::{
+    TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return, train_local,
+};
 pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

@@ -5,9 +5,49 @@
 
 use crate::config::Activation;
 use crate::weights::PolicyArch;
-use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
 
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+
+/// tanh through one `exp` (libm's `tanhf`, which candle calls, is about three times slower and
+/// was 40% of an update); absolute error < 2e-7, relative error < 2e-5 (a cubic Taylor branch near
+/// 0 avoids the cancellation). Training and inference both use it, so they agree to rounding.
+#[inline]
+pub(crate) fn tanh_f32(x: f32) -> f32 {
+    if x.abs() < 0.01 {
+        x - x * x * x / 3.0
+    } else {
+        let e = (2.0 * x.clamp(-15.0, 15.0)).exp();
+        1.0 - 2.0 / (e + 1.0)
+    }
+}
+
+/// tanh as a candle custom op: the fast f32 forward above (exact `tanh` in f64, which the
+/// gradient tests use), and a backward from the saved output, `grad (1 - tanh^2)`, instead of
+/// candle's, which recomputes tanh.
+struct FastTanh;
+
+impl CustomOp1 for FastTanh {
+    fn name(&self) -> &'static str {
+        "fast-tanh"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let out = match storage {
+            CpuStorage::F32(v) => CpuStorage::F32(candle_core::cpu_backend::unary_map(v, layout, tanh_f32)),
+            CpuStorage::F64(v) => CpuStorage::F64(candle_core::cpu_backend::unary_map(v, layout, f64::tanh)),
+            other => {
+                use candle_core::backend::BackendStorage;
+                return Err(candle_core::Error::UnsupportedDTypeForOp(other.dtype(), "fast-tanh"));
+            }
+        };
+        Ok((out, layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.mul(&res.sqr()?.affine(-1.0, 1.0)?)?))
+    }
+}
 
 /// Actor MLP (action means), state-independent log-std, critic MLP (value).
 pub struct ActorCritic {
@@ -29,14 +69,26 @@ pub struct Forward {
 
 impl ActorCritic {
     /// Builds `Var`s holding `params` (same order and element counts as the specs) in `dtype`.
-    pub fn new(arch: &PolicyArch, params: &[Vec<f32>], dtype: DType, device: &Device) -> Result<ActorCritic> {
+    pub fn new(
+        arch: &PolicyArch,
+        params: &[Vec<f32>],
+        dtype: DType,
+        device: &Device,
+    ) -> Result<ActorCritic> {
         let vars = arch
             .param_specs()
             .iter()
             .zip(params)
-            .map(|((_, shape), data)| Var::from_tensor(&Tensor::from_slice(data, shape.as_slice(), device)?.to_dtype(dtype)?))
+            .map(|((_, shape), data)| {
+                Var::from_tensor(
+                    &Tensor::from_slice(data, shape.as_slice(), device)?.to_dtype(dtype)?,
+                )
+            })
             .collect::<Result<Vec<_>>>()?;
-        Ok(ActorCritic { arch: arch.clone(), vars })
+        Ok(ActorCritic {
+            arch: arch.clone(),
+            vars,
+        })
     }
 
     /// Overwrites every parameter from host buffers.
@@ -56,7 +108,7 @@ impl ActorCritic {
             h = h.matmul(&w.t()?)?.broadcast_add(b)?;
             if l + 1 < n_layers {
                 h = match self.arch.activation {
-                    Activation::Tanh => h.tanh()?,
+                    Activation::Tanh => h.apply_op1(FastTanh)?,
                     Activation::Relu => h.relu()?,
                 };
             }
@@ -69,8 +121,14 @@ impl ActorCritic {
         let n_actor = self.arch.actor_hidden.len() + 1;
         let mean = self.mlp(obs, 0, n_actor)?;
         let ls = self.arch.log_std_index();
-        let value = self.mlp(obs, ls + 1, self.arch.critic_hidden.len() + 1)?.squeeze(1)?;
-        Ok(Forward { mean, log_std: self.vars[ls].as_tensor().clone(), value })
+        let value = self
+            .mlp(obs, ls + 1, self.arch.critic_hidden.len() + 1)?
+            .squeeze(1)?;
+        Ok(Forward {
+            mean,
+            log_std: self.vars[ls].as_tensor().clone(),
+            value,
+        })
     }
 }
 
@@ -148,18 +206,28 @@ pub fn ppo_loss(c: &LossCoefs, x: &LossInputs<'_>) -> Result<Losses> {
         x.advantages.clone()
     };
     let pg1 = adv.mul(&ratio)?.neg()?;
-    let pg2 = adv.mul(&ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)?)?.neg()?;
+    let pg2 = adv
+        .mul(&ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)?)?
+        .neg()?;
     let pg_loss = pg1.maximum(&pg2)?.mean_all()?;
     let unclipped = x.new_value.sub(x.returns)?.sqr()?;
     let v_loss = if c.clip_vloss {
-        let dv = x.new_value.sub(x.old_value)?.clamp(-c.clip_coef, c.clip_coef)?;
+        let dv = x
+            .new_value
+            .sub(x.old_value)?
+            .clamp(-c.clip_coef, c.clip_coef)?;
         let clipped = x.old_value.add(&dv)?.sub(x.returns)?.sqr()?;
         (unclipped.maximum(&clipped)?.mean_all()? * 0.5)?
     } else {
         (unclipped.mean_all()? * 0.5)?
     };
     let total = ((&pg_loss - (x.entropy * c.ent_coef)?)? + (&v_loss * c.vf_coef)?)?;
-    Ok(Losses { total, pg_loss, v_loss, log_ratio })
+    Ok(Losses {
+        total,
+        pg_loss,
+        v_loss,
+        log_ratio,
+    })
 }
 
 #[cfg(test)]
@@ -172,7 +240,13 @@ mod tests {
     fn scalar(x: &Tensor) -> f64 {
         x.to_scalar::<f64>().unwrap()
     }
-    const COEFS: LossCoefs = LossCoefs { clip_coef: 0.2, clip_vloss: true, ent_coef: 0.01, vf_coef: 0.5, norm_adv: false };
+    const COEFS: LossCoefs = LossCoefs {
+        clip_coef: 0.2,
+        clip_vloss: true,
+        ent_coef: 0.01,
+        vf_coef: 0.5,
+        norm_adv: false,
+    };
 
     #[test]
     fn losses_match_hand_computed_values_on_four_samples() {
@@ -185,12 +259,23 @@ mod tests {
         let ret = t(&[1.5, 0.0, 3.0, -1.0]);
         let log_std = t(&[-1.0, 0.5]);
         let ent = gaussian_entropy(&log_std).unwrap();
-        let x = LossInputs { new_logprob: &new_lp, old_logprob: &old_lp, advantages: &adv, new_value: &new_v, old_value: &old_v, returns: &ret, entropy: &ent };
+        let x = LossInputs {
+            new_logprob: &new_lp,
+            old_logprob: &old_lp,
+            advantages: &adv,
+            new_value: &new_v,
+            old_value: &old_v,
+            returns: &ret,
+            entropy: &ent,
+        };
         let l = ppo_loss(&COEFS, &x).unwrap();
 
         let r = [0.1f64.exp(), 0.5f64.exp(), (-0.5f64).exp(), 1.0];
         let a = [1.0, 2.0, 1.0, -1.0];
-        let pg: f64 = (0..4).map(|i| f64::max(-a[i] * r[i], -a[i] * r[i].clamp(0.8, 1.2))).sum::<f64>() / 4.0;
+        let pg: f64 = (0..4)
+            .map(|i| f64::max(-a[i] * r[i], -a[i] * r[i].clamp(0.8, 1.2)))
+            .sum::<f64>()
+            / 4.0;
         // By hand: max(-1.105, -1.105) = -1.105; max(-3.297, -2.4) = -2.4; max(-0.607, -0.8) = -0.607; max(1, 1) = 1.
         assert!((pg - (-0.1f64.exp() - 2.4 - (-0.5f64).exp() + 1.0) / 4.0).abs() < 1e-12);
         assert!((scalar(&l.pg_loss) - pg).abs() < 1e-9);
@@ -198,7 +283,11 @@ mod tests {
         // Values: unclipped (V-R)^2 = [0.25, 0, 1, 2.25]; clipped V_old + clip(V - V_old) =
         // [1.0, 0.3, 1.2, 0.5] -> (.-R)^2 = [0.25, 0.09, 3.24, 2.25]; max = [0.25, 0.09, 3.24, 2.25].
         let v = 0.5 * (0.25 + 0.09 + 3.24 + 2.25) / 4.0;
-        assert!((scalar(&l.v_loss) - v).abs() < 1e-9, "{}", scalar(&l.v_loss));
+        assert!(
+            (scalar(&l.v_loss) - v).abs() < 1e-9,
+            "{}",
+            scalar(&l.v_loss)
+        );
 
         // Entropy of N(., diag(e^-1, e^0.5)^2): sum(0.5 + 0.5 ln 2 pi + log_std).
         let e = 2.0 * (0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln()) + (-1.0 + 0.5);
@@ -206,15 +295,32 @@ mod tests {
         assert!((scalar(&l.total) - (pg - 0.01 * e + 0.5 * v)).abs() < 1e-9);
 
         // Without value clipping: 0.5 mean of the unclipped squares.
-        let l2 = ppo_loss(&LossCoefs { clip_vloss: false, ..COEFS }, &x).unwrap();
+        let l2 = ppo_loss(
+            &LossCoefs {
+                clip_vloss: false,
+                ..COEFS
+            },
+            &x,
+        )
+        .unwrap();
         assert!((scalar(&l2.v_loss) - 0.5 * 3.5 / 4.0).abs() < 1e-9);
 
         // Advantage normalisation: (A - mean) / (unbiased std + 1e-8).
-        let l3 = ppo_loss(&LossCoefs { norm_adv: true, ..COEFS }, &x).unwrap();
+        let l3 = ppo_loss(
+            &LossCoefs {
+                norm_adv: true,
+                ..COEFS
+            },
+            &x,
+        )
+        .unwrap();
         let m = 0.75;
         let sd = ((0.0625 + 1.5625 + 0.0625 + 3.0625) / 3.0f64).sqrt();
         let an: Vec<f64> = a.iter().map(|x| (x - m) / (sd + 1e-8)).collect();
-        let pg3: f64 = (0..4).map(|i| f64::max(-an[i] * r[i], -an[i] * r[i].clamp(0.8, 1.2))).sum::<f64>() / 4.0;
+        let pg3: f64 = (0..4)
+            .map(|i| f64::max(-an[i] * r[i], -an[i] * r[i].clamp(0.8, 1.2)))
+            .sum::<f64>()
+            / 4.0;
         assert!((scalar(&l3.pg_loss) - pg3).abs() < 1e-9);
     }
 
@@ -223,7 +329,10 @@ mod tests {
         let a = Tensor::new(&[[0.3f64, 1.2], [-0.4, 0.0]], &Device::Cpu).unwrap();
         let mu = Tensor::new(&[[0.5f64, 1.0], [0.0, 0.1]], &Device::Cpu).unwrap();
         let ls = t(&[-1.0, 0.2]);
-        let lp = gaussian_log_prob(&a, &mu, &ls).unwrap().to_vec1::<f64>().unwrap();
+        let lp = gaussian_log_prob(&a, &mu, &ls)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         let dens = |x: f64, m: f64, l: f64| {
             let s = l.exp();
             (-(x - m).powi(2) / (2.0 * s * s)).exp() / (s * (2.0 * std::f64::consts::PI).sqrt())
@@ -245,36 +354,74 @@ mod tests {
         let mean0 = vec![0.3, 0.6, 0.45, 0.75];
         let log_std0 = -0.7;
         let value0 = vec![0.1, 0.95, 0.9, -0.4];
-        let coefs = LossCoefs { norm_adv: true, ..COEFS };
+        let coefs = LossCoefs {
+            norm_adv: true,
+            ..COEFS
+        };
         let loss_of = |mean: &Tensor, ls: &Tensor, v: &Tensor| -> Tensor {
             let lp = gaussian_log_prob(&actions, mean, ls).unwrap();
             let ent = gaussian_entropy(ls).unwrap();
-            ppo_loss(&coefs, &LossInputs { new_logprob: &lp, old_logprob: &old_lp, advantages: &adv, new_value: v, old_value: &old_v, returns: &ret, entropy: &ent }).unwrap().total
+            ppo_loss(
+                &coefs,
+                &LossInputs {
+                    new_logprob: &lp,
+                    old_logprob: &old_lp,
+                    advantages: &adv,
+                    new_value: v,
+                    old_value: &old_v,
+                    returns: &ret,
+                    entropy: &ent,
+                },
+            )
+            .unwrap()
+            .total
         };
-        let mean = Var::from_tensor(&Tensor::from_vec(mean0.clone(), (4, 1), &dev).unwrap()).unwrap();
+        let mean =
+            Var::from_tensor(&Tensor::from_vec(mean0.clone(), (4, 1), &dev).unwrap()).unwrap();
         let ls = Var::from_tensor(&t(&[log_std0])).unwrap();
         let v = Var::from_tensor(&t(&value0)).unwrap();
-        let grads = loss_of(mean.as_tensor(), ls.as_tensor(), v.as_tensor()).backward().unwrap();
-        let g_mean = grads.get(&mean).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let grads = loss_of(mean.as_tensor(), ls.as_tensor(), v.as_tensor())
+            .backward()
+            .unwrap();
+        let g_mean = grads
+            .get(&mean)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         let g_ls = grads.get(&ls).unwrap().to_vec1::<f64>().unwrap()[0];
         let g_v = grads.get(&v).unwrap().to_vec1::<f64>().unwrap();
         let h = 1e-6;
         let eval = |m: &[f64], l: f64, vv: &[f64]| {
-            scalar(&loss_of(&Tensor::from_vec(m.to_vec(), (4, 1), &dev).unwrap(), &t(&[l]), &t(vv)))
+            scalar(&loss_of(
+                &Tensor::from_vec(m.to_vec(), (4, 1), &dev).unwrap(),
+                &t(&[l]),
+                &t(vv),
+            ))
         };
         for i in 0..4 {
             let (mut p, mut q) = (mean0.clone(), mean0.clone());
             p[i] += h;
             q[i] -= h;
             let fd = (eval(&p, log_std0, &value0) - eval(&q, log_std0, &value0)) / (2.0 * h);
-            assert!((fd - g_mean[i]).abs() < 1e-6, "mean[{i}]: fd {fd} vs {}", g_mean[i]);
+            assert!(
+                (fd - g_mean[i]).abs() < 1e-6,
+                "mean[{i}]: fd {fd} vs {}",
+                g_mean[i]
+            );
             let (mut p, mut q) = (value0.clone(), value0.clone());
             p[i] += h;
             q[i] -= h;
             let fd = (eval(&mean0, log_std0, &p) - eval(&mean0, log_std0, &q)) / (2.0 * h);
-            assert!((fd - g_v[i]).abs() < 1e-6, "value[{i}]: fd {fd} vs {}", g_v[i]);
+            assert!(
+                (fd - g_v[i]).abs() < 1e-6,
+                "value[{i}]: fd {fd} vs {}",
+                g_v[i]
+            );
         }
-        let fd = (eval(&mean0, log_std0 + h, &value0) - eval(&mean0, log_std0 - h, &value0)) / (2.0 * h);
+        let fd =
+            (eval(&mean0, log_std0 + h, &value0) - eval(&mean0, log_std0 - h, &value0)) / (2.0 * h);
         assert!((fd - g_ls).abs() < 1e-6, "log_std: fd {fd} vs {g_ls}");
         // Some samples are clipped: their surrogate gradient must be zero, which the FD agrees with.
         assert!(g_mean.iter().any(|g| g.abs() > 1e-3));

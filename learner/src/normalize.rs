@@ -22,7 +22,11 @@ pub struct RunningMeanStd {
 impl RunningMeanStd {
     /// Empty statistics of dimension `dim`: mean 0, variance 1, count 0.
     pub fn new(dim: usize) -> Self {
-        RunningMeanStd { mean: vec![0.0; dim], var: vec![1.0; dim], count: 0.0 }
+        RunningMeanStd {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 0.0,
+        }
     }
 
     /// Dimension of the vectors.
@@ -119,7 +123,11 @@ mod tests {
         let dim = 5;
         let parts: Vec<Vec<f32>> = [3usize, 17, 1, 40]
             .iter()
-            .map(|&n| (0..n * dim).map(|i| rng.random::<f32>() * (1 + i % 3) as f32 + (i % dim) as f32).collect())
+            .map(|&n| {
+                (0..n * dim)
+                    .map(|i| rng.random::<f32>() * (1 + i % 3) as f32 + (i % dim) as f32)
+                    .collect()
+            })
             .collect();
         let mut merged = RunningMeanStd::new(dim);
         for p in &parts {
@@ -139,7 +147,10 @@ mod tests {
         let n = all.len() / dim;
         for i in 0..dim {
             let mean: f64 = (0..n).map(|r| all[r * dim + i] as f64).sum::<f64>() / n as f64;
-            let var: f64 = (0..n).map(|r| (all[r * dim + i] as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+            let var: f64 = (0..n)
+                .map(|r| (all[r * dim + i] as f64 - mean).powi(2))
+                .sum::<f64>()
+                / n as f64;
             assert!((merged.mean[i] - mean).abs() < 1e-12 && (merged.var[i] - var).abs() < 1e-12);
         }
     }

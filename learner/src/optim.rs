@@ -52,7 +52,12 @@ impl Adam {
         let step_size = (lr / bc1) as f32;
         let sqrt_bc2 = bc2.sqrt() as f32;
         let eps = self.eps as f32;
-        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
+        for (((p, g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
             for i in 0..p.len() {
                 m[i] = b1 * m[i] + (1.0 - b1) * g[i];
                 v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
@@ -64,7 +69,12 @@ impl Adam {
 
 /// L2 norm of all gradients taken together.
 pub fn global_grad_norm(grads: &[Vec<f32>]) -> f64 {
-    grads.iter().flat_map(|g| g.iter()).map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt()
+    grads
+        .iter()
+        .flat_map(|g| g.iter())
+        .map(|&x| (x as f64) * (x as f64))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// Scales all gradients by `max_norm / (norm + 1e-6)` when their global norm exceeds `max_norm`
@@ -74,7 +84,10 @@ pub fn clip_grad_norm(grads: &mut [Vec<f32>], max_norm: f64) -> f64 {
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {
         let c = coef as f32;
-        grads.iter_mut().flat_map(|g| g.iter_mut()).for_each(|x| *x *= c);
+        grads
+            .iter_mut()
+            .flat_map(|g| g.iter_mut())
+            .for_each(|x| *x *= c);
     }
     norm
 }
@@ -108,7 +121,8 @@ mod tests {
         let g = grads[0][0] as f64;
         let m = 0.9 * (0.1 * g) + 0.1 * g;
         let v = 0.999 * (0.001 * g * g) + 0.001 * g * g;
-        let want = p1[0][0] as f64 - lr * (m / (1.0 - 0.81)) / ((v / (1.0 - 0.999f64.powi(2))).sqrt() + 1e-5);
+        let want = p1[0][0] as f64
+            - lr * (m / (1.0 - 0.81)) / ((v / (1.0 - 0.999f64.powi(2))).sqrt() + 1e-5);
         assert!((params[0][0] as f64 - want).abs() < 1e-7);
         assert_eq!(adam.step, 2);
     }

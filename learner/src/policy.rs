@@ -20,6 +20,7 @@
 //!   dispatch cost more than the arithmetic. A test checks they agree.
 
 use crate::config::Activation;
+use crate::model::tanh_f32;
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -112,7 +113,11 @@ impl Policy {
     pub fn from_weights(w: &PolicyWeights) -> Result<Policy, WeightsError> {
         let specs = w.arch.param_specs();
         if specs.len() != w.params.len() {
-            return Err(WeightsError::Mismatch(format!("{} parameter tensors, expected {}", w.params.len(), specs.len())));
+            return Err(WeightsError::Mismatch(format!(
+                "{} parameter tensors, expected {}",
+                w.params.len(),
+                specs.len()
+            )));
         }
         for ((name, shape), p) in specs.iter().zip(&w.params) {
             if p.len() != shape.iter().product::<usize>() {
@@ -123,8 +128,13 @@ impl Policy {
                 });
             }
         }
-        if w.obs_rms.dim() != w.arch.obs_dim || w.obs_rms.var.len() != w.arch.obs_dim || !w.obs_rms.is_valid() {
-            return Err(WeightsError::Mismatch("observation statistics do not match obs_dim".into()));
+        if w.obs_rms.dim() != w.arch.obs_dim
+            || w.obs_rms.var.len() != w.arch.obs_dim
+            || !w.obs_rms.is_valid()
+        {
+            return Err(WeightsError::Mismatch(
+                "observation statistics do not match obs_dim".into(),
+            ));
         }
         let n_actor = w.arch.actor_hidden.len() + 1;
         let layer = |i: usize| Layer {
@@ -136,7 +146,9 @@ impl Policy {
         let actor: Vec<Layer> = (0..n_actor).map(|l| layer(2 * l)).collect();
         let log_std = w.params[w.arch.log_std_index()].clone();
         let critic_start = w.arch.log_std_index() + 1;
-        let critic: Vec<Layer> = (0..w.arch.critic_hidden.len() + 1).map(|l| layer(critic_start + 2 * l)).collect();
+        let critic: Vec<Layer> = (0..w.arch.critic_hidden.len() + 1)
+            .map(|l| layer(critic_start + 2 * l))
+            .collect();
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let logp_const = -log_std.iter().sum::<f32>() - w.arch.act_dim as f32 * HALF_LN_2PI;
         Ok(Policy {
@@ -151,7 +163,12 @@ impl Policy {
             // Normalising in f32 with a precomputed 1/sqrt(var + eps) may differ from
             // RunningMeanStd::normalize_into by an ulp; the rollout stores what was computed here.
             obs_mean: w.obs_rms.mean.iter().map(|&m| m as f32).collect(),
-            obs_scale: w.obs_rms.var.iter().map(|&v| (1.0 / (v + 1e-8).sqrt()) as f32).collect(),
+            obs_scale: w
+                .obs_rms
+                .var
+                .iter()
+                .map(|&v| (1.0 / (v + 1e-8).sqrt()) as f32)
+                .collect(),
         })
     }
 
@@ -173,7 +190,13 @@ impl Policy {
     }
 
     /// Normalises `obs_raw` (`[n, obs_dim]`), runs actor and critic, and fills `out`.
-    pub fn act(&self, obs_raw: &[f32], mode: ActMode, rng: &mut impl Rng, out: &mut ActBatch) -> Result<(), PolicyError> {
+    pub fn act(
+        &self,
+        obs_raw: &[f32],
+        mode: ActMode,
+        rng: &mut impl Rng,
+        out: &mut ActBatch,
+    ) -> Result<(), PolicyError> {
         let n = self.prepare(obs_raw, out)?;
         let ad = self.arch.act_dim;
         self.forward_value(n, out);
@@ -218,20 +241,28 @@ impl Policy {
         out.actions.clear();
         out.actions.extend_from_slice(&means);
         out.env_actions.clear();
-        out.env_actions.extend(means.iter().map(|a| a.clamp(0.0, 1.0)));
+        out.env_actions
+            .extend(means.iter().map(|a| a.clamp(0.0, 1.0)));
         out.means = means;
         Ok(())
     }
 
     fn prepare(&self, obs_raw: &[f32], out: &mut ActBatch) -> Result<usize, PolicyError> {
         let od = self.arch.obs_dim;
-        if obs_raw.len() % od != 0 {
-            return Err(PolicyError::ObsShape { len: obs_raw.len(), obs_dim: od });
+        if !obs_raw.len().is_multiple_of(od) {
+            return Err(PolicyError::ObsShape {
+                len: obs_raw.len(),
+                obs_dim: od,
+            });
         }
         let n = obs_raw.len() / od;
         out.obs_norm.resize(n * od, 0.0);
         let clip = self.arch.obs_clip;
-        for (e, (x, z)) in obs_raw.chunks_exact(od).zip(out.obs_norm.chunks_exact_mut(od)).enumerate() {
+        for (e, (x, z)) in obs_raw
+            .chunks_exact(od)
+            .zip(out.obs_norm.chunks_exact_mut(od))
+            .enumerate()
+        {
             for i in 0..od {
                 if !x[i].is_finite() {
                     return Err(PolicyError::NonFinite { row: e });
@@ -251,7 +282,10 @@ impl Policy {
     /// Runs `layers` on `out.obs_norm` (`[n, obs_dim]`), writing the last layer to `dst`.
     fn mlp(&self, layers: &[Layer], n: usize, out: &mut ActBatch, dst: &mut Vec<f32>) {
         let last = layers.len() - 1;
-        let (mut a, mut b) = (std::mem::take(&mut out.scratch_a), std::mem::take(&mut out.scratch_b));
+        let (mut a, mut b) = (
+            std::mem::take(&mut out.scratch_a),
+            std::mem::take(&mut out.scratch_b),
+        );
         for (l, layer) in layers.iter().enumerate() {
             let input: &[f32] = if l == 0 { &out.obs_norm } else { &a };
             let target: &mut Vec<f32> = if l == last { &mut *dst } else { &mut b };
@@ -259,7 +293,7 @@ impl Policy {
             dense(input, layer, n, target);
             if l != last {
                 match self.arch.activation {
-                    Activation::Tanh => target.iter_mut().for_each(|x| *x = tanh(*x)),
+                    Activation::Tanh => target.iter_mut().for_each(|x| *x = tanh_f32(*x)),
                     Activation::Relu => target.iter_mut().for_each(|x| *x = x.max(0.0)),
                 }
                 std::mem::swap(&mut a, &mut b);
@@ -298,14 +332,3 @@ fn dense(x: &[f32], layer: &Layer, n: usize, out: &mut [f32]) {
     }
 }
 
-/// tanh through one `exp` (libm's `tanhf` is about twice as slow); absolute error < 2e-7,
-/// relative error < 2e-5 (a cubic Taylor branch near 0 avoids the cancellation).
-#[inline]
-fn tanh(x: f32) -> f32 {
-    if x.abs() < 0.01 {
-        x - x * x * x / 3.0
-    } else {
-        let e = (2.0 * x.clamp(-15.0, 15.0)).exp();
-        1.0 - 2.0 / (e + 1.0)
-    }
-}

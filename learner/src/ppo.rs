@@ -18,7 +18,9 @@
 //! simulator. The pool confines candle regardless of `RAYON_NUM_THREADS`.
 
 use crate::config::{ConfigError, PpoConfig};
-use crate::model::{ActorCritic, LossCoefs, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss};
+use crate::model::{
+    ActorCritic, LossCoefs, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss,
+};
 use crate::normalize::RunningMeanStd;
 use crate::optim::{Adam, clip_grad_norm};
 use crate::rollout::{Rollout, RolloutError, compute_gae};
@@ -141,7 +143,12 @@ pub struct PpoLearner {
 
 impl PpoLearner {
     /// A fresh learner: orthogonal init from `seed`, zero Adam moments, empty normalisers.
-    pub fn new(cfg: PpoConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, LearnerError> {
+    pub fn new(
+        cfg: PpoConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         let mut init_rng = ChaCha8Rng::seed_from_u64(seed);
         let weights = PolicyWeights::init(&cfg, obs_dim, act_dim, &mut init_rng);
@@ -163,20 +170,32 @@ impl PpoLearner {
         let arch = weights.arch.clone();
         let want = PolicyArch::from_config(&cfg, arch.obs_dim, arch.act_dim);
         if want != arch {
-            return Err(WeightsError::Mismatch(format!("weights have {arch:?}, the config describes {want:?}")).into());
+            return Err(WeightsError::Mismatch(format!(
+                "weights have {arch:?}, the config describes {want:?}"
+            ))
+            .into());
         }
         let device = Device::Cpu;
         let model = ActorCritic::new(&arch, &weights.params, DType::F32, &device)?;
         let sizes: Vec<usize> = weights.params.iter().map(|p| p.len()).collect();
-        let adam = adam.unwrap_or_else(|| Adam::new(&sizes, cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps));
-        if adam.m.iter().map(|m| m.len()).ne(sizes.iter().copied()) || adam.v.iter().map(|v| v.len()).ne(sizes.iter().copied()) {
-            return Err(WeightsError::Mismatch("optimizer moments do not match the parameters".into()).into());
+        let adam =
+            adam.unwrap_or_else(|| Adam::new(&sizes, cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps));
+        if adam.m.iter().map(|m| m.len()).ne(sizes.iter().copied())
+            || adam.v.iter().map(|v| v.len()).ne(sizes.iter().copied())
+        {
+            return Err(WeightsError::Mismatch(
+                "optimizer moments do not match the parameters".into(),
+            )
+            .into());
         }
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
             .thread_name(|i| format!("ppo-{i}"))
             .build()
-            .map_err(|e| LearnerError::ThreadPool { threads: cfg.threads, message: e.to_string() })?;
+            .map_err(|e| LearnerError::ThreadPool {
+                threads: cfg.threads,
+                message: e.to_string(),
+            })?;
         Ok(PpoLearner {
             grads: sizes.iter().map(|&n| vec![0.0; n]).collect(),
             params: weights.params,
@@ -218,7 +237,12 @@ impl PpoLearner {
 
     /// The current policy (what is broadcast to workers).
     pub fn weights(&self) -> PolicyWeights {
-        PolicyWeights { version: self.version, arch: self.arch.clone(), params: self.params.clone(), obs_rms: self.obs_rms.clone() }
+        PolicyWeights {
+            version: self.version,
+            arch: self.arch.clone(),
+            params: self.params.clone(),
+            obs_rms: self.obs_rms.clone(),
+        }
     }
 
     /// The learning rate the next update will use.
@@ -234,9 +258,15 @@ impl PpoLearner {
     /// One PPO update on `batches`; the version increases by one.
     pub fn update(&mut self, batches: &[Rollout]) -> Result<UpdateStats, LearnerError> {
         for (index, b) in batches.iter().enumerate() {
-            b.validate().map_err(|source| LearnerError::Rollout { index, source })?;
+            b.validate()
+                .map_err(|source| LearnerError::Rollout { index, source })?;
             if b.obs_dim != self.arch.obs_dim || b.act_dim != self.arch.act_dim {
-                let source = RolloutError::Mismatch { obs_dim: b.obs_dim, act_dim: b.act_dim, want_obs: self.arch.obs_dim, want_act: self.arch.act_dim };
+                let source = RolloutError::Mismatch {
+                    obs_dim: b.obs_dim,
+                    act_dim: b.act_dim,
+                    want_obs: self.arch.obs_dim,
+                    want_act: self.arch.act_dim,
+                };
                 return Err(LearnerError::Rollout { index, source });
             }
         }
@@ -249,7 +279,11 @@ impl PpoLearner {
         pool.install(|| self.update_in_pool(batches, n))
     }
 
-    fn update_in_pool(&mut self, batches: &[Rollout], n: usize) -> Result<UpdateStats, LearnerError> {
+    fn update_in_pool(
+        &mut self,
+        batches: &[Rollout],
+        n: usize,
+    ) -> Result<UpdateStats, LearnerError> {
         let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
         let cfg = self.cfg.clone();
 
@@ -264,7 +298,14 @@ impl PpoLearner {
         for b in batches {
             let rewards = self.scale_rewards(b);
             let m = b.samples();
-            compute_gae(b, &rewards, cfg.gamma, cfg.gae_lambda, &mut b_advantages[offset..offset + m], &mut b_returns[offset..offset + m]);
+            compute_gae(
+                b,
+                &rewards,
+                cfg.gamma,
+                cfg.gae_lambda,
+                &mut b_advantages[offset..offset + m],
+                &mut b_returns[offset..offset + m],
+            );
             b_obs.extend_from_slice(&b.obs);
             b_actions.extend_from_slice(&b.actions);
             b_logprobs.extend_from_slice(&b.logprobs);
@@ -284,7 +325,13 @@ impl PpoLearner {
         let val_t = Tensor::from_vec(b_values, n, dev)?;
         let adv_t = Tensor::from_vec(b_advantages, n, dev)?;
         let ret_t = Tensor::from_vec(b_returns, n, dev)?;
-        let coefs = LossCoefs { clip_coef: cfg.clip_coef, clip_vloss: cfg.clip_vloss, ent_coef: cfg.ent_coef, vf_coef: cfg.vf_coef, norm_adv: cfg.norm_adv };
+        let coefs = LossCoefs {
+            clip_coef: cfg.clip_coef,
+            clip_vloss: cfg.clip_vloss,
+            ent_coef: cfg.ent_coef,
+            vf_coef: cfg.vf_coef,
+            norm_adv: cfg.norm_adv,
+        };
         let k = cfg.n_minibatches;
         let mut order: Vec<u32> = (0..n as u32).collect();
         let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
@@ -299,7 +346,8 @@ impl PpoLearner {
                 start += size;
 
                 let fwd = self.model.forward(&obs_t.index_select(&idx, 0)?)?;
-                let new_logprob = gaussian_log_prob(&act_t.index_select(&idx, 0)?, &fwd.mean, &fwd.log_std)?;
+                let new_logprob =
+                    gaussian_log_prob(&act_t.index_select(&idx, 0)?, &fwd.mean, &fwd.log_std)?;
                 let entropy = gaussian_entropy(&fwd.log_std)?;
                 let losses = ppo_loss(
                     &coefs,
@@ -315,7 +363,11 @@ impl PpoLearner {
                 )?;
                 let total = losses.total.to_scalar::<f32>()?;
                 if !total.is_finite() {
-                    return Err(LearnerError::NonFinite { what: "loss", epoch, minibatch: mb });
+                    return Err(LearnerError::NonFinite {
+                        what: "loss",
+                        epoch,
+                        minibatch: mb,
+                    });
                 }
                 let grads = losses.total.backward()?;
                 for (buf, var) in self.grads.iter_mut().zip(&self.model.vars) {
@@ -329,7 +381,11 @@ impl PpoLearner {
                 }
                 let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
                 if !grad_norm.is_finite() {
-                    return Err(LearnerError::NonFinite { what: "gradient norm", epoch, minibatch: mb });
+                    return Err(LearnerError::NonFinite {
+                        what: "gradient norm",
+                        epoch,
+                        minibatch: mb,
+                    });
                 }
                 self.adam.step(&mut self.params, &self.grads, lr);
                 self.model.set(&self.params)?;
@@ -401,24 +457,31 @@ impl PpoLearner {
         let mut g = vec![0.0f32; n_envs]; // [envs]
         let mut returns = vec![0.0f32; t_len * n_envs]; // [steps, envs]
         for t in 0..t_len {
-            for e in 0..n_envs {
+            for (e, g) in g.iter_mut().enumerate() {
                 let i = t * n_envs + e;
-                g[e] = gamma * g[e] + b.rewards[i];
-                returns[i] = g[e];
+                *g = gamma * *g + b.rewards[i];
+                returns[i] = *g;
                 if b.terminated[i] || b.truncated[i] {
-                    g[e] = 0.0;
+                    *g = 0.0;
                 }
             }
         }
         self.ret_rms.update(&returns);
         let scale = 1.0 / (self.ret_rms.var[0] + 1e-8).sqrt();
         let clip = self.cfg.reward_clip;
-        b.rewards.iter().map(|&r| ((r as f64 * scale).clamp(-clip, clip)) as f32).collect()
+        b.rewards
+            .iter()
+            .map(|&r| ((r as f64 * scale).clamp(-clip, clip)) as f32)
+            .collect()
     }
 
     /// Scale the learner currently applies to rewards (1 without reward normalisation).
     pub fn reward_scale(&self) -> f64 {
-        if self.cfg.normalize_rewards { 1.0 / (self.ret_rms.var[0] + 1e-8).sqrt() } else { 1.0 }
+        if self.cfg.normalize_rewards {
+            1.0 / (self.ret_rms.var[0] + 1e-8).sqrt()
+        } else {
+            1.0
+        }
     }
 }
 
@@ -429,6 +492,15 @@ pub fn explained_variance(y_pred: &[f32], y: &[f32]) -> f64 {
     let my = mean(&mut y.iter().map(|&v| v as f64));
     let var_y = mean(&mut y.iter().map(|&v| (v as f64 - my).powi(2)));
     let md = mean(&mut y.iter().zip(y_pred).map(|(&a, &b)| a as f64 - b as f64));
-    let var_d = mean(&mut y.iter().zip(y_pred).map(|(&a, &b)| (a as f64 - b as f64 - md).powi(2)));
-    if var_y == 0.0 { f64::NAN } else { 1.0 - var_d / var_y }
+    let var_d = mean(
+        &mut y
+            .iter()
+            .zip(y_pred)
+            .map(|(&a, &b)| (a as f64 - b as f64 - md).powi(2)),
+    );
+    if var_y == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - var_d / var_y
+    }
 }

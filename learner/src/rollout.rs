@@ -33,7 +33,9 @@ pub enum RolloutError {
         index: usize,
     },
     /// The batch was made for other dimensions than the learner's.
-    #[error("rollout has obs_dim {obs_dim}, act_dim {act_dim}; the learner expects {want_obs}, {want_act}")]
+    #[error(
+        "rollout has obs_dim {obs_dim}, act_dim {act_dim}; the learner expects {want_obs}, {want_act}"
+    )]
     Mismatch {
         /// Rollout's obs_dim.
         obs_dim: usize,
@@ -108,7 +110,10 @@ impl Rollout {
             .n_steps
             .checked_mul(self.n_envs)
             .filter(|&n| n <= MAX_SAMPLES)
-            .ok_or(RolloutError::Dimension { field: "n_steps * n_envs", value: usize::MAX })?;
+            .ok_or(RolloutError::Dimension {
+                field: "n_steps * n_envs",
+                value: usize::MAX,
+            })?;
         let lens = [
             ("obs", self.obs.len(), n * self.obs_dim),
             ("actions", self.actions.len(), n * self.act_dim),
@@ -124,7 +129,11 @@ impl Rollout {
         ];
         for (field, found, expected) in lens {
             if found != expected {
-                return Err(RolloutError::Length { field, found, expected });
+                return Err(RolloutError::Length {
+                    field,
+                    found,
+                    expected,
+                });
             }
         }
         for (field, buf) in [
@@ -141,7 +150,10 @@ impl Rollout {
             }
         }
         if !self.obs_stats.is_valid() {
-            return Err(RolloutError::NonFinite { field: "obs_stats", index: 0 });
+            return Err(RolloutError::NonFinite {
+                field: "obs_stats",
+                index: 0,
+            });
         }
         Ok(())
     }
@@ -161,7 +173,14 @@ impl Rollout {
 ///
 /// `rewards` (`[steps, envs]`) is passed separately so that scaled rewards can be used.
 /// Writes advantages and returns, each `[steps, envs]`.
-pub fn compute_gae(r: &Rollout, rewards: &[f32], gamma: f64, lambda: f64, advantages: &mut [f32], returns: &mut [f32]) {
+pub fn compute_gae(
+    r: &Rollout,
+    rewards: &[f32],
+    gamma: f64,
+    lambda: f64,
+    advantages: &mut [f32],
+    returns: &mut [f32],
+) {
     let (t_len, n) = (r.n_steps, r.n_envs);
     let (gamma, lambda) = (gamma as f32, lambda as f32);
     for e in 0..n {
@@ -177,7 +196,11 @@ pub fn compute_gae(r: &Rollout, rewards: &[f32], gamma: f64, lambda: f64, advant
             } else {
                 r.values[i + n]
             };
-            let carry = if r.terminated[i] || r.truncated[i] { 0.0 } else { 1.0 };
+            let carry = if r.terminated[i] || r.truncated[i] {
+                0.0
+            } else {
+                1.0
+            };
             let delta = rewards[i] + gamma * next_value - r.values[i];
             last_gae = delta + gamma * lambda * carry * last_gae;
             advantages[i] = last_gae;
@@ -191,7 +214,14 @@ pub(crate) mod tests {
     use super::*;
 
     /// A rollout with the given per-step scalars for `n_envs = 1`, obs_dim = act_dim = 1.
-    pub(crate) fn scalar_rollout(rewards: &[f32], values: &[f32], term: &[bool], trunc: &[bool], trunc_v: &[f32], last: f32) -> Rollout {
+    pub(crate) fn scalar_rollout(
+        rewards: &[f32],
+        values: &[f32],
+        term: &[bool],
+        trunc: &[bool],
+        trunc_v: &[f32],
+        last: f32,
+    ) -> Rollout {
         let t = rewards.len();
         Rollout {
             policy_version: 0,
@@ -229,7 +259,14 @@ pub(crate) mod tests {
     #[test]
     fn gae_by_hand_without_episode_end() {
         // gamma = 0.9, lambda = 0.5; V = [1, 2, 3], r = [1, 1, 1], V(s_3) = 4.
-        let r = scalar_rollout(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], &[false; 3], &[false; 3], &[0.0; 3], 4.0);
+        let r = scalar_rollout(
+            &[1.0, 1.0, 1.0],
+            &[1.0, 2.0, 3.0],
+            &[false; 3],
+            &[false; 3],
+            &[0.0; 3],
+            4.0,
+        );
         let (a, ret) = gae(&r, 0.9, 0.5);
         let d2 = 1.0 + 0.9 * 4.0 - 3.0; // 1.6
         let d1 = 1.0 + 0.9 * 3.0 - 2.0; // 1.7
@@ -244,7 +281,14 @@ pub(crate) mod tests {
     #[test]
     fn gae_by_hand_with_termination() {
         // The episode terminates at step 1: no bootstrap there, and step 0 does not see step 2.
-        let r = scalar_rollout(&[1.0, 2.0, 3.0], &[0.5, 0.5, 0.5], &[false, true, false], &[false; 3], &[0.0; 3], 10.0);
+        let r = scalar_rollout(
+            &[1.0, 2.0, 3.0],
+            &[0.5, 0.5, 0.5],
+            &[false, true, false],
+            &[false; 3],
+            &[0.0; 3],
+            10.0,
+        );
         let (a, _) = gae(&r, 0.9, 0.5);
         let a2 = 3.0 + 0.9 * 10.0 - 0.5;
         let a1 = 2.0 + 0.0 - 0.5;
@@ -255,7 +299,14 @@ pub(crate) mod tests {
     #[test]
     fn gae_by_hand_with_truncation() {
         // Truncated at step 1 with V(final obs) = 7: bootstrap from 7, but do not carry A_2 back.
-        let r = scalar_rollout(&[1.0, 2.0, 3.0], &[0.5, 0.5, 0.5], &[false, false, false], &[false, true, false], &[0.0, 7.0, 0.0], 10.0);
+        let r = scalar_rollout(
+            &[1.0, 2.0, 3.0],
+            &[0.5, 0.5, 0.5],
+            &[false, false, false],
+            &[false, true, false],
+            &[0.0, 7.0, 0.0],
+            10.0,
+        );
         let (a, ret) = gae(&r, 0.9, 0.5);
         let a2 = 3.0 + 0.9 * 10.0 - 0.5;
         let a1 = 2.0 + 0.9 * 7.0 - 0.5;
@@ -267,9 +318,30 @@ pub(crate) mod tests {
     #[test]
     fn gae_keeps_envs_apart() {
         // Two envs interleaved [steps, envs]: each must equal its own single-env computation.
-        let e0 = scalar_rollout(&[1.0, 0.0], &[0.2, 0.4], &[false, false], &[false, true], &[0.0, 3.0], 1.0);
-        let e1 = scalar_rollout(&[0.5, 2.0], &[0.1, 0.3], &[true, false], &[false, false], &[0.0, 0.0], 2.0);
-        let mut both = scalar_rollout(&[1.0, 0.5, 0.0, 2.0], &[0.2, 0.1, 0.4, 0.3], &[false, true, false, false], &[false, false, true, false], &[0.0, 0.0, 3.0, 0.0], 0.0);
+        let e0 = scalar_rollout(
+            &[1.0, 0.0],
+            &[0.2, 0.4],
+            &[false, false],
+            &[false, true],
+            &[0.0, 3.0],
+            1.0,
+        );
+        let e1 = scalar_rollout(
+            &[0.5, 2.0],
+            &[0.1, 0.3],
+            &[true, false],
+            &[false, false],
+            &[0.0, 0.0],
+            2.0,
+        );
+        let mut both = scalar_rollout(
+            &[1.0, 0.5, 0.0, 2.0],
+            &[0.2, 0.1, 0.4, 0.3],
+            &[false, true, false, false],
+            &[false, false, true, false],
+            &[0.0, 0.0, 3.0, 0.0],
+            0.0,
+        );
         both.n_steps = 2;
         both.n_envs = 2;
         both.last_values = vec![1.0, 2.0];
@@ -281,13 +353,32 @@ pub(crate) mod tests {
 
     #[test]
     fn validate_rejects_bad_shapes_and_nan() {
-        let mut r = scalar_rollout(&[1.0, 1.0], &[0.0, 0.0], &[false; 2], &[false; 2], &[0.0; 2], 0.0);
+        let mut r = scalar_rollout(
+            &[1.0, 1.0],
+            &[0.0, 0.0],
+            &[false; 2],
+            &[false; 2],
+            &[0.0; 2],
+            0.0,
+        );
         r.validate().unwrap();
         r.values.push(1.0);
-        assert!(matches!(r.validate(), Err(RolloutError::Length { field: "values", .. })));
+        assert!(matches!(
+            r.validate(),
+            Err(RolloutError::Length {
+                field: "values",
+                ..
+            })
+        ));
         r.values.pop();
         r.rewards[1] = f32::NAN;
-        assert!(matches!(r.validate(), Err(RolloutError::NonFinite { field: "rewards", index: 1 })));
+        assert!(matches!(
+            r.validate(),
+            Err(RolloutError::NonFinite {
+                field: "rewards",
+                index: 1
+            })
+        ));
         r.rewards[1] = 0.0;
         r.n_envs = 0;
         assert!(r.validate().is_err());

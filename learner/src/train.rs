@@ -63,8 +63,15 @@ pub struct TrainOutcome {
 
 /// Runs every seed's episode with `controller(obs, actions)` and returns their summaries.
 /// `actions` arrives pre-filled with each AV's configured speed (see `sim::run_episode`).
-pub fn evaluate(scenario: &Scenario, controller: &mut dyn FnMut(&[f32], &mut [f32]), seeds: &[u64]) -> Result<Vec<EpisodeSummary>, sim::ActionError> {
-    seeds.iter().map(|&s| sim::run_episode(scenario, s, controller).map(|r| r.summary)).collect()
+pub fn evaluate(
+    scenario: &Scenario,
+    controller: &mut dyn FnMut(&[f32], &mut [f32]),
+    seeds: &[u64],
+) -> Result<Vec<EpisodeSummary>, sim::ActionError> {
+    seeds
+        .iter()
+        .map(|&s| sim::run_episode(scenario, s, controller).map(|r| r.summary))
+        .collect()
 }
 
 /// Deterministic controller (action = the Gaussian's mean, clipped to [0, 1]) for [`evaluate`].
@@ -92,21 +99,39 @@ fn mix(mut z: u64) -> u64 {
 
 /// Trains PPO on `cfg.scenario` in this process. With `run_dir`, resumes from and writes
 /// checkpoints to `<run_dir>/checkpoints`. `on_update` is called after every update.
-pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dyn FnMut(&UpdateReport)) -> Result<TrainOutcome, LearnerError> {
+pub fn train_local(
+    cfg: &TrainConfig,
+    run_dir: Option<&Path>,
+    on_update: &mut dyn FnMut(&UpdateReport),
+) -> Result<TrainOutcome, LearnerError> {
     cfg.validate()?;
     let started = Instant::now();
     let scenario = Scenario::load(&cfg.scenario).map_err(|e| LearnerError::Sim(e.to_string()))?;
-    let store = run_dir.map(|d| CheckpointStore::new(d.join("checkpoints"), cfg.keep_checkpoints)).transpose()?;
+    let store = run_dir
+        .map(|d| CheckpointStore::new(d.join("checkpoints"), cfg.keep_checkpoints))
+        .transpose()?;
     let resumed = match &store {
         Some(s) => PpoLearner::load_latest(s)?,
         None => None,
     };
     let (mut learner, wall_before) = match resumed {
         Some((l, meta)) => {
-            tracing::info!(version = l.version(), env_steps = l.env_steps(), "resuming from checkpoint");
+            tracing::info!(
+                version = l.version(),
+                env_steps = l.env_steps(),
+                "resuming from checkpoint"
+            );
             (l, meta.wall_time_s)
         }
-        None => (PpoLearner::new(cfg.resolved_ppo(), scenario.obs_dim(), scenario.act_dim(), cfg.seed)?, 0.0),
+        None => (
+            PpoLearner::new(
+                cfg.resolved_ppo(),
+                scenario.obs_dim(),
+                scenario.act_dim(),
+                cfg.seed,
+            )?,
+            0.0,
+        ),
     };
     if learner.obs_dim() != scenario.obs_dim() || learner.act_dim() != scenario.act_dim() {
         return Err(crate::weights::WeightsError::Mismatch(format!(
@@ -123,8 +148,11 @@ pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dy
     // the episodes it has already seen.
     let v0 = learner.version();
     let mut collector = Collector::new(&scenario, cfg.n_envs, mix(cfg.seed ^ mix(v0)));
-    let mut rng = ChaCha8Rng::seed_from_u64(mix(cfg.seed.wrapping_add(1) ^ mix(v0.wrapping_add(7))));
-    let eval_seeds: Vec<u64> = (0..cfg.eval_episodes as u64).map(|i| cfg.eval_seed + i).collect();
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(mix(cfg.seed.wrapping_add(1) ^ mix(v0.wrapping_add(7))));
+    let eval_seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
+        .map(|i| cfg.eval_seed + i)
+        .collect();
     let seeds = vec![cfg.seed, cfg.eval_seed];
     let cfg_toml = cfg.to_toml_string();
     let wall = |started: &Instant| wall_before + started.elapsed().as_secs_f64();
@@ -134,7 +162,12 @@ pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dy
     let mut last_stats = UpdateStats::default();
     let evaluate_policy = |learner: &PpoLearner| -> Result<Vec<EpisodeSummary>, LearnerError> {
         let policy = Policy::from_weights(&learner.weights())?;
-        evaluate(&scenario, &mut deterministic_controller(&policy), &eval_seeds).map_err(|e| LearnerError::Sim(e.to_string()))
+        evaluate(
+            &scenario,
+            &mut deterministic_controller(&policy),
+            &eval_seeds,
+        )
+        .map_err(|e| LearnerError::Sim(e.to_string()))
     };
     let mut last_saved = None;
     while learner.env_steps() < cfg.total_env_steps {
@@ -148,7 +181,8 @@ pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dy
             }
             recent.push_back(e.episode_return);
         }
-        let mean_episode_return = (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
+        let mean_episode_return =
+            (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
         let mut report = UpdateReport {
             version: learner.version(),
             env_steps: learner.env_steps(),
@@ -163,9 +197,19 @@ pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dy
         let due = cfg.checkpoint_every > 0 && learner.version() % cfg.checkpoint_every == 0;
         if let (Some(store), true) = (&store, due) {
             let eval = evaluate_policy(&learner)?;
-            let score = if eval.is_empty() { mean_episode_return } else { Some(mean_return(&eval)) };
+            let score = if eval.is_empty() {
+                mean_episode_return
+            } else {
+                Some(mean_return(&eval))
+            };
             report.eval_return = score;
-            let meta = CheckpointMeta::new(learner.env_steps(), seeds.clone(), wall(&started), score, Some(cfg_toml.clone()));
+            let meta = CheckpointMeta::new(
+                learner.env_steps(),
+                seeds.clone(),
+                wall(&started),
+                score,
+                Some(cfg_toml.clone()),
+            );
             learner.save_checkpoint(store, &meta)?;
             last_saved = Some(learner.version());
         }
@@ -175,8 +219,18 @@ pub fn train_local(cfg: &TrainConfig, run_dir: Option<&Path>, on_update: &mut dy
     if let Some(store) = &store
         && last_saved != Some(learner.version())
     {
-        let score = if final_eval.is_empty() { None } else { Some(mean_return(&final_eval)) };
-        let meta = CheckpointMeta::new(learner.env_steps(), seeds, wall(&started), score, Some(cfg_toml));
+        let score = if final_eval.is_empty() {
+            None
+        } else {
+            Some(mean_return(&final_eval))
+        };
+        let meta = CheckpointMeta::new(
+            learner.env_steps(),
+            seeds,
+            wall(&started),
+            score,
+            Some(cfg_toml),
+        );
         learner.save_checkpoint(store, &meta)?;
     }
     Ok(TrainOutcome {

@@ -109,7 +109,13 @@ impl PolicyArch {
     /// Names and shapes of the f32 parameters, in the canonical order used everywhere
     /// (weights, Adam moments, gradients).
     pub fn param_specs(&self) -> Vec<(String, Vec<usize>)> {
-        fn mlp(specs: &mut Vec<(String, Vec<usize>)>, prefix: &str, fan_in: usize, hidden: &[usize], out: usize) {
+        fn mlp(
+            specs: &mut Vec<(String, Vec<usize>)>,
+            prefix: &str,
+            fan_in: usize,
+            hidden: &[usize],
+            out: usize,
+        ) {
             let mut fan_in = fan_in;
             for (i, &h) in hidden.iter().chain(std::iter::once(&out)).enumerate() {
                 specs.push((format!("{prefix}.{i}.weight"), vec![h, fan_in]));
@@ -118,7 +124,13 @@ impl PolicyArch {
             }
         }
         let mut specs = Vec::new();
-        mlp(&mut specs, "actor", self.obs_dim, &self.actor_hidden, self.act_dim);
+        mlp(
+            &mut specs,
+            "actor",
+            self.obs_dim,
+            &self.actor_hidden,
+            self.act_dim,
+        );
         specs.push(("actor.log_std".to_string(), vec![self.act_dim]));
         mlp(&mut specs, "critic", self.obs_dim, &self.critic_hidden, 1);
         specs
@@ -147,7 +159,12 @@ impl PolicyWeights {
     /// Fresh weights: orthogonal init (gain sqrt 2 hidden, 0.01 mean head, 1 value head), zero
     /// biases except the mean head's, which is `init_action_mean` so that the initial policy drives
     /// at a sensible speed (see [`crate::policy`]), and log-std `init_log_std`.
-    pub fn init(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, rng: &mut impl Rng) -> PolicyWeights {
+    pub fn init(
+        cfg: &PpoConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        rng: &mut impl Rng,
+    ) -> PolicyWeights {
         let arch = PolicyArch::from_config(cfg, obs_dim, act_dim);
         let specs = arch.param_specs();
         let n_actor_layers = arch.actor_hidden.len() + 1;
@@ -157,8 +174,16 @@ impl PolicyWeights {
             let data = if name == "actor.log_std" {
                 vec![cfg.init_log_std; shape[0]]
             } else if name.ends_with(".weight") {
-                let layer: usize = name.split('.').nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
-                let last = if name.starts_with("actor") { n_actor_layers } else { n_critic_layers } - 1;
+                let layer: usize = name
+                    .split('.')
+                    .nth(1)
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(0);
+                let last = if name.starts_with("actor") {
+                    n_actor_layers
+                } else {
+                    n_critic_layers
+                } - 1;
                 let gain = match (layer == last, name.starts_with("actor")) {
                     (false, _) => 2f64.sqrt(),
                     (true, true) => 0.01,
@@ -172,26 +197,62 @@ impl PolicyWeights {
             };
             params.push(data);
         }
-        PolicyWeights { version: 0, arch, params, obs_rms: RunningMeanStd::new(obs_dim) }
+        PolicyWeights {
+            version: 0,
+            arch,
+            params,
+            obs_rms: RunningMeanStd::new(obs_dim),
+        }
     }
 
     /// Serialises to a safetensors blob with the format and policy versions in its metadata.
     pub fn to_bytes(&self) -> Vec<u8> {
         let specs = self.arch.param_specs();
-        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(specs.len() + 3);
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> =
+            Vec::with_capacity(specs.len() + 3);
         for ((name, shape), data) in specs.into_iter().zip(&self.params) {
-            owned.push((name, Dtype::F32, shape, data.iter().flat_map(|x| x.to_le_bytes()).collect()));
+            owned.push((
+                name,
+                Dtype::F32,
+                shape,
+                data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            ));
         }
         let f64_bytes = |v: &[f64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let d = self.arch.obs_dim;
-        owned.push(("obs_rms.mean".into(), Dtype::F64, vec![d], f64_bytes(&self.obs_rms.mean)));
-        owned.push(("obs_rms.var".into(), Dtype::F64, vec![d], f64_bytes(&self.obs_rms.var)));
-        owned.push(("obs_rms.count".into(), Dtype::F64, vec![1], f64_bytes(&[self.obs_rms.count])));
+        owned.push((
+            "obs_rms.mean".into(),
+            Dtype::F64,
+            vec![d],
+            f64_bytes(&self.obs_rms.mean),
+        ));
+        owned.push((
+            "obs_rms.var".into(),
+            Dtype::F64,
+            vec![d],
+            f64_bytes(&self.obs_rms.var),
+        ));
+        owned.push((
+            "obs_rms.count".into(),
+            Dtype::F64,
+            vec![1],
+            f64_bytes(&[self.obs_rms.count]),
+        ));
         let views: Vec<(String, TensorView<'_>)> = owned
             .iter()
-            .map(|(n, dt, s, b)| (n.clone(), TensorView::new(*dt, s.clone(), b).expect("shape matches data")))
+            .map(|(n, dt, s, b)| {
+                (
+                    n.clone(),
+                    TensorView::new(*dt, s.clone(), b).expect("shape matches data"),
+                )
+            })
             .collect();
-        let join = |h: &[usize]| h.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+        let join = |h: &[usize]| {
+            h.iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        };
         let meta: HashMap<String, String> = [
             ("format_version", WEIGHTS_FORMAT_VERSION.to_string()),
             ("policy_version", self.version.to_string()),
@@ -205,37 +266,59 @@ impl PolicyWeights {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        safetensors::serialize(views, Some(meta)).expect("serialising in-memory tensors cannot fail")
+        safetensors::serialize(views, Some(meta))
+            .expect("serialising in-memory tensors cannot fail")
     }
 
     /// Parses and checks a blob written by [`PolicyWeights::to_bytes`]. Never panics.
     pub fn from_bytes(bytes: &[u8]) -> Result<PolicyWeights, WeightsError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Container(e.to_string()))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Container(e.to_string()))?;
+        let st =
+            SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Container(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(bytes)
+            .map_err(|e| WeightsError::Container(e.to_string()))?;
         let empty = HashMap::new();
         let meta = header.metadata().as_ref().unwrap_or(&empty);
         let get = |key: &'static str| {
-            meta.get(key).ok_or(WeightsError::Metadata { key, problem: "missing".into() })
+            meta.get(key).ok_or(WeightsError::Metadata {
+                key,
+                problem: "missing".into(),
+            })
         };
         let format = get("format_version")?;
         if format.parse::<u32>().ok() != Some(WEIGHTS_FORMAT_VERSION) {
-            return Err(WeightsError::FormatVersion { found: format.clone(), expected: WEIGHTS_FORMAT_VERSION });
+            return Err(WeightsError::FormatVersion {
+                found: format.clone(),
+                expected: WEIGHTS_FORMAT_VERSION,
+            });
         }
         let parse_u64 = |key: &'static str| -> Result<u64, WeightsError> {
             let s = get(key)?;
-            s.parse::<u64>().map_err(|_| WeightsError::Metadata { key, problem: format!("`{s}` is not an integer") })
+            s.parse::<u64>().map_err(|_| WeightsError::Metadata {
+                key,
+                problem: format!("`{s}` is not an integer"),
+            })
         };
         let parse_dim = |key: &'static str| -> Result<usize, WeightsError> {
             let v = parse_u64(key)?;
             if v == 0 || v > MAX_DIM as u64 {
-                return Err(WeightsError::Metadata { key, problem: format!("{v} is not in 1..={MAX_DIM}") });
+                return Err(WeightsError::Metadata {
+                    key,
+                    problem: format!("{v} is not in 1..={MAX_DIM}"),
+                });
             }
             Ok(v as usize)
         };
         let parse_hidden = |key: &'static str| -> Result<Vec<usize>, WeightsError> {
             let s = get(key)?;
-            let bad = || WeightsError::Metadata { key, problem: format!("`{s}` is not 1 to 8 widths in 1..=4096") };
-            let h: Vec<usize> = s.split(',').map(|x| x.trim().parse::<usize>()).collect::<Result<_, _>>().map_err(|_| bad())?;
+            let bad = || WeightsError::Metadata {
+                key,
+                problem: format!("`{s}` is not 1 to 8 widths in 1..=4096"),
+            };
+            let h: Vec<usize> = s
+                .split(',')
+                .map(|x| x.trim().parse::<usize>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| bad())?;
             if h.is_empty() || h.len() > 8 || h.iter().any(|&x| x == 0 || x > 4096) {
                 return Err(bad());
             }
@@ -243,13 +326,19 @@ impl PolicyWeights {
         };
         let version = parse_u64("policy_version")?;
         let activation_s = get("activation")?;
-        let activation = Activation::parse(activation_s)
-            .ok_or(WeightsError::Metadata { key: "activation", problem: format!("`{activation_s}` is not tanh or relu") })?;
-        let clip_s = get("obs_clip")?;
-        let obs_clip = clip_s.parse::<f32>().ok().filter(|c| c.is_finite() && *c > 0.0).ok_or(WeightsError::Metadata {
-            key: "obs_clip",
-            problem: format!("`{clip_s}` is not a positive number"),
+        let activation = Activation::parse(activation_s).ok_or(WeightsError::Metadata {
+            key: "activation",
+            problem: format!("`{activation_s}` is not tanh or relu"),
         })?;
+        let clip_s = get("obs_clip")?;
+        let obs_clip = clip_s
+            .parse::<f32>()
+            .ok()
+            .filter(|c| c.is_finite() && *c > 0.0)
+            .ok_or(WeightsError::Metadata {
+                key: "obs_clip",
+                problem: format!("`{clip_s}` is not a positive number"),
+            })?;
         let arch = PolicyArch {
             obs_dim: parse_dim("obs_dim")?,
             act_dim: parse_dim("act_dim")?,
@@ -260,8 +349,10 @@ impl PolicyWeights {
         };
 
         let specs = arch.param_specs();
-        let mut expected: Vec<(String, Dtype, Vec<usize>)> =
-            specs.iter().map(|(n, s)| (n.clone(), Dtype::F32, s.clone())).collect();
+        let mut expected: Vec<(String, Dtype, Vec<usize>)> = specs
+            .iter()
+            .map(|(n, s)| (n.clone(), Dtype::F32, s.clone()))
+            .collect();
         expected.push(("obs_rms.mean".into(), Dtype::F64, vec![arch.obs_dim]));
         expected.push(("obs_rms.var".into(), Dtype::F64, vec![arch.obs_dim]));
         expected.push(("obs_rms.count".into(), Dtype::F64, vec![1]));
@@ -273,7 +364,9 @@ impl PolicyWeights {
         let mut f32s = Vec::with_capacity(specs.len());
         let mut f64s = Vec::with_capacity(3);
         for (name, dtype, shape) in &expected {
-            let view = st.tensor(name).map_err(|_| WeightsError::Missing(name.clone()))?;
+            let view = st
+                .tensor(name)
+                .map_err(|_| WeightsError::Missing(name.clone()))?;
             if view.dtype() != *dtype || view.shape() != shape.as_slice() {
                 return Err(WeightsError::Shape {
                     name: name.clone(),
@@ -283,7 +376,10 @@ impl PolicyWeights {
             }
             let data = view.data();
             if *dtype == Dtype::F32 {
-                let v: Vec<f32> = data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+                let v: Vec<f32> = data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
                 if v.iter().any(|x| !x.is_finite()) {
                     return Err(WeightsError::NonFinite(name.clone()));
                 }
@@ -301,12 +397,22 @@ impl PolicyWeights {
         }
         let count = f64s[2][0];
         let mut f64s = f64s.into_iter();
-        let (mean, var) = (f64s.next().unwrap_or_default(), f64s.next().unwrap_or_default());
+        let (mean, var) = (
+            f64s.next().unwrap_or_default(),
+            f64s.next().unwrap_or_default(),
+        );
         let obs_rms = RunningMeanStd { mean, var, count };
         if !obs_rms.is_valid() {
-            return Err(WeightsError::Mismatch("observation statistics have a negative variance or count".into()));
+            return Err(WeightsError::Mismatch(
+                "observation statistics have a negative variance or count".into(),
+            ));
         }
-        Ok(PolicyWeights { version, arch, params: f32s, obs_rms })
+        Ok(PolicyWeights {
+            version,
+            arch,
+            params: f32s,
+            obs_rms,
+        })
     }
 }
 
@@ -319,7 +425,9 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let mut w = PolicyWeights::init(&PpoConfig::default(), 7, 2, &mut rng);
         w.version = 42;
-        w.obs_rms.update(&[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.3, 0.2, 0.1, 0.9, 0.8, 0.7, 0.1]);
+        w.obs_rms.update(&[
+            0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.3, 0.2, 0.1, 0.9, 0.8, 0.7, 0.1,
+        ]);
         w
     }
 
@@ -358,7 +466,10 @@ mod tests {
         // Truncations and bit flips of a valid blob.
         let good = sample().to_bytes();
         for cut in [1, 8, 100, good.len() / 2, good.len() - 1] {
-            assert!(PolicyWeights::from_bytes(&good[..cut]).is_err(), "cut {cut}");
+            assert!(
+                PolicyWeights::from_bytes(&good[..cut]).is_err(),
+                "cut {cut}"
+            );
         }
         for _ in 0..300 {
             let mut b = good.clone();
@@ -368,7 +479,10 @@ mod tests {
         }
     }
 
-    fn reserialise(w: &PolicyWeights, edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, &mut HashMap<String, String>)) -> Vec<u8> {
+    fn reserialise(
+        w: &PolicyWeights,
+        edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, &mut HashMap<String, String>),
+    ) -> Vec<u8> {
         let bytes = w.to_bytes();
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
@@ -379,7 +493,10 @@ mod tests {
             .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
             .collect();
         edit(&mut owned, &mut meta);
-        let views: Vec<_> = owned.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
+        let views: Vec<_> = owned
+            .iter()
+            .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+            .collect();
         safetensors::serialize(views, Some(meta)).unwrap()
     }
 
@@ -393,24 +510,42 @@ mod tests {
             let i = t.iter().position(|x| x.0 == "critic.2.bias").unwrap();
             t[i].2 = vec![1, 1];
         });
-        let e = PolicyWeights::from_bytes(&reshaped).unwrap_err().to_string();
+        let e = PolicyWeights::from_bytes(&reshaped)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("critic.2.bias") && e.contains("expected"), "{e}");
         let dropped = reserialise(&w, |t, _| t.retain(|x| x.0 != "actor.log_std"));
-        assert!(PolicyWeights::from_bytes(&dropped).unwrap_err().to_string().contains("actor.log_std"));
+        assert!(
+            PolicyWeights::from_bytes(&dropped)
+                .unwrap_err()
+                .to_string()
+                .contains("actor.log_std")
+        );
         let wrong_dims = reserialise(&w, |_, m| {
             m.insert("obs_dim".into(), "8".into());
         });
-        assert!(matches!(PolicyWeights::from_bytes(&wrong_dims), Err(WeightsError::Shape { .. })));
+        assert!(matches!(
+            PolicyWeights::from_bytes(&wrong_dims),
+            Err(WeightsError::Shape { .. })
+        ));
         let future = reserialise(&w, |_, m| {
             m.insert("format_version".into(), "99".into());
         });
         let e = PolicyWeights::from_bytes(&future).unwrap_err().to_string();
         assert!(e.contains("99"), "{e}");
-        let nan = reserialise(&w, |t, _| t[0].3[..4].copy_from_slice(&f32::NAN.to_le_bytes()));
-        assert!(matches!(PolicyWeights::from_bytes(&nan), Err(WeightsError::NonFinite(_))));
+        let nan = reserialise(&w, |t, _| {
+            t[0].3[..4].copy_from_slice(&f32::NAN.to_le_bytes())
+        });
+        assert!(matches!(
+            PolicyWeights::from_bytes(&nan),
+            Err(WeightsError::NonFinite(_))
+        ));
         let huge = reserialise(&w, |_, m| {
             m.insert("actor_hidden".into(), "64,99999999999".into());
         });
-        assert!(matches!(PolicyWeights::from_bytes(&huge), Err(WeightsError::Metadata { .. })));
+        assert!(matches!(
+            PolicyWeights::from_bytes(&huge),
+            Err(WeightsError::Metadata { .. })
+        ));
     }
 }

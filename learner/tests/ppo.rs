@@ -11,7 +11,15 @@ const OBS: usize = 6;
 const ACT: usize = 2;
 
 fn small_cfg() -> PpoConfig {
-    PpoConfig { actor_hidden: vec![16, 16], critic_hidden: vec![16], update_epochs: 4, n_minibatches: 4, learning_rate: 3e-3, anneal_env_steps: 20_000, ..PpoConfig::default() }
+    PpoConfig {
+        actor_hidden: vec![16, 16],
+        critic_hidden: vec![16],
+        update_epochs: 4,
+        n_minibatches: 4,
+        learning_rate: 3e-3,
+        anneal_env_steps: 20_000,
+        ..PpoConfig::default()
+    }
 }
 
 /// A one-step bandit: every step terminates; reward = -sum_j (clip(a_j) - target_j(obs))^2 with
@@ -20,7 +28,9 @@ fn bandit_rollout(policy: &Policy, rng: &mut ChaCha8Rng, n_steps: usize, n_envs:
     let n = n_steps * n_envs;
     let raw: Vec<f32> = (0..n * OBS).map(|_| rng.random::<f32>()).collect();
     let mut out = ActBatch::new();
-    policy.act(&raw, ActMode::Stochastic, rng, &mut out).unwrap();
+    policy
+        .act(&raw, ActMode::Stochastic, rng, &mut out)
+        .unwrap();
     let rewards: Vec<f32> = (0..n)
         .map(|i| {
             let a = &out.env_actions[i * ACT..(i + 1) * ACT];
@@ -52,8 +62,16 @@ fn bandit_rollout(policy: &Policy, rng: &mut ChaCha8Rng, n_steps: usize, n_envs:
 fn deterministic_error(policy: &Policy, rng: &mut ChaCha8Rng) -> f64 {
     let raw: Vec<f32> = (0..256 * OBS).map(|_| rng.random::<f32>()).collect();
     let mut out = ActBatch::new();
-    policy.act(&raw, ActMode::Deterministic, rng, &mut out).unwrap();
-    (0..256).map(|i| ((out.env_actions[i * ACT] - 0.3).powi(2) + (out.env_actions[i * ACT + 1] - raw[i * OBS]).powi(2)) as f64).sum::<f64>() / 256.0
+    policy
+        .act(&raw, ActMode::Deterministic, rng, &mut out)
+        .unwrap();
+    (0..256)
+        .map(|i| {
+            ((out.env_actions[i * ACT] - 0.3).powi(2)
+                + (out.env_actions[i * ACT + 1] - raw[i * OBS]).powi(2)) as f64
+        })
+        .sum::<f64>()
+        / 256.0
 }
 
 /// Runs `updates` updates, each on a fresh bandit batch drawn from `data_seed + version`.
@@ -62,7 +80,10 @@ fn run(learner: &mut PpoLearner, updates: usize, data_seed: u64) -> Vec<UpdateSt
         .map(|_| {
             let policy = Policy::from_weights(&learner.weights()).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(data_seed + learner.version());
-            let batches = [bandit_rollout(&policy, &mut rng, 32, 8), bandit_rollout(&policy, &mut rng, 16, 8)];
+            let batches = [
+                bandit_rollout(&policy, &mut rng, 32, 8),
+                bandit_rollout(&policy, &mut rng, 16, 8),
+            ];
             learner.update(&batches).unwrap()
         })
         .collect()
@@ -72,23 +93,46 @@ fn run(learner: &mut PpoLearner, updates: usize, data_seed: u64) -> Vec<UpdateSt
 fn ppo_solves_a_contextual_bandit() {
     let mut learner = PpoLearner::new(small_cfg(), OBS, ACT, 3).unwrap();
     let mut eval_rng = ChaCha8Rng::seed_from_u64(99);
-    let before = deterministic_error(&Policy::from_weights(&learner.weights()).unwrap(), &mut eval_rng);
+    let before = deterministic_error(
+        &Policy::from_weights(&learner.weights()).unwrap(),
+        &mut eval_rng,
+    );
     let stats = run(&mut learner, 40, 1000);
-    let after = deterministic_error(&Policy::from_weights(&learner.weights()).unwrap(), &mut eval_rng);
-    assert!(after < 0.25 * before, "squared error {before:.4} -> {after:.4}");
+    let after = deterministic_error(
+        &Policy::from_weights(&learner.weights()).unwrap(),
+        &mut eval_rng,
+    );
+    assert!(
+        after < 0.25 * before,
+        "squared error {before:.4} -> {after:.4}"
+    );
     assert_eq!(learner.version(), 40);
     let s = stats.last().unwrap();
-    for x in [s.policy_loss, s.value_loss, s.entropy, s.approx_kl, s.clip_frac, s.explained_variance, s.grad_norm] {
+    for x in [
+        s.policy_loss,
+        s.value_loss,
+        s.entropy,
+        s.approx_kl,
+        s.clip_frac,
+        s.explained_variance,
+        s.grad_norm,
+    ] {
         assert!(x.is_finite(), "{s:?}");
     }
     assert_eq!(s.samples, 384);
-    assert!(s.learning_rate < stats[0].learning_rate, "learning rate anneals");
+    assert!(
+        s.learning_rate < stats[0].learning_rate,
+        "learning rate anneals"
+    );
     assert!((stats[0].learning_rate - 3e-3).abs() < 1e-12);
 }
 
 #[test]
 fn target_kl_stops_epochs_early() {
-    let cfg = PpoConfig { target_kl: Some(1e-9), ..small_cfg() };
+    let cfg = PpoConfig {
+        target_kl: Some(1e-9),
+        ..small_cfg()
+    };
     let mut learner = PpoLearner::new(cfg, OBS, ACT, 3).unwrap();
     let s = run(&mut learner, 2, 5);
     assert!(s.iter().all(|s| s.epochs_run == 1), "{s:?}");
@@ -103,15 +147,25 @@ fn inference_matches_the_training_forward() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let raw: Vec<f32> = (0..10 * OBS).map(|_| rng.random::<f32>() * 2.0).collect();
     let mut out = ActBatch::new();
-    policy.act(&raw, ActMode::Stochastic, &mut rng, &mut out).unwrap();
+    policy
+        .act(&raw, ActMode::Stochastic, &mut rng, &mut out)
+        .unwrap();
     let model = ActorCritic::new(&w.arch, &w.params, DType::F32, &Device::Cpu).unwrap();
     let obs = Tensor::from_slice(&out.obs_norm, (10, OBS), &Device::Cpu).unwrap();
     let fwd = model.forward(&obs).unwrap();
     let acts = Tensor::from_slice(&out.actions, (10, ACT), &Device::Cpu).unwrap();
-    let lp = learner::model::gaussian_log_prob(&acts, &fwd.mean, &fwd.log_std).unwrap().to_vec1::<f32>().unwrap();
+    let lp = learner::model::gaussian_log_prob(&acts, &fwd.mean, &fwd.log_std)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     let v = fwd.value.to_vec1::<f32>().unwrap();
     for i in 0..10 {
-        assert!((lp[i] - out.logprobs[i]).abs() < 1e-4, "{} vs {}", lp[i], out.logprobs[i]);
+        assert!(
+            (lp[i] - out.logprobs[i]).abs() < 1e-4,
+            "{} vs {}",
+            lp[i],
+            out.logprobs[i]
+        );
         assert!((v[i] - out.values[i]).abs() < 1e-4);
     }
     // Normalisation used the weights' statistics.
@@ -121,7 +175,9 @@ fn inference_matches_the_training_forward() {
         assert!((a - b).abs() < 1e-5);
     }
     // Deterministic mode returns the mean, clipped into [0, 1] for the env.
-    policy.act(&raw, ActMode::Deterministic, &mut rng, &mut out).unwrap();
+    policy
+        .act(&raw, ActMode::Deterministic, &mut rng, &mut out)
+        .unwrap();
     let mean = fwd.mean.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     for (a, m) in out.actions.iter().zip(&mean) {
         assert!((a - m).abs() < 1e-5);
@@ -136,8 +192,14 @@ fn initial_policy_drives_near_the_configured_mean_speed() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let raw: Vec<f32> = (0..64 * 52).map(|_| rng.random::<f32>()).collect();
     let mut out = ActBatch::new();
-    policy.act(&raw, ActMode::Deterministic, &mut rng, &mut out).unwrap();
-    assert!(out.actions.iter().all(|a| (a - 0.75).abs() < 0.1), "{:?}", &out.actions[..6]);
+    policy
+        .act(&raw, ActMode::Deterministic, &mut rng, &mut out)
+        .unwrap();
+    assert!(
+        out.actions.iter().all(|a| (a - 0.75).abs() < 0.1),
+        "{:?}",
+        &out.actions[..6]
+    );
 }
 
 fn assert_same_learner(a: &PpoLearner, b: &PpoLearner) {
@@ -156,7 +218,13 @@ fn checkpoint_round_trip_is_exact_and_resume_equals_uninterrupted_run() {
     let mut first_half = PpoLearner::new(small_cfg(), OBS, ACT, 21).unwrap();
     run(&mut uninterrupted, 6, 500);
     run(&mut first_half, 3, 500);
-    let meta = CheckpointMeta::new(first_half.env_steps(), vec![21], 1.5, Some(-3.0), Some("seed = 21\n".into()));
+    let meta = CheckpointMeta::new(
+        first_half.env_steps(),
+        vec![21],
+        1.5,
+        Some(-3.0),
+        Some("seed = 21\n".into()),
+    );
     let path = first_half.save_checkpoint(&store, &meta).unwrap();
     assert!(path.ends_with("ckpt-000000000003"));
 
@@ -183,7 +251,10 @@ fn corrupt_or_truncated_checkpoints_are_refused_and_load_latest_falls_back() {
     for _ in 0..3 {
         run(&mut learner, 1, 9);
         let meta = CheckpointMeta::new(learner.env_steps(), vec![2], 0.0, None, None);
-        saved.push((learner.save_checkpoint(&store, &meta).unwrap(), learner.weights()));
+        saved.push((
+            learner.save_checkpoint(&store, &meta).unwrap(),
+            learner.weights(),
+        ));
     }
     // Truncate the newest checkpoint's weights, flip a byte in the middle one's optimizer state.
     let w3 = saved[2].0.join("weights.safetensors");
@@ -195,10 +266,22 @@ fn corrupt_or_truncated_checkpoints_are_refused_and_load_latest_falls_back() {
     bytes[mid] ^= 0x40;
     std::fs::write(&o2, &bytes).unwrap();
 
-    let e = PpoLearner::load_checkpoint(&store, &saved[2].0).err().unwrap().to_string();
-    assert!(e.contains("weights.safetensors") && e.contains("truncated"), "{e}");
-    let e = PpoLearner::load_checkpoint(&store, &saved[1].0).err().unwrap().to_string();
-    assert!(e.contains("optimizer.safetensors") && e.contains("digest"), "{e}");
+    let e = PpoLearner::load_checkpoint(&store, &saved[2].0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("weights.safetensors") && e.contains("truncated"),
+        "{e}"
+    );
+    let e = PpoLearner::load_checkpoint(&store, &saved[1].0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("optimizer.safetensors") && e.contains("digest"),
+        "{e}"
+    );
 
     let (back, meta) = PpoLearner::load_latest(&store).unwrap().unwrap();
     assert_eq!(meta.policy_version, 1);
@@ -221,11 +304,35 @@ fn store_keeps_the_last_k_and_the_best() {
         let meta = CheckpointMeta::new(learner.env_steps(), vec![2], 0.0, Some(r), None);
         learner.save_checkpoint(&store, &meta).unwrap();
     }
-    let names: Vec<String> = store.list().unwrap().iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, vec!["ckpt-000000000005", "ckpt-000000000004", "ckpt-000000000002"]);
-    assert!(store.best().unwrap().unwrap().ends_with("ckpt-000000000002"));
+    let names: Vec<String> = store
+        .list()
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        vec![
+            "ckpt-000000000005",
+            "ckpt-000000000004",
+            "ckpt-000000000002"
+        ]
+    );
+    assert!(
+        store
+            .best()
+            .unwrap()
+            .unwrap()
+            .ends_with("ckpt-000000000002")
+    );
     // No temporary directories are left behind.
-    assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')));
+    assert!(
+        std::fs::read_dir(dir.path()).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with('.'))
+    );
 }
 
 #[test]
@@ -235,10 +342,16 @@ fn malformed_rollouts_are_rejected() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut bad = bandit_rollout(&policy, &mut rng, 8, 4);
     bad.obs.pop();
-    assert!(matches!(learner.update(&[bad]), Err(LearnerError::Rollout { index: 0, .. })));
+    assert!(matches!(
+        learner.update(&[bad]),
+        Err(LearnerError::Rollout { index: 0, .. })
+    ));
     let mut bad = bandit_rollout(&policy, &mut rng, 8, 4);
     bad.rewards[3] = f32::INFINITY;
     assert!(learner.update(&[bad]).is_err());
-    assert!(matches!(learner.update(&[]), Err(LearnerError::TooFewSamples { .. })));
+    assert!(matches!(
+        learner.update(&[]),
+        Err(LearnerError::TooFewSamples { .. })
+    ));
     assert_eq!(learner.version(), 0);
 }

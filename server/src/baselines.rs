@@ -37,9 +37,17 @@ pub struct RuleParams {
 }
 
 impl Default for RuleParams {
-    /// 10% of the road ahead, threshold 0.8 rho_max, slow to 0.3 V_max.
+    /// 30% of the road ahead, threshold 0.8 rho_max, slow to 0.05 V_max: the best minimum flux
+    /// of a small grid (lookahead 0.1-0.3, threshold 0.6-0.8, slow 0.05-0.25) on the shockwave
+    /// benchmark, measured on the training runs' evaluation seeds (1 000 000..), not the held-out
+    /// ones. It raises the minimum flux and the average speed a little and roughly doubles the
+    /// speed deviation: a stopped AV is a sharp speed jump (see docs/results.md).
     fn default() -> Self {
-        RuleParams { lookahead: 0.1, threshold: 0.8, slow: 0.3 }
+        RuleParams {
+            lookahead: 0.3,
+            threshold: 0.8,
+            slow: 0.05,
+        }
     }
 }
 
@@ -59,11 +67,34 @@ impl RuleParams {
     /// Checks every field's range; the error names the flag.
     pub fn validate(&self) -> Result<(), BaselineError> {
         let check = |flag, value: f64, ok: bool, expected| {
-            if value.is_finite() && ok { Ok(()) } else { Err(BaselineError { flag, value, expected }) }
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(BaselineError {
+                    flag,
+                    value,
+                    expected,
+                })
+            }
         };
-        check("--rule-lookahead", self.lookahead, self.lookahead > 0.0 && self.lookahead <= 1.0, "a fraction of the road in (0, 1]")?;
-        check("--rule-threshold", self.threshold, (0.0..=1.0).contains(&self.threshold), "a density fraction in [0, 1]")?;
-        check("--rule-slow", self.slow, (0.0..=1.0).contains(&self.slow), "a speed fraction in [0, 1]")
+        check(
+            "--rule-lookahead",
+            self.lookahead,
+            self.lookahead > 0.0 && self.lookahead <= 1.0,
+            "a fraction of the road in (0, 1]",
+        )?;
+        check(
+            "--rule-threshold",
+            self.threshold,
+            (0.0..=1.0).contains(&self.threshold),
+            "a density fraction in [0, 1]",
+        )?;
+        check(
+            "--rule-slow",
+            self.slow,
+            (0.0..=1.0).contains(&self.slow),
+            "a speed fraction in [0, 1]",
+        )
     }
 }
 
@@ -72,9 +103,16 @@ pub fn validate_constant(speed: f64) -> Result<(), BaselineError> {
     if speed.is_finite() && (0.0..=1.0).contains(&speed) {
         Ok(())
     } else {
-        Err(BaselineError { flag: "--constant-speed", value: speed, expected: "a speed fraction in [0, 1]" })
+        Err(BaselineError {
+            flag: "--constant-speed",
+            value: speed,
+            expected: "a speed fraction in [0, 1]",
+        })
     }
 }
+
+/// A controller as `sim::run_episode` and `learner::evaluate` call it: `(obs, actions)`.
+pub type Controller<'a> = Box<dyn FnMut(&[f32], &mut [f32]) + Send + 'a>;
 
 /// One of the hand-made controllers.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -111,7 +149,7 @@ impl Baseline {
 
     /// The controller `(obs, actions)` for `scenario` (one env: `obs` of length `obs_dim`,
     /// `actions` of length `n_avs`), as `sim::run_episode` and `learner::evaluate` call it.
-    pub fn controller(&self, scenario: &Scenario) -> Box<dyn FnMut(&[f32], &mut [f32]) + Send> {
+    pub fn controller(&self, scenario: &Scenario) -> Controller<'static> {
         match *self {
             Baseline::NoControl => Box::new(|_obs: &[f32], actions: &mut [f32]| actions.fill(1.0)),
             Baseline::Constant(v) => {
@@ -124,7 +162,11 @@ impl Baseline {
                 Box::new(move |obs: &[f32], actions: &mut [f32]| {
                     for (i, a) in actions.iter_mut().enumerate() {
                         let ahead = max_density_ahead(obs, sensors, i, p.lookahead, ring);
-                        *a = if ahead > p.threshold { p.slow as f32 } else { 1.0 };
+                        *a = if ahead > p.threshold {
+                            p.slow as f32
+                        } else {
+                            1.0
+                        };
                     }
                 })
             }
@@ -134,14 +176,28 @@ impl Baseline {
 
 /// The largest sensor density in the `lookahead` fraction of the road downstream of AV `av`
 /// (0 when no bin lies ahead, e.g. at the end of an open road).
-pub fn max_density_ahead(obs: &[f32], sensors: usize, av: usize, lookahead: f64, ring: bool) -> f64 {
-    let Some(&pos) = obs.get(sensors + 2 * av) else { return 0.0 };
+pub fn max_density_ahead(
+    obs: &[f32],
+    sensors: usize,
+    av: usize,
+    lookahead: f64,
+    ring: bool,
+) -> f64 {
+    let Some(&pos) = obs.get(sensors + 2 * av) else {
+        return 0.0;
+    };
     let own = ((pos as f64 * sensors as f64) as usize).min(sensors.saturating_sub(1));
     let n_ahead = ((lookahead * sensors as f64).ceil() as usize).max(1);
     let mut best = 0.0f64;
     for k in 1..=n_ahead {
         let bin = own + k;
-        let bin = if ring { bin % sensors } else if bin < sensors { bin } else { break };
+        let bin = if ring {
+            bin % sensors
+        } else if bin < sensors {
+            bin
+        } else {
+            break;
+        };
         best = best.max(obs[bin] as f64);
     }
     best
@@ -161,16 +217,27 @@ mod tests {
     fn looks_only_downstream_and_wraps_on_a_ring() {
         let bins = [0.9, 0.1, 0.2, 0.3, 0.95];
         // AV in bin 1; lookahead 0.4 of 5 bins = bins 2 and 3.
-        assert_eq!(max_density_ahead(&obs(&bins, 0.3), 5, 0, 0.4, false), 0.3f32 as f64);
+        assert_eq!(
+            max_density_ahead(&obs(&bins, 0.3), 5, 0, 0.4, false),
+            0.3f32 as f64
+        );
         // AV in the last bin: nothing ahead on an open road, bin 0 on a ring.
         assert_eq!(max_density_ahead(&obs(&bins, 0.99), 5, 0, 0.2, false), 0.0);
-        assert_eq!(max_density_ahead(&obs(&bins, 0.99), 5, 0, 0.2, true), 0.9f32 as f64);
+        assert_eq!(
+            max_density_ahead(&obs(&bins, 0.99), 5, 0, 0.2, true),
+            0.9f32 as f64
+        );
     }
 
     #[test]
     fn parameters_are_checked_with_the_flag_named() {
         assert!(RuleParams::default().validate().is_ok());
-        let err = RuleParams { threshold: 1.5, ..RuleParams::default() }.validate().unwrap_err();
+        let err = RuleParams {
+            threshold: 1.5,
+            ..RuleParams::default()
+        }
+        .validate()
+        .unwrap_err();
         assert!(err.to_string().contains("--rule-threshold = 1.5"), "{err}");
         assert!(validate_constant(f64::NAN).is_err());
         assert!(validate_constant(0.5).is_ok());

@@ -44,6 +44,9 @@ pub struct DistributedConfig {
     /// Sync mode: once the first batch of version k is in, wait at most this long for the other
     /// workers before updating with what arrived; a vanished worker cannot stall training.
     pub sync_timeout_secs: f64,
+    /// Sync mode: an update needs batches from at least this many workers (unless the barrier
+    /// times out), so a run can wait for its fleet before the first update.
+    pub min_workers: usize,
     /// Interval of worker heartbeats, announced in the assignment.
     pub heartbeat_secs: u32,
     /// A worker silent for this long (no batch, no heartbeat) is dropped from the registry.
@@ -63,6 +66,7 @@ impl Default for DistributedConfig {
             max_policy_lag: 2,
             async_batches: 2,
             sync_timeout_secs: 30.0,
+            min_workers: 1,
             heartbeat_secs: 5,
             worker_timeout_secs: 30.0,
             max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,

@@ -15,7 +15,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use learner::{ActBatch, ActMode, CheckpointError, CheckpointMeta, CheckpointStore, Policy, PolicyWeights, PpoLearner, TrainConfig};
+use learner::{
+    ActBatch, ActMode, CheckpointError, CheckpointMeta, CheckpointStore, Policy, PolicyWeights,
+    PpoLearner, TrainConfig,
+};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use sim::{EpisodeSummary, Scenario};
@@ -228,7 +231,9 @@ impl LoadedPolicy {
     /// The scenario the checkpoint was trained on (from its TrainConfig), if recorded.
     pub fn train_scenario(&self) -> Option<String> {
         let text = self.meta.train_config.as_deref()?;
-        TrainConfig::from_toml_str(text, "meta.json train_config").ok().map(|c| c.scenario)
+        TrainConfig::from_toml_str(text, "meta.json train_config")
+            .ok()
+            .map(|c| c.scenario)
     }
 }
 
@@ -238,20 +243,31 @@ impl LoadedPolicy {
 /// training run directory holding `checkpoints/`.
 pub fn load_policy(path: &Path, select: Select) -> Result<LoadedPolicy, EvalError> {
     if !path.exists() {
-        return Err(EvalError::NotFound { path: path.to_path_buf() });
+        return Err(EvalError::NotFound {
+            path: path.to_path_buf(),
+        });
     }
     let ckpt_err = |p: &Path| {
         let p = p.to_path_buf();
         move |source| EvalError::Checkpoint { path: p, source }
     };
     let (store, candidates) = if path.join("meta.json").is_file() {
-        let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let parent = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         let store = CheckpointStore::new(parent, 1).map_err(ckpt_err(path))?;
         (store, vec![path.to_path_buf()])
     } else {
-        let dir = if path.join("checkpoints").is_dir() { path.join("checkpoints") } else { path.to_path_buf() };
+        let dir = if path.join("checkpoints").is_dir() {
+            path.join("checkpoints")
+        } else {
+            path.to_path_buf()
+        };
         if !dir.is_dir() {
-            return Err(EvalError::NotACheckpoint { path: path.to_path_buf() });
+            return Err(EvalError::NotACheckpoint {
+                path: path.to_path_buf(),
+            });
         }
         let store = CheckpointStore::new(&dir, 1).map_err(ckpt_err(&dir))?;
         let list = match select {
@@ -264,31 +280,52 @@ pub fn load_policy(path: &Path, select: Select) -> Result<LoadedPolicy, EvalErro
         (store, list)
     };
     if candidates.is_empty() {
-        return Err(EvalError::NotACheckpoint { path: path.to_path_buf() });
+        return Err(EvalError::NotACheckpoint {
+            path: path.to_path_buf(),
+        });
     }
     let mut first_error = None;
     for ckpt in &candidates {
         match PpoLearner::load_checkpoint(&store, ckpt) {
             Ok((learner, meta)) => {
                 let weights = learner.weights();
-                let policy = Policy::from_weights(&weights)
-                    .map_err(|e| EvalError::Checkpoint { path: ckpt.clone(), source: CheckpointError::Weights { path: ckpt.join("weights.safetensors"), source: e } })?;
+                let policy = Policy::from_weights(&weights).map_err(|e| EvalError::Checkpoint {
+                    path: ckpt.clone(),
+                    source: CheckpointError::Weights {
+                        path: ckpt.join("weights.safetensors"),
+                        source: e,
+                    },
+                })?;
                 if first_error.is_some() {
                     tracing::warn!(checkpoint = %ckpt.display(), "using an older checkpoint: the newer ones do not load");
                 }
-                return Ok(LoadedPolicy { policy, weights, checkpoint: ckpt.clone(), meta });
+                return Ok(LoadedPolicy {
+                    policy,
+                    weights,
+                    checkpoint: ckpt.clone(),
+                    meta,
+                });
             }
             Err(e) => {
                 tracing::warn!(checkpoint = %ckpt.display(), error = %e, "skipping unreadable checkpoint");
-                first_error.get_or_insert(EvalError::Checkpoint { path: ckpt.clone(), source: e });
+                first_error.get_or_insert(EvalError::Checkpoint {
+                    path: ckpt.clone(),
+                    source: e,
+                });
             }
         }
     }
-    Err(first_error.unwrap_or(EvalError::NotACheckpoint { path: path.to_path_buf() }))
+    Err(first_error.unwrap_or(EvalError::NotACheckpoint {
+        path: path.to_path_buf(),
+    }))
 }
 
 /// Checks that `policy` can drive `scenario`.
-pub fn check_compatible(policy: &Policy, scenario: &Scenario, path: &Path) -> Result<(), EvalError> {
+pub fn check_compatible(
+    policy: &Policy,
+    scenario: &Scenario,
+    path: &Path,
+) -> Result<(), EvalError> {
     if policy.obs_dim() != scenario.obs_dim() || policy.act_dim() != scenario.act_dim() {
         return Err(EvalError::Shape {
             path: path.to_path_buf(),
@@ -305,7 +342,11 @@ pub fn check_compatible(policy: &Policy, scenario: &Scenario, path: &Path) -> Re
 /// A controller driven by `policy`: the Gaussian's mean (deterministic) or a sample from it
 /// (stochastic, noise drawn from a `StdRng` seeded with `seed`). An observation the policy
 /// refuses leaves the pre-filled default speeds, as `learner::deterministic_controller` does.
-pub fn policy_controller(policy: &Policy, mode: ActMode, seed: u64) -> impl FnMut(&[f32], &mut [f32]) + '_ {
+pub fn policy_controller(
+    policy: &Policy,
+    mode: ActMode,
+    seed: u64,
+) -> impl FnMut(&[f32], &mut [f32]) + '_ {
     let mut buf = ActBatch::new();
     let mut rng = StdRng::seed_from_u64(seed);
     move |obs, actions| {
@@ -328,15 +369,36 @@ pub fn evaluate_controller(
     controller: &mut dyn FnMut(&[f32], &mut [f32]),
     seeds: &[u64],
 ) -> Result<ControllerEval, EvalError> {
-    let episodes = learner::evaluate(scenario, controller, seeds)
-        .map_err(|source| EvalError::Sim { controller: name.to_string(), source })?;
-    Ok(ControllerEval { name: name.to_string(), weights, description: description.to_string(), episodes })
+    let episodes =
+        learner::evaluate(scenario, controller, seeds).map_err(|source| EvalError::Sim {
+            controller: name.to_string(),
+            source,
+        })?;
+    Ok(ControllerEval {
+        name: name.to_string(),
+        weights,
+        description: description.to_string(),
+        episodes,
+    })
 }
 
 /// Evaluates each baseline on `seeds`.
-pub fn evaluate_baselines(scenario: &Scenario, list: &[Baseline], seeds: &[u64]) -> Result<Vec<ControllerEval>, EvalError> {
+pub fn evaluate_baselines(
+    scenario: &Scenario,
+    list: &[Baseline],
+    seeds: &[u64],
+) -> Result<Vec<ControllerEval>, EvalError> {
     list.iter()
-        .map(|b| evaluate_controller(scenario, &b.name(), &b.describe(), None, &mut b.controller(scenario), seeds))
+        .map(|b| {
+            evaluate_controller(
+                scenario,
+                &b.name(),
+                &b.describe(),
+                None,
+                &mut b.controller(scenario),
+                seeds,
+            )
+        })
         .collect()
 }
 
@@ -361,9 +423,17 @@ impl BaselineArgs {
     /// The three baselines (no control, constant speed, rule), validated.
     pub fn baselines(&self) -> Result<Vec<Baseline>, UsageError> {
         baselines::validate_constant(self.constant_speed).map_err(|e| UsageError(e.to_string()))?;
-        let rule = RuleParams { lookahead: self.rule_lookahead, threshold: self.rule_threshold, slow: self.rule_slow };
+        let rule = RuleParams {
+            lookahead: self.rule_lookahead,
+            threshold: self.rule_threshold,
+            slow: self.rule_slow,
+        };
         rule.validate().map_err(|e| UsageError(e.to_string()))?;
-        Ok(vec![Baseline::NoControl, Baseline::Constant(self.constant_speed), Baseline::Rule(rule)])
+        Ok(vec![
+            Baseline::NoControl,
+            Baseline::Constant(self.constant_speed),
+            Baseline::Rule(rule),
+        ])
     }
 }
 
@@ -440,21 +510,43 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if let Some(s) = &args.scenario {
         Scenario::load(s)?;
     }
-    let loaded = load_policy(&args.checkpoint, args.select).map_err(|e| UsageError(e.to_string()))?;
+    let loaded =
+        load_policy(&args.checkpoint, args.select).map_err(|e| UsageError(e.to_string()))?;
     let scenario = resolve_scenario(args.scenario.as_deref(), &loaded)?;
-    check_compatible(&loaded.policy, &scenario, &loaded.checkpoint).map_err(|e| UsageError(e.to_string()))?;
-    let mode = if args.stochastic { ActMode::Stochastic } else { ActMode::Deterministic };
-    let mode_name = if args.stochastic { "stochastic" } else { "deterministic" };
+    check_compatible(&loaded.policy, &scenario, &loaded.checkpoint)
+        .map_err(|e| UsageError(e.to_string()))?;
+    let mode = if args.stochastic {
+        ActMode::Stochastic
+    } else {
+        ActMode::Deterministic
+    };
+    let mode_name = if args.stochastic {
+        "stochastic"
+    } else {
+        "deterministic"
+    };
     let seeds = held_out_seeds(args.seed, args.episodes);
     tracing::info!(checkpoint = %loaded.checkpoint.display(), scenario = scenario.name(), episodes = seeds.len(), mode = mode_name, "evaluating");
 
     let mut rows = evaluate_baselines(&scenario, &list, &seeds)?;
     let mut controller = policy_controller(&loaded.policy, mode, args.seed);
     let name = format!("ppo-{mode_name}");
-    let description = format!("policy v{} from {}", loaded.weights.version, loaded.checkpoint.display());
-    rows.push(evaluate_controller(&scenario, &name, &description, Some(scenario.reward_weights()), &mut controller, &seeds)?);
+    let description = format!(
+        "policy v{} from {}",
+        loaded.weights.version,
+        loaded.checkpoint.display()
+    );
+    rows.push(evaluate_controller(
+        &scenario,
+        &name,
+        &description,
+        Some(scenario.reward_weights()),
+        &mut controller,
+        &seeds,
+    )?);
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating output directory {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating output directory {}", args.out.display()))?;
     let title = format!(
         "{}: {} episodes on held-out seeds {}..{}, policy {mode_name}",
         scenario.name(),
@@ -474,7 +566,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         seeds: &seeds,
         baselines: list.iter().map(|b| b.describe()).collect(),
     };
-    report::write(&args.out.join("eval.json"), &serde_json::to_string_pretty(&manifest)?)?;
+    report::write(
+        &args.out.join("eval.json"),
+        &serde_json::to_string_pretty(&manifest)?,
+    )?;
     print!("{md}");
     println!("wrote {}", args.out.display());
     Ok(())
@@ -494,7 +589,14 @@ mod tests {
     #[test]
     fn held_out_seeds_are_consecutive_and_far_from_training_eval_seeds() {
         let s = held_out_seeds(HELD_OUT_SEED_BASE, 3);
-        assert_eq!(s, vec![HELD_OUT_SEED_BASE, HELD_OUT_SEED_BASE + 1, HELD_OUT_SEED_BASE + 2]);
+        assert_eq!(
+            s,
+            vec![
+                HELD_OUT_SEED_BASE,
+                HELD_OUT_SEED_BASE + 1,
+                HELD_OUT_SEED_BASE + 2
+            ]
+        );
         let train_eval = TrainConfig::default().eval_seed;
         assert!(HELD_OUT_SEED_BASE > train_eval + 1_000_000);
     }

@@ -37,7 +37,12 @@ use crate::plot::{self, Line};
 use crate::report::{self, TableEntry};
 
 /// Table 1's reward weights [w1, w2, w3], in the paper's order.
-pub const TABLE1_WEIGHTS: [[f64; 3]; 4] = [[0.2, 0.5, 0.3], [0.2, 0.3, 0.5], [0.1, 0.0, 0.9], [0.9, 0.0, 0.1]];
+pub const TABLE1_WEIGHTS: [[f64; 3]; 4] = [
+    [0.2, 0.5, 0.3],
+    [0.2, 0.3, 0.5],
+    [0.1, 0.0, 0.9],
+    [0.9, 0.0, 0.1],
+];
 
 /// The weights the paper's headline claims are checked on.
 pub const HEADLINE_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
@@ -128,7 +133,12 @@ impl Progress {
             bar.set_style(style.progress_chars("=> "));
             bar
         };
-        Progress { bar, plain, total, done: Mutex::new((0, 0)) }
+        Progress {
+            bar,
+            plain,
+            total,
+            done: Mutex::new((0, 0)),
+        }
     }
 
     fn inc(&self, n: u64) {
@@ -165,7 +175,10 @@ fn parse_scenarios(list: &str) -> Vec<String> {
     if list.trim() == "none" || list.trim().is_empty() {
         return Vec::new();
     }
-    list.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect()
+    list.split(',')
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
 }
 
 /// Runs `learner paper`.
@@ -183,7 +196,10 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     let list = args.baselines.baselines()?;
     // Every input is checked before any training starts.
     let benchmark = Scenario::load(&args.benchmark)?;
-    let others: Vec<Scenario> = parse_scenarios(&args.scenarios).iter().map(|s| Scenario::load(s)).collect::<Result<_, _>>()?;
+    let others: Vec<Scenario> = parse_scenarios(&args.scenarios)
+        .iter()
+        .map(|s| Scenario::load(s))
+        .collect::<Result<_, _>>()?;
     let mut base = match &args.train_config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
@@ -216,8 +232,10 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
             table_row: None,
         });
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating the report folder {}", args.out.display()))?;
-    let out = std::path::absolute(&args.out).with_context(|| format!("resolving {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the report folder {}", args.out.display()))?;
+    let out = std::path::absolute(&args.out)
+        .with_context(|| format!("resolving {}", args.out.display()))?;
     let figures = out.join("figures");
     std::fs::create_dir_all(&figures).with_context(|| format!("creating {}", figures.display()))?;
 
@@ -242,37 +260,82 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     eprintln!("evaluating on {} held-out seeds", seeds.len());
     let mut entries: Vec<TableEntry> = eval::evaluate_baselines(&benchmark, &list, &seeds)?
         .into_iter()
-        .map(|e| TableEntry { name: e.name.clone(), weights: None, per_seed: vec![e] })
+        .map(|e| TableEntry {
+            name: e.name.clone(),
+            weights: None,
+            per_seed: vec![e],
+        })
         .collect();
-    let mut per_seed_rows: Vec<(String, Option<u64>, ControllerEval)> =
-        entries.iter().map(|e| (e.name.clone(), None, e.per_seed[0].clone())).collect();
+    let mut per_seed_rows: Vec<(String, Option<u64>, ControllerEval)> = entries
+        .iter()
+        .map(|e| (e.name.clone(), None, e.per_seed[0].clone()))
+        .collect();
     for (row, w) in TABLE1_WEIGHTS.iter().enumerate() {
         let scenario = benchmark.with_reward_weights(*w);
         let mut per_seed = Vec::new();
-        for (spec, res) in specs.iter().zip(&results).filter(|(s, _)| s.table_row == Some(row)) {
+        for (spec, res) in specs
+            .iter()
+            .zip(&results)
+            .filter(|(s, _)| s.table_row == Some(row))
+        {
             let policy = Policy::from_weights(&res.weights)?;
             let name = table1_name(w);
-            let desc = format!("PPO, weights {}, training seed {}", report::weights_label(w), spec.seed);
-            let ev = eval::evaluate_controller(&scenario, &name, &desc, Some(*w), &mut learner::deterministic_controller(&policy), &seeds)?;
+            let desc = format!(
+                "PPO, weights {}, training seed {}",
+                report::weights_label(w),
+                spec.seed
+            );
+            let ev = eval::evaluate_controller(
+                &scenario,
+                &name,
+                &desc,
+                Some(*w),
+                &mut learner::deterministic_controller(&policy),
+                &seeds,
+            )?;
             per_seed_rows.push((name, Some(spec.seed), ev.clone()));
             per_seed.push(ev);
         }
-        entries.push(TableEntry { name: table1_name(w), weights: Some(*w), per_seed });
+        entries.push(TableEntry {
+            name: table1_name(w),
+            weights: Some(*w),
+            per_seed,
+        });
     }
     report::write(&out.join("table.csv"), &report::table_csv(&entries))?;
     let table_md = report::table_md(&entries, seeds.len(), args.seeds as usize);
     report::write(&out.join("table.md"), &table_md)?;
-    report::write(&out.join("evaluations.csv"), &evaluations_csv(&per_seed_rows))?;
+    report::write(
+        &out.join("evaluations.csv"),
+        &evaluations_csv(&per_seed_rows),
+    )?;
 
     // Other scenarios: baselines and the policy, with relative changes.
     let mut other_md = String::new();
-    let mut other_csv = String::from("scenario,controller,avg_flux,min_flux,ego_speed,avg_speed,speed_tv,speed_std,throughput,return\n");
-    for (spec, res) in specs.iter().zip(&results).filter(|(s, _)| s.table_row.is_none()) {
+    let mut other_csv = String::from(
+        "scenario,controller,avg_flux,min_flux,ego_speed,avg_speed,speed_tv,speed_std,throughput,return\n",
+    );
+    for (spec, res) in specs
+        .iter()
+        .zip(&results)
+        .filter(|(s, _)| s.table_row.is_none())
+    {
         let sc = &spec.scenario;
         let mut rows = eval::evaluate_baselines(sc, &list, &seeds)?;
         let policy = Policy::from_weights(&res.weights)?;
-        let desc = format!("PPO, weights {}, training seed {}", report::weights_label(&spec.weights), spec.seed);
-        rows.push(eval::evaluate_controller(sc, "ppo", &desc, Some(spec.weights), &mut learner::deterministic_controller(&policy), &seeds)?);
+        let desc = format!(
+            "PPO, weights {}, training seed {}",
+            report::weights_label(&spec.weights),
+            spec.seed
+        );
+        rows.push(eval::evaluate_controller(
+            sc,
+            "ppo",
+            &desc,
+            Some(spec.weights),
+            &mut learner::deterministic_controller(&policy),
+            &seeds,
+        )?);
         for r in &rows {
             let _ = write!(other_csv, "{},{}", sc.name(), r.name);
             for m in eval::METRICS {
@@ -293,23 +356,69 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     let mut figure_notes = Vec::new();
     let first_seed = seeds[0];
     let nc = crate::baselines::Baseline::NoControl;
-    diagram(&out, &benchmark, "no-control", first_seed, &mut nc.controller(&benchmark))?;
-    if let Some(rule) = list.iter().find(|b| matches!(b, crate::baselines::Baseline::Rule(_))) {
-        diagram(&out, &benchmark, "rule", first_seed, &mut rule.controller(&benchmark))?;
+    diagram(
+        &out,
+        &benchmark,
+        "no-control",
+        first_seed,
+        &mut nc.controller(&benchmark),
+    )?;
+    if let Some(rule) = list
+        .iter()
+        .find(|b| matches!(b, crate::baselines::Baseline::Rule(_)))
+    {
+        diagram(
+            &out,
+            &benchmark,
+            "rule",
+            first_seed,
+            &mut rule.controller(&benchmark),
+        )?;
     }
-    for (spec, res) in specs.iter().zip(&results).filter(|(s, _)| s.table_row.is_some() && s.seed == 1) {
+    for (spec, res) in specs
+        .iter()
+        .zip(&results)
+        .filter(|(s, _)| s.table_row.is_some() && s.seed == 1)
+    {
         let policy = Policy::from_weights(&res.weights)?;
-        diagram(&out, &spec.scenario, &table1_name(&spec.weights), first_seed, &mut learner::deterministic_controller(&policy))?;
+        diagram(
+            &out,
+            &spec.scenario,
+            &table1_name(&spec.weights),
+            first_seed,
+            &mut learner::deterministic_controller(&policy),
+        )?;
     }
-    for (spec, res) in specs.iter().zip(&results).filter(|(s, _)| s.table_row.is_none()) {
+    for (spec, res) in specs
+        .iter()
+        .zip(&results)
+        .filter(|(s, _)| s.table_row.is_none())
+    {
         let sc = &spec.scenario;
-        diagram(&out, sc, &format!("{}-no-control", sc.name()), first_seed, &mut nc.controller(sc))?;
+        diagram(
+            &out,
+            sc,
+            &format!("{}-no-control", sc.name()),
+            first_seed,
+            &mut nc.controller(sc),
+        )?;
         let policy = Policy::from_weights(&res.weights)?;
-        diagram(&out, sc, &format!("{}-ppo", sc.name()), first_seed, &mut learner::deterministic_controller(&policy))?;
+        diagram(
+            &out,
+            sc,
+            &format!("{}-ppo", sc.name()),
+            first_seed,
+            &mut learner::deterministic_controller(&policy),
+        )?;
     }
     learning_curves(&figures.join("learning_curves.png"), &specs, &results, true)?;
     if specs.iter().any(|s| s.table_row.is_none()) {
-        learning_curves(&figures.join("learning_curves_other.png"), &specs, &results, false)?;
+        learning_curves(
+            &figures.join("learning_curves_other.png"),
+            &specs,
+            &results,
+            false,
+        )?;
     }
     // Stochastic against deterministic: the headline configuration's first seed on the
     // benchmark, and the bottleneck policy (the paper's figure) when it was trained.
@@ -317,12 +426,33 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         .iter()
         .zip(&results)
         .find(|(s, _)| s.table_row.is_some() && s.weights == HEADLINE_WEIGHTS && s.seed == 1)
-        .or_else(|| specs.iter().zip(&results).find(|(s, _)| s.table_row.is_some()));
+        .or_else(|| {
+            specs
+                .iter()
+                .zip(&results)
+                .find(|(s, _)| s.table_row.is_some())
+        });
     if let Some((spec, res)) = headline {
-        figure_notes.push(stochastic_vs_deterministic(&out, &spec.scenario, "benchmark", &res.weights, first_seed)?);
+        figure_notes.push(stochastic_vs_deterministic(
+            &out,
+            &spec.scenario,
+            "benchmark",
+            &res.weights,
+            first_seed,
+        )?);
     }
-    if let Some((spec, res)) = specs.iter().zip(&results).find(|(s, _)| s.table_row.is_none() && s.scenario.name() == "bottleneck") {
-        figure_notes.push(stochastic_vs_deterministic(&out, &spec.scenario, "bottleneck", &res.weights, first_seed)?);
+    if let Some((spec, res)) = specs
+        .iter()
+        .zip(&results)
+        .find(|(s, _)| s.table_row.is_none() && s.scenario.name() == "bottleneck")
+    {
+        figure_notes.push(stochastic_vs_deterministic(
+            &out,
+            &spec.scenario,
+            "bottleneck",
+            &res.weights,
+            first_seed,
+        )?);
     }
     let fig_wall = fig_started.elapsed().as_secs_f64();
 
@@ -336,19 +466,35 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         table_md: &table_md,
         other_md: &other_md,
         notes: &figure_notes,
-        walls: [train_wall, eval_wall, fig_wall, started.elapsed().as_secs_f64()],
+        walls: [
+            train_wall,
+            eval_wall,
+            fig_wall,
+            started.elapsed().as_secs_f64(),
+        ],
     });
     report::write(&out.join("README.md"), &readme)?;
     print!("{table_md}");
-    println!("wrote {} in {:.0} s", out.display(), started.elapsed().as_secs_f64());
+    println!(
+        "wrote {} in {:.0} s",
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 
 /// Trains every spec, `jobs` at a time, in the order given; results in the same order.
-fn train_all(specs: &[RunSpec], base: &TrainConfig, out: &Path, jobs: usize, progress: &Progress) -> anyhow::Result<Vec<RunResult>> {
+fn train_all(
+    specs: &[RunSpec],
+    base: &TrainConfig,
+    out: &Path,
+    jobs: usize,
+    progress: &Progress,
+) -> anyhow::Result<Vec<RunResult>> {
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
-    let slots: Mutex<Vec<Option<anyhow::Result<RunResult>>>> = Mutex::new((0..specs.len()).map(|_| None).collect());
+    let slots: Mutex<Vec<Option<anyhow::Result<RunResult>>>> =
+        Mutex::new((0..specs.len()).map(|_| None).collect());
     let finished = AtomicUsize::new(0);
     std::thread::scope(|scope| {
         for _ in 0..jobs.min(specs.len()) {
@@ -384,19 +530,31 @@ fn train_all(specs: &[RunSpec], base: &TrainConfig, out: &Path, jobs: usize, pro
         match slot {
             Some(Ok(r)) => results.push(r),
             Some(Err(e)) => return Err(e.context(format!("training run {}", spec.id))),
-            None => anyhow::bail!("training run {} did not run (an earlier run failed)", spec.id),
+            None => anyhow::bail!(
+                "training run {} did not run (an earlier run failed)",
+                spec.id
+            ),
         }
     }
     Ok(results)
 }
 
 /// Trains one run in `<out>/runs/<id>` (resuming from its checkpoints if any).
-fn train_one(spec: &RunSpec, base: &TrainConfig, out: &Path, progress: &Progress) -> anyhow::Result<RunResult> {
+fn train_one(
+    spec: &RunSpec,
+    base: &TrainConfig,
+    out: &Path,
+    progress: &Progress,
+) -> anyhow::Result<RunResult> {
     let dir = out.join("runs").join(&spec.id);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let scenario_path = dir.join("scenario.toml");
     report::write(&scenario_path, &spec.scenario.to_toml_string())?;
-    let cfg = TrainConfig { scenario: scenario_path.display().to_string(), seed: spec.seed, ..base.clone() };
+    let cfg = TrainConfig {
+        scenario: scenario_path.display().to_string(),
+        seed: spec.seed,
+        ..base.clone()
+    };
     report::write(&dir.join("train.toml"), &cfg.to_toml_string())?;
     let curve_path = dir.join("curve.csv");
     let fresh = !curve_path.exists();
@@ -406,8 +564,11 @@ fn train_one(spec: &RunSpec, base: &TrainConfig, out: &Path, progress: &Progress
         .open(&curve_path)
         .with_context(|| format!("opening {}", curve_path.display()))?;
     if fresh {
-        writeln!(curve_file, "version,env_steps,mean_episode_return,eval_return,approx_kl,action_std,wall_time_s")
-            .with_context(|| format!("writing {}", curve_path.display()))?;
+        writeln!(
+            curve_file,
+            "version,env_steps,mean_episode_return,eval_return,approx_kl,action_std,wall_time_s"
+        )
+        .with_context(|| format!("writing {}", curve_path.display()))?;
     }
     let batch = (cfg.n_envs * cfg.rollout_steps) as u64;
     let expected = cfg.total_env_steps.div_ceil(batch) * batch;
@@ -438,18 +599,25 @@ fn train_one(spec: &RunSpec, base: &TrainConfig, out: &Path, progress: &Progress
             write_error.get_or_insert(e);
         }
     };
-    let outcome = learner::train_local(&cfg, Some(&dir), &mut on_update).with_context(|| format!("training {}", dir.display()))?;
+    let outcome = learner::train_local(&cfg, Some(&dir), &mut on_update)
+        .with_context(|| format!("training {}", dir.display()))?;
     progress.inc(expected.saturating_sub(counted));
     if let Some(e) = write_error {
         return Err(anyhow::Error::new(e).context(format!("writing {}", curve_path.display())));
     }
     drop(curve_file);
-    Ok(RunResult { weights: outcome.weights, wall_time_s: outcome.wall_time_s, env_steps: outcome.env_steps, curve: read_curve(&curve_path)? })
+    Ok(RunResult {
+        weights: outcome.weights,
+        wall_time_s: outcome.wall_time_s,
+        env_steps: outcome.env_steps,
+        curve: read_curve(&curve_path)?,
+    })
 }
 
 /// (env steps, mean training return) from a run's curve.csv.
 fn read_curve(path: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     Ok(text
         .lines()
         .skip(1)
@@ -470,7 +638,12 @@ fn evaluations_csv(rows: &[(String, Option<u64>, ControllerEval)]) -> String {
     }
     s.push('\n');
     for (name, seed, ev) in rows {
-        let _ = write!(s, "{name},{},{}", seed.map(|x| x.to_string()).unwrap_or_default(), ev.episodes.len());
+        let _ = write!(
+            s,
+            "{name},{},{}",
+            seed.map(|x| x.to_string()).unwrap_or_default(),
+            ev.episodes.len()
+        );
         for m in eval::METRICS {
             let _ = write!(s, ",{}", ev.mean(m));
         }
@@ -484,7 +657,15 @@ fn other_scenario_md(sc: &Scenario, rows: &[ControllerEval]) -> String {
     s.push_str("| controller | Avg. flux | Min flux | Ego speed | Avg. speed | Avg. deviation | Throughput | Return |\n");
     s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|\n");
     let base = rows.iter().find(|r| r.name == "no-control");
-    let metrics = [Metric::AvgFlux, Metric::MinFlux, Metric::EgoSpeed, Metric::AvgSpeed, Metric::SpeedTv, Metric::Throughput, Metric::Return];
+    let metrics = [
+        Metric::AvgFlux,
+        Metric::MinFlux,
+        Metric::EgoSpeed,
+        Metric::AvgSpeed,
+        Metric::SpeedTv,
+        Metric::Throughput,
+        Metric::Return,
+    ];
     for r in rows {
         let _ = write!(s, "| {} |", r.name);
         for m in metrics {
@@ -506,30 +687,49 @@ fn other_scenario_md(sc: &Scenario, rows: &[ControllerEval]) -> String {
 }
 
 /// Records one episode and writes `diagrams/<name>/` and `figures/time_space_<name>.png`.
-fn diagram(out: &Path, scenario: &Scenario, name: &str, seed: u64, controller: &mut dyn FnMut(&[f32], &mut [f32])) -> anyhow::Result<EpisodeRecord> {
-    let record = sim::run_episode(scenario, seed, controller).with_context(|| format!("simulating {name}"))?;
+fn diagram(
+    out: &Path,
+    scenario: &Scenario,
+    name: &str,
+    seed: u64,
+    controller: &mut dyn FnMut(&[f32], &mut [f32]),
+) -> anyhow::Result<EpisodeRecord> {
+    let record = sim::run_episode(scenario, seed, controller)
+        .with_context(|| format!("simulating {name}"))?;
     let dir = out.join("diagrams").join(name);
     crate::simulate::write_outputs(&dir, scenario, &record, seed, name)?;
     let png = out.join("figures").join(format!("time_space_{name}.png"));
-    std::fs::copy(dir.join("time_space.png"), &png).with_context(|| format!("copying to {}", png.display()))?;
+    std::fs::copy(dir.join("time_space.png"), &png)
+        .with_context(|| format!("copying to {}", png.display()))?;
     Ok(record)
 }
 
 /// Learning curves: mean training return against env steps per configuration (Table 1's when
 /// `table1`, else the other scenarios), with the min-max band over training seeds.
-fn learning_curves(path: &Path, specs: &[RunSpec], results: &[RunResult], table1: bool) -> anyhow::Result<()> {
+fn learning_curves(
+    path: &Path,
+    specs: &[RunSpec],
+    results: &[RunResult],
+    table1: bool,
+) -> anyhow::Result<()> {
     let mut groups: Vec<(String, Vec<&RunResult>)> = Vec::new();
     for (spec, res) in specs.iter().zip(results) {
         if spec.table_row.is_some() != table1 {
             continue;
         }
-        let label = if table1 { report::weights_label(&spec.weights) } else { spec.scenario.name().to_string() };
+        let label = if table1 {
+            report::weights_label(&spec.weights)
+        } else {
+            spec.scenario.name().to_string()
+        };
         match groups.iter_mut().find(|(l, _)| *l == label) {
             Some((_, v)) => v.push(res),
             None => groups.push((label, vec![res])),
         }
     }
-    let mut data: Vec<(String, Vec<(f64, f64)>, Vec<(f64, f64, f64)>)> = Vec::new();
+    // (label, mean curve, min-max band) per configuration.
+    type Curve = (String, Vec<(f64, f64)>, Vec<(f64, f64, f64)>);
+    let mut data: Vec<Curve> = Vec::new();
     for (label, runs) in &groups {
         let n = runs.iter().map(|r| r.curve.len()).min().unwrap_or(0);
         let mut mean = Vec::with_capacity(n);
@@ -543,15 +743,36 @@ fn learning_curves(path: &Path, specs: &[RunSpec], results: &[RunResult], table1
             mean.push((x, m));
             band.push((x, lo, hi));
         }
-        let label = if runs.len() > 1 { format!("{label} (mean, min-max over {} seeds)", runs.len()) } else { label.clone() };
+        let label = if runs.len() > 1 {
+            format!("{label} (mean, min-max over {} seeds)", runs.len())
+        } else {
+            label.clone()
+        };
         data.push((label, mean, band));
     }
     if data.iter().all(|(_, m, _)| m.is_empty()) {
         return Ok(());
     }
-    let lines: Vec<Line<'_>> = data.iter().map(|(l, m, b)| Line { label: l.clone(), points: m, band: Some(b) }).collect();
-    let title = if table1 { "Learning curves, benchmark (training episodes, stochastic policy)" } else { "Learning curves, other scenarios" };
-    plot::line_chart_png(path, title, ("env steps", "mean episode return (last 32 episodes)"), &lines, (900, 520))?;
+    let lines: Vec<Line<'_>> = data
+        .iter()
+        .map(|(l, m, b)| Line {
+            label: l.clone(),
+            points: m,
+            band: Some(b),
+        })
+        .collect();
+    let title = if table1 {
+        "Learning curves, benchmark (training episodes, stochastic policy)"
+    } else {
+        "Learning curves, other scenarios"
+    };
+    plot::line_chart_png(
+        path,
+        title,
+        ("env steps", "mean episode return (last 32 episodes)"),
+        &lines,
+        (900, 520),
+    )?;
     Ok(())
 }
 
@@ -562,19 +783,59 @@ fn time_tv(xs: &[f64]) -> f64 {
 
 /// Runs the stochastic and the deterministic policy on one episode, writes both diagrams and the
 /// AV speed profiles; returns a sentence for the README.
-fn stochastic_vs_deterministic(out: &Path, scenario: &Scenario, tag: &str, weights: &PolicyWeights, seed: u64) -> anyhow::Result<String> {
+fn stochastic_vs_deterministic(
+    out: &Path,
+    scenario: &Scenario,
+    tag: &str,
+    weights: &PolicyWeights,
+    seed: u64,
+) -> anyhow::Result<String> {
     let policy = Policy::from_weights(weights)?;
-    let stoch = diagram(out, scenario, &format!("{tag}-stochastic"), seed, &mut eval::policy_controller(&policy, ActMode::Stochastic, seed))?;
-    let det = diagram(out, scenario, &format!("{tag}-deterministic"), seed, &mut eval::policy_controller(&policy, ActMode::Deterministic, seed))?;
-    let speed = |r: &EpisodeRecord| -> Vec<(f64, f64)> { r.avs.iter().filter(|s| s.av == 0).map(|s| (s.t, s.speed / r.v_max)).collect() };
+    let stoch = diagram(
+        out,
+        scenario,
+        &format!("{tag}-stochastic"),
+        seed,
+        &mut eval::policy_controller(&policy, ActMode::Stochastic, seed),
+    )?;
+    let det = diagram(
+        out,
+        scenario,
+        &format!("{tag}-deterministic"),
+        seed,
+        &mut eval::policy_controller(&policy, ActMode::Deterministic, seed),
+    )?;
+    let speed = |r: &EpisodeRecord| -> Vec<(f64, f64)> {
+        r.avs
+            .iter()
+            .filter(|s| s.av == 0)
+            .map(|s| (s.t, s.speed / r.v_max))
+            .collect()
+    };
     let (ps, pd) = (speed(&stoch), speed(&det));
     let lines = [
-        Line { label: "stochastic (sampled actions)".into(), points: &ps, band: None },
-        Line { label: "deterministic (mean action)".into(), points: &pd, band: None },
+        Line {
+            label: "stochastic (sampled actions)".into(),
+            points: &ps,
+            band: None,
+        },
+        Line {
+            label: "deterministic (mean action)".into(),
+            points: &pd,
+            band: None,
+        },
     ];
-    let png = out.join("figures").join(format!("{tag}_stochastic_vs_deterministic_speed.png"));
+    let png = out
+        .join("figures")
+        .join(format!("{tag}_stochastic_vs_deterministic_speed.png"));
     let title = format!("AV 0 speed, {} (seed {seed})", scenario.name());
-    plot::line_chart_png(&png, &title, ("time", "AV speed / V_max"), &lines, (900, 420))?;
+    plot::line_chart_png(
+        &png,
+        &title,
+        ("time", "AV speed / V_max"),
+        &lines,
+        (900, 420),
+    )?;
     let tv = |p: &[(f64, f64)]| time_tv(&p.iter().map(|x| x.1).collect::<Vec<_>>());
     Ok(format!(
         "{}: AV speed total variation in time {:.3} (stochastic) vs {:.3} (deterministic); episode return {:.3} vs {:.3}.",
@@ -613,7 +874,12 @@ fn utc(secs: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 fn rustc_version() -> String {
@@ -627,7 +893,10 @@ fn rustc_version() -> String {
 }
 
 fn readme(r: &ReadmeInputs<'_>) -> String {
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     let command: Vec<String> = std::env::args().collect();
     let mut s = String::from("# Reproduction of the paper's Table 1 and figures\n\n");
     let _ = writeln!(s, "Produced by `{}` on {}.\n", command.join(" "), utc(now));
@@ -636,11 +905,16 @@ fn readme(r: &ReadmeInputs<'_>) -> String {
         "- wavebreak {} (`learner` binary), {}; {} CPU thread(s) available, {} training job(s) at a time.",
         env!("CARGO_PKG_VERSION"),
         rustc_version(),
-        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
         r.args.jobs
     );
     let [train, ev, fig, total] = r.walls;
-    let _ = writeln!(s, "- Wall time: {total:.0} s in all (training {train:.0} s, evaluation {ev:.0} s, figures {fig:.0} s).");
+    let _ = writeln!(
+        s,
+        "- Wall time: {total:.0} s in all (training {train:.0} s, evaluation {ev:.0} s, figures {fig:.0} s)."
+    );
     let _ = writeln!(
         s,
         "- Training: {} runs, single-process `learner::train_local`, {} env steps each ({} envs x {} steps per batch), final policy evaluated (not the best checkpoint). Seeds 1..={} per Table 1 configuration; one seed for each other scenario.",
@@ -663,8 +937,16 @@ fn readme(r: &ReadmeInputs<'_>) -> String {
     }
     s.push_str("\n## Training runs\n\n| run | env steps | wall time (s) | final mean training return |\n|---|---:|---:|---:|\n");
     for (spec, res) in r.specs.iter().zip(r.results) {
-        let last = res.curve.last().map(|c| format!("{:.3}", c.1)).unwrap_or_else(|| "–".into());
-        let _ = writeln!(s, "| {} | {} | {:.0} | {last} |", spec.id, res.env_steps, res.wall_time_s);
+        let last = res
+            .curve
+            .last()
+            .map(|c| format!("{:.3}", c.1))
+            .unwrap_or_else(|| "–".into());
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.0} | {last} |",
+            spec.id, res.env_steps, res.wall_time_s
+        );
     }
     s.push('\n');
     s.push_str(r.table_md);
@@ -698,6 +980,9 @@ mod tests {
     #[test]
     fn scenario_lists_parse() {
         assert!(parse_scenarios("none").is_empty());
-        assert_eq!(parse_scenarios("bottleneck, incident"), vec!["bottleneck", "incident"]);
+        assert_eq!(
+            parse_scenarios("bottleneck, incident"),
+            vec!["bottleneck", "incident"]
+        );
     }
 }

@@ -11,7 +11,8 @@ use anyhow::Context as _;
 use crate::eval::{ControllerEval, METRICS, Metric, mean_std};
 
 /// Header of `table.csv` (Table 1's layout), exactly.
-pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,avg_flux,min_flux,ego_speed,avg_speed,speed_tv";
+pub const TABLE_CSV_HEADER: &str =
+    "controller,w1,w2,w3,avg_flux,min_flux,ego_speed,avg_speed,speed_tv";
 
 /// One row of the paper's Table 1 (normalized units).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -30,15 +31,49 @@ pub struct PaperRow {
 
 /// The paper's Table 1, as DESIGN section 2 quotes it.
 pub const PAPER_TABLE1: [PaperRow; 5] = [
-    PaperRow { weights: None, avg_flux: 0.2055, ego_speed: 0.3318, avg_speed: 0.3318, speed_tv: 0.1220 },
-    PaperRow { weights: Some([0.2, 0.5, 0.3]), avg_flux: 0.2381, ego_speed: 0.2440, avg_speed: 0.3912, speed_tv: 0.0429 },
-    PaperRow { weights: Some([0.2, 0.3, 0.5]), avg_flux: 0.2433, ego_speed: 0.2679, avg_speed: 0.4183, speed_tv: 0.0582 },
-    PaperRow { weights: Some([0.1, 0.0, 0.9]), avg_flux: 0.2346, ego_speed: 0.2105, avg_speed: 0.3714, speed_tv: 0.0317 },
-    PaperRow { weights: Some([0.9, 0.0, 0.1]), avg_flux: 0.1855, ego_speed: 0.2982, avg_speed: 0.2461, speed_tv: 0.0952 },
+    PaperRow {
+        weights: None,
+        avg_flux: 0.2055,
+        ego_speed: 0.3318,
+        avg_speed: 0.3318,
+        speed_tv: 0.1220,
+    },
+    PaperRow {
+        weights: Some([0.2, 0.5, 0.3]),
+        avg_flux: 0.2381,
+        ego_speed: 0.2440,
+        avg_speed: 0.3912,
+        speed_tv: 0.0429,
+    },
+    PaperRow {
+        weights: Some([0.2, 0.3, 0.5]),
+        avg_flux: 0.2433,
+        ego_speed: 0.2679,
+        avg_speed: 0.4183,
+        speed_tv: 0.0582,
+    },
+    PaperRow {
+        weights: Some([0.1, 0.0, 0.9]),
+        avg_flux: 0.2346,
+        ego_speed: 0.2105,
+        avg_speed: 0.3714,
+        speed_tv: 0.0317,
+    },
+    PaperRow {
+        weights: Some([0.9, 0.0, 0.1]),
+        avg_flux: 0.1855,
+        ego_speed: 0.2982,
+        avg_speed: 0.2461,
+        speed_tv: 0.0952,
+    },
 ];
 
 /// The paper's headline claims against no control, as fractions: min flux, avg speed, deviation.
-pub const PAPER_CLAIMS: [(Metric, f64); 3] = [(Metric::MinFlux, 0.15), (Metric::AvgSpeed, 0.17), (Metric::SpeedTv, -0.35)];
+pub const PAPER_CLAIMS: [(Metric, f64); 3] = [
+    (Metric::MinFlux, 0.15),
+    (Metric::AvgSpeed, 0.17),
+    (Metric::SpeedTv, -0.35),
+];
 
 /// The paper's row for these weights, if Table 1 has one.
 pub fn paper_row(weights: Option<[f64; 3]>) -> Option<&'static PaperRow> {
@@ -79,7 +114,9 @@ pub fn metrics_csv(rows: &[ControllerEval]) -> String {
 
 /// `metrics.md`: a title line and a table of mean ± std per metric, one row per controller.
 pub fn metrics_md(title: &str, rows: &[ControllerEval]) -> String {
-    let mut s = format!("# {title}\n\nMean ± standard deviation over episodes (normalized units).\n\n| controller |");
+    let mut s = format!(
+        "# {title}\n\nMean ± standard deviation over episodes (normalized units).\n\n| controller |"
+    );
     for m in METRICS {
         let _ = write!(s, " {} |", m.label());
     }
@@ -124,7 +161,11 @@ impl TableEntry {
 
     /// Mean, min and max over training seeds of the relative change of `m` against `base`.
     pub fn relative_change(&self, m: Metric, base: f64) -> Spread {
-        let xs: Vec<f64> = self.per_seed.iter().map(|e| (e.mean(m) - base) / base).collect();
+        let xs: Vec<f64> = self
+            .per_seed
+            .iter()
+            .map(|e| (e.mean(m) - base) / base)
+            .collect();
         Spread::of(&xs)
     }
 }
@@ -149,9 +190,19 @@ impl Spread {
         let min = xs.iter().copied().fold(f64::INFINITY, f64::min);
         let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         if xs.is_empty() {
-            return Spread { mean: f64::NAN, std: f64::NAN, min: f64::NAN, max: f64::NAN };
+            return Spread {
+                mean: f64::NAN,
+                std: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+            };
         }
-        Spread { mean, std, min, max }
+        Spread {
+            mean,
+            std,
+            min,
+            max,
+        }
     }
 }
 
@@ -179,7 +230,11 @@ pub fn table_csv(entries: &[TableEntry]) -> String {
 }
 
 fn pct(x: f64) -> String {
-    if x.is_finite() { format!("{:+.1}%", 100.0 * x) } else { "n/a".to_string() }
+    if x.is_finite() {
+        format!("{:+.1}%", 100.0 * x)
+    } else {
+        "n/a".to_string()
+    }
 }
 
 /// `table.md`: Table 1's layout, ours beside the paper's, then the relative changes against no
@@ -194,12 +249,19 @@ pub fn table_md(entries: &[TableEntry], episodes: usize, seeds: usize) -> String
     s.push_str("| controller | [w1, w2, w3] | Avg. flux (ours / paper) | Min flux (ours) | Ego speed (ours / paper) | Avg. speed (ours / paper) | Avg. deviation (ours / paper) |\n");
     s.push_str("|---|---|---:|---:|---:|---:|---:|\n");
     for e in entries {
-        let paper = if e.name == "no-control" || e.weights.is_some() { paper_row(e.weights) } else { None };
+        let paper = if e.name == "no-control" || e.weights.is_some() {
+            paper_row(e.weights)
+        } else {
+            None
+        };
         let cell = |ours: f64, theirs: Option<f64>| match theirs {
             Some(t) => format!("{ours:.4} / {t:.4}"),
             None => format!("{ours:.4} / –"),
         };
-        let w = e.weights.map(|w| weights_label(&w)).unwrap_or_else(|| "–".into());
+        let w = e
+            .weights
+            .map(|w| weights_label(&w))
+            .unwrap_or_else(|| "–".into());
         let _ = writeln!(
             s,
             "| {} | {w} | {} | {:.4} | {} | {} | {} |",
@@ -233,14 +295,23 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
     for e in entries.iter().filter(|e| e.name != "no-control") {
         let mut cells = Vec::new();
         let mut verdict = Vec::new();
-        for m in [Metric::MinFlux, Metric::AvgSpeed, Metric::SpeedTv, Metric::AvgFlux, Metric::EgoSpeed] {
+        for m in [
+            Metric::MinFlux,
+            Metric::AvgSpeed,
+            Metric::SpeedTv,
+            Metric::AvgFlux,
+            Metric::EgoSpeed,
+        ] {
             let r = e.relative_change(m, base.mean(m));
             let mut c = if e.per_seed.len() > 1 {
                 format!("{} [{}, {}]", pct(r.mean), pct(r.min), pct(r.max))
             } else {
                 pct(r.mean)
             };
-            let implied = match (paper_row(e.weights).filter(|_| e.weights.is_some()), nc_paper) {
+            let implied = match (
+                paper_row(e.weights).filter(|_| e.weights.is_some()),
+                nc_paper,
+            ) {
                 (Some(p), Some(nc)) => match m {
                     Metric::AvgSpeed => Some((p.avg_speed - nc.avg_speed) / nc.avg_speed),
                     Metric::SpeedTv => Some((p.speed_tv - nc.speed_tv) / nc.speed_tv),
@@ -256,17 +327,31 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
             cells.push(c);
             if let Some(&(_, claim)) = PAPER_CLAIMS.iter().find(|(cm, _)| *cm == m) {
                 let gap = r.mean - claim;
-                let met = if claim > 0.0 { r.mean >= claim } else { r.mean <= claim };
+                let met = if claim > 0.0 {
+                    r.mean >= claim
+                } else {
+                    r.mean <= claim
+                };
                 verdict.push(format!(
-                    "{} {} ({} pts {})",
+                    "{} {} ({:.1} pts {})",
                     m.key(),
                     if met { "yes" } else { "no" },
-                    format!("{:.1}", (100.0 * gap).abs()),
-                    if (gap >= 0.0) == (claim > 0.0) { "better" } else { "short" }
+                    (100.0 * gap).abs(),
+                    if (gap >= 0.0) == (claim > 0.0) {
+                        "better"
+                    } else {
+                        "short"
+                    }
                 ));
             }
         }
-        let _ = writeln!(s, "| {} | {} | {} |", e.name, cells.join(" | "), verdict.join("; "));
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} |",
+            e.name,
+            cells.join(" | "),
+            verdict.join("; ")
+        );
     }
     s
 }
@@ -286,7 +371,14 @@ mod tests {
                     name: name.into(),
                     weights,
                     description: String::new(),
-                    episodes: vec![EpisodeSummary { avg_speed: v, min_flux: v, speed_tv: 1.0 - v, avg_flux: v, ego_speed: v, ..Default::default() }],
+                    episodes: vec![EpisodeSummary {
+                        avg_speed: v,
+                        min_flux: v,
+                        speed_tv: 1.0 - v,
+                        avg_flux: v,
+                        ego_speed: v,
+                        ..Default::default()
+                    }],
                 })
                 .collect(),
         }
@@ -294,13 +386,19 @@ mod tests {
 
     #[test]
     fn table_csv_has_the_exact_header_and_empty_weights_for_baselines() {
-        let rows = [entry("no-control", None, &[0.5]), entry("ppo-0.2-0.3-0.5", Some([0.2, 0.3, 0.5]), &[0.6, 0.7])];
+        let rows = [
+            entry("no-control", None, &[0.5]),
+            entry("ppo-0.2-0.3-0.5", Some([0.2, 0.3, 0.5]), &[0.6, 0.7]),
+        ];
         let csv = table_csv(&rows);
         let mut lines = csv.lines();
         assert_eq!(lines.next(), Some(TABLE_CSV_HEADER));
         assert!(lines.next().unwrap().starts_with("no-control,,,,0.5,"));
         let ppo = lines.next().unwrap();
-        assert!(ppo.starts_with("ppo-0.2-0.3-0.5,0.2,0.3,0.5,0.6499999"), "{ppo}");
+        assert!(
+            ppo.starts_with("ppo-0.2-0.3-0.5,0.2,0.3,0.5,0.6499999"),
+            "{ppo}"
+        );
         let md = table_md(&rows, 1, 2);
         assert!(md.contains("0.2055"), "{md}");
         assert!(md.contains("+30.0% [+20.0%, +40.0%]"), "{md}");

@@ -480,7 +480,8 @@ impl Trainer {
         let mut tick = tokio::time::interval(Duration::from_millis(100));
         loop {
             let expected = self.shared.registry().expected_for(k);
-            if !got.is_empty() && expected.iter().all(|id| got.contains_key(id)) {
+            let min_workers = self.config.run.distributed.min_workers.max(1);
+            if got.len() >= min_workers && expected.iter().all(|id| got.contains_key(id)) {
                 return Some(Gathered { batches: got.into_values().collect(), timed_out: false, from_version: k, wait: began.elapsed() });
             }
             if let Some(t) = first_at

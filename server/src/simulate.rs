@@ -84,7 +84,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let (controller_name, mut driver): (String, Box<dyn FnMut(&[f32], &mut [f32]) + '_>) =
+    let (controller_name, mut driver): (String, crate::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
             (_, Some(l)) => {
                 let mode = if args.stochastic { learner::ActMode::Stochastic } else { learner::ActMode::Deterministic };

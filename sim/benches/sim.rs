@@ -15,37 +15,55 @@ use std::time::{Duration, Instant};
 
 use sim::{Scenario, Simulation, VecEnv};
 
-/// Runs `f` repeatedly for at least `budget`, returns (calls, seconds).
+/// Runs `f` for `budget` split in 10 rounds and returns the best round as (calls, seconds):
+/// the machine is shared, and the fastest round is the one least disturbed by other work.
 fn time_for(budget: Duration, mut f: impl FnMut()) -> (u64, f64) {
-    // Warm-up.
     for _ in 0..3 {
-        f();
+        f(); // warm-up
     }
-    let start = Instant::now();
-    let mut calls = 0u64;
-    while start.elapsed() < budget {
-        for _ in 0..16 {
-            f();
+    let round = budget / 10;
+    let mut best = (0u64, f64::INFINITY);
+    for _ in 0..10 {
+        let start = Instant::now();
+        let mut calls = 0u64;
+        while start.elapsed() < round {
+            for _ in 0..8 {
+                f();
+            }
+            calls += 8;
         }
-        calls += 16;
+        let secs = start.elapsed().as_secs_f64();
+        if calls as f64 / secs > best.0 as f64 / best.1 {
+            best = (calls, secs);
+        }
     }
-    (calls, start.elapsed().as_secs_f64())
+    best
 }
 
 fn shockwave_with_cells(cells: usize) -> Scenario {
     let base = Scenario::load("shockwave").expect("built-in");
-    let text = base.to_toml_string().replace("cells = 200", &format!("cells = {cells}"));
+    let text = base
+        .to_toml_string()
+        .replace("cells = 200", &format!("cells = {cells}"));
     Scenario::from_toml_str(&text, "bench").expect("valid")
 }
 
 fn main() {
     // `cargo bench` passes `--bench`; a filter argument is accepted and ignored.
     let budget = Duration::from_millis(
-        std::env::var("SIM_BENCH_MS").ok().and_then(|s| s.parse().ok()).unwrap_or(1500),
+        std::env::var("SIM_BENCH_MS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1500),
     );
-    println!("sim benchmark (one core, {} ms per figure)", budget.as_millis());
+    println!(
+        "sim benchmark (one core, {} ms per figure)",
+        budget.as_millis()
+    );
     println!();
-    println!("| cells | PDE step, no AV (cell updates/s) | PDE step, 1 AV (cell updates/s) | streaming loop (cells/s) | no-AV cost / streaming cost |");
+    println!(
+        "| cells | PDE step, no AV (cell updates/s) | PDE step, 1 AV (cell updates/s) | streaming loop (cells/s) | no-AV cost / streaming cost |"
+    );
     println!("|---|---|---|---|---|");
     for cells in [200usize, 1_000, 10_000] {
         let sc = shockwave_with_cells(cells);

@@ -24,7 +24,9 @@ pub enum ActionError {
         got: usize,
     },
     /// A NaN or infinite desired speed.
-    #[error("env {env}, AV {av}: desired speed {value} is not finite (expected a fraction of V_max in [0, 1])")]
+    #[error(
+        "env {env}, AV {av}: desired speed {value} is not finite (expected a fraction of V_max in [0, 1])"
+    )]
     NotFinite {
         /// Environment index.
         env: usize,
@@ -39,12 +41,23 @@ pub enum ActionError {
 }
 
 /// Checks a joint action buffer `[n_envs * act_dim]`.
-pub(crate) fn check_actions(actions: &[f32], n_envs: usize, act_dim: usize) -> Result<(), ActionError> {
+pub(crate) fn check_actions(
+    actions: &[f32],
+    n_envs: usize,
+    act_dim: usize,
+) -> Result<(), ActionError> {
     if actions.len() != n_envs * act_dim {
-        return Err(ActionError::WrongLength { expected: n_envs * act_dim, got: actions.len() });
+        return Err(ActionError::WrongLength {
+            expected: n_envs * act_dim,
+            got: actions.len(),
+        });
     }
     if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
-        return Err(ActionError::NotFinite { env: k / act_dim.max(1), av: k % act_dim.max(1), value: actions[k] });
+        return Err(ActionError::NotFinite {
+            env: k / act_dim.max(1),
+            av: k % act_dim.max(1),
+            value: actions[k],
+        });
     }
     Ok(())
 }
@@ -93,7 +106,10 @@ pub struct Simulation {
 impl Simulation {
     /// A simulation of `scenario` with the initial data drawn from `seed`.
     pub fn new(scenario: &Scenario, seed: u64) -> Simulation {
-        let mut sim = Simulation { scenario: scenario.clone(), batch: Batch::new(scenario.config(), 1) };
+        let mut sim = Simulation {
+            scenario: scenario.clone(),
+            batch: Batch::new(scenario.config(), 1),
+        };
         sim.reset(seed);
         sim
     }
@@ -109,11 +125,18 @@ impl Simulation {
     pub fn set_desired_speeds(&mut self, fractions: &[f64]) -> Result<(), ActionError> {
         let n = self.scenario.n_avs();
         if fractions.len() != n {
-            return Err(ActionError::WrongLength { expected: n, got: fractions.len() });
+            return Err(ActionError::WrongLength {
+                expected: n,
+                got: fractions.len(),
+            });
         }
         for (i, &f) in fractions.iter().enumerate() {
             if !f.is_finite() {
-                return Err(ActionError::NotFinite { env: 0, av: i, value: f as f32 });
+                return Err(ActionError::NotFinite {
+                    env: 0,
+                    av: i,
+                    value: f as f32,
+                });
             }
             self.batch.av_v[i] = f.clamp(0.0, 1.0) * self.scenario.v_max();
         }
@@ -133,7 +156,11 @@ impl Simulation {
 
     /// Capacity factor of each cell at the current time (all 1 without capacity zones).
     pub fn capacity_factors(&self) -> Vec<f64> {
-        if self.batch.cap.is_empty() { vec![1.0; self.scenario.cells()] } else { self.batch.cap.clone() }
+        if self.batch.cap.is_empty() {
+            vec![1.0; self.scenario.cells()]
+        } else {
+            self.batch.cap.clone()
+        }
     }
 
     /// AV positions (on a ring: unwrapped, i.e. they keep growing past L).
@@ -217,7 +244,13 @@ impl Env {
         solver::reset(cfg, &mut self.batch.env(cfg, 0), seed);
         self.acc = EpisodeAcc::default();
         self.steps = 0;
-        metrics::observe(cfg, &self.batch.rho, &self.batch.av_y, &self.batch.av_speed, &mut self.obs);
+        metrics::observe(
+            cfg,
+            &self.batch.rho,
+            &self.batch.av_y,
+            &self.batch.av_speed,
+            &mut self.obs,
+        );
         &self.obs
     }
 
@@ -241,7 +274,13 @@ impl Env {
         let reward = m.reward(&cfg.weights);
         self.acc.add(&m, reward);
         self.steps += 1;
-        metrics::observe(cfg, &self.batch.rho, &self.batch.av_y, &self.batch.av_speed, &mut self.obs);
+        metrics::observe(
+            cfg,
+            &self.batch.rho,
+            &self.batch.av_y,
+            &self.batch.av_speed,
+            &mut self.obs,
+        );
         Ok(StepOutcome {
             obs: self.obs.clone(),
             reward,

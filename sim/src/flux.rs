@@ -20,7 +20,10 @@ pub struct Greenshields {
 
 impl Greenshields {
     /// The normalized diagram, V_max = rho_max = 1.
-    pub const NORMALIZED: Greenshields = Greenshields { v_max: 1.0, rho_max: 1.0 };
+    pub const NORMALIZED: Greenshields = Greenshields {
+        v_max: 1.0,
+        rho_max: 1.0,
+    };
 
     /// f(r) = r V_max (1 - r / rho_max).
     #[inline]
@@ -73,7 +76,10 @@ impl Greenshields {
     /// The same diagram with a capacity factor `c` in (0, 1]: rho_max scaled by `c`.
     #[inline]
     pub fn scaled(&self, c: f64) -> Greenshields {
-        Greenshields { v_max: self.v_max, rho_max: self.rho_max * c }
+        Greenshields {
+            v_max: self.v_max,
+            rho_max: self.rho_max * c,
+        }
     }
 
     /// Demand of a cell whose capacity factor is `c` (scaled rho_max, see the module docs).
@@ -107,8 +113,14 @@ pub struct Constraint {
 impl Constraint {
     /// Computes F_alpha, rho_check and rho_hat for an AV of lane fraction `alpha` at speed `v`.
     pub fn new(fd: &Greenshields, alpha: f64, v: f64) -> Constraint {
+        Constraint::with_root(fd, alpha, (1.0 - alpha).sqrt(), v)
+    }
+
+    /// [`Constraint::new`] with `root` = sqrt(1 - alpha) precomputed (the solver's hot path).
+    #[inline]
+    pub fn with_root(fd: &Greenshields, alpha: f64, root: f64, v: f64) -> Constraint {
         let w = 1.0 - v / fd.v_max;
-        let s = (1.0 - alpha).sqrt();
+        let s = root;
         Constraint {
             f_alpha: alpha * fd.rho_max * (fd.v_max - v) * (fd.v_max - v) / (4.0 * fd.v_max),
             rho_check: 0.5 * fd.rho_max * w * (1.0 - s),
@@ -146,7 +158,10 @@ mod tests {
 
     #[test]
     fn physical_units_scale() {
-        let fd = Greenshields { v_max: 120.0, rho_max: 150.0 };
+        let fd = Greenshields {
+            v_max: 120.0,
+            rho_max: 150.0,
+        };
         let c = Constraint::new(&fd, 0.6, 36.0);
         let n = Constraint::new(&Greenshields::NORMALIZED, 0.6, 0.3);
         assert!((c.rho_check / 150.0 - n.rho_check).abs() < 1e-12);

@@ -85,7 +85,11 @@ impl EpisodeAcc {
     }
 
     pub fn summary(&self) -> EpisodeSummary {
-        let k = if self.n == 0 { 0.0 } else { 1.0 / self.n as f64 };
+        let k = if self.n == 0 {
+            0.0
+        } else {
+            1.0 / self.n as f64
+        };
         let s = &self.sums;
         EpisodeSummary {
             episode_return: self.ret,
@@ -103,14 +107,24 @@ impl EpisodeAcc {
 
 /// The normalized speed of cell j: v_j / V_max = max(0, 1 - rho_j / (c_j rho_max)).
 #[inline]
-fn speed_n(cfg: &Config, rho: f64, cap: &[f64], j: usize) -> f64 {
-    let c = if cap.is_empty() { 1.0 } else { cap[j] };
-    (1.0 - rho / (c * cfg.fd.rho_max)).max(0.0)
+fn speed_n(inv_rm: f64, rho: f64, cap: &[f64], j: usize) -> f64 {
+    let v = if cap.is_empty() {
+        1.0 - rho * inv_rm
+    } else {
+        1.0 - rho * inv_rm / cap[j]
+    };
+    v.max(0.0)
 }
 
 /// Computes the metrics of the state `rho` (physical units). `ego` and `throughput` are given
 /// already normalized; `ego` is None when there is no AV.
-pub(crate) fn measure(cfg: &Config, rho: &[f64], cap: &[f64], ego: Option<f64>, throughput: f64) -> StepMetrics {
+pub(crate) fn measure(
+    cfg: &Config,
+    rho: &[f64],
+    cap: &[f64],
+    ego: Option<f64>,
+    throughput: f64,
+) -> StepMetrics {
     let n = rho.len();
     let inv_rm = 1.0 / cfg.fd.rho_max;
     let mut min_f = f64::INFINITY;
@@ -119,11 +133,11 @@ pub(crate) fn measure(cfg: &Config, rho: &[f64], cap: &[f64], ego: Option<f64>, 
     let mut sum_v = 0.0;
     let mut sum_v2 = 0.0;
     let mut tv = 0.0;
-    let mut prev = speed_n(cfg, rho[n - 1], cap, n - 1);
-    let first = speed_n(cfg, rho[0], cap, 0);
+    let mut prev = speed_n(inv_rm, rho[n - 1], cap, n - 1);
+    let first = speed_n(inv_rm, rho[0], cap, 0);
     for (j, &r) in rho.iter().enumerate() {
         let rn = r * inv_rm;
-        let v = speed_n(cfg, r, cap, j);
+        let v = speed_n(inv_rm, r, cap, j);
         let f = rn * v;
         min_f = min_f.min(f);
         sum_f += f;
@@ -167,7 +181,11 @@ pub(crate) fn observe(cfg: &Config, rho: &[f64], av_y: &[f64], av_speed: &[f64],
     }
     let l = cfg.length;
     for (i, (&y, &v)) in av_y.iter().zip(av_speed).enumerate() {
-        let p = if cfg.ring { y.rem_euclid(l) / l } else { (y / l).min(1.0) };
+        let p = if cfg.ring {
+            y.rem_euclid(l) / l
+        } else {
+            (y / l).min(1.0)
+        };
         out[b + 2 * i] = p.clamp(0.0, 1.0) as f32;
         out[b + 2 * i + 1] = (v / cfg.fd.v_max).clamp(0.0, 1.0) as f32;
     }

@@ -39,12 +39,28 @@ pub struct EpisodeRecord {
     pub v_max: f64,
 }
 
-fn save(cfg: &Config, t: f64, rho: &[f64], av_y: &[f64], av_speed: &[f64], rec: &mut EpisodeRecord) {
+fn save(
+    cfg: &Config,
+    t: f64,
+    rho: &[f64],
+    av_y: &[f64],
+    av_speed: &[f64],
+    rec: &mut EpisodeRecord,
+) {
     rec.times.push(t);
     rec.density.push(rho.to_vec());
     for (i, (&y, &v)) in av_y.iter().zip(av_speed).enumerate() {
-        let position = if cfg.ring { y.rem_euclid(cfg.length) } else { y.min(cfg.length) };
-        rec.avs.push(AvSample { t, av: i, position, speed: v });
+        let position = if cfg.ring {
+            y.rem_euclid(cfg.length)
+        } else {
+            y.min(cfg.length)
+        };
+        rec.avs.push(AvSample {
+            t,
+            av: i,
+            position,
+            speed: v,
+        });
     }
 }
 
@@ -69,7 +85,14 @@ pub fn run_episode(
         rho_max: cfg.fd.rho_max,
         v_max: cfg.fd.v_max,
     };
-    save(cfg, 0.0, env.density(), env.av_positions(), env.av_speeds(), &mut rec);
+    save(
+        cfg,
+        0.0,
+        env.density(),
+        env.av_positions(),
+        env.av_speeds(),
+        &mut rec,
+    );
     let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
     let mut actions = defaults.clone();
     let mut obs = env.obs().to_vec();

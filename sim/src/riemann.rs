@@ -88,7 +88,14 @@ impl ConstrainedRiemann {
             Branch::Follows => fd.speed(rr),
             Branch::Classical | Branch::NonClassical => v,
         };
-        ConstrainedRiemann { fd, rl, rr, constraint, branch, av_speed }
+        ConstrainedRiemann {
+            fd,
+            rl,
+            rr,
+            constraint,
+            branch,
+            av_speed,
+        }
     }
 
     /// The density at xi = x / t (x measured from the AV's start).

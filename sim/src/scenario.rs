@@ -17,14 +17,26 @@ use crate::flux::Greenshields;
 const BUILTINS: &[(&str, &str)] = &[
     ("shockwave", include_str!("../../scenarios/shockwave.toml")),
     ("ring", include_str!("../../scenarios/ring.toml")),
-    ("bottleneck", include_str!("../../scenarios/bottleneck.toml")),
+    (
+        "bottleneck",
+        include_str!("../../scenarios/bottleneck.toml"),
+    ),
     ("peak-hour", include_str!("../../scenarios/peak-hour.toml")),
     ("incident", include_str!("../../scenarios/incident.toml")),
-    ("variable-demand", include_str!("../../scenarios/variable-demand.toml")),
+    (
+        "variable-demand",
+        include_str!("../../scenarios/variable-demand.toml"),
+    ),
 ];
 
-const BUILTIN_NAMES: &[&str] =
-    &["shockwave", "ring", "bottleneck", "peak-hour", "incident", "variable-demand"];
+const BUILTIN_NAMES: &[&str] = &[
+    "shockwave",
+    "ring",
+    "bottleneck",
+    "peak-hour",
+    "incident",
+    "variable-demand",
+];
 
 /// Substeps per control step when `[control] interval` is not given.
 pub const DEFAULT_SUBSTEPS: usize = 10;
@@ -37,7 +49,9 @@ pub const DEFAULT_REWARD_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
     /// Neither a built-in name nor an existing file.
-    #[error("unknown scenario `{name}`: expected a built-in name ({known}) or a path to a .toml file")]
+    #[error(
+        "unknown scenario `{name}`: expected a built-in name ({known}) or a path to a .toml file"
+    )]
     UnknownScenario {
         /// What was asked for.
         name: String,
@@ -238,7 +252,11 @@ impl Range {
     /// Draws from the range; a fixed value consumes no randomness so that adding a range to one
     /// field does not change the draws of the others.
     pub fn draw(&self, rng: &mut impl rand::Rng) -> f64 {
-        if self.hi > self.lo { rng.random_range(self.lo..self.hi) } else { self.lo }
+        if self.hi > self.lo {
+            rng.random_range(self.lo..self.hi)
+        } else {
+            self.lo
+        }
     }
 }
 
@@ -255,6 +273,8 @@ pub(crate) struct Segment {
 pub(crate) struct AvConfig {
     pub position: Range,
     pub alpha: f64,
+    /// sqrt(1 - alpha), for rho_check and rho_hat.
+    pub root: f64,
     /// Desired speed when no policy drives the AV, physical units.
     pub speed: f64,
 }
@@ -265,7 +285,12 @@ pub(crate) enum Profile {
     /// Piecewise linear through (t, flux), constant before the first and after the last point.
     Points(Vec<(f64, f64)>),
     /// Piecewise linear through knots every `every`, each knot uniform in [lo, hi] from the seed.
-    Random { every: f64, lo: f64, hi: f64, knots: usize },
+    Random {
+        every: f64,
+        lo: f64,
+        hi: f64,
+        knots: usize,
+    },
 }
 
 impl Profile {
@@ -359,7 +384,12 @@ struct Check<'a> {
 }
 
 impl Check<'_> {
-    fn err(&self, field: impl Into<String>, value: impl fmt::Display, expected: impl Into<String>) -> ConfigError {
+    fn err(
+        &self,
+        field: impl Into<String>,
+        value: impl fmt::Display,
+        expected: impl Into<String>,
+    ) -> ConfigError {
         ConfigError::Invalid {
             origin: self.origin.to_string(),
             field: field.into(),
@@ -368,10 +398,18 @@ impl Check<'_> {
         }
     }
     fn finite(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() { Ok(v) } else { Err(self.err(field, v, "a finite number")) }
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(field, v, "a finite number"))
+        }
     }
     fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() && v > 0.0 { Ok(v) } else { Err(self.err(field, v, "a finite number > 0")) }
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, v, "a finite number > 0"))
+        }
     }
     fn within(&self, field: &str, v: f64, lo: f64, hi: f64) -> Result<f64, ConfigError> {
         if v.is_finite() && v >= lo && v <= hi {
@@ -383,7 +421,11 @@ impl Check<'_> {
     fn range(&self, field: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<Range, ConfigError> {
         let shown = format!("[{}, {}]", r[0], r[1]);
         if !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1] && r[0] >= lo && r[1] <= hi) {
-            return Err(self.err(field, shown, format!("[lo, hi] with {lo} <= lo <= hi <= {hi}")));
+            return Err(self.err(
+                field,
+                shown,
+                format!("[lo, hi] with {lo} <= lo <= hi <= {hi}"),
+            ));
         }
         Ok(Range { lo: r[0], hi: r[1] })
     }
@@ -424,7 +466,11 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     // [initial]
     let segs = &raw.initial.segments;
     if segs.is_empty() {
-        return Err(c.err("initial.segments", "[]", "at least one segment covering [0, road.length]"));
+        return Err(c.err(
+            "initial.segments",
+            "[]",
+            "at least one segment covering [0, road.length]",
+        ));
     }
     let mut segments = Vec::with_capacity(segs.len());
     for (i, s) in segs.iter().enumerate() {
@@ -439,9 +485,15 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
             let what = if i == 0 {
                 "0 (the first segment starts at the road's start)".to_string()
             } else if from < expected_from {
-                format!("{expected_from}: it overlaps segment {} which ends there", i - 1)
+                format!(
+                    "{expected_from}: it overlaps segment {} which ends there",
+                    i - 1
+                )
             } else {
-                format!("{expected_from}: it leaves a gap after segment {} which ends there", i - 1)
+                format!(
+                    "{expected_from}: it leaves a gap after segment {} which ends there",
+                    i - 1
+                )
             };
             return Err(c.err(format!("{f}.from"), from, what));
         }
@@ -456,13 +508,25 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
             (Some(v), None) => Range::fixed(c.within(&format!("{f}.rho"), v, 0.0, rho_max)?),
             (None, Some(rg)) => c.range(&format!("{f}.rho_range"), rg, 0.0, rho_max)?,
             (Some(v), Some(_)) => {
-                return Err(c.err(format!("{f}.rho"), v, "either `rho` or `rho_range`, not both"));
+                return Err(c.err(
+                    format!("{f}.rho"),
+                    v,
+                    "either `rho` or `rho_range`, not both",
+                ));
             }
             (None, None) => {
-                return Err(c.err(format!("{f}.rho"), "(missing)", format!("a density in [0, {rho_max}]")));
+                return Err(c.err(
+                    format!("{f}.rho"),
+                    "(missing)",
+                    format!("a density in [0, {rho_max}]"),
+                ));
             }
         };
-        segments.push(Segment { from: if i == 0 { 0.0 } else { from }, to, rho });
+        segments.push(Segment {
+            from: if i == 0 { 0.0 } else { from },
+            to,
+            rho,
+        });
     }
     if let Some(last) = segments.last_mut() {
         last.to = length;
@@ -500,7 +564,11 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
             if v.is_finite() && v >= 0.0 && v < length {
                 Ok(v)
             } else {
-                Err(c.err(field, v, format!("a position on the road, in [0, {length})")))
+                Err(c.err(
+                    field,
+                    v,
+                    format!("a position on the road, in [0, {length})"),
+                ))
             }
         };
         let position = match (a.position, a.position_range) {
@@ -511,19 +579,33 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
                 c.range(&format!("{f}.position_range"), rg, 0.0, length)?
             }
             (Some(p), Some(_)) => {
-                return Err(c.err(format!("{f}.position"), p, "either `position` or `position_range`, not both"));
+                return Err(c.err(
+                    format!("{f}.position"),
+                    p,
+                    "either `position` or `position_range`, not both",
+                ));
             }
             (None, None) => {
-                return Err(c.err(format!("{f}.position"), "(missing)", format!("a position in [0, {length})")));
+                return Err(c.err(
+                    format!("{f}.position"),
+                    "(missing)",
+                    format!("a position in [0, {length})"),
+                ));
             }
         };
         if !(a.alpha.is_finite() && a.alpha > 0.0 && a.alpha < 1.0) {
-            return Err(c.err(format!("{f}.alpha"), a.alpha, "a lane fraction in the open interval (0, 1)"));
+            return Err(c.err(
+                format!("{f}.alpha"),
+                a.alpha,
+                "a lane fraction in the open interval (0, 1)",
+            ));
         }
         let speed = c.within(&format!("{f}.speed"), a.speed, 0.0, v_max)?;
         if let Some(prev) = avs.last() {
             let prev: &AvConfig = prev;
-            if position.lo < prev.position.hi || (position.lo == prev.position.hi && position.hi == position.lo) {
+            if position.lo < prev.position.hi
+                || (position.lo == prev.position.hi && position.hi == position.lo)
+            {
                 return Err(c.err(
                     format!("{f}.position"),
                     position.lo,
@@ -535,14 +617,23 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
                 ));
             }
         }
-        avs.push(AvConfig { position, alpha: a.alpha, speed });
+        avs.push(AvConfig {
+            position,
+            alpha: a.alpha,
+            root: (1.0 - a.alpha).sqrt(),
+            speed,
+        });
     }
 
     // [time] and [control]
     let t = &raw.time;
     let horizon_req = c.positive("time.horizon", t.horizon)?;
     if !(t.cfl.is_finite() && t.cfl > 0.0 && t.cfl < 1.0) {
-        return Err(c.err("time.cfl", t.cfl, "a CFL number in (0, 1): V_max dt / dx <= cfl < 1"));
+        return Err(c.err(
+            "time.cfl",
+            t.cfl,
+            "a CFL number in (0, 1): V_max dt / dx <= cfl < 1",
+        ));
     }
     let cfl = t.cfl;
     let dt_max = cfl * dx / v_max;
@@ -552,12 +643,18 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
         None => {
             // Default: about DEFAULT_SUBSTEPS substeps per control step, and a whole number of
             // control steps in the horizon.
-            let n = (horizon_req / (DEFAULT_SUBSTEPS as f64 * dt_max) - 1e-9).ceil().max(1.0);
+            let n = (horizon_req / (DEFAULT_SUBSTEPS as f64 * dt_max) - 1e-9)
+                .ceil()
+                .max(1.0);
             horizon_req / n
         }
     };
     if control_dt > horizon_req * (1.0 + 1e-9) {
-        return Err(c.err("control.interval", control_dt, format!("at most time.horizon = {horizon_req}")));
+        return Err(c.err(
+            "control.interval",
+            control_dt,
+            format!("at most time.horizon = {horizon_req}"),
+        ));
     }
     let substeps = ((control_dt / dt_max) - 1e-9).ceil().max(1.0) as usize;
     let dt = control_dt / substeps as f64;
@@ -565,7 +662,11 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     debug_assert!(v_max * dt / dx <= cfl * (1.0 + 1e-12));
     let steps_f = (horizon_req / control_dt - 1e-9).ceil().max(1.0);
     if steps_f > u32::MAX as f64 / 2.0 || substeps > 100_000_000 {
-        return Err(c.err("time.horizon", horizon_req, "a horizon of fewer than 2^31 control steps"));
+        return Err(c.err(
+            "time.horizon",
+            horizon_req,
+            "a horizon of fewer than 2^31 control steps",
+        ));
     }
     let episode_steps = steps_f as u32;
     let horizon = episode_steps as f64 * control_dt;
@@ -587,21 +688,34 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     let profile = |name: &str, p: &Option<RawProfile>| -> Result<Option<Profile>, ConfigError> {
         let Some(p) = p else { return Ok(None) };
         if ring {
-            return Err(c.err(name, "(a table)", "no boundary profile on a ring road (road.boundary = \"ring\")"));
+            return Err(c.err(
+                name,
+                "(a table)",
+                "no boundary profile on a ring road (road.boundary = \"ring\")",
+            ));
         }
         match (&p.points, &p.random) {
             (Some(pts), None) => {
                 if pts.is_empty() {
-                    return Err(c.err(format!("{name}.points"), "[]", "at least one { t, flux } point"));
+                    return Err(c.err(
+                        format!("{name}.points"),
+                        "[]",
+                        "at least one { t, flux } point",
+                    ));
                 }
                 let mut out = Vec::with_capacity(pts.len());
                 for (k, q) in pts.iter().enumerate() {
                     let tk = c.finite(&format!("{name}.points[{k}].t"), q.t)?;
-                    let fk = c.within(&format!("{name}.points[{k}].flux"), q.flux, 0.0, f64::MAX)?;
+                    let fk =
+                        c.within(&format!("{name}.points[{k}].flux"), q.flux, 0.0, f64::MAX)?;
                     if let Some(&(tp, _)) = out.last()
                         && tk <= tp
                     {
-                        return Err(c.err(format!("{name}.points[{k}].t"), tk, format!("a time > {tp} (points in increasing time)")));
+                        return Err(c.err(
+                            format!("{name}.points[{k}].t"),
+                            tk,
+                            format!("a time > {tp} (points in increasing time)"),
+                        ));
                     }
                     out.push((tk, fk));
                 }
@@ -613,9 +727,18 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
                 let hi = c.within(&format!("{name}.random.max"), rd.max, lo, f64::MAX)?;
                 let knots = (horizon / every).ceil() as usize + 2;
                 if knots > 1_000_000 {
-                    return Err(c.err(format!("{name}.random.every"), every, "at most 10^6 knots over the horizon"));
+                    return Err(c.err(
+                        format!("{name}.random.every"),
+                        every,
+                        "at most 10^6 knots over the horizon",
+                    ));
                 }
-                Ok(Some(Profile::Random { every, lo, hi, knots }))
+                Ok(Some(Profile::Random {
+                    every,
+                    lo,
+                    hi,
+                    knots,
+                }))
             }
             _ => Err(c.err(name, "(a table)", "exactly one of `points` or `random`")),
         }
@@ -637,15 +760,27 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
                 return Err(c.err(format!("{f}.to"), to, format!("a position > from = {from}")));
             }
             if !(z.factor.is_finite() && z.factor > 0.0 && z.factor <= 1.0) {
-                return Err(c.err(format!("{f}.factor"), z.factor, "a capacity fraction in (0, 1]"));
+                return Err(c.err(
+                    format!("{f}.factor"),
+                    z.factor,
+                    "a capacity fraction in (0, 1]",
+                ));
             }
             let start = c.finite(&format!("{f}.start"), z.start.unwrap_or(0.0))?;
             let end = match z.end {
                 None => f64::INFINITY,
                 Some(e) if e.is_finite() && e > start => e,
-                Some(e) => return Err(c.err(format!("{f}.end"), e, format!("a time > start = {start}"))),
+                Some(e) => {
+                    return Err(c.err(format!("{f}.end"), e, format!("a time > start = {start}")));
+                }
             };
-            zones.push(Zone { from, to, factor: z.factor, start, end });
+            zones.push(Zone {
+                from,
+                to,
+                factor: z.factor,
+                start,
+                end,
+            });
         }
     }
 
@@ -691,14 +826,21 @@ impl Scenario {
                 let snippet = text.lines().nth(line - 1).unwrap_or("").trim();
                 message = format!("line {line} (`{snippet}`), {message}");
             }
-            ConfigError::Parse { origin: origin.to_string(), message }
+            ConfigError::Parse {
+                origin: origin.to_string(),
+                message,
+            }
         })?;
         Scenario::from_raw(raw, origin)
     }
 
     fn from_raw(raw: RawScenario, origin: &str) -> Result<Scenario, ConfigError> {
         let cfg = validate(&raw, origin)?;
-        Ok(Scenario { raw, origin: origin.to_string(), cfg: Arc::new(cfg) })
+        Ok(Scenario {
+            raw,
+            origin: origin.to_string(),
+            cfg: Arc::new(cfg),
+        })
     }
 
     /// Loads a built-in scenario by name, or a scenario file by path.
@@ -709,14 +851,22 @@ impl Scenario {
         let path = std::path::Path::new(name_or_path);
         if path.is_file() {
             // Reading the scenario file is the only IO this crate does.
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| ConfigError::Io { origin: name_or_path.to_string(), message: e.to_string() })?;
+            let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+                origin: name_or_path.to_string(),
+                message: e.to_string(),
+            })?;
             return Scenario::from_toml_str(&text, name_or_path);
         }
         if name_or_path.ends_with(".toml") || name_or_path.contains(std::path::MAIN_SEPARATOR) {
-            return Err(ConfigError::Io { origin: name_or_path.to_string(), message: "no such file".to_string() });
+            return Err(ConfigError::Io {
+                origin: name_or_path.to_string(),
+                message: "no such file".to_string(),
+            });
         }
-        Err(ConfigError::UnknownScenario { name: name_or_path.to_string(), known: BUILTIN_NAMES.join(", ") })
+        Err(ConfigError::UnknownScenario {
+            name: name_or_path.to_string(),
+            known: BUILTIN_NAMES.join(", "),
+        })
     }
 
     /// The built-in scenario names; "shockwave" first, the default.
@@ -759,13 +909,19 @@ impl Scenario {
     /// The same scenario with reward weights [w1, w2, w3].
     pub fn with_reward_weights(&self, w: [f64; 3]) -> Scenario {
         let mut raw = self.raw.clone();
-        raw.control.get_or_insert_with(RawControl::default).reward_weights = Some(w);
+        raw.control
+            .get_or_insert_with(RawControl::default)
+            .reward_weights = Some(w);
         self.rebuilt(raw)
     }
 
     fn rebuilt(&self, raw: RawScenario) -> Scenario {
         match validate(&raw, &self.origin) {
-            Ok(cfg) => Scenario { raw, origin: self.origin.clone(), cfg: Arc::new(cfg) },
+            Ok(cfg) => Scenario {
+                raw,
+                origin: self.origin.clone(),
+                cfg: Arc::new(cfg),
+            },
             // Removing AVs or changing finite weights cannot invalidate a valid scenario; a
             // non-finite weight keeps the previous configuration.
             Err(_) => self.clone(),
@@ -809,7 +965,11 @@ impl Scenario {
 
     /// Each AV's configured desired speed as a fraction of V_max (the "no policy" action).
     pub fn av_speeds(&self) -> Vec<f64> {
-        self.cfg.avs.iter().map(|a| a.speed / self.cfg.fd.v_max).collect()
+        self.cfg
+            .avs
+            .iter()
+            .map(|a| a.speed / self.cfg.fd.v_max)
+            .collect()
     }
 
     /// Reward weights [w1, w2, w3].
@@ -905,7 +1065,12 @@ mod tests {
         assert_eq!(p.value(-1.0, &[]), 1.0);
         assert_eq!(p.value(0.5, &[]), 2.0);
         assert_eq!(p.value(2.0, &[]), 3.0);
-        let r = Profile::Random { every: 1.0, lo: 0.0, hi: 1.0, knots: 3 };
+        let r = Profile::Random {
+            every: 1.0,
+            lo: 0.0,
+            hi: 1.0,
+            knots: 3,
+        };
         assert_eq!(r.value(0.5, &[0.0, 1.0, 1.0]), 0.5);
         assert_eq!(r.value(10.0, &[0.0, 1.0, 0.25]), 0.25);
     }

@@ -60,8 +60,8 @@ pub(crate) struct Batch {
     pub mass_out: Vec<f64>,
     /// Scratch: `[face]` fluxes, shared by the envs (they are stepped one after the other).
     pub faces: Vec<f64>,
-    /// Scratch: AV face overrides of one substep, `(face, flux)`.
-    pub overrides: Vec<(usize, f64)>,
+    /// Scratch: AV face overrides of one substep, `(face, flux, classical flux)`.
+    pub overrides: Vec<(usize, f64, f64)>,
     /// Scratch: `rho_{m+1}` seen by each AV in the current substep.
     pub av_rr: Vec<f64>,
 }
@@ -83,7 +83,7 @@ pub(crate) struct EnvMut<'a> {
     pub mass_in: &'a mut f64,
     pub mass_out: &'a mut f64,
     pub faces: &'a mut [f64],
-    pub overrides: &'a mut Vec<(usize, f64)>,
+    pub overrides: &'a mut Vec<(usize, f64, f64)>,
     pub av_rr: &'a mut [f64],
 }
 
@@ -101,7 +101,11 @@ impl Batch {
         Batch {
             n,
             rho: vec![0.0; n * nc],
-            cap: if cfg.zones.is_empty() { Vec::new() } else { vec![1.0; n * nc] },
+            cap: if cfg.zones.is_empty() {
+                Vec::new()
+            } else {
+                vec![1.0; n * nc]
+            },
             cap_mask: vec![u64::MAX; n],
             av_y: vec![0.0; n * na],
             av_speed: vec![0.0; n * na],
@@ -141,7 +145,7 @@ impl Batch {
             + self.av_rr.capacity())
             * f
             + self.cap_mask.capacity() * size_of::<u64>()
-            + self.overrides.capacity() * size_of::<(usize, f64)>()
+            + self.overrides.capacity() * size_of::<(usize, f64, f64)>()
     }
 
     /// The view of environment `e`.
@@ -153,7 +157,11 @@ impl Batch {
         let kout = self.knots_out.len() / self.n.max(1);
         EnvMut {
             rho: chunk(&mut self.rho, e, nc),
-            cap: if self.cap.is_empty() { &mut [] } else { chunk(&mut self.cap, e, nc) },
+            cap: if self.cap.is_empty() {
+                &mut []
+            } else {
+                chunk(&mut self.cap, e, nc)
+            },
             cap_mask: &mut self.cap_mask[e],
             av_y: chunk(&mut self.av_y, e, na),
             av_speed: chunk(&mut self.av_speed, e, na),
@@ -217,7 +225,11 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
     let dx = cfg.dx;
     for (j, r) in s.rho.iter_mut().enumerate() {
         let a = j as f64 * dx;
-        let b = if j + 1 == cfg.cells { cfg.length } else { (j + 1) as f64 * dx };
+        let b = if j + 1 == cfg.cells {
+            cfg.length
+        } else {
+            (j + 1) as f64 * dx
+        };
         // The cell average of the initial data (exact for piecewise-constant data).
         *r = initial_integral(cfg, s.seg_rho, *s.shift, a, b) / (b - a);
     }
@@ -229,12 +241,20 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
     }
     if let Some(Profile::Random { lo, hi, .. }) = &cfg.inflow {
         for k in s.knots_in.iter_mut() {
-            *k = if hi > lo { rng.random_range(*lo..*hi) } else { *lo };
+            *k = if hi > lo {
+                rng.random_range(*lo..*hi)
+            } else {
+                *lo
+            };
         }
     }
     if let Some(Profile::Random { lo, hi, .. }) = &cfg.outflow {
         for k in s.knots_out.iter_mut() {
-            *k = if hi > lo { rng.random_range(*lo..*hi) } else { *lo };
+            *k = if hi > lo {
+                rng.random_range(*lo..*hi)
+            } else {
+                *lo
+            };
         }
     }
     // AV positions last, so that removing the AVs leaves the road's draws unchanged.
@@ -324,10 +344,12 @@ fn update_capacity(cfg: &Config, s: &mut EnvMut<'_>) {
 ///   The jump moves at V and reaches the right face after tau = (1 - d) dx / V; the right face
 ///   passes min(f(rho_check), S_right) until then and min(f(rho_hat), S_right) after, time-weighted
 ///   over the step: dt F_R = min(tau, dt) G_check + max(dt - tau, 0) G_hat.
-/// - `rho_m` outside that interval (the cell holds no such jump yet, or is over-full): the
-///   classical fluxes, with the right face limited by the flux just downstream of a
-///   non-classical shock, f(rho_check) = F_alpha + V rho_check. (Not F_alpha + V rho_m, the known
-///   bistable trap.)
+/// - `rho_m` < rho_check (no congested part yet): the classical fluxes, the right face limited by
+///   the flux just downstream of a non-classical shock, f(rho_check) = F_alpha + V rho_check (not
+///   F_alpha + V rho_m: that is the known bistable trap).
+/// - `rho_m` > rho_hat (over-full: the reconstructed jump has reached the right face, d = 1):
+///   the classical fluxes, the right face limited by min(f(rho_hat), S_right), its value at d = 1,
+///   so the fluxes are continuous in rho_m.
 ///
 /// Returns (F_L, F_R).
 #[inline]
@@ -357,12 +379,28 @@ fn av_faces(
             theta * g_check + (1.0 - theta) * g_hat
         };
         (f_left, f_right)
+    } else if rho_m > c.rho_hat {
+        // Over-full: the cell is upstream of the jump (d = 1, the jump at or past the right
+        // face). The right face passes at most the congested-side flux min(f(rho_hat), S_right),
+        // which makes the fluxes continuous in rho_m at rho_hat (no spike when round-off puts a
+        // full cell just above rho_hat).
+        let g_hat = fd.flux(c.rho_hat).min(supply_right);
+        (classical_left, classical_right.min(g_hat))
     } else {
+        // Below rho_check: the cell holds no congested part yet; continuous at rho_check on the
+        // right face.
         (classical_left, classical_right.min(g_check))
     }
 }
 
 /// Advances one environment by one PDE step dt. Allocates nothing.
+///
+/// Implementation: the classical Godunov update runs as one fused pass over the cells (step 1
+/// and 4 of the module docs); the AV faces (step 3) are computed beforehand from the same old
+/// densities and applied afterwards as corrections: a face whose flux changes from F_c to F_o
+/// moves dt / dx (F_o - F_c) from its left cell to its right cell. This is exactly the update
+/// with the AV fluxes, and it stays conservative (each correction is one value added to one cell
+/// and subtracted from its neighbour).
 pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
     let n = cfg.cells;
     let fd = cfg.fd;
@@ -373,32 +411,29 @@ pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
     update_capacity(cfg, s);
     let has_cap = !s.cap.is_empty();
     let rho: &mut [f64] = s.rho;
-    let faces: &mut [f64] = s.faces;
-
-    // Without capacity zones the face buffer holds e = delta^2 (see `interior_faces`), the flux
-    // being F = f_max - (V_max / rho_max) e; `fs` converts. With zones it holds F itself.
-    let fs = FaceSpace { delta: !has_cap, fmax: fd.capacity(), k: fd.v_max / fd.rho_max };
-
-    // 1. Interior faces: Godunov G = min(D_left(u), S_right(w)).
-    if has_cap {
-        let cap: &[f64] = s.cap;
-        for j in 1..n {
-            faces[j] = fd.demand_scaled(rho[j - 1], cap[j - 1]).min(fd.supply_scaled(rho[j], cap[j]));
+    let cap: &[f64] = s.cap;
+    let demand_of = |r: f64, j: usize| {
+        if has_cap {
+            fd.demand_scaled(r, cap[j])
+        } else {
+            fd.demand(r)
         }
-    } else {
-        interior_faces(&fd, rho, &mut faces[1..n]);
-    }
-    let demand_of = |r: f64, j: usize| if has_cap { fd.demand_scaled(r, s.cap[j]) } else { fd.demand(r) };
-    let supply_of = |r: f64, j: usize| if has_cap { fd.supply_scaled(r, s.cap[j]) } else { fd.supply(r) };
+    };
+    let supply_of = |r: f64, j: usize| {
+        if has_cap {
+            fd.supply_scaled(r, cap[j])
+        } else {
+            fd.supply(r)
+        }
+    };
 
-    // 2. Boundary faces.
-    let (d_in, s_out);
+    // 2. Boundary faces (flux units): periodic, or boundary demand/supply (ghost = edge cell).
+    let (d_in, s_out, f_first, f_last);
     if cfg.ring {
-        let f = demand_of(rho[n - 1], n - 1).min(supply_of(rho[0], 0));
-        faces[0] = fs.store(f);
-        faces[n] = faces[0];
         d_in = demand_of(rho[n - 1], n - 1);
         s_out = supply_of(rho[0], 0);
+        f_first = d_in.min(s_out);
+        f_last = f_first;
     } else {
         d_in = match &cfg.inflow {
             Some(p) => p.value(t, s.knots_in),
@@ -408,11 +443,21 @@ pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
             Some(p) => p.value(t, s.knots_out),
             None => supply_of(rho[n - 1], n - 1),
         };
-        faces[0] = fs.store(d_in.min(supply_of(rho[0], 0)));
-        faces[n] = fs.store(demand_of(rho[n - 1], n - 1).min(s_out));
+        f_first = d_in.min(supply_of(rho[0], 0));
+        f_last = demand_of(rho[n - 1], n - 1).min(s_out);
     }
+    // The classical flux through face k (0..=n) of the old densities.
+    let classical = |rho: &[f64], k: usize| {
+        if k == 0 {
+            f_first
+        } else if k == n {
+            f_last
+        } else {
+            demand_of(rho[k - 1], k - 1).min(supply_of(rho[k], k))
+        }
+    };
 
-    // 3. AV faces (Chalons, Delle Monache & Goatin 2017).
+    // 3. AV faces (Chalons, Delle Monache & Goatin 2017), from the old densities.
     let na = cfg.avs.len();
     s.overrides.clear();
     for i in 0..na {
@@ -431,7 +476,10 @@ pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
             continue;
         }
         // Two AVs in one cell: the downstream one's constraint governs the cell.
-        if i + 1 < na && cell_of(cfg, s.av_y[i + 1]) == m && (cfg.ring || s.av_y[i + 1] < cfg.length) {
+        if i + 1 < na
+            && cell_of(cfg, s.av_y[i + 1]) == m
+            && (cfg.ring || s.av_y[i + 1] < cfg.length)
+        {
             continue;
         }
         let v = s.av_v[i];
@@ -440,51 +488,103 @@ pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
         // reconstruction is not defined; the classical fluxes are kept with the right face
         // limited by f_c(rho_check), which preserves the invariant domain.
         let (fd_m, uniform) = if has_cap {
-            let c_m = s.cap[m];
-            let c_l = if m > 0 { s.cap[m - 1] } else if cfg.ring { s.cap[n - 1] } else { c_m };
-            let c_r = if m + 1 < n { s.cap[m + 1] } else if cfg.ring { s.cap[0] } else { c_m };
+            let c_m = cap[m];
+            let c_l = if m > 0 {
+                cap[m - 1]
+            } else if cfg.ring {
+                cap[n - 1]
+            } else {
+                c_m
+            };
+            let c_r = if m + 1 < n {
+                cap[m + 1]
+            } else if cfg.ring {
+                cap[0]
+            } else {
+                c_m
+            };
             (fd.scaled(c_m), c_l == c_m && c_r == c_m)
         } else {
             (fd, true)
         };
-        let c = Constraint::new(&fd_m, cfg.avs[i].alpha, v);
+        let c = Constraint::with_root(&fd_m, cfg.avs[i].alpha, cfg.avs[i].root, v);
         if riemann::branch(&fd_m, &c, rho[m], rr) != Branch::NonClassical {
             continue;
         }
-        let demand_left = if m > 0 { demand_of(rho[m - 1], m - 1) } else { d_in };
-        let supply_right = if m + 1 < n { supply_of(rr, m + 1) } else { s_out };
-        let right_face = if m + 1 == n && cfg.ring { 0 } else { m + 1 };
-        let (fl, fr) = if uniform {
-            av_faces(&fd_m, &c, rho[m], demand_left, supply_right, fs.flux(faces[m]), fs.flux(faces[m + 1]), dt, dx)
+        let demand_left = if m > 0 {
+            demand_of(rho[m - 1], m - 1)
         } else {
-            (fs.flux(faces[m]), fs.flux(faces[m + 1]).min(fd_m.flux(c.rho_check)))
+            d_in
         };
-        push_override(s.overrides, m, fl);
-        push_override(s.overrides, right_face, fr);
-    }
-    for &(k, f) in s.overrides.iter() {
-        faces[k] = fs.store(f);
-        if cfg.ring && k == 0 {
-            faces[n] = faces[0];
-        }
+        let supply_right = if m + 1 < n {
+            supply_of(rr, m + 1)
+        } else {
+            s_out
+        };
+        let right_face = if m + 1 == n && cfg.ring { 0 } else { m + 1 };
+        let (cl, cr) = (classical(rho, m), classical(rho, m + 1));
+        let (fl, fr) = if uniform {
+            av_faces(&fd_m, &c, rho[m], demand_left, supply_right, cl, cr, dt, dx)
+        } else {
+            (cl, cr.min(fd_m.flux(c.rho_check)))
+        };
+        push_override(s.overrides, m, fl, cl);
+        push_override(s.overrides, right_face, fr, cr);
     }
 
-    // 4. Conservative update (the same face values enter both neighbours: mass telescopes).
-    if fs.delta {
-        update_cells_delta(rho, faces, lam * fs.k);
-    } else {
+    // 1 + 4. The classical conservative update rho_j -= dt/dx (F_{j+1/2} - F_{j-1/2}).
+    if has_cap {
+        let faces: &mut [f64] = s.faces;
+        faces[0] = f_first;
+        faces[n] = f_last;
+        for j in 1..n {
+            faces[j] = fd
+                .demand_scaled(rho[j - 1], cap[j - 1])
+                .min(fd.supply_scaled(rho[j], cap[j]));
+        }
         update_cells(rho, faces, lam);
+    } else {
+        fused_update(&fd, rho, f_first, f_last, lam);
     }
-    *s.mass_in += dt * fs.flux(faces[0]);
-    *s.mass_out += dt * fs.flux(faces[n]);
+
+    // 3'. AV corrections: the face flux becomes F_o instead of F_c.
+    let (mut f0, mut fnn) = (f_first, f_last);
+    for &(k, fo, fc) in s.overrides.iter() {
+        let q = lam * (fo - fc);
+        if k > 0 {
+            rho[k - 1] -= q;
+        } else if cfg.ring {
+            rho[n - 1] -= q;
+        }
+        if k < n {
+            rho[k] += q;
+        }
+        if k == 0 {
+            f0 += fo - fc;
+            if cfg.ring {
+                fnn += fo - fc;
+            }
+        }
+        if k == n {
+            fnn += fo - fc;
+        }
+    }
+    *s.mass_in += dt * f0;
+    *s.mass_out += dt * fnn;
 
     // 5. AVs: dy/dt = min(V, v(rho_{m+1})), no overtaking (from the front AV backwards).
     for i in (0..na).rev() {
         let y = s.av_y[i];
         let v_down = if has_cap {
             let m = cell_of(cfg, y);
-            let k = if m + 1 < n { m + 1 } else if cfg.ring { 0 } else { n - 1 };
-            fd.scaled(s.cap[k]).speed(s.av_rr[i])
+            let k = if m + 1 < n {
+                m + 1
+            } else if cfg.ring {
+                0
+            } else {
+                n - 1
+            };
+            fd.scaled(cap[k]).speed(s.av_rr[i])
         } else {
             fd.speed(s.av_rr[i])
         };
@@ -500,68 +600,48 @@ pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
     *s.t = t + dt;
 }
 
-/// Records an AV face flux; two AVs touching one face keep the smaller flux.
+/// Records an AV face flux `f` (classical value `fc`); two AVs touching one face keep the
+/// smaller flux.
 #[inline]
-fn push_override(ov: &mut Vec<(usize, f64)>, k: usize, f: f64) {
+fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, f: f64, fc: f64) {
     for o in ov.iter_mut() {
         if o.0 == k {
             o.1 = o.1.min(f);
             return;
         }
     }
-    ov.push((k, f));
+    ov.push((k, f, fc));
 }
 
-/// What the face buffer holds: fluxes F, or e = delta^2 with F = f_max - k e (fast path).
-#[derive(Clone, Copy)]
-struct FaceSpace {
-    delta: bool,
-    fmax: f64,
-    k: f64,
-}
-
-impl FaceSpace {
-    #[inline]
-    fn flux(&self, stored: f64) -> f64 {
-        if self.delta { self.fmax - self.k * stored } else { stored }
-    }
-    #[inline]
-    fn store(&self, flux: f64) -> f64 {
-        if self.delta { (self.fmax - flux) / self.k } else { flux }
-    }
-}
-
-/// The hot loop of step 1 without capacity zones: out[j] = e(rho[j], rho[j + 1]).
+/// Steps 1 and 4 without capacity zones, fused in one pass over the cells.
 ///
 /// Greenshields f is symmetric about rho_c, f(rho_c +- delta) = f_max - (V_max / rho_max) delta^2,
 /// so the Godunov flux G(u, w) = min(f(min(u, rho_c)), f(max(w, rho_c))) is the flux at whichever
-/// distance from rho_c is larger: G(u, w) = f_max - (V_max / rho_max) e with
-/// e = delta^2, delta = max(rho_c - u, w - rho_c, 0). Same values as the demand/supply form up to
-/// round-off, in fewer operations; the constant f_max cancels in the update (see
-/// `update_cells_delta`). Written with comparisons so the loop vectorizes.
+/// distance from rho_c is larger: G(u, w) = f_max - k e, k = V_max / rho_max, e = delta^2,
+/// delta = max(rho_c - u, w - rho_c, 0). The constant f_max cancels in the difference of two
+/// faces, F_{j+1/2} - F_{j-1/2} = -k (e_{j+1/2} - e_{j-1/2}), so the update is
+/// rho_j += lam k (e_{j+1/2} - e_{j-1/2}). Same values as the demand/supply form up to round-off;
+/// each face is computed once from the old densities (rho_{j+1} is read before it is written),
+/// and comparisons instead of f64::max keep the loop free of NaN handling.
 #[inline]
-fn interior_faces(fd: &Greenshields, rho: &[f64], out: &mut [f64]) {
+fn fused_update(fd: &Greenshields, rho: &mut [f64], f_first: f64, f_last: f64, lam: f64) {
+    let n = rho.len();
     let rc = fd.critical();
-    let m = out.len();
-    let (left, right) = (&rho[..m], &rho[1..m + 1]);
-    for j in 0..m {
-        let a = rc - left[j];
-        let b = right[j] - rc;
+    let k = fd.v_max / fd.rho_max;
+    let fmax = fd.capacity();
+    let c = lam * k;
+    let mut el = (fmax - f_first) / k;
+    let e_last = (fmax - f_last) / k;
+    for j in 0..n - 1 {
+        let a = rc - rho[j];
+        let b = rho[j + 1] - rc;
         let d = if a > b { a } else { b };
         let d = if d > 0.0 { d } else { 0.0 };
-        out[j] = d * d;
+        let er = d * d;
+        rho[j] += c * (er - el);
+        el = er;
     }
-}
-
-/// Step 4 on the fast path: F_{j+1/2} - F_{j-1/2} = -k (e_{j+1/2} - e_{j-1/2}), so
-/// rho_j += lam k (e_{j+1/2} - e_{j-1/2}).
-#[inline]
-fn update_cells_delta(rho: &mut [f64], e: &[f64], lam_k: f64) {
-    let n = rho.len();
-    let (el, er) = (&e[..n], &e[1..n + 1]);
-    for j in 0..n {
-        rho[j] += lam_k * (er[j] - el[j]);
-    }
+    rho[n - 1] += c * (e_last - el);
 }
 
 /// Step 4: rho_j -= lam (F_{j+1/2} - F_{j-1/2}).

@@ -90,7 +90,13 @@ impl VecEnv {
         let seed = episode_seed(self.seed, e, self.episode[e]);
         let mut s = self.batch.env(cfg, e);
         solver::reset(cfg, &mut s, seed);
-        metrics::observe(cfg, s.rho, s.av_y, s.av_speed, &mut self.obs[e * self.obs_dim..(e + 1) * self.obs_dim]);
+        metrics::observe(
+            cfg,
+            s.rho,
+            s.av_y,
+            s.av_speed,
+            &mut self.obs[e * self.obs_dim..(e + 1) * self.obs_dim],
+        );
         self.acc[e] = EpisodeAcc::default();
         self.steps[e] = 0;
     }
@@ -110,11 +116,15 @@ impl VecEnv {
         self.act_dim
     }
 
-    /// Starts a new episode in every environment (the next seed of each); returns `obs`.
+    /// Starts a new episode (the env's next seed) in every environment whose current episode
+    /// has taken a step; an env that is already at the start of an episode keeps it, so
+    /// `VecEnv::new(..)` followed by `reset()` starts from the episode-0 seeds. Returns `obs`.
     pub fn reset(&mut self) -> &[f32] {
         for e in 0..self.batch.n {
-            self.episode[e] += 1;
-            self.reset_env(e);
+            if self.steps[e] > 0 {
+                self.episode[e] += 1;
+                self.reset_env(e);
+            }
         }
         self.finished.clear();
         self.terminated.fill(false);
@@ -217,7 +227,8 @@ impl VecEnv {
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         self.batch.heap_bytes()
-            + (self.obs.capacity() + self.final_obs.capacity() + self.rewards.capacity()) * size_of::<f32>()
+            + (self.obs.capacity() + self.final_obs.capacity() + self.rewards.capacity())
+                * size_of::<f32>()
             + self.terminated.capacity()
             + self.truncated.capacity()
             + self.finished.capacity() * size_of::<(usize, EpisodeSummary)>()

@@ -28,8 +28,17 @@ fn vec_env_step_allocates_nothing() {
             finished += v.finished().len();
         }
         let stats = region.change();
-        assert!(finished >= 2 * n_envs, "{name}: the test must cross auto-resets");
-        assert_eq!(stats.allocations, 0, "{name}: VecEnv::step allocated: {stats:?}");
-        assert_eq!(stats.reallocations, 0, "{name}: VecEnv::step reallocated: {stats:?}");
+        assert!(
+            finished >= 2 * n_envs,
+            "{name}: the test must cross auto-resets"
+        );
+        assert_eq!(
+            stats.allocations, 0,
+            "{name}: VecEnv::step allocated: {stats:?}"
+        );
+        assert_eq!(
+            stats.reallocations, 0,
+            "{name}: VecEnv::step reallocated: {stats:?}"
+        );
     }
 }

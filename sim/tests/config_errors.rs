@@ -30,7 +30,10 @@ fn err(text: &str) -> String {
 }
 
 fn assert_names(msg: &str, parts: &[&str]) {
-    assert!(msg.contains("bad.toml"), "the message must name the file: {msg}");
+    assert!(
+        msg.contains("bad.toml"),
+        "the message must name the file: {msg}"
+    );
     for p in parts {
         assert!(msg.contains(p), "the message must mention `{p}`: {msg}");
     }
@@ -49,7 +52,10 @@ fn unknown_scenario() {
     let e = Scenario::load("no-such-scenario").unwrap_err();
     assert!(matches!(e, ConfigError::UnknownScenario { .. }));
     let m = e.to_string();
-    assert!(m.contains("no-such-scenario") && m.contains("shockwave"), "{m}");
+    assert!(
+        m.contains("no-such-scenario") && m.contains("shockwave"),
+        "{m}"
+    );
     let e = Scenario::load("/nonexistent/dir/x.toml").unwrap_err();
     assert!(e.to_string().contains("/nonexistent/dir/x.toml"), "{e}");
 }
@@ -126,13 +132,18 @@ fn other_bad_values() {
     assert_names(&m, &["circle"]);
     let m = err(&GOOD.replace("cells = 400", "cells = \"many\""));
     assert_names(&m, &["cells"]);
-    let m = err(&format!("{GOOD}[[av]]\nposition = 0.2\nalpha = 0.5\nspeed = 0.1\n"));
+    let m = err(&format!(
+        "{GOOD}[[av]]\nposition = 0.2\nalpha = 0.5\nspeed = 0.1\n"
+    ));
     assert_names(&m, &["av[1].position", "0.2"]);
     let m = err(&GOOD.replace("horizon = 0.5", "horizon = nan"));
     assert_names(&m, &["time.horizon", "NaN"]);
-    let m = err(&format!("{GOOD}[capacity]\nzones = [ {{ from = 0.2, to = 0.4, factor = 0.0 }} ]\n"));
+    let m = err(&format!(
+        "{GOOD}[capacity]\nzones = [ {{ from = 0.2, to = 0.4, factor = 0.0 }} ]\n"
+    ));
     assert_names(&m, &["capacity.zones[0].factor", "0"]);
-    let m = err(&(GOOD.replace("boundary = \"open\"", "boundary = \"ring\"") + "[inflow]\npoints = [ { t = 0.0, flux = 0.1 } ]\n"));
+    let m = err(&(GOOD.replace("boundary = \"open\"", "boundary = \"ring\"")
+        + "[inflow]\npoints = [ { t = 0.0, flux = 0.1 } ]\n"));
     assert_names(&m, &["inflow", "ring"]);
     let m = err("this is not toml");
     assert_names(&m, &["line 1"]);

@@ -81,12 +81,19 @@ fn observation_layout_and_range() {
     assert!((o[50] as f64 - env.av_positions()[0]).abs() < 1e-6);
     for k in 0..sc.episode_steps() {
         let out = env.step(&[(k % 3) as f32 * 0.5]).unwrap();
-        assert!(out.obs.iter().all(|x| (0.0..=1.0).contains(x)), "{:?}", out.obs);
+        assert!(
+            out.obs.iter().all(|x| (0.0..=1.0).contains(x)),
+            "{:?}",
+            out.obs
+        );
         assert!(!out.terminated);
         assert_eq!(out.truncated, k + 1 == sc.episode_steps());
         let w = sc.reward_weights();
         let m = out.metrics;
-        assert!((out.reward - (w[0] * m.min_flux + w[1] * m.ego_speed - w[2] * m.speed_tv)).abs() < 1e-12);
+        assert!(
+            (out.reward - (w[0] * m.min_flux + w[1] * m.ego_speed - w[2] * m.speed_tv)).abs()
+                < 1e-12
+        );
     }
     assert_eq!(env.step(&[0.5]).unwrap_err(), ActionError::EpisodeOver);
 }
@@ -97,10 +104,26 @@ fn actions_nan_rejected_and_out_of_range_clamped() {
     let mut v = VecEnv::new(&sc, 3, 0);
     let before = v.obs().to_vec();
     let e = v.step(&[0.5, f32::NAN, 0.5]).unwrap_err();
-    assert!(matches!(e, ActionError::NotFinite { env: 1, av: 0, value } if value.is_nan()), "{e}");
-    assert!(matches!(v.step(&[0.5, 0.5, f32::INFINITY]), Err(ActionError::NotFinite { env: 2, av: 0, .. })));
-    assert!(matches!(v.step(&[0.5]), Err(ActionError::WrongLength { expected: 3, got: 1 })));
-    assert_eq!(v.obs(), &before[..], "a rejected action must not move anything");
+    assert!(
+        matches!(e, ActionError::NotFinite { env: 1, av: 0, value } if value.is_nan()),
+        "{e}"
+    );
+    assert!(matches!(
+        v.step(&[0.5, 0.5, f32::INFINITY]),
+        Err(ActionError::NotFinite { env: 2, av: 0, .. })
+    ));
+    assert!(matches!(
+        v.step(&[0.5]),
+        Err(ActionError::WrongLength {
+            expected: 3,
+            got: 1
+        })
+    ));
+    assert_eq!(
+        v.obs(),
+        &before[..],
+        "a rejected action must not move anything"
+    );
     // Clamping: -3 acts like 0 and 7 like 1.
     let mut a = VecEnv::new(&sc, 2, 9);
     let mut b = VecEnv::new(&sc, 2, 9);
@@ -110,7 +133,6 @@ fn actions_nan_rejected_and_out_of_range_clamped() {
     }
     assert_eq!(a.obs(), b.obs());
 }
-
 
 #[test]
 fn vec_env_auto_reset_and_truncation() {
@@ -124,7 +146,11 @@ fn vec_env_auto_reset_and_truncation() {
         v.step(&a).unwrap();
         assert!(v.terminated().iter().all(|&t| !t), "no terminal states");
         let last = k % steps == 0;
-        assert!(v.truncated().iter().all(|&t| t == last), "step {k}: {:?}", v.truncated());
+        assert!(
+            v.truncated().iter().all(|&t| t == last),
+            "step {k}: {:?}",
+            v.truncated()
+        );
         if last {
             assert_eq!(v.finished().len(), n);
             for (i, (e, s)) in v.finished().iter().enumerate() {
@@ -132,12 +158,17 @@ fn vec_env_auto_reset_and_truncation() {
                 assert_eq!(s.length, steps);
                 assert!(s.avg_speed > 0.0 && s.avg_flux > 0.0);
                 // After auto-reset obs is the new episode's first observation, final_obs the old last.
-                assert_ne!(&v.obs()[e * od..(e + 1) * od], &v.final_obs()[e * od..(e + 1) * od]);
+                assert_ne!(
+                    &v.obs()[e * od..(e + 1) * od],
+                    &v.final_obs()[e * od..(e + 1) * od]
+                );
                 assert_eq!(v.episode_steps_taken(*e), 0);
             }
             // The new episode starts from the next seed of each env.
             let mut env = Env::new(&sc);
-            let first = env.reset(sim::episode_seed(1, 2, k as u64 / steps as u64)).to_vec();
+            let first = env
+                .reset(sim::episode_seed(1, 2, k as u64 / steps as u64))
+                .to_vec();
             assert_eq!(&v.obs()[2 * od..3 * od], &first[..]);
         } else {
             assert!(v.finished().is_empty());
@@ -168,7 +199,11 @@ fn run_episode_records_saved_times() {
     let rec = run_episode(&sc, 0, &mut |obs, act| {
         calls += 1;
         assert_eq!(obs.len(), 52);
-        assert_eq!(act, &[1.0], "actions are pre-filled with the scenario speeds");
+        assert_eq!(
+            act,
+            &[1.0],
+            "actions are pre-filled with the scenario speeds"
+        );
         act[0] = 0.5;
     })
     .unwrap();
@@ -210,4 +245,50 @@ fn slowing_the_av_changes_traffic() {
     let b = run_episode(&sc.without_avs(), 4, &mut |_, _| {}).unwrap();
     assert_ne!(a.density, b.density);
     assert!(a.summary.ego_speed <= 0.2 + 1e-12);
+}
+
+#[test]
+fn vec_env_reset_after_new_keeps_episode_zero() {
+    let sc = shockwave();
+    let mut v = VecEnv::new(&sc, 2, 5);
+    let first = v.obs().to_vec();
+    assert_eq!(v.reset(), &first[..]);
+    v.step(&[0.5, 0.5]).unwrap();
+    let mut env = Env::new(&sc);
+    let next = env.reset(sim::episode_seed(5, 0, 1)).to_vec();
+    v.reset();
+    assert_eq!(&v.obs()[..sc.obs_dim()], &next[..]);
+    assert_eq!(v.episode_steps_taken(0), 0);
+}
+
+#[test]
+fn avs_never_overtake_on_an_open_road() {
+    // The rear AV wants V_max, the front one crawls: the rear one queues behind it.
+    let text = r#"
+name = "two-avs"
+[road]
+length = 1.0
+cells = 100
+[initial]
+segments = [ { from = 0.0, to = 1.0, rho = 0.2 } ]
+[[av]]
+position = 0.1
+alpha = 0.6
+speed = 1.0
+[[av]]
+position = 0.15
+alpha = 0.6
+speed = 0.1
+[time]
+horizon = 1.0
+cfl = 0.9
+"#;
+    let sc = Scenario::from_toml_str(text, "two-avs").unwrap();
+    let rec = run_episode(&sc, 0, &mut |_, _| {}).unwrap();
+    let mut caught_up = false;
+    for pair in rec.avs.chunks(2) {
+        assert!(pair[0].position <= pair[1].position + 1e-12, "{pair:?}");
+        caught_up |= pair[1].position - pair[0].position < 0.01;
+    }
+    assert!(caught_up, "the rear AV should reach the front one");
 }

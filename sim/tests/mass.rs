@@ -47,7 +47,8 @@ fn ring_with_avs_conserves_mass_over_10000_steps() {
             if k % 97 == 0 {
                 // Vary the desired speeds so that constraints switch on and off.
                 rng_speed = (rng_speed * 7.3 + 0.31) % 1.0;
-                sim.set_desired_speeds(&[rng_speed, 1.0 - rng_speed, 0.5 * rng_speed]).unwrap();
+                sim.set_desired_speeds(&[rng_speed, 1.0 - rng_speed, 0.5 * rng_speed])
+                    .unwrap();
             }
             sim.substep();
             if k % 500 == 0 {
@@ -55,7 +56,10 @@ fn ring_with_avs_conserves_mass_over_10000_steps() {
                     assert!((-1e-12..=1.0 + 1e-12).contains(&r), "rho = {r} at step {k}");
                 }
                 let y = sim.av_positions();
-                assert!(y[0] <= y[1] && y[1] <= y[2] && y[2] <= y[0] + 1.0, "AVs overtook: {y:?}");
+                assert!(
+                    y[0] <= y[1] && y[1] <= y[2] && y[2] <= y[0] + 1.0,
+                    "AVs overtook: {y:?}"
+                );
             }
         }
         let rel = (sim.mass() - m0).abs() / m0;
@@ -65,14 +69,21 @@ fn ring_with_avs_conserves_mass_over_10000_steps() {
 
 #[test]
 fn open_road_mass_changes_by_boundary_fluxes() {
-    for name in ["shockwave", "bottleneck", "incident", "variable-demand", "peak-hour"] {
+    for name in [
+        "shockwave",
+        "bottleneck",
+        "incident",
+        "variable-demand",
+        "peak-hour",
+    ] {
         let sc = Scenario::load(name).unwrap();
         let mut sim = Simulation::new(&sc, 3);
         let m0 = sim.mass();
         let n = sc.substeps() * sc.episode_steps() as usize;
         for k in 0..n {
             if k % 37 == 0 {
-                sim.set_desired_speeds(&vec![(k % 5) as f64 / 4.0; sc.n_avs()]).unwrap();
+                sim.set_desired_speeds(&vec![(k % 5) as f64 / 4.0; sc.n_avs()])
+                    .unwrap();
             }
             sim.substep();
         }
@@ -80,7 +91,10 @@ fn open_road_mass_changes_by_boundary_fluxes() {
         let scale = m0.max(sim.mass_in()).max(1e-300);
         let err = (sim.mass() - expected).abs() / scale;
         assert!(err < 1e-12, "{name}: mass balance error {err:e}");
-        assert!(sim.mass_in() > 0.0 && sim.mass_out() > 0.0, "{name}: no boundary flux?");
+        assert!(
+            sim.mass_in() > 0.0 && sim.mass_out() > 0.0,
+            "{name}: no boundary flux?"
+        );
     }
 }
 
@@ -117,16 +131,20 @@ zones = [ { from = 0.4, to = 0.6, factor = 0.5 }, { from = 0.8, to = 0.9, factor
     for k in 0..n {
         sim.substep();
         let t = sim.time();
-        let cap = sim.capacity_factors();
-        for (j, (&r, &c)) in sim.density().iter().zip(&cap).enumerate() {
-            assert!(r >= -1e-12 && r <= 1.0 + 1e-12, "rho = {r} in cell {j} at step {k}");
+        for (j, &r) in sim.density().iter().enumerate() {
+            assert!(
+                (-1e-12..=1.0 + 1e-12).contains(&r),
+                "rho = {r} in cell {j} at step {k}"
+            );
             let x = (j as f64 + 0.5) / 150.0;
             // The permanent zone started at t = 0 below its reduced max: it stays below.
             if (0.4..0.6).contains(&x) {
-                assert!(r <= 0.5 + 1e-12, "rho = {r} above the reduced max 0.5 in cell {j} at t = {t}");
+                assert!(
+                    r <= 0.5 + 1e-12,
+                    "rho = {r} above the reduced max 0.5 in cell {j} at t = {t}"
+                );
                 zone_was_full |= r > 0.45;
             }
-            let _ = c;
         }
     }
     assert!(zone_was_full, "the test should congest the lane drop");

@@ -39,17 +39,56 @@ fn config() -> impl Strategy<Value = RandomConfig> {
         prop_oneof![Just(1.0), 0.5f64..200.0],
         proptest::collection::vec(0.05f64..0.95, 0..4),
         proptest::collection::vec(prop_oneof![19 => 0.0f64..1.0, 1 => -0.1f64..1.1], 5),
-        proptest::collection::vec((prop_oneof![9 => 0.0f64..0.99, 1 => -0.1f64..1.05], prop_oneof![9 => 0.05f64..0.95, 1 => -0.1f64..1.1], prop_oneof![9 => 0.0f64..1.0, 1 => -0.1f64..1.1]), 0..3),
-        (0.01f64..0.5, prop_oneof![9 => 0.1f64..0.99, 1 => 0.9f64..1.3], prop_oneof![3 => Just(50i64), 1 => -1i64..70]),
+        proptest::collection::vec(
+            (
+                prop_oneof![9 => 0.0f64..0.99, 1 => -0.1f64..1.05],
+                prop_oneof![9 => 0.05f64..0.95, 1 => -0.1f64..1.1],
+                prop_oneof![9 => 0.0f64..1.0, 1 => -0.1f64..1.1],
+            ),
+            0..3,
+        ),
+        (
+            0.01f64..0.5,
+            prop_oneof![9 => 0.1f64..0.99, 1 => 0.9f64..1.3],
+            prop_oneof![3 => Just(50i64), 1 => -1i64..70],
+        ),
         proptest::option::of(0.0f64..0.4),
         proptest::option::of((0.0f64..0.6, 0.6f64..1.0, 0.05f64..1.1)),
     )
-        .prop_map(|(ring, length, cells, v_max, rho_max, mut breaks, rhos, mut avs, (horizon, cfl, sensors), inflow, zone)| {
-            breaks.sort_by(f64::total_cmp);
-            breaks.dedup();
-            avs.sort_by(|a, b| a.0.total_cmp(&b.0));
-            RandomConfig { ring, length, cells, v_max, rho_max, breaks, rhos, avs, horizon, cfl, sensors, inflow, zone }
-        })
+        .prop_map(
+            |(
+                ring,
+                length,
+                cells,
+                v_max,
+                rho_max,
+                mut breaks,
+                rhos,
+                mut avs,
+                (horizon, cfl, sensors),
+                inflow,
+                zone,
+            )| {
+                breaks.sort_by(f64::total_cmp);
+                breaks.dedup();
+                avs.sort_by(|a, b| a.0.total_cmp(&b.0));
+                RandomConfig {
+                    ring,
+                    length,
+                    cells,
+                    v_max,
+                    rho_max,
+                    breaks,
+                    rhos,
+                    avs,
+                    horizon,
+                    cfl,
+                    sensors,
+                    inflow,
+                    zone,
+                }
+            },
+        )
 }
 
 fn to_toml(c: &RandomConfig) -> String {
@@ -60,7 +99,14 @@ fn to_toml(c: &RandomConfig) -> String {
     let segs: Vec<String> = pts
         .windows(2)
         .enumerate()
-        .map(|(k, w)| format!("{{ from = {:?}, to = {:?}, rho = {:?} }}", w[0], w[1], c.rhos[k] * c.rho_max))
+        .map(|(k, w)| {
+            format!(
+                "{{ from = {:?}, to = {:?}, rho = {:?} }}",
+                w[0],
+                w[1],
+                c.rhos[k] * c.rho_max
+            )
+        })
         .collect();
     let mut t = format!(
         "name = \"prop\"\n[road]\nlength = {l:?}\ncells = {}\nv_max = {:?}\nrho_max = {:?}\nboundary = \"{}\"\n\
@@ -72,7 +118,11 @@ fn to_toml(c: &RandomConfig) -> String {
         segs.join(", ")
     );
     for (p, a, v) in &c.avs {
-        t.push_str(&format!("[[av]]\nposition = {:?}\nalpha = {a:?}\nspeed = {:?}\n", p * l, v * c.v_max));
+        t.push_str(&format!(
+            "[[av]]\nposition = {:?}\nalpha = {a:?}\nspeed = {:?}\n",
+            p * l,
+            v * c.v_max
+        ));
     }
     // Keep the number of PDE steps small: horizon in units of L / V_max.
     t.push_str(&format!(
@@ -82,10 +132,17 @@ fn to_toml(c: &RandomConfig) -> String {
         c.sensors
     ));
     if let Some(q) = c.inflow {
-        t.push_str(&format!("[inflow]\npoints = [ {{ t = 0.0, flux = {:?} }} ]\n", q * c.v_max * c.rho_max));
+        t.push_str(&format!(
+            "[inflow]\npoints = [ {{ t = 0.0, flux = {:?} }} ]\n",
+            q * c.v_max * c.rho_max
+        ));
     }
     if let Some((a, b, f)) = c.zone {
-        t.push_str(&format!("[capacity]\nzones = [ {{ from = {:?}, to = {:?}, factor = {f:?} }} ]\n", a * l, b * l));
+        t.push_str(&format!(
+            "[capacity]\nzones = [ {{ from = {:?}, to = {:?}, factor = {f:?} }} ]\n",
+            a * l,
+            b * l
+        ));
     }
     t
 }

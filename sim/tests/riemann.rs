@@ -17,38 +17,68 @@ fn l1s(runs: &[Run]) -> Vec<f64> {
 
 fn assert_decreasing(name: &str, e: &[f64]) {
     for w in e.windows(2) {
-        assert!(w[1] < w[0], "{name}: L1 errors must decrease under refinement: {e:?}");
+        assert!(
+            w[1] < w[0],
+            "{name}: L1 errors must decrease under refinement: {e:?}"
+        );
     }
 }
 
 #[test]
 fn classical_shock_first_order() {
     // 0.2 -> 0.6: a shock of speed 0.2.
-    let c = Riemann { rl: 0.2, rr: 0.6, x0: 0.4, t_end: 0.5, av: None };
+    let c = Riemann {
+        rl: 0.2,
+        rr: 0.6,
+        x0: 0.4,
+        t_end: 0.5,
+        av: None,
+    };
     let e = l1s(&refine(&c));
     assert_decreasing("shock", &e);
     let p = orders(&e);
-    assert!(p.iter().all(|&p| p >= 0.9), "shock: observed orders {p:?} (errors {e:?})");
+    assert!(
+        p.iter().all(|&p| p >= 0.9),
+        "shock: observed orders {p:?} (errors {e:?})"
+    );
 }
 
 #[test]
 fn classical_rarefaction() {
     // 0.9 -> 0.6: a rarefaction between -0.8 and -0.2.
-    let c = Riemann { rl: 0.9, rr: 0.6, x0: 0.6, t_end: 0.5, av: None };
+    let c = Riemann {
+        rl: 0.9,
+        rr: 0.6,
+        x0: 0.6,
+        t_end: 0.5,
+        av: None,
+    };
     let e = l1s(&refine(&c));
     assert_decreasing("rarefaction", &e);
     let p = orders(&e);
-    assert!(p.iter().all(|&p| p >= 0.6), "rarefaction: observed orders {p:?} (errors {e:?})");
+    assert!(
+        p.iter().all(|&p| p >= 0.6),
+        "rarefaction: observed orders {p:?} (errors {e:?})"
+    );
 }
 
 #[test]
 fn classical_transonic_rarefaction() {
     // 0.8 -> 0.1: the fan [-0.6, 0.8] contains the sonic point rho_c (xi = 0).
-    let c = Riemann { rl: 0.8, rr: 0.1, x0: 0.5, t_end: 0.5, av: None };
+    let c = Riemann {
+        rl: 0.8,
+        rr: 0.1,
+        x0: 0.5,
+        t_end: 0.5,
+        av: None,
+    };
     let e = l1s(&refine(&c));
     assert_decreasing("transonic", &e);
     let p = orders(&e);
-    assert!(p.iter().all(|&p| p >= 0.6), "transonic: observed orders {p:?} (errors {e:?})");
+    assert!(
+        p.iter().all(|&p| p >= 0.6),
+        "transonic: observed orders {p:?} (errors {e:?})"
+    );
 }
 
 fn check_av_case(name: &str, c: &Riemann) -> Vec<f64> {
@@ -57,7 +87,11 @@ fn check_av_case(name: &str, c: &Riemann) -> Vec<f64> {
     assert_decreasing(name, &e);
     for r in &runs {
         let (y, ye) = (r.av_position.unwrap(), r.exact_av_position.unwrap());
-        assert!((y - ye).abs() <= 2.0 * r.dx, "{name}: AV at {y}, exact {ye} (dx {})", r.dx);
+        assert!(
+            (y - ye).abs() <= 2.0 * r.dx,
+            "{name}: AV at {y}, exact {ye} (dx {})",
+            r.dx
+        );
     }
     e
 }
@@ -66,7 +100,13 @@ fn check_av_case(name: &str, c: &Riemann) -> Vec<f64> {
 fn non_classical_design_worked_case() {
     // DESIGN section 1: uniform 0.35, V = 0.3, alpha = 0.6. The exact solution holds rho_hat
     // behind the AV and rho_check ahead; the scheme must switch free flow to the congested branch.
-    let c = Riemann { rl: 0.35, rr: 0.35, x0: 0.3, t_end: 0.8, av: Some((0.6, 0.3)) };
+    let c = Riemann {
+        rl: 0.35,
+        rr: 0.35,
+        x0: 0.3,
+        t_end: 0.8,
+        av: Some((0.6, 0.3)),
+    };
     let e = check_av_case("worked case", &c);
     // For scale: the conservative reconstruction is near 1e-3 at 400 cells; capping the face
     // with the cell average would be ten times worse.
@@ -76,7 +116,13 @@ fn non_classical_design_worked_case() {
 #[test]
 fn non_classical_inside_rarefaction() {
     // 0.4 -> 0.2 sampled at V = 0.3 gives 0.35 in (rho_check, rho_hat).
-    let c = Riemann { rl: 0.4, rr: 0.2, x0: 0.2, t_end: 0.8, av: Some((0.6, 0.3)) };
+    let c = Riemann {
+        rl: 0.4,
+        rr: 0.2,
+        x0: 0.2,
+        t_end: 0.8,
+        av: Some((0.6, 0.3)),
+    };
     let e = check_av_case("rarefaction data", &c);
     assert!(e[1] < 1.5e-3, "{e:?}");
 }
@@ -84,7 +130,13 @@ fn non_classical_inside_rarefaction() {
 #[test]
 fn non_classical_behind_fast_shock() {
     // 0.2 -> 0.25 (shock speed 0.55 > V = 0.5): r* = 0.2 violates the alpha = 0.5 constraint.
-    let c = Riemann { rl: 0.2, rr: 0.25, x0: 0.2, t_end: 0.8, av: Some((0.5, 0.5)) };
+    let c = Riemann {
+        rl: 0.2,
+        rr: 0.25,
+        x0: 0.2,
+        t_end: 0.8,
+        av: Some((0.5, 0.5)),
+    };
     let e = check_av_case("shock data", &c);
     assert!(e[1] < 2e-3, "{e:?}");
 }
@@ -92,7 +144,13 @@ fn non_classical_behind_fast_shock() {
 #[test]
 fn non_classical_at_jam_head() {
     // 0.8 -> 0.1: the AV starts in a dissolving jam head; the cell is above rho_hat at first.
-    let c = Riemann { rl: 0.8, rr: 0.1, x0: 0.3, t_end: 0.6, av: Some((0.6, 0.3)) };
+    let c = Riemann {
+        rl: 0.8,
+        rr: 0.1,
+        x0: 0.3,
+        t_end: 0.6,
+        av: Some((0.6, 0.3)),
+    };
     let e = check_av_case("jam head", &c);
     assert!(e[1] < 2e-3, "{e:?}");
 }
@@ -100,7 +158,13 @@ fn non_classical_at_jam_head() {
 #[test]
 fn av_slowed_by_congestion() {
     // 0.9 -> 0.6 with V = 0.7 > v(0.6) = 0.4: the AV just follows traffic at 0.4.
-    let c = Riemann { rl: 0.9, rr: 0.6, x0: 0.5, t_end: 0.8, av: Some((0.6, 0.7)) };
+    let c = Riemann {
+        rl: 0.9,
+        rr: 0.6,
+        x0: 0.5,
+        t_end: 0.8,
+        av: Some((0.6, 0.7)),
+    };
     check_av_case("slowed", &c);
 }
 
@@ -108,7 +172,13 @@ fn av_slowed_by_congestion() {
 fn physical_units_match_normalized() {
     // The worked case in km, h, veh/km: L = 2 km, V_max = 120 km/h, rho_max = 150 veh/km.
     // Scaling x by 2, t by 2/120 and rho by 150 must give the normalized solution.
-    let norm = Riemann { rl: 0.35, rr: 0.35, x0: 0.3, t_end: 0.8, av: Some((0.6, 0.3)) };
+    let norm = Riemann {
+        rl: 0.35,
+        rr: 0.35,
+        x0: 0.3,
+        t_end: 0.8,
+        av: Some((0.6, 0.3)),
+    };
     let sc_n = norm.scenario(200);
     let text = format!(
         "name = \"physical\"\n[road]\nlength = 2.0\ncells = 200\nv_max = 120.0\nrho_max = 150.0\n\
@@ -118,15 +188,37 @@ fn physical_units_match_normalized() {
         0.8 * 2.0 / 120.0
     );
     let sc_p = sim::Scenario::from_toml_str(&text, "physical").unwrap();
-    assert_eq!(sc_p.substeps() * sc_p.episode_steps() as usize, sc_n.substeps() * sc_n.episode_steps() as usize);
+    assert_eq!(
+        sc_p.substeps() * sc_p.episode_steps() as usize,
+        sc_n.substeps() * sc_n.episode_steps() as usize
+    );
     let mut a = sim::Simulation::new(&sc_n, 0);
     let mut b = sim::Simulation::new(&sc_p, 0);
     for _ in 0..sc_n.substeps() * sc_n.episode_steps() as usize {
         a.substep();
         b.substep();
     }
+    // Round-off differs between the two unit systems; the scheme is continuous in the data, so
+    // the two agree far below any unit error (which would be of order 1).
     for (x, y) in a.density().iter().zip(b.density()) {
         assert!((x - y / 150.0).abs() < 1e-9, "{x} vs {}", y / 150.0);
     }
     assert!((a.av_positions()[0] - b.av_positions()[0] / 2.0).abs() < 1e-9);
+}
+
+#[test]
+fn no_spike_above_rho_hat_behind_the_av() {
+    // On the worked case the exact solution never exceeds rho_hat; a full AV cell that
+    // round-off puts just above rho_hat must not keep filling (the fluxes are continuous there).
+    for (cells, x0) in [(200, 0.3), (400, 0.3), (800, 0.3), (400, 0.30071)] {
+        let c = Riemann { rl: 0.35, rr: 0.35, x0, t_end: 0.8, av: Some((0.6, 0.3)) };
+        let sc = c.scenario(cells);
+        let mut sim = sim::Simulation::new(&sc, 0);
+        let hat = sim::flux::Constraint::new(&sim::flux::Greenshields::NORMALIZED, 0.6, 0.3).rho_hat;
+        for k in 0..sc.substeps() * sc.episode_steps() as usize {
+            sim.substep();
+            let max = sim.density().iter().cloned().fold(0.0, f64::max);
+            assert!(max <= hat + 1e-3, "{cells} cells, step {k}: max density {max} > rho_hat {hat}");
+        }
+    }
 }

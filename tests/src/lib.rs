@@ -134,9 +134,10 @@ impl Learner {
     }
 }
 
-/// A run file small enough for a test: 2 envs x 16 steps per worker, tiny networks, 6 updates.
-/// `extra_distributed` lines are appended to the `[distributed]` table.
-pub fn tiny_config(extra_top: &str, extra_distributed: &str) -> String {
+/// A run file small enough for a test: 2 envs x 16 steps per worker, tiny networks, stop after
+/// `max_updates` updates (0: no limit). `extra_distributed` lines are appended to the
+/// `[distributed]` table.
+pub fn tiny_config(max_updates: u64, extra_top: &str, extra_distributed: &str) -> String {
     format!(
         r#"scenario = "shockwave"
 seed = 7
@@ -155,10 +156,9 @@ actor_hidden = [16]
 critic_hidden = [16]
 
 [distributed]
-sync_timeout_secs = 5.0
 heartbeat_secs = 1
 worker_timeout_secs = 10.0
-max_updates = 6
+max_updates = {max_updates}
 {extra_distributed}
 "#
     )

@@ -10,7 +10,7 @@ use tests::*;
 fn learner_restart_resumes_and_workers_reconnect() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config("", "max_updates = 0\n").replace("total_env_steps = 1000000", "total_env_steps = 100000000");
+    let cfg = tiny_config(0, "", "").replace("total_env_steps = 1000000", "total_env_steps = 100000000");
     let mut first = start_learner(&run, &cfg, None, &[]);
     let addr = first.addr;
     let url = first.url();

@@ -110,7 +110,7 @@ async fn answer_to(url: &str, mutate: impl FnOnce(&mut v1::RolloutBatch, &RawSes
 async fn missing_or_wrong_token_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut learner = start_learner(&run, &tiny_config("", "max_updates = 8\n"), None, &["--token", TOKEN]);
+    let mut learner = start_learner(&run, &tiny_config(8, "", ""), None, &["--token", TOKEN]);
     let url = learner.url();
     let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
 
@@ -152,7 +152,7 @@ async fn missing_or_wrong_token_is_refused() {
 async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config("", "max_updates = 10\nsync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n");
+    let cfg = tiny_config(10, "", "sync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n");
     let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
     let url = learner.url();
     let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);

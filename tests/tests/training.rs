@@ -10,7 +10,7 @@ use tests::*;
 fn two_workers_train_five_versions() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut learner = start_learner(&run, &tiny_config("", ""), None, &[]);
+    let mut learner = start_learner(&run, &tiny_config(6, "", "min_workers = 2\n"), None, &[]);
     let mut a = start_worker(dir.path(), &learner.url(), "wa", &[]);
     let mut b = start_worker(dir.path(), &learner.url(), "wb", &[]);
     let status = learner.proc.wait_timeout(Duration::from_secs(90));
@@ -30,8 +30,8 @@ fn two_workers_train_five_versions() {
         .flat_map(|u| u["batches"].as_array().unwrap().iter().map(|b| b["worker_id"].as_u64().unwrap()))
         .collect();
     assert_eq!(workers_used.len(), 2, "both workers contributed: {workers_used:?}");
-    // Once both are in, every update waits for both.
-    assert!(updates.iter().skip(2).all(|u| u["batches"].as_array().unwrap().len() == 2), "{updates:?}");
+    // min_workers = 2: every update waits for both.
+    assert!(updates.iter().all(|u| u["batches"].as_array().unwrap().len() == 2), "{updates:?}");
     // Finished: the workers exit on their own, successfully.
     for w in [&mut a, &mut b] {
         let s = w.wait_timeout(Duration::from_secs(10));
@@ -53,7 +53,7 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     // Bigger batches so that a worker is most likely mid-batch when it is killed.
-    let cfg = tiny_config("", "max_updates = 12\nsync_timeout_secs = 3.0\n").replace("rollout_steps = 16", "rollout_steps = 200");
+    let cfg = tiny_config(12, "", "sync_timeout_secs = 3.0\n").replace("rollout_steps = 16", "rollout_steps = 200");
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let _a = start_worker(dir.path(), &learner.url(), "steady", &[]);
     let mut b = start_worker(dir.path(), &learner.url(), "doomed", &[]);
@@ -106,12 +106,45 @@ fn sync_mode_with_one_worker_is_reproducible() {
     let mut finals = Vec::new();
     for i in 0..2 {
         let run = dir.path().join(format!("run{i}"));
-        let mut learner = start_learner(&run, &tiny_config("", "max_updates = 4\n"), None, &[]);
+        let mut learner = start_learner(&run, &tiny_config(4, "", ""), None, &[]);
         let _w = start_worker(dir.path(), &learner.url(), &format!("solo{i}"), &[]);
         let status = learner.proc.wait_timeout(Duration::from_secs(60));
         assert!(status.is_some_and(|s| s.success()), "{status:?}\n{}", learner.proc.log_tail(30));
         let ckpt = run.join("checkpoints").join("ckpt-000000000004").join("weights.safetensors");
-        finals.push(std::fs::read(&ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display())));
+        let bytes = std::fs::read(&ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
+        finals.push(learner::PolicyWeights::from_bytes(&bytes).unwrap());
     }
-    assert!(finals[0] == finals[1], "the two runs ended with different weights");
+    // Compared decoded: the safetensors header's key order is not stable across processes.
+    assert_eq!(finals[0].version, 4);
+    assert!(finals[0].params == finals[1].params, "the two runs ended with different parameters");
+    assert!(finals[0].obs_rms == finals[1].obs_rms, "the two runs ended with different normalisers");
+}
+
+/// Async mode: workers collect back to back; every batch used is at most `max_policy_lag`
+/// versions behind the version it updated.
+#[test]
+fn async_mode_bounds_the_policy_lag() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let cfg = tiny_config(8, "", "mode = \"async\"\nmax_policy_lag = 1\nasync_batches = 2\n");
+    let mut learner = start_learner(&run, &cfg, None, &[]);
+    let _a = start_worker(dir.path(), &learner.url(), "wa", &[]);
+    let _b = start_worker(dir.path(), &learner.url(), "wb", &[]);
+    let status = learner.proc.wait_timeout(Duration::from_secs(90));
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{}", learner.proc.log_tail(30));
+    let updates = read_updates(&run);
+    assert_eq!(updates.len(), 8);
+    let mut last = 0;
+    for u in &updates {
+        let (version, from) = (u["version"].as_u64().unwrap(), u["from_version"].as_u64().unwrap());
+        assert_eq!(version, from + 1);
+        assert!(version > last);
+        last = version;
+        let batches = u["batches"].as_array().unwrap();
+        assert_eq!(batches.len(), 2, "{u}");
+        for b in batches {
+            let v = b["policy_version"].as_u64().unwrap();
+            assert!(v <= from && from - v <= 1, "lag above 1: {u}");
+        }
+    }
 }

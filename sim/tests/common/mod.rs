@@ -35,7 +35,10 @@ impl Riemann {
             t = self.t_end
         );
         if let Some((alpha, v)) = self.av {
-            text.push_str(&format!("[[av]]\nposition = {}\nalpha = {alpha}\nspeed = {v}\n", self.x0));
+            text.push_str(&format!(
+                "[[av]]\nposition = {}\nalpha = {alpha}\nspeed = {v}\n",
+                self.x0
+            ));
         }
         Scenario::from_toml_str(&text, "riemann-test").unwrap()
     }
@@ -47,13 +50,24 @@ impl Riemann {
         for _ in 0..n {
             sim.substep();
         }
-        assert!((sim.time() - self.t_end).abs() < 1e-9, "{} vs {}", sim.time(), self.t_end);
+        assert!(
+            (sim.time() - self.t_end).abs() < 1e-9,
+            "{} vs {}",
+            sim.time(),
+            self.t_end
+        );
         let (alpha, v) = self.av.unwrap_or((0.5, 1.0));
         let exact = ConstrainedRiemann::new(Greenshields::NORMALIZED, alpha, self.rl, self.rr, v);
         let dx = 1.0 / cells as f64;
         let mut ex = vec![0.0; cells];
         exact.cell_averages(self.x0, self.t_end, 0.0, dx, &mut ex);
-        let l1 = sim.density().iter().zip(&ex).map(|(a, b)| (a - b).abs()).sum::<f64>() * dx;
+        let l1 = sim
+            .density()
+            .iter()
+            .zip(&ex)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f64>()
+            * dx;
         Run {
             l1,
             av_position: self.av.map(|_| sim.av_positions()[0]),
