@@ -34,11 +34,18 @@ impl CustomOp1 for FastTanh {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let out = match storage {
-            CpuStorage::F32(v) => CpuStorage::F32(candle_core::cpu_backend::unary_map(v, layout, tanh_f32)),
-            CpuStorage::F64(v) => CpuStorage::F64(candle_core::cpu_backend::unary_map(v, layout, f64::tanh)),
+            CpuStorage::F32(v) => {
+                CpuStorage::F32(candle_core::cpu_backend::unary_map(v, layout, tanh_f32))
+            }
+            CpuStorage::F64(v) => {
+                CpuStorage::F64(candle_core::cpu_backend::unary_map(v, layout, f64::tanh))
+            }
             other => {
                 use candle_core::backend::BackendStorage;
-                return Err(candle_core::Error::UnsupportedDTypeForOp(other.dtype(), "fast-tanh"));
+                return Err(candle_core::Error::UnsupportedDTypeForOp(
+                    other.dtype(),
+                    "fast-tanh",
+                ));
             }
         };
         Ok((out, layout.shape().clone()))

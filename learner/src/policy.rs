@@ -318,17 +318,26 @@ fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 /// `out[r, :] = b + sum_i x[r, i] wt[i, :]`: row-times-matrix as a sum of scaled weight rows,
 /// whose inner loop over the outputs has no reduction and vectorises.
 fn dense(x: &[f32], layer: &Layer, n: usize, out: &mut [f32]) {
+    dense_plain(x, layer, 0..n, 0..layer.n_out, out);
+}
+
+fn dense_plain(
+    x: &[f32],
+    layer: &Layer,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
     let (ni, no) = (layer.n_in, layer.n_out);
-    for r in 0..n {
+    for r in rows {
         let xr = &x[r * ni..(r + 1) * ni];
-        let orow = &mut out[r * no..(r + 1) * no];
-        orow.copy_from_slice(&layer.b);
+        let orow = &mut out[r * no + cols.start..r * no + cols.end];
+        orow.copy_from_slice(&layer.b[cols.clone()]);
         for (i, &xi) in xr.iter().enumerate() {
-            let wrow = &layer.wt[i * no..(i + 1) * no];
+            let wrow = &layer.wt[i * no + cols.start..i * no + cols.end];
             for (o, &w) in orow.iter_mut().zip(wrow) {
                 *o += xi * w;
             }
         }
     }
 }
-

@@ -5,8 +5,8 @@
 //! service's decision, made on the converted [`learner::Rollout`].
 
 use crate::v1;
-use learner::normalize::RunningMeanStd;
 use learner::Rollout;
+use learner::normalize::RunningMeanStd;
 use sim::EpisodeSummary;
 
 /// A rollout with the envelope fields of a [`v1::RolloutBatch`].
@@ -78,7 +78,11 @@ impl From<v1::ObsStatistics> for RunningMeanStd {
         } else {
             vec![1.0; s.m2.len()]
         };
-        RunningMeanStd { mean: s.mean, var, count: s.count }
+        RunningMeanStd {
+            mean: s.mean,
+            var,
+            count: s.count,
+        }
     }
 }
 
@@ -103,7 +107,11 @@ impl From<TaggedRollout> for v1::RolloutBatch {
             truncated: r.truncated,
             truncation_values: r.truncation_values,
             last_values: r.last_values,
-            episodes: r.episodes.into_iter().map(v1::EpisodeMetrics::from).collect(),
+            episodes: r
+                .episodes
+                .into_iter()
+                .map(v1::EpisodeMetrics::from)
+                .collect(),
         }
     }
 }
@@ -131,7 +139,11 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
             episodes: b.episodes.into_iter().map(EpisodeSummary::from).collect(),
             obs_stats: RunningMeanStd::from(obs_stats),
         };
-        Ok(TaggedRollout { worker_id: b.worker_id, sequence: b.sequence, rollout })
+        Ok(TaggedRollout {
+            worker_id: b.worker_id,
+            sequence: b.sequence,
+            rollout,
+        })
     }
 }
 

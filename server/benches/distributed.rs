@@ -44,12 +44,21 @@ fn local(updates: u64) -> f64 {
 }
 
 async fn distributed(updates: u64, workers: usize) -> f64 {
-    let mut run = RunConfig { train: train_config(updates, workers as u64), distributed: DistributedConfig::default() };
+    let mut run = RunConfig {
+        train: train_config(updates, workers as u64),
+        distributed: DistributedConfig::default(),
+    };
     run.distributed.min_workers = workers;
     let dir = tempfile::tempdir().unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let config = ServeConfig { run: run.clone(), run_dir: dir.path().to_path_buf(), resume: false, token: None, tls: None };
+    let config = ServeConfig {
+        run: run.clone(),
+        run_dir: dir.path().to_path_buf(),
+        resume: false,
+        token: None,
+        tls: None,
+    };
     let mut handles = Vec::new();
     for i in 0..workers {
         let mut wc = worker::WorkerConfig::new(format!("http://{addr}"));
@@ -58,7 +67,9 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
         handles.push(tokio::spawn(worker::run(wc, std::future::pending::<()>())));
     }
     let t0 = Instant::now();
-    let out = serve(listener, config, std::future::pending::<()>()).await.expect("serve");
+    let out = serve(listener, config, std::future::pending::<()>())
+        .await
+        .expect("serve");
     let rate = out.env_steps as f64 / t0.elapsed().as_secs_f64();
     for h in handles {
         let _ = h.await;
@@ -69,20 +80,32 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
 /// A real batch of the default shape, collected with fresh weights.
 fn real_batch(cfg: &TrainConfig) -> (Rollout, usize) {
     let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
-    let ppo = PpoLearner::new(cfg.resolved_ppo(), scenario.obs_dim(), scenario.act_dim(), 1).unwrap();
+    let ppo = PpoLearner::new(
+        cfg.resolved_ppo(),
+        scenario.obs_dim(),
+        scenario.act_dim(),
+        1,
+    )
+    .unwrap();
     let weights = ppo.weights();
     let policy = Policy::from_weights(&weights).unwrap();
     let mut collector = Collector::new(&scenario, cfg.n_envs, 3);
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let mut out = Rollout::default();
-    collector.collect(&policy, cfg.rollout_steps, &mut rng, &mut out).unwrap();
+    collector
+        .collect(&policy, cfg.rollout_steps, &mut rng, &mut out)
+        .unwrap();
     (out, weights.to_bytes().len())
 }
 
 async fn ingest(batch: &Rollout, clients: usize, batches_per_client: u64) -> f64 {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let (published, _) = watch::channel(Published { version: 0, weights: Default::default(), finished: false });
+    let (published, _) = watch::channel(Published {
+        version: 0,
+        weights: Default::default(),
+        finished: false,
+    });
     let (stop_tx, stop_rx) = watch::channel(false);
     let (batch_tx, mut batch_rx) = mpsc::channel(64);
     let dist = DistributedConfig::default();
@@ -107,11 +130,14 @@ async fn ingest(batch: &Rollout, clients: usize, batches_per_client: u64) -> f64
         .max_decoding_message_size(dist.max_message_bytes);
     let mut stop = stop_rx.clone();
     let server = tokio::spawn(
-        tonic::transport::Server::builder()
+        server::serve::server_builder()
             .add_service(svc)
-            .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async move {
-                let _ = stop.wait_for(|s| *s).await;
-            }),
+            .serve_with_incoming_shutdown(
+                tokio_stream::wrappers::TcpListenerStream::new(listener),
+                async move {
+                    let _ = stop.wait_for(|s| *s).await;
+                },
+            ),
     );
     let total = clients as u64 * batches_per_client;
     let counter = tokio::spawn(async move {
@@ -133,22 +159,49 @@ async fn ingest(batch: &Rollout, clients: usize, batches_per_client: u64) -> f64
     for _ in 0..clients {
         let template = batch.clone();
         senders.push(tokio::spawn(async move {
-            let mut client = LearnerClient::connect(format!("http://{addr}")).await.unwrap().max_encoding_message_size(usize::MAX);
+            let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+                .unwrap()
+                .initial_stream_window_size(8 * 1024 * 1024)
+                .initial_connection_window_size(16 * 1024 * 1024)
+                .connect()
+                .await
+                .unwrap();
+            let mut client = LearnerClient::new(channel).max_encoding_message_size(usize::MAX);
             let (tx, rx) = mpsc::channel(8);
             tx.send(v1::WorkerMessage {
-                kind: Some(worker_message::Kind::Join(v1::Join { name: "synthetic".into(), max_envs: 1 << 20, protocol_version: proto::PROTOCOL_VERSION })),
+                kind: Some(worker_message::Kind::Join(v1::Join {
+                    name: "synthetic".into(),
+                    max_envs: 1 << 20,
+                    protocol_version: proto::PROTOCOL_VERSION,
+                })),
             })
             .await
             .unwrap();
-            let mut inbound = client.session(ReceiverStream::new(rx)).await.unwrap().into_inner();
-            let Some(learner_message::Kind::Assignment(a)) = inbound.message().await.unwrap().and_then(|m| m.kind) else {
+            let mut inbound = client
+                .session(ReceiverStream::new(rx))
+                .await
+                .unwrap()
+                .into_inner();
+            let Some(learner_message::Kind::Assignment(a)) =
+                inbound.message().await.unwrap().and_then(|m| m.kind)
+            else {
                 panic!("no assignment")
             };
             // Pre-encode nothing: building the message is the worker's cost; prost encoding on
             // the client side runs on the client's tasks, decoding on the server's.
             for seq in 0..batches_per_client {
-                let msg = v1::RolloutBatch::from(TaggedRollout { worker_id: a.worker_id, sequence: seq, rollout: template.clone() });
-                if tx.send(v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(msg)) }).await.is_err() {
+                let msg = v1::RolloutBatch::from(TaggedRollout {
+                    worker_id: a.worker_id,
+                    sequence: seq,
+                    rollout: template.clone(),
+                });
+                if tx
+                    .send(v1::WorkerMessage {
+                        kind: Some(worker_message::Kind::Batch(msg)),
+                    })
+                    .await
+                    .is_err()
+                {
                     break;
                 }
             }
@@ -165,16 +218,25 @@ async fn ingest(batch: &Rollout, clients: usize, batches_per_client: u64) -> f64
     }
     let _ = server.await;
     let rejects = shared.counters.rejects();
-    assert!(rejects.is_empty(), "synthetic batches were rejected: {rejects:?}");
+    assert!(
+        rejects.is_empty(),
+        "synthetic batches were rejected: {rejects:?}"
+    );
     rate
 }
 
 fn main() {
     // `cargo bench` passes --bench; there is nothing to parse.
-    let updates: u64 = std::env::var("WAVEBREAK_BENCH_UPDATES").ok().and_then(|s| s.parse().ok()).unwrap_or(10);
+    let updates: u64 = std::env::var("WAVEBREAK_BENCH_UPDATES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
     let cfg = TrainConfig::default();
     println!("# wavebreak distributed benchmark");
-    println!("cores: {}", std::thread::available_parallelism().map_or(0, |n| n.get()));
+    println!(
+        "cores: {}",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
     println!(
         "shape: scenario {}, {} envs x {} steps per collector, {} updates",
         cfg.scenario, cfg.n_envs, cfg.rollout_steps, updates
@@ -182,31 +244,94 @@ fn main() {
 
     let (batch, weight_bytes) = real_batch(&cfg);
     let samples = batch.samples();
-    let wire = v1::RolloutBatch::from(TaggedRollout { worker_id: 1, sequence: 0, rollout: batch.clone() });
-    let batch_bytes = v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(wire)) }.encoded_len();
+    let wire = v1::RolloutBatch::from(TaggedRollout {
+        worker_id: 1,
+        sequence: 0,
+        rollout: batch.clone(),
+    });
+    let batch_bytes = v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Batch(wire)),
+    }
+    .encoded_len();
     println!();
     println!("## bytes on the wire");
-    println!("rollout batch: {batch_bytes} bytes for {samples} env steps = {:.1} bytes/env-step", batch_bytes as f64 / samples as f64);
+    println!(
+        "rollout batch: {batch_bytes} bytes for {samples} env steps = {:.1} bytes/env-step",
+        batch_bytes as f64 / samples as f64
+    );
     println!(
         "policy update: {weight_bytes} bytes per version = {:.1} bytes/env-step with 1 worker, {:.1} with 2",
         weight_bytes as f64 / samples as f64,
         weight_bytes as f64 / (2 * samples) as f64
     );
 
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
     println!();
-    println!("## learner ingest (decode + convert + validate + queue; no PPO update)");
+    println!("## learner ingest, one core, no network (decode + convert + validate)");
+    let encoded = v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Batch(v1::RolloutBatch::from(
+            TaggedRollout {
+                worker_id: 1,
+                sequence: 0,
+                rollout: batch.clone(),
+            },
+        ))),
+    }
+    .encode_to_vec();
+    let reps = 200u64;
+    let t0 = Instant::now();
+    for seq in 0..reps {
+        let msg = v1::WorkerMessage::decode(encoded.as_slice()).unwrap();
+        let Some(worker_message::Kind::Batch(b)) = msg.kind else {
+            unreachable!()
+        };
+        let mut t = TaggedRollout::try_from(b).unwrap();
+        t.sequence = seq;
+        let e = server::validate::Expectation {
+            worker_id: 1,
+            last_sequence: seq.checked_sub(1),
+            n_steps: t.rollout.n_steps,
+            n_envs: t.rollout.n_envs,
+            obs_dim: t.rollout.obs_dim,
+            act_dim: t.rollout.act_dim,
+            current_version: 0,
+            sent_version: Some(0),
+            max_lag: 0,
+        };
+        server::validate::check_batch(1, seq, &t.rollout, &e).unwrap();
+        t.rollout.validate().unwrap();
+    }
+    let per = t0.elapsed().as_secs_f64() / reps as f64;
+    println!(
+        "{:.2} ms per batch = {:.0} env-steps/s per core",
+        per * 1e3,
+        samples as f64 / per
+    );
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    println!();
+    println!(
+        "## learner ingest over loopback gRPC (synthetic clients on the same cores; no PPO update)"
+    );
     for clients in [1usize, 4] {
         let rate = rt.block_on(ingest(&batch, clients, 60 / clients as u64));
         println!("{clients} synthetic workers: {rate:.0} env-steps/s");
     }
 
+    if std::env::var_os("WAVEBREAK_BENCH_SKIP_TRAIN").is_some() {
+        return;
+    }
     println!();
     println!("## end-to-end training (env-steps/s, including PPO updates)");
     let base = local(updates);
     println!("single process (train_local): {base:.0} env-steps/s");
     for workers in [1usize, 2] {
         let rate = rt.block_on(distributed(updates, workers));
-        println!("distributed, {workers} worker(s) over loopback gRPC: {rate:.0} env-steps/s ({:+.1}% vs single process)", 100.0 * (rate / base - 1.0));
+        println!(
+            "distributed, {workers} worker(s) over loopback gRPC: {rate:.0} env-steps/s ({:+.1}% vs single process)",
+            100.0 * (rate / base - 1.0)
+        );
     }
 }

@@ -22,7 +22,10 @@ pub struct TokenCheck {
 impl TokenCheck {
     /// A check for `token` (`None` lets every request through).
     pub fn new(token: Option<&str>, counters: Arc<Counters>) -> TokenCheck {
-        TokenCheck { expected: token.map(|t| Arc::from(t.as_bytes())), counters }
+        TokenCheck {
+            expected: token.map(|t| Arc::from(t.as_bytes())),
+            counters,
+        }
     }
 
     /// Whether the given metadata value (`Bearer <token>`) carries the expected token.
@@ -44,11 +47,18 @@ impl TokenCheck {
     /// The interceptor function.
     #[allow(clippy::result_large_err)]
     pub fn check(&self, req: Request<()>) -> Result<Request<()>, Status> {
-        let header = req.metadata().get(proto::AUTHORIZATION_HEADER).map(|v| v.as_bytes());
+        let header = req
+            .metadata()
+            .get(proto::AUTHORIZATION_HEADER)
+            .map(|v| v.as_bytes());
         if self.accepts(header) {
             Ok(req)
         } else {
-            let reason = if header.is_none() { "missing token" } else { "wrong token" };
+            let reason = if header.is_none() {
+                "missing token"
+            } else {
+                "wrong token"
+            };
             self.counters.count_unauthenticated();
             tracing::warn!(reason, "refused a request without a valid token");
             Err(Status::unauthenticated(format!(

@@ -20,9 +20,8 @@ use sim::Scenario;
 
 /// Default constant speed of the constant-speed baseline, as a fraction of V_max.
 ///
-/// On the shockwave benchmark the AV never drives faster than about 0.45 V_max (it is always in
-/// dense traffic), so any constant at or above 0.5 coincides with no control; 0.4 is the largest
-/// round value that actually constrains it.
+/// On the shockwave benchmark the arriving traffic drives at about 0.55-0.65 V_max and the
+/// discharge at 0.5, so 0.4 constrains the AV for most of the episode without stopping it.
 pub const DEFAULT_CONSTANT_SPEED: f64 = 0.4;
 
 /// Parameters of the density rule (see the module documentation).
@@ -38,10 +37,10 @@ pub struct RuleParams {
 
 impl Default for RuleParams {
     /// 30% of the road ahead, threshold 0.8 rho_max, slow to 0.05 V_max: the best minimum flux
-    /// of a small grid (lookahead 0.1-0.3, threshold 0.6-0.8, slow 0.05-0.25) on the shockwave
+    /// of a small grid (lookahead 0.1-0.3, threshold 0.5-0.8, slow 0.05-0.3) on the shockwave
     /// benchmark, measured on the training runs' evaluation seeds (1 000 000..), not the held-out
-    /// ones. It raises the minimum flux and the average speed a little and roughly doubles the
-    /// speed deviation: a stopped AV is a sharp speed jump (see docs/results.md).
+    /// ones. It raises the minimum flux (~+10%) and the average speed (~+2%) and roughly doubles
+    /// the speed deviation: an almost stopped AV is a sharp speed jump (see docs/results.md).
     fn default() -> Self {
         RuleParams {
             lookahead: 0.3,

@@ -108,16 +108,32 @@ impl DistributedConfig {
             message: format!("distributed.{field} = {value}: expected {expected}"),
         };
         if !(self.sync_timeout_secs.is_finite() && self.sync_timeout_secs > 0.0) {
-            return Err(bad("sync_timeout_secs", self.sync_timeout_secs.to_string(), "a positive number of seconds"));
+            return Err(bad(
+                "sync_timeout_secs",
+                self.sync_timeout_secs.to_string(),
+                "a positive number of seconds",
+            ));
         }
         if !(self.worker_timeout_secs.is_finite() && self.worker_timeout_secs > 0.0) {
-            return Err(bad("worker_timeout_secs", self.worker_timeout_secs.to_string(), "a positive number of seconds"));
+            return Err(bad(
+                "worker_timeout_secs",
+                self.worker_timeout_secs.to_string(),
+                "a positive number of seconds",
+            ));
         }
         if self.heartbeat_secs == 0 || f64::from(self.heartbeat_secs) >= self.worker_timeout_secs {
-            return Err(bad("heartbeat_secs", self.heartbeat_secs.to_string(), "at least 1 and below worker_timeout_secs"));
+            return Err(bad(
+                "heartbeat_secs",
+                self.heartbeat_secs.to_string(),
+                "at least 1 and below worker_timeout_secs",
+            ));
         }
         if self.max_message_bytes < 64 * 1024 {
-            return Err(bad("max_message_bytes", self.max_message_bytes.to_string(), "at least 65536"));
+            return Err(bad(
+                "max_message_bytes",
+                self.max_message_bytes.to_string(),
+                "at least 65536",
+            ));
         }
         if self.async_batches == 0 {
             return Err(bad("async_batches", "0".into(), "at least 1"));
@@ -159,16 +175,21 @@ pub struct RunConfig {
 impl RunConfig {
     /// Parses the text of a run file (see the module docs); `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<RunConfig, ConfigFileError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigFileError::Invalid {
-            origin: origin.to_string(),
-            message: e.to_string(),
-        })?;
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigFileError::Invalid {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })?;
         let distributed = match table.remove("distributed") {
             None => DistributedConfig::default(),
-            Some(value) => value.try_into().map_err(|e: toml::de::Error| ConfigFileError::Invalid {
-                origin: origin.to_string(),
-                message: format!("[distributed]: {e}"),
-            })?,
+            Some(value) => {
+                value
+                    .try_into()
+                    .map_err(|e: toml::de::Error| ConfigFileError::Invalid {
+                        origin: origin.to_string(),
+                        message: format!("[distributed]: {e}"),
+                    })?
+            }
         };
         let rest = toml::to_string(&table).map_err(|e| ConfigFileError::Invalid {
             origin: origin.to_string(),
@@ -181,8 +202,10 @@ impl RunConfig {
 
     /// Reads a run file.
     pub fn load(path: &Path) -> Result<RunConfig, ConfigFileError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigFileError::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 

@@ -109,6 +109,8 @@ struct RunResult {
     env_steps: u64,
     /// (env steps, mean training return) after every update, including before a resume.
     curve: Vec<(f64, f64)>,
+    /// True when this invocation applied no update (the run was already finished).
+    resumed_finished: bool,
 }
 
 /// Progress: an indicatif bar on a terminal, plain lines on stderr otherwise.
@@ -270,8 +272,17 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         .iter()
         .map(|e| (e.name.clone(), None, e.per_seed[0].clone()))
         .collect();
+    let mut returns_md = String::from(
+        "## Episode return against no control, under each configuration's own weights\n\n\
+         Did PPO beat \"drive at V_max\" on the reward it was trained for? Mean over held-out \
+         episodes; per training seed.\n\n| configuration | no control | PPO (per seed) | best seed - no control |\n|---|---:|---|---:|\n",
+    );
     for (row, w) in TABLE1_WEIGHTS.iter().enumerate() {
         let scenario = benchmark.with_reward_weights(*w);
+        let nc_w =
+            eval::evaluate_baselines(&scenario, &[crate::baselines::Baseline::NoControl], &seeds)?
+                .remove(0)
+                .mean(Metric::Return);
         let mut per_seed = Vec::new();
         for (spec, res) in specs
             .iter()
@@ -296,6 +307,18 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
             per_seed_rows.push((name, Some(spec.seed), ev.clone()));
             per_seed.push(ev);
         }
+        let rets: Vec<f64> = per_seed.iter().map(|e| e.mean(Metric::Return)).collect();
+        let best = rets.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let _ = writeln!(
+            returns_md,
+            "| {} | {nc_w:.4} | {} | {:+.4} |",
+            report::weights_label(w),
+            rets.iter()
+                .map(|r| format!("{r:.4}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            best - nc_w
+        );
         entries.push(TableEntry {
             name: table1_name(w),
             weights: Some(*w),
@@ -303,7 +326,9 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         });
     }
     report::write(&out.join("table.csv"), &report::table_csv(&entries))?;
-    let table_md = report::table_md(&entries, seeds.len(), args.seeds as usize);
+    let mut table_md = report::table_md(&entries, seeds.len(), args.seeds as usize);
+    table_md.push('\n');
+    table_md.push_str(&returns_md);
     report::write(&out.join("table.md"), &table_md)?;
     report::write(
         &out.join("evaluations.csv"),
@@ -549,7 +574,19 @@ fn train_one(
     let dir = out.join("runs").join(&spec.id);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let scenario_path = dir.join("scenario.toml");
-    report::write(&scenario_path, &spec.scenario.to_toml_string())?;
+    let text = spec.scenario.to_toml_string();
+    // Resuming a run against a changed scenario would mix two problems in one policy.
+    if let Ok(old) = std::fs::read_to_string(&scenario_path)
+        && old != text
+    {
+        return Err(UsageError(format!(
+            "{} differs from the scenario this invocation would train on: the run was started on \
+             another scenario (or build); use a fresh --out",
+            scenario_path.display()
+        ))
+        .into());
+    }
+    report::write(&scenario_path, &text)?;
     let cfg = TrainConfig {
         scenario: scenario_path.display().to_string(),
         seed: spec.seed,
@@ -611,6 +648,7 @@ fn train_one(
         wall_time_s: outcome.wall_time_s,
         env_steps: outcome.env_steps,
         curve: read_curve(&curve_path)?,
+        resumed_finished: counted == 0,
     })
 }
 
@@ -934,6 +972,14 @@ fn readme(r: &ReadmeInputs<'_>) -> String {
     s.push_str("- Baselines:\n");
     for b in r.baselines {
         let _ = writeln!(s, "  - `{}`: {}", b.name(), b.describe());
+    }
+    let reused = r.results.iter().filter(|x| x.resumed_finished).count();
+    if reused > 0 {
+        let _ = writeln!(
+            s,
+            "- {reused} of the {} training runs were already finished in this folder and were not retrained by this invocation: the wall time above excludes their training; their own training wall times (from their checkpoints) are in the table below.",
+            r.results.len()
+        );
     }
     s.push_str("\n## Training runs\n\n| run | env steps | wall time (s) | final mean training return |\n|---|---:|---:|---:|\n");
     for (spec, res) in r.specs.iter().zip(r.results) {

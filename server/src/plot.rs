@@ -264,6 +264,18 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
+/// Axis tick text: `250k`, `1.5M` for large values, else at most three decimals.
+fn tick_label(x: f64) -> String {
+    let a = x.abs();
+    if a >= 1e6 {
+        format!("{}M", (x / 1e6 * 100.0).round() / 100.0)
+    } else if a >= 1e4 {
+        format!("{}k", (x / 1e3 * 10.0).round() / 10.0)
+    } else {
+        format!("{}", (x * 1000.0).round() / 1000.0)
+    }
+}
+
 /// Draws line series (with optional bands) on common axes, with a legend, to a PNG.
 pub fn line_chart_png(
     path: &Path,
@@ -314,6 +326,7 @@ pub fn line_chart_png(
         .configure_mesh()
         .x_desc(axes.0)
         .y_desc(axes.1)
+        .x_label_formatter(&|x| tick_label(*x))
         .label_style(("sans-serif", 14))
         .light_line_style(WHITE.mix(0.0))
         .draw()

@@ -60,7 +60,11 @@ pub const KEEP_GONE: Duration = Duration::from_secs(120);
 impl Registry {
     /// An empty registry that admits at most `max_workers` live workers.
     pub fn new(max_workers: usize) -> Registry {
-        Registry { workers: BTreeMap::new(), joins: 0, max_workers }
+        Registry {
+            workers: BTreeMap::new(),
+            joins: 0,
+            max_workers,
+        }
     }
 
     /// Registers a new stream; returns its worker id (ids start at 1 and are never reused).
@@ -103,7 +107,10 @@ impl Registry {
 
     /// Live entries.
     pub fn live(&self) -> impl Iterator<Item = (u64, &WorkerEntry)> {
-        self.workers.iter().filter(|(_, w)| w.is_live()).map(|(id, w)| (*id, w))
+        self.workers
+            .iter()
+            .filter(|(_, w)| w.is_live())
+            .map(|(id, w)| (*id, w))
     }
 
     /// Notes a message from `id`.
@@ -145,12 +152,16 @@ impl Registry {
 
     /// Live workers that were sent `version` (the sync barrier waits for exactly these).
     pub fn expected_for(&self, version: u64) -> Vec<u64> {
-        self.live().filter(|(_, w)| w.sent_version == Some(version)).map(|(id, _)| id).collect()
+        self.live()
+            .filter(|(_, w)| w.sent_version == Some(version))
+            .map(|(id, _)| id)
+            .collect()
     }
 
     /// Forgets workers gone for longer than [`KEEP_GONE`].
     pub fn prune(&mut self, now: Instant) {
-        self.workers.retain(|_, w| w.gone_at.is_none_or(|t| now.duration_since(t) < KEEP_GONE));
+        self.workers
+            .retain(|_, w| w.gone_at.is_none_or(|t| now.duration_since(t) < KEEP_GONE));
     }
 
     /// Status rows for the dashboard.
@@ -158,7 +169,11 @@ impl Registry {
         self.workers
             .iter()
             .map(|(id, w)| {
-                let alive_for = w.gone_at.unwrap_or(now).duration_since(w.joined).as_secs_f64();
+                let alive_for = w
+                    .gone_at
+                    .unwrap_or(now)
+                    .duration_since(w.joined)
+                    .as_secs_f64();
                 let state = if !w.is_live() {
                     WorkerState::Gone
                 } else if w.sent_version.is_some() && w.delivered_version == w.sent_version {
@@ -173,7 +188,11 @@ impl Registry {
                     envs: w.envs,
                     batches: w.batches,
                     env_steps: w.env_steps,
-                    steps_per_sec: if alive_for > 0.0 { w.env_steps as f64 / alive_for } else { 0.0 },
+                    steps_per_sec: if alive_for > 0.0 {
+                        w.env_steps as f64 / alive_for
+                    } else {
+                        0.0
+                    },
                     last_seen_secs: now.duration_since(w.last_seen).as_secs_f64(),
                     policy_version: w.sent_version,
                     state,
@@ -194,7 +213,10 @@ mod tests {
         let (a, _) = reg.join("a".into(), None, 4, now).unwrap();
         let (b, _) = reg.join("b".into(), None, 4, now).unwrap();
         assert_eq!((a, b), (1, 2));
-        assert_eq!(reg.join("c".into(), None, 4, now).unwrap_err(), RejectReason::TooManyWorkers);
+        assert_eq!(
+            reg.join("c".into(), None, 4, now).unwrap_err(),
+            RejectReason::TooManyWorkers
+        );
         reg.sent(a, 0);
         reg.sent(b, 0);
         assert_eq!(reg.expected_for(0), vec![1, 2]);

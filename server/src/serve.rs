@@ -131,13 +131,16 @@ pub struct UpdateReport {
     pub episodes: EpisodeMeans,
 }
 
+/// A progress callback, called after every update.
+pub type OnUpdate = Box<dyn FnMut(&UpdateReport) + Send>;
+
 /// Ways to watch a running service.
 #[derive(Default)]
 pub struct Hooks {
     /// Kept current (the dashboard reads it).
     pub status: StatusHandle,
     /// Called after every update (the CLI prints a progress line).
-    pub on_update: Option<Box<dyn FnMut(&UpdateReport) + Send>>,
+    pub on_update: Option<OnUpdate>,
 }
 
 /// How a service ended.
@@ -184,7 +187,10 @@ pub async fn serve_with(
         )));
     }
     std::fs::create_dir_all(&config.run_dir).map_err(io(&config.run_dir))?;
-    write_file(&config.run_dir.join("config.toml"), config.run.to_toml_string().as_bytes())?;
+    write_file(
+        &config.run_dir.join("config.toml"),
+        config.run.to_toml_string().as_bytes(),
+    )?;
     let store = CheckpointStore::new(config.run_dir.join("checkpoints"), train.keep_checkpoints)?;
 
     let resumed = if config.resume {
@@ -203,7 +209,11 @@ pub async fn serve_with(
                         l.act_dim()
                     )));
                 }
-                tracing::info!(version = l.version(), env_steps = meta.env_steps, "resumed from checkpoint");
+                tracing::info!(
+                    version = l.version(),
+                    env_steps = meta.env_steps,
+                    "resumed from checkpoint"
+                );
                 Some((l, meta.env_steps))
             }
             None => {
@@ -216,7 +226,10 @@ pub async fn serve_with(
     };
     let (ppo, env_steps) = match resumed {
         Some(r) => r,
-        None => (PpoLearner::new(train.resolved_ppo(), obs_dim, act_dim, train.seed)?, 0),
+        None => (
+            PpoLearner::new(train.resolved_ppo(), obs_dim, act_dim, train.seed)?,
+            0,
+        ),
     };
 
     let counters = Arc::new(Counters::default());
@@ -248,9 +261,10 @@ pub async fn serve_with(
     });
 
     // The gRPC server.
-    let learner_service = proto::v1::learner_server::LearnerServer::new(LearnerService::new(shared.clone()))
-        .max_decoding_message_size(dist.max_message_bytes)
-        .max_encoding_message_size(dist.max_message_bytes);
+    let learner_service =
+        proto::v1::learner_server::LearnerServer::new(LearnerService::new(shared.clone()))
+            .max_decoding_message_size(dist.max_message_bytes)
+            .max_encoding_message_size(dist.max_message_bytes);
     let learner_service = tonic::service::interceptor::InterceptedService::new(
         learner_service,
         TokenCheck::new(config.token.as_deref(), counters.clone()),
@@ -263,10 +277,7 @@ pub async fn serve_with(
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .build_v1()
         .map_err(|e| ServeError::Config(format!("reflection: {e}")))?;
-    let mut builder = Server::builder()
-        .tcp_nodelay(true)
-        .http2_keepalive_interval(Some(Duration::from_secs(10)))
-        .http2_keepalive_timeout(Some(Duration::from_secs(20)));
+    let mut builder = server_builder();
     if let Some(tls) = &config.tls {
         builder = builder.tls_config(
             ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)),
@@ -350,7 +361,10 @@ pub async fn serve_with(
     if finished {
         // Sessions forward `finished` as a Finished message and close their streams.
         let current = shared.published.borrow().clone();
-        shared.published.send_replace(Published { finished: true, ..current });
+        shared.published.send_replace(Published {
+            finished: true,
+            ..current
+        });
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
     health_reporter
@@ -380,9 +394,30 @@ pub async fn serve_with(
     })
 }
 
+/// HTTP/2 flow-control windows. A batch is ~0.5 MB; with h2's 64 KiB default stream window
+/// every batch would wait for several WINDOW_UPDATE round trips.
+pub const STREAM_WINDOW_BYTES: u32 = 8 * 1024 * 1024;
+/// Connection-level window (all streams of one worker connection).
+pub const CONNECTION_WINDOW_BYTES: u32 = 16 * 1024 * 1024;
+
+/// The tonic server settings of the learner: keepalive, no Nagle, large flow-control windows.
+pub fn server_builder() -> Server {
+    Server::builder()
+        .tcp_nodelay(true)
+        .initial_stream_window_size(STREAM_WINDOW_BYTES)
+        .initial_connection_window_size(CONNECTION_WINDOW_BYTES)
+        .http2_keepalive_interval(Some(Duration::from_secs(10)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+}
+
 fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
     let workers = shared.registry().statuses(Instant::now());
-    let rejects = shared.counters.rejects().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    let rejects = shared
+        .counters
+        .rejects()
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
     status.update(|s| {
         s.workers = workers;
         s.rejects = rejects;
@@ -391,7 +426,10 @@ fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ServeError + '_ {
-    move |source| ServeError::Io { path: path.to_path_buf(), source }
+    move |source| ServeError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ServeError> {
@@ -440,7 +478,8 @@ impl Trainer {
 
     fn done(&self) -> bool {
         let max_updates = self.config.run.distributed.max_updates;
-        self.env_steps >= self.config.run.train.total_env_steps || (max_updates > 0 && self.updates >= max_updates)
+        self.env_steps >= self.config.run.train.total_env_steps
+            || (max_updates > 0 && self.updates >= max_updates)
     }
 
     /// Trains until the budget is spent; returns true then.
@@ -460,7 +499,8 @@ impl Trainer {
                 f(&report);
             }
             let every = self.config.run.train.checkpoint_every;
-            if every > 0 && report.version % every == 0
+            if every > 0
+                && report.version % every == 0
                 && let Some(ppo) = self.ppo.take()
             {
                 self.ppo = Some(self.checkpoint(ppo).await?);
@@ -482,14 +522,32 @@ impl Trainer {
             let expected = self.shared.registry().expected_for(k);
             let min_workers = self.config.run.distributed.min_workers.max(1);
             if got.len() >= min_workers && expected.iter().all(|id| got.contains_key(id)) {
-                return Some(Gathered { batches: got.into_values().collect(), timed_out: false, from_version: k, wait: began.elapsed() });
+                return Some(Gathered {
+                    batches: got.into_values().collect(),
+                    timed_out: false,
+                    from_version: k,
+                    wait: began.elapsed(),
+                });
             }
             if let Some(t) = first_at
                 && t.elapsed() >= timeout
             {
-                let missing: Vec<u64> = expected.iter().filter(|id| !got.contains_key(id)).copied().collect();
-                tracing::warn!(version = k, ?missing, "sync barrier timed out; updating with the batches that arrived");
-                return Some(Gathered { batches: got.into_values().collect(), timed_out: true, from_version: k, wait: began.elapsed() });
+                let missing: Vec<u64> = expected
+                    .iter()
+                    .filter(|id| !got.contains_key(id))
+                    .copied()
+                    .collect();
+                tracing::warn!(
+                    version = k,
+                    ?missing,
+                    "sync barrier timed out; updating with the batches that arrived"
+                );
+                return Some(Gathered {
+                    batches: got.into_values().collect(),
+                    timed_out: true,
+                    from_version: k,
+                    wait: began.elapsed(),
+                });
             }
             tokio::select! {
                 _ = stopped(stop) => return None,
@@ -498,11 +556,11 @@ impl Trainer {
                     if a.rollout.policy_version != k {
                         self.shared.counters.count(RejectReason::StaleVersion);
                         tracing::debug!(worker_id = a.worker_id, version = a.rollout.policy_version, current = k, "dropping a late batch");
-                    } else if got.contains_key(&a.worker_id) {
-                        self.shared.counters.count(RejectReason::Duplicate);
-                    } else {
+                    } else if let std::collections::btree_map::Entry::Vacant(slot) = got.entry(a.worker_id) {
                         first_at.get_or_insert_with(Instant::now);
-                        got.insert(a.worker_id, a);
+                        slot.insert(a);
+                    } else {
+                        self.shared.counters.count(RejectReason::Duplicate);
                     }
                 }
                 _ = tick.tick() => {}
@@ -532,7 +590,12 @@ impl Trainer {
         }
         // Deterministic order whatever the arrival order.
         got.sort_by_key(|a| (a.worker_id, a.sequence));
-        Some(Gathered { batches: got, timed_out: false, from_version: k, wait: began.elapsed() })
+        Some(Gathered {
+            batches: got,
+            timed_out: false,
+            from_version: k,
+            wait: began.elapsed(),
+        })
     }
 
     async fn update(&mut self, g: Gathered) -> Result<UpdateReport, ServeError> {
@@ -592,7 +655,11 @@ impl Trainer {
             s.updates = report.updates;
             s.batches_used += report.batches.len() as u64;
             s.steps_this_process += steps_here;
-            s.env_steps_per_sec = if elapsed > 0.0 { s.steps_this_process as f64 / elapsed } else { 0.0 };
+            s.env_steps_per_sec = if elapsed > 0.0 {
+                s.steps_this_process as f64 / elapsed
+            } else {
+                0.0
+            };
             s.last_update = Some(stats);
             if episodes.episodes > 0 {
                 s.last_episodes = Some(episodes);
@@ -601,13 +668,20 @@ impl Trainer {
         refresh_status(&self.shared, &self.status, self.started);
         let snapshot = self.status.snapshot();
         write_json(&self.config.run_dir.join("status.json"), &snapshot)?;
-        Ok(UpdateReport { env_steps_per_sec: snapshot.env_steps_per_sec, ..report })
+        Ok(UpdateReport {
+            env_steps_per_sec: snapshot.env_steps_per_sec,
+            ..report
+        })
     }
 
     /// Saves a checkpoint of `ppo` (on a blocking thread) and hands it back.
     async fn checkpoint(&self, ppo: PpoLearner) -> Result<PpoLearner, ServeError> {
         let store = self.store.clone();
-        let ret = self.status.snapshot().last_episodes.map(|e| e.episode_return);
+        let ret = self
+            .status
+            .snapshot()
+            .last_episodes
+            .map(|e| e.episode_return);
         let meta = CheckpointMeta::new(
             self.env_steps,
             vec![self.config.run.train.seed],
@@ -630,6 +704,10 @@ impl Trainer {
 fn append_jsonl(path: &Path, value: &impl Serialize) -> Result<(), ServeError> {
     let mut line = serde_json::to_vec(value).map_err(|e| ServeError::Config(e.to_string()))?;
     line.push(b'\n');
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io(path))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(io(path))?;
     f.write_all(&line).map_err(io(path))
 }

@@ -123,7 +123,8 @@ type Outbound = mpsc::Sender<Result<v1::LearnerMessage, Status>>;
 
 #[tonic::async_trait]
 impl v1::learner_server::Learner for LearnerService {
-    type SessionStream = Pin<Box<dyn tokio_stream::Stream<Item = Result<v1::LearnerMessage, Status>> + Send>>;
+    type SessionStream =
+        Pin<Box<dyn tokio_stream::Stream<Item = Result<v1::LearnerMessage, Status>> + Send>>;
 
     async fn session(
         &self,
@@ -133,13 +134,29 @@ impl v1::learner_server::Learner for LearnerService {
         let mut inbound = request.into_inner();
         let shared = &self.shared;
         let first = match tokio::time::timeout(JOIN_TIMEOUT, inbound.message()).await {
-            Err(_) => return Err(reject(shared, RejectReason::Protocol, "no Join within 10 s")),
+            Err(_) => {
+                return Err(reject(
+                    shared,
+                    RejectReason::Protocol,
+                    "no Join within 10 s",
+                ));
+            }
             Ok(Err(status)) => return Err(inbound_error(shared, status)),
-            Ok(Ok(None)) => return Err(reject(shared, RejectReason::Protocol, "stream closed before Join")),
+            Ok(Ok(None)) => {
+                return Err(reject(
+                    shared,
+                    RejectReason::Protocol,
+                    "stream closed before Join",
+                ));
+            }
             Ok(Ok(Some(m))) => m,
         };
         let Some(worker_message::Kind::Join(join)) = first.kind else {
-            return Err(reject(shared, RejectReason::Protocol, "the first message must be a Join"));
+            return Err(reject(
+                shared,
+                RejectReason::Protocol,
+                "the first message must be a Join",
+            ));
         };
         if join.protocol_version != proto::PROTOCOL_VERSION {
             return Err(reject(
@@ -153,14 +170,21 @@ impl v1::learner_server::Learner for LearnerService {
             ));
         }
         if join.max_envs == 0 {
-            return Err(reject(shared, RejectReason::Protocol, "Join.max_envs must be at least 1"));
+            return Err(reject(
+                shared,
+                RejectReason::Protocol,
+                "Join.max_envs must be at least 1",
+            ));
         }
         let t = &shared.template;
         if (join.max_envs as usize) < t.min_envs {
             return Err(reject(
                 shared,
                 RejectReason::Protocol,
-                &format!("this run needs workers with at least {} environments, the worker offers {}", t.min_envs, join.max_envs),
+                &format!(
+                    "this run needs workers with at least {} environments, the worker offers {}",
+                    t.min_envs, join.max_envs
+                ),
             ));
         }
         let n_envs = t.n_envs.min(join.max_envs as usize);
@@ -169,7 +193,13 @@ impl v1::learner_server::Learner for LearnerService {
             let mut reg = shared.registry();
             match reg.join(name.clone(), addr, n_envs, Instant::now()) {
                 Ok((id, entry)) => (id, entry.join_index),
-                Err(reason) => return Err(reject(shared, reason, "the learner has its maximum number of workers")),
+                Err(reason) => {
+                    return Err(reject(
+                        shared,
+                        reason,
+                        "the learner has its maximum number of workers",
+                    ));
+                }
             }
         };
         let assignment = v1::Assignment {
@@ -190,7 +220,12 @@ impl v1::learner_server::Learner for LearnerService {
         let (tx, rx) = mpsc::channel(OUTBOUND_CAPACITY);
         // The channel is empty and has room for both, so these cannot fail.
         let _ = tx.try_send(Ok(message(learner_message::Kind::Assignment(assignment))));
-        let session = Session { shared: self.shared.clone(), worker_id, addr, tx };
+        let session = Session {
+            shared: self.shared.clone(),
+            worker_id,
+            addr,
+            tx,
+        };
         tokio::spawn(session.run(inbound));
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
@@ -309,7 +344,10 @@ impl Session {
 
     async fn send_published(&self, p: &Published) -> Result<(), End> {
         if p.finished {
-            self.send(learner_message::Kind::Finished(v1::Finished { version: p.version })).await?;
+            self.send(learner_message::Kind::Finished(v1::Finished {
+                version: p.version,
+            }))
+            .await?;
             return Err(End::Quiet);
         }
         self.send(learner_message::Kind::Policy(v1::PolicyUpdate {
@@ -325,8 +363,13 @@ impl Session {
         self.shared.registry().seen(self.worker_id, Instant::now());
         match msg.kind {
             Some(worker_message::Kind::Heartbeat(_)) => Ok(()),
-            Some(worker_message::Kind::Join(_)) => Err(self.fatal(Reject::new(RejectReason::Protocol, "a second Join"))),
-            None => Err(self.fatal(Reject::new(RejectReason::Protocol, "an empty WorkerMessage"))),
+            Some(worker_message::Kind::Join(_)) => {
+                Err(self.fatal(Reject::new(RejectReason::Protocol, "a second Join")))
+            }
+            None => Err(self.fatal(Reject::new(
+                RejectReason::Protocol,
+                "an empty WorkerMessage",
+            ))),
             Some(worker_message::Kind::Batch(batch)) => self.handle_batch(batch).await,
         }
     }
@@ -346,7 +389,10 @@ impl Session {
         let expectation = {
             let reg = self.shared.registry();
             let Some(w) = reg.get(self.worker_id) else {
-                return Err(self.fatal(Reject::new(RejectReason::UnknownWorker, "worker not registered")));
+                return Err(self.fatal(Reject::new(
+                    RejectReason::UnknownWorker,
+                    "worker not registered",
+                )));
             };
             Expectation {
                 worker_id: self.worker_id,
@@ -360,12 +406,21 @@ impl Session {
                 max_lag: self.shared.dist.effective_max_lag(),
             }
         };
-        let verdict = check_batch(tagged.worker_id, tagged.sequence, &tagged.rollout, &expectation)
-            .and_then(|()| {
-                // Belt and braces: the learner crate's own structural check.
-                tagged.rollout.validate().map_err(|e| Reject::new(RejectReason::Shape, e.to_string()))
-            });
-        if !matches!(&verdict, Err(r) if r.reason == RejectReason::UnknownWorker || r.reason == RejectReason::Sequence) {
+        let verdict = check_batch(
+            tagged.worker_id,
+            tagged.sequence,
+            &tagged.rollout,
+            &expectation,
+        )
+        .and_then(|()| {
+            // Belt and braces: the learner crate's own structural check.
+            tagged
+                .rollout
+                .validate()
+                .map_err(|e| Reject::new(RejectReason::Shape, e.to_string()))
+        });
+        if !matches!(&verdict, Err(r) if r.reason == RejectReason::UnknownWorker || r.reason == RejectReason::Sequence)
+        {
             self.shared.registry().judged(self.worker_id, sequence);
         }
         match verdict {
@@ -384,8 +439,16 @@ impl Session {
                     .await;
             }
         }
-        self.shared.registry().accepted(self.worker_id, tagged.rollout.policy_version, tagged.rollout.samples() as u64);
-        let accepted = Accepted { worker_id: self.worker_id, sequence, rollout: tagged.rollout };
+        self.shared.registry().accepted(
+            self.worker_id,
+            tagged.rollout.policy_version,
+            tagged.rollout.samples() as u64,
+        );
+        let accepted = Accepted {
+            worker_id: self.worker_id,
+            sequence,
+            rollout: tagged.rollout,
+        };
         let mut shutdown = self.shared.shutdown.clone();
         tokio::select! {
             sent = self.shared.batches.send(accepted) => {

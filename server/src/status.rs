@@ -31,7 +31,10 @@ impl Counters {
 
     /// Rejects so far, by reason (reasons never seen are absent).
     pub fn rejects(&self) -> BTreeMap<&'static str, u64> {
-        self.rejects.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        self.rejects
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 }
 

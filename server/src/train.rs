@@ -143,7 +143,9 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
         cfg.distributed.max_updates = m;
     }
     cfg.train.validate().map_err(|e| usage(e.to_string()))?;
-    cfg.distributed.validate("flags").map_err(|e| usage(e.to_string()))?;
+    cfg.distributed
+        .validate("flags")
+        .map_err(|e| usage(e.to_string()))?;
     Ok(cfg)
 }
 
@@ -155,7 +157,9 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     let weights = if args.local {
         train_in_process(&cfg, &args)?
     } else {
-        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()?;
         let weights = runtime.block_on(train_distributed(cfg.clone(), &args))?;
         runtime.shutdown_timeout(std::time::Duration::from_secs(1));
         weights
@@ -170,21 +174,28 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     print_summary(&summary);
     let path = args.run_dir.join("summary.json");
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
-    std::fs::write(&path, serde_json::to_vec_pretty(&summary)?).with_context(|| path.display().to_string())?;
+    std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
+        .with_context(|| path.display().to_string())?;
     println!("wrote {}", path.display());
     Ok(())
 }
 
-fn train_in_process(cfg: &RunConfig, args: &TrainArgs) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
+fn train_in_process(
+    cfg: &RunConfig,
+    args: &TrainArgs,
+) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
     if !args.resume && args.run_dir.join("checkpoints").exists() {
-        tracing::info!("--local without --resume still continues from existing checkpoints (train_local's behaviour)");
+        tracing::info!(
+            "--local without --resume still continues from existing checkpoints (train_local's behaviour)"
+        );
     }
     let mut on_update = |r: &learner::UpdateReport| {
         println!(
             "update {:>4}  env steps {:>9}  return {:>9}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s",
             r.version,
             r.env_steps,
-            r.mean_episode_return.map_or("-".to_string(), |x| format!("{x:.3}")),
+            r.mean_episode_return
+                .map_or("-".to_string(), |x| format!("{x:.3}")),
             r.stats.approx_kl,
             r.stats.clip_frac,
             r.stats.explained_variance,
@@ -203,7 +214,11 @@ fn train_in_process(cfg: &RunConfig, args: &TrainArgs) -> anyhow::Result<Option<
 }
 
 fn print_progress(r: &UpdateReport) {
-    let ret = if r.episodes.episodes > 0 { format!("{:.3}", r.episodes.episode_return) } else { "-".into() };
+    let ret = if r.episodes.episodes > 0 {
+        format!("{:.3}", r.episodes.episode_return)
+    } else {
+        "-".into()
+    };
     println!(
         "update {:>4}  env steps {:>9}  workers {}  return {:>8}  min flux {:.4}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
         r.version,
@@ -215,7 +230,11 @@ fn print_progress(r: &UpdateReport) {
         r.stats.clip_frac,
         r.stats.explained_variance,
         r.env_steps_per_sec,
-        if r.timed_out { "  (barrier timed out)" } else { "" }
+        if r.timed_out {
+            "  (barrier timed out)"
+        } else {
+            ""
+        }
     );
     let _ = std::io::stdout().flush();
 }
@@ -240,13 +259,21 @@ fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| usage(format!("{}: {e}", path.display())))
 }
 
-async fn train_distributed(cfg: RunConfig, args: &TrainArgs) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
-    let addr: SocketAddr = args
-        .listen
-        .parse()
-        .map_err(|e| usage(format!("--listen {}: {e} (expected HOST:PORT, e.g. 127.0.0.1:50051)", args.listen)))?;
+async fn train_distributed(
+    cfg: RunConfig,
+    args: &TrainArgs,
+) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
+    let addr: SocketAddr = args.listen.parse().map_err(|e| {
+        usage(format!(
+            "--listen {}: {e} (expected HOST:PORT, e.g. 127.0.0.1:50051)",
+            args.listen
+        ))
+    })?;
     let tls = match (&args.tls_cert, &args.tls_key) {
-        (Some(c), Some(k)) => Some(TlsIdentity { cert_pem: read(c)?, key_pem: read(k)? }),
+        (Some(c), Some(k)) => Some(TlsIdentity {
+            cert_pem: read(c)?,
+            key_pem: read(k)?,
+        }),
         _ => None,
     };
     let token = args.token.clone().filter(|t| !t.is_empty());
@@ -270,7 +297,11 @@ async fn train_distributed(cfg: RunConfig, args: &TrainArgs) -> anyhow::Result<O
     let mut workers = Vec::new();
     for i in 0..args.local_workers {
         let scheme = if tls.is_some() { "https" } else { "http" };
-        let host = if bound.ip().is_unspecified() { "127.0.0.1".to_string() } else { bound.ip().to_string() };
+        let host = if bound.ip().is_unspecified() {
+            "127.0.0.1".to_string()
+        } else {
+            bound.ip().to_string()
+        };
         let mut wc = worker::WorkerConfig::new(format!("{scheme}://{host}:{}", bound.port()));
         wc.envs = cfg.train.n_envs;
         wc.token = token.clone();
@@ -287,8 +318,17 @@ async fn train_distributed(cfg: RunConfig, args: &TrainArgs) -> anyhow::Result<O
         }));
     }
 
-    let config = ServeConfig { run: cfg, run_dir: args.run_dir.clone(), resume: args.resume, token, tls };
-    let hooks = Hooks { on_update: Some(Box::new(print_progress)), ..Hooks::default() };
+    let config = ServeConfig {
+        run: cfg,
+        run_dir: args.run_dir.clone(),
+        resume: args.resume,
+        token,
+        tls,
+    };
+    let hooks = Hooks {
+        on_update: Some(Box::new(print_progress)),
+        ..Hooks::default()
+    };
     let outcome = serve_with(listener, config, shutdown_signal(), hooks).await;
     let _ = stop_workers.send(true);
     for w in workers {
@@ -307,7 +347,11 @@ async fn train_distributed(cfg: RunConfig, args: &TrainArgs) -> anyhow::Result<O
         outcome.env_steps,
         outcome.status.env_steps_per_sec,
         rejects,
-        if outcome.finished { "" } else { " — stopped before the budget" }
+        if outcome.finished {
+            ""
+        } else {
+            " — stopped before the budget"
+        }
     );
     if !outcome.finished {
         return Ok(None);
@@ -316,7 +360,12 @@ async fn train_distributed(cfg: RunConfig, args: &TrainArgs) -> anyhow::Result<O
 }
 
 /// Evaluates no control and the trained policy on the same fixed seeds.
-pub fn compare(scenario: &sim::Scenario, cfg: &RunConfig, weights: &PolicyWeights, env_steps: u64) -> anyhow::Result<Summary> {
+pub fn compare(
+    scenario: &sim::Scenario,
+    cfg: &RunConfig,
+    weights: &PolicyWeights,
+    env_steps: u64,
+) -> anyhow::Result<Summary> {
     let n = cfg.train.eval_episodes.max(1) as u64;
     let seeds: Vec<u64> = (0..n).map(|i| cfg.train.eval_seed + i).collect();
     let mut full_speed = |_: &[f32], actions: &mut [f32]| actions.fill(1.0);
@@ -336,8 +385,17 @@ pub fn compare(scenario: &sim::Scenario, cfg: &RunConfig, weights: &PolicyWeight
 
 fn print_summary(s: &Summary) {
     println!();
-    println!("evaluation on {} seeds ({}), {} after {} env steps:", s.seeds.len(), s.scenario, s.policy_version, s.env_steps);
-    println!("{:<12} {:>10} {:>10} {:>10} {:>10} {:>10}", "", "avg_flux", "min_flux", "ego_speed", "avg_speed", "speed_tv");
+    println!(
+        "evaluation on {} seeds ({}), {} after {} env steps:",
+        s.seeds.len(),
+        s.scenario,
+        s.policy_version,
+        s.env_steps
+    );
+    println!(
+        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "", "avg_flux", "min_flux", "ego_speed", "avg_speed", "speed_tv"
+    );
     for (name, m) in [("no control", &s.no_control), ("trained", &s.trained)] {
         println!(
             "{:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",

@@ -131,12 +131,18 @@ pub struct Reject {
 impl Reject {
     /// A reject with a detail message.
     pub fn new(reason: RejectReason, detail: impl Into<String>) -> Reject {
-        Reject { reason, detail: detail.into() }
+        Reject {
+            reason,
+            detail: detail.into(),
+        }
     }
 
     /// The gRPC status sent to the peer.
     pub fn to_status(&self) -> tonic::Status {
-        tonic::Status::new(self.reason.code(), format!("batch rejected ({}): {}", self.reason, self.detail))
+        tonic::Status::new(
+            self.reason.code(),
+            format!("batch rejected ({}): {}", self.reason, self.detail),
+        )
     }
 }
 
@@ -178,25 +184,39 @@ pub const LOGPROB_MIN: f32 = -1.0e6;
 pub const VALUE_LIMIT: f32 = 1.0e7;
 
 /// Judges one batch; `Ok` means it may be used for an update.
-pub fn check_batch(worker_id: u64, sequence: u64, r: &Rollout, e: &Expectation) -> Result<(), Reject> {
+pub fn check_batch(
+    worker_id: u64,
+    sequence: u64,
+    r: &Rollout,
+    e: &Expectation,
+) -> Result<(), Reject> {
     use RejectReason as R;
     if worker_id != e.worker_id {
         return Err(Reject::new(
             R::UnknownWorker,
-            format!("worker id {worker_id} is not this stream's ({})", e.worker_id),
+            format!(
+                "worker id {worker_id} is not this stream's ({})",
+                e.worker_id
+            ),
         ));
     }
     if let Some(last) = e.last_sequence
         && sequence <= last
     {
-        return Err(Reject::new(R::Sequence, format!("sequence {sequence} after {last}")));
+        return Err(Reject::new(
+            R::Sequence,
+            format!("sequence {sequence} after {last}"),
+        ));
     }
     // Versions before shapes: a future version is a protocol lie whatever the payload.
     let newest_allowed = e.sent_version.unwrap_or(0).min(e.current_version);
     if r.policy_version > newest_allowed {
         return Err(Reject::new(
             R::FutureVersion,
-            format!("policy version {} but only {} was published to this worker", r.policy_version, newest_allowed),
+            format!(
+                "policy version {} but only {} was published to this worker",
+                r.policy_version, newest_allowed
+            ),
         ));
     }
     check_shape(r, e)?;
@@ -248,11 +268,18 @@ fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
         }
     }
     if r.obs_stats.var.len() != e.obs_dim {
-        return Err(shape(format!("obs_stats.m2 has {} elements, expected {}", r.obs_stats.var.len(), e.obs_dim)));
+        return Err(shape(format!(
+            "obs_stats.m2 has {} elements, expected {}",
+            r.obs_stats.var.len(),
+            e.obs_dim
+        )));
     }
     // Every env can finish at most one episode per step.
     if r.episodes.len() > se {
-        return Err(shape(format!("{} episodes in {se} env steps", r.episodes.len())));
+        return Err(shape(format!(
+            "{} episodes in {se} env steps",
+            r.episodes.len()
+        )));
     }
     Ok(())
 }
@@ -260,7 +287,10 @@ fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
 fn check_numbers(r: &Rollout) -> Result<(), Reject> {
     fn all_within(name: &str, xs: &[f32], lo: f32, hi: f32) -> Result<(), Reject> {
         if let Some((i, x)) = xs.iter().enumerate().find(|(_, x)| !x.is_finite()) {
-            return Err(Reject::new(RejectReason::NonFinite, format!("{name}[{i}] = {x}")));
+            return Err(Reject::new(
+                RejectReason::NonFinite,
+                format!("{name}[{i}] = {x}"),
+            ));
         }
         if let Some((i, x)) = xs.iter().enumerate().find(|(_, x)| !(lo..=hi).contains(*x)) {
             return Err(Reject::new(
@@ -276,7 +306,12 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
     all_within("logprobs", &r.logprobs, LOGPROB_MIN, lp_max)?;
     all_within("values", &r.values, -VALUE_LIMIT, VALUE_LIMIT)?;
     all_within("rewards", &r.rewards, -VALUE_LIMIT, VALUE_LIMIT)?;
-    all_within("truncation_values", &r.truncation_values, -VALUE_LIMIT, VALUE_LIMIT)?;
+    all_within(
+        "truncation_values",
+        &r.truncation_values,
+        -VALUE_LIMIT,
+        VALUE_LIMIT,
+    )?;
     all_within("last_values", &r.last_values, -VALUE_LIMIT, VALUE_LIMIT)?;
     for (i, ep) in r.episodes.iter().enumerate() {
         let fields = [
@@ -290,7 +325,10 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
             ep.throughput,
         ];
         if fields.iter().any(|x| !x.is_finite()) {
-            return Err(Reject::new(RejectReason::NonFinite, format!("episodes[{i}] has a non-finite metric")));
+            return Err(Reject::new(
+                RejectReason::NonFinite,
+                format!("episodes[{i}] has a non-finite metric"),
+            ));
         }
     }
     Ok(())
@@ -299,16 +337,25 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
 fn check_obs_stats(r: &Rollout) -> Result<(), Reject> {
     let s = &r.obs_stats;
     if !s.count.is_finite() || s.mean.iter().chain(&s.var).any(|x| !x.is_finite()) {
-        return Err(Reject::new(RejectReason::NonFinite, "obs_stats has a non-finite value"));
+        return Err(Reject::new(
+            RejectReason::NonFinite,
+            "obs_stats has a non-finite value",
+        ));
     }
     if s.var.iter().any(|v| *v < 0.0) {
-        return Err(Reject::new(RejectReason::ObsStats, "obs_stats.m2 is negative"));
+        return Err(Reject::new(
+            RejectReason::ObsStats,
+            "obs_stats.m2 is negative",
+        ));
     }
     let samples = (r.n_steps * r.n_envs) as f64;
     if s.count != samples {
         return Err(Reject::new(
             RejectReason::ObsStats,
-            format!("obs_stats.count = {}, expected n_steps * n_envs = {samples}", s.count),
+            format!(
+                "obs_stats.count = {}, expected n_steps * n_envs = {samples}",
+                s.count
+            ),
         ));
     }
     Ok(())
@@ -397,15 +444,27 @@ mod tests {
         r.obs_stats.count = 1.0;
         assert_eq!(reason(&r), Some(R::ObsStats));
         let r = good();
-        assert_eq!(check_batch(8, 4, &r, &expectation()).unwrap_err().reason, R::UnknownWorker);
-        assert_eq!(check_batch(7, 3, &r, &expectation()).unwrap_err().reason, R::Sequence);
+        assert_eq!(
+            check_batch(8, 4, &r, &expectation()).unwrap_err().reason,
+            R::UnknownWorker
+        );
+        assert_eq!(
+            check_batch(7, 3, &r, &expectation()).unwrap_err().reason,
+            R::Sequence
+        );
     }
 
     #[test]
     fn only_staleness_is_survivable() {
         for r in RejectReason::ALL {
-            assert_eq!(r.is_fatal(), !matches!(r, RejectReason::StaleVersion | RejectReason::Duplicate));
+            assert_eq!(
+                r.is_fatal(),
+                !matches!(r, RejectReason::StaleVersion | RejectReason::Duplicate)
+            );
         }
-        assert_eq!(RejectReason::Oversized.code(), tonic::Code::ResourceExhausted);
+        assert_eq!(
+            RejectReason::Oversized.code(),
+            tonic::Code::ResourceExhausted
+        );
     }
 }

@@ -17,14 +17,27 @@ fn bad_listen_address_is_a_usage_error() {
         .arg(dir.path())
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
 }
 
 #[test]
 fn missing_config_file_is_a_usage_error() {
-    let out = learner().args(["train", "--config", "/nonexistent/run.toml"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = learner()
+        .args(["train", "--config", "/nonexistent/run.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/run.toml"));
 }
 
@@ -39,21 +52,49 @@ fn tiny_run_with_local_workers_writes_the_summary() {
     .unwrap();
     let run = dir.path().join("run");
     let out = learner()
-        .args(["train", "--listen", "127.0.0.1:0", "--local-workers", "2", "--config"])
+        .args([
+            "train",
+            "--listen",
+            "127.0.0.1:0",
+            "--local-workers",
+            "2",
+            "--config",
+        ])
         .arg(&config)
         .arg("--run-dir")
         .arg(&run)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    let listening = stdout.lines().find(|l| l.starts_with("listening on ")).expect("a 'listening on' line");
-    assert!(listening.trim_start_matches("listening on ").parse::<std::net::SocketAddr>().is_ok(), "{listening}");
-    assert_eq!(stdout.lines().filter(|l| l.starts_with("update ")).count(), 2, "{stdout}");
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let listening = stdout
+        .lines()
+        .find(|l| l.starts_with("listening on "))
+        .expect("a 'listening on' line");
+    assert!(
+        listening
+            .trim_start_matches("listening on ")
+            .parse::<std::net::SocketAddr>()
+            .is_ok(),
+        "{listening}"
+    );
+    assert_eq!(
+        stdout.lines().filter(|l| l.starts_with("update ")).count(),
+        2,
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
     for side in ["no_control", "trained"] {
         for key in ["avg_flux", "min_flux", "ego_speed", "avg_speed", "speed_tv"] {
-            assert!(summary[side][key].as_f64().is_some_and(f64::is_finite), "{side}.{key}: {summary}");
+            assert!(
+                summary[side][key].as_f64().is_some_and(f64::is_finite),
+                "{side}.{key}: {summary}"
+            );
         }
     }
 }

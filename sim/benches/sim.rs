@@ -49,7 +49,6 @@ fn shockwave_with_cells(cells: usize) -> Scenario {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; a filter argument is accepted and ignored.
     let budget = Duration::from_millis(
         std::env::var("SIM_BENCH_MS")
             .ok()
@@ -57,20 +56,24 @@ fn main() {
             .unwrap_or(1500),
     );
     println!(
-        "sim benchmark (one core, {} ms per figure)",
+        "sim benchmark (one core, best of 10 rounds in {} ms per figure)",
         budget.as_millis()
     );
     println!();
     println!(
-        "| cells | PDE step, no AV (cell updates/s) | PDE step, 1 AV (cell updates/s) | streaming loop (cells/s) | no-AV cost / streaming cost |"
+        "| cells | PDE step, no AV | PDE step, 1 AV at 0.3 V_max | streaming loop | linear upwind stencil \
+         | cost vs streaming | cost vs stencil |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     for cells in [200usize, 1_000, 10_000] {
         let sc = shockwave_with_cells(cells);
         let inner = (200_000 / cells).max(1);
         let mut rates = [0.0f64; 2];
         for (k, scn) in [sc.without_avs(), sc.clone()].iter().enumerate() {
             let mut s = Simulation::new(scn, 0);
+            // An AV slower than traffic, so its constraint (the reconstruction) is active.
+            let speeds = vec![0.3; scn.n_avs()];
+            s.set_desired_speeds(&speeds).expect("finite");
             let mut steps = 0u64;
             let (calls, secs) = time_for(budget, || {
                 for _ in 0..inner {
@@ -80,13 +83,14 @@ fn main() {
                 // Keep the road busy: restart the episode before the wave leaves.
                 if steps > 4_000 {
                     s.reset(steps);
+                    s.set_desired_speeds(&speeds).expect("finite");
                     steps = 0;
                 }
             });
             rates[k] = (calls * inner as u64 * cells as u64) as f64 / secs;
             black_box(s.density());
         }
-        // The floor: one read and one write of every cell of an array of the same length.
+        // Floor 1: one read and one write of every cell of an array of the same length.
         let mut x = vec![0.5f64; cells];
         let (calls, secs) = time_for(budget, || {
             for _ in 0..inner {
@@ -97,23 +101,45 @@ fn main() {
             }
         });
         let stream = (calls * inner as u64 * cells as u64) as f64 / secs;
+        // Floor 2: the cheapest conservative stencil on the same array (linear upwind advection,
+        // rho_j -= c (rho_j - rho_{j-1})): a PDE step with a one-multiply flux.
+        let (calls, secs) = time_for(budget, || {
+            for _ in 0..inner {
+                let mut prev = x[0];
+                for v in x[1..].iter_mut() {
+                    let cur = *v;
+                    *v = cur - 1e-3 * (cur - prev);
+                    prev = cur;
+                }
+                black_box(&mut x);
+            }
+        });
+        let stencil = (calls * inner as u64 * cells as u64) as f64 / secs;
         println!(
-            "| {cells} | {:.3e} | {:.3e} | {:.3e} | {:.2}x |",
+            "| {cells} | {:.3e} | {:.3e} | {stream:.3e} | {stencil:.3e} | {:.2}x | {:.2}x |",
             rates[0],
             rates[1],
-            stream,
-            stream / rates[0]
+            stream / rates[0],
+            stencil / rates[0]
         );
     }
+    println!(
+        "(cell updates/s; cost = time per cell of the PDE step without AV / time per cell of the floor)"
+    );
 
     println!();
-    println!("| VecEnv (shockwave defaults) | envs | env-steps/s | PDE cell updates/s |");
+    println!(
+        "| VecEnv, shockwave defaults (200 cells, 10 substeps) | envs | env-steps/s | PDE cell updates/s |"
+    );
     println!("|---|---|---|---|");
     let sc = Scenario::load("shockwave").expect("built-in");
-    for (label, scn) in [("with AV", sc.clone()), ("without AV", sc.without_avs())] {
+    for (label, scn) in [
+        ("with AV (action 0.3)", sc.clone()),
+        ("without AV", sc.without_avs()),
+    ] {
         let n_envs = 64;
         let mut v = VecEnv::new(&scn, n_envs, 0);
-        let actions = vec![0.6f32; n_envs * scn.act_dim()];
+        let actions = vec![0.3f32; n_envs * scn.act_dim()];
         let (calls, secs) = time_for(budget, || {
             v.step(&actions).expect("valid actions");
             black_box(v.rewards());

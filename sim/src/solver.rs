@@ -30,6 +30,9 @@ use crate::scenario::{Config, Profile};
 #[derive(Clone, Debug)]
 pub(crate) struct Batch {
     pub n: usize,
+    /// Random inflow / outflow knots per env (kept so that building a view divides nothing).
+    kin: usize,
+    kout: usize,
     /// `[env][cell]` densities, physical units.
     pub rho: Vec<f64>,
     /// `[env][cell]` capacity factors (empty when the scenario has no capacity zones).
@@ -100,6 +103,8 @@ impl Batch {
         let kout = cfg.outflow.as_ref().map_or(0, Profile::knots);
         Batch {
             n,
+            kin,
+            kout,
             rho: vec![0.0; n * nc],
             cap: if cfg.zones.is_empty() {
                 Vec::new()
@@ -153,8 +158,7 @@ impl Batch {
         let nc = cfg.cells;
         let na = cfg.avs.len();
         let ns = cfg.segments.len();
-        let kin = self.knots_in.len() / self.n.max(1);
-        let kout = self.knots_out.len() / self.n.max(1);
+        let (kin, kout) = (self.kin, self.kout);
         EnvMut {
             rho: chunk(&mut self.rho, e, nc),
             cap: if self.cap.is_empty() {
@@ -630,8 +634,9 @@ fn fused_update(fd: &Greenshields, rho: &mut [f64], f_first: f64, f_last: f64, l
     let k = fd.v_max / fd.rho_max;
     let fmax = fd.capacity();
     let c = lam * k;
-    let mut el = (fmax - f_first) / k;
-    let e_last = (fmax - f_last) / k;
+    let inv_k = fd.rho_max / fd.v_max;
+    let mut el = (fmax - f_first) * inv_k;
+    let e_last = (fmax - f_last) * inv_k;
     for j in 0..n - 1 {
         let a = rc - rho[j];
         let b = rho[j + 1] - rc;

@@ -1,6 +1,8 @@
 //! VecEnv::step allocates nothing, including on the steps where envs auto-reset.
 //!
-//! This test binary installs a counting global allocator (stats_alloc), so it holds only this test.
+//! This test binary installs a counting global allocator (stats_alloc) and runs without the
+//! libtest harness (`harness = false`): the count covers the whole process, and the harness's
+//! own threads allocate while a test runs.
 
 use std::alloc::System;
 
@@ -9,7 +11,13 @@ use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-#[test]
+fn main() {
+    vec_env_step_allocates_nothing();
+    println!(
+        "alloc: VecEnv::step allocated nothing in any built-in scenario (including auto-resets)"
+    );
+}
+
 fn vec_env_step_allocates_nothing() {
     for name in sim::Scenario::builtin_names() {
         let sc = sim::Scenario::load(name).unwrap();

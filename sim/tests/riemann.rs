@@ -211,14 +211,66 @@ fn no_spike_above_rho_hat_behind_the_av() {
     // On the worked case the exact solution never exceeds rho_hat; a full AV cell that
     // round-off puts just above rho_hat must not keep filling (the fluxes are continuous there).
     for (cells, x0) in [(200, 0.3), (400, 0.3), (800, 0.3), (400, 0.30071)] {
-        let c = Riemann { rl: 0.35, rr: 0.35, x0, t_end: 0.8, av: Some((0.6, 0.3)) };
+        let c = Riemann {
+            rl: 0.35,
+            rr: 0.35,
+            x0,
+            t_end: 0.8,
+            av: Some((0.6, 0.3)),
+        };
         let sc = c.scenario(cells);
         let mut sim = sim::Simulation::new(&sc, 0);
-        let hat = sim::flux::Constraint::new(&sim::flux::Greenshields::NORMALIZED, 0.6, 0.3).rho_hat;
+        let hat =
+            sim::flux::Constraint::new(&sim::flux::Greenshields::NORMALIZED, 0.6, 0.3).rho_hat;
         for k in 0..sc.substeps() * sc.episode_steps() as usize {
             sim.substep();
             let max = sim.density().iter().cloned().fold(0.0, f64::max);
-            assert!(max <= hat + 1e-3, "{cells} cells, step {k}: max density {max} > rho_hat {hat}");
+            assert!(
+                max <= hat + 1e-3,
+                "{cells} cells, step {k}: max density {max} > rho_hat {hat}"
+            );
         }
     }
+}
+
+#[test]
+fn two_avs_superpose_while_their_waves_are_apart() {
+    // Uniform 0.35 with two AVs (V = 0.3, alpha = 0.6) at 0.15 and 0.55: until t = 0.5 their
+    // fans [x0 + 0.0786 t, x0 + 0.5214 t] do not meet, so the exact solution is the worked case
+    // twice.
+    use sim::flux::Greenshields;
+    use sim::riemann::ConstrainedRiemann;
+    let exact = ConstrainedRiemann::new(Greenshields::NORMALIZED, 0.6, 0.35, 0.35, 0.3);
+    let t = 0.5;
+    let mut errors = Vec::new();
+    for cells in [200usize, 400, 800] {
+        let text = format!(
+            "name = \"two\"\n[road]\ncells = {cells}\n[initial]\nsegments = [ {{ from = 0.0, to = 1.0, rho = 0.35 }} ]\n\
+             [[av]]\nposition = 0.15\nalpha = 0.6\nspeed = 0.3\n[[av]]\nposition = 0.55\nalpha = 0.6\nspeed = 0.3\n\
+             [time]\nhorizon = {t}\ncfl = 0.9\n"
+        );
+        let sc = sim::Scenario::from_toml_str(&text, "two").unwrap();
+        let mut sim = sim::Simulation::new(&sc, 0);
+        for _ in 0..sc.substeps() * sc.episode_steps() as usize {
+            sim.substep();
+        }
+        let dx = 1.0 / cells as f64;
+        let mut l1 = 0.0;
+        for (j, r) in sim.density().iter().enumerate() {
+            // Exact cell average: 64-point midpoint rule on the superposed solution.
+            let mut acc = 0.0;
+            for k in 0..64 {
+                let x = (j as f64 + (k as f64 + 0.5) / 64.0) * dx;
+                let x0 = if x < 0.5 { 0.15 } else { 0.55 };
+                acc += exact.sample((x - x0) / t);
+            }
+            l1 += (r - acc / 64.0).abs() * dx;
+        }
+        errors.push(l1);
+        for (y, x0) in sim.av_positions().iter().zip([0.15, 0.55]) {
+            assert!((y - (x0 + 0.3 * t)).abs() <= 2.0 * dx, "AV at {y}");
+        }
+    }
+    assert!(errors[1] < errors[0] && errors[2] < errors[1], "{errors:?}");
+    assert!(errors[1] < 2.0e-3, "{errors:?}");
 }

@@ -26,7 +26,10 @@ use std::time::{Duration, Instant};
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");
     // target/<profile>/deps/e2e-<hash> -> target/<profile>/<name>
-    let profile_dir = exe.parent().and_then(Path::parent).expect("test executable in target/<profile>/deps");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("test executable in target/<profile>/deps");
     let path = profile_dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     assert!(
         path.is_file(),
@@ -48,11 +51,21 @@ pub struct Proc {
 impl Proc {
     /// Starts `cmd` with stdout and stderr appended to `log`.
     pub fn spawn(name: &str, mut cmd: Command, log: PathBuf) -> Proc {
-        let out = std::fs::OpenOptions::new().create(true).append(true).open(&log).expect("open log");
+        let out = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .expect("open log");
         let err = out.try_clone().expect("clone log");
         cmd.stdin(Stdio::null()).stdout(out).stderr(err);
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        Proc { name: name.to_string(), child: Some(child), log }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child: Some(child),
+            log,
+        }
     }
 
     /// Process id.
@@ -70,7 +83,10 @@ impl Proc {
 
     /// Sends SIGTERM (via kill(1)).
     pub fn terminate(&self) {
-        let _ = Command::new("kill").arg("-TERM").arg(self.id().to_string()).status();
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.id().to_string())
+            .status();
     }
 
     /// Waits at most `timeout` for the process to exit.
@@ -83,7 +99,9 @@ impl Proc {
                     self.child = None;
                     return Some(status);
                 }
-                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50))
+                }
                 _ => return None,
             }
         }
@@ -102,7 +120,12 @@ impl Proc {
         let text = std::fs::read_to_string(&self.log).unwrap_or_default();
         let all: Vec<&str> = text.lines().collect();
         let start = all.len().saturating_sub(lines);
-        format!("--- {} ({}) ---\n{}", self.name, self.log.display(), all[start..].join("\n"))
+        format!(
+            "--- {} ({}) ---\n{}",
+            self.name,
+            self.log.display(),
+            all[start..].join("\n")
+        )
     }
 
     /// The whole log.
@@ -166,7 +189,12 @@ max_updates = {max_updates}
 
 /// Starts `learner train` with `config_toml` in `run_dir` (no local workers, no evaluation) and
 /// waits for it to listen. `listen` defaults to `127.0.0.1:0`.
-pub fn start_learner(run_dir: &Path, config_toml: &str, listen: Option<SocketAddr>, extra: &[&str]) -> Learner {
+pub fn start_learner(
+    run_dir: &Path,
+    config_toml: &str,
+    listen: Option<SocketAddr>,
+    extra: &[&str],
+) -> Learner {
     std::fs::create_dir_all(run_dir).expect("run dir");
     let config = run_dir.with_extension("toml");
     std::fs::write(&config, config_toml).expect("write config");
@@ -174,35 +202,66 @@ pub fn start_learner(run_dir: &Path, config_toml: &str, listen: Option<SocketAdd
     let _ = std::fs::remove_file(&addr_file);
     let listen = listen.map_or("127.0.0.1:0".to_string(), |a| a.to_string());
     let mut cmd = Command::new(bin("learner"));
-    cmd.args(["train", "--local-workers", "0", "--no-eval", "--listen", &listen])
-        .arg("--config")
-        .arg(&config)
-        .arg("--run-dir")
-        .arg(run_dir)
-        .args(extra)
-        .env_remove("WAVEBREAK_TOKEN")
-        .env("RUST_LOG", "info");
+    cmd.args([
+        "train",
+        "--local-workers",
+        "0",
+        "--no-eval",
+        "--listen",
+        &listen,
+    ])
+    .arg("--config")
+    .arg(&config)
+    .arg("--run-dir")
+    .arg(run_dir)
+    .args(extra)
+    .env_remove("WAVEBREAK_TOKEN")
+    .env("RUST_LOG", "info");
     let log = run_dir.with_extension("learner.log");
     let mut proc = Proc::spawn("learner", cmd, log);
     let deadline = Instant::now() + Duration::from_secs(30);
     let addr = loop {
-        if let Some(addr) = std::fs::read_to_string(&addr_file).ok().and_then(|s| s.trim().parse().ok()) {
+        if let Some(addr) = std::fs::read_to_string(&addr_file)
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+        {
             break addr;
         }
-        assert!(proc.running(), "learner exited before listening\n{}", proc.log_tail(40));
-        assert!(Instant::now() < deadline, "learner did not listen within 30 s\n{}", proc.log_tail(40));
+        assert!(
+            proc.running(),
+            "learner exited before listening\n{}",
+            proc.log_tail(40)
+        );
+        assert!(
+            Instant::now() < deadline,
+            "learner did not listen within 30 s\n{}",
+            proc.log_tail(40)
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
-    Learner { proc, addr, run_dir: run_dir.to_path_buf() }
+    Learner {
+        proc,
+        addr,
+        run_dir: run_dir.to_path_buf(),
+    }
 }
 
 /// Starts `worker --connect url --name name` with `extra` flags; its log goes next to `dir`.
 pub fn start_worker(dir: &Path, url: &str, name: &str, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(bin("worker"));
-    cmd.args(["--connect", url, "--name", name, "--envs", "2", "--max-backoff-ms", "500"])
-        .args(extra)
-        .env_remove("WAVEBREAK_TOKEN")
-        .env("RUST_LOG", "info");
+    cmd.args([
+        "--connect",
+        url,
+        "--name",
+        name,
+        "--envs",
+        "2",
+        "--max-backoff-ms",
+        "500",
+    ])
+    .args(extra)
+    .env_remove("WAVEBREAK_TOKEN")
+    .env("RUST_LOG", "info");
     Proc::spawn(name, cmd, dir.join(format!("{name}.log")))
 }
 
@@ -250,15 +309,29 @@ pub fn assert_sync_updates(updates: &[serde_json::Value]) {
     for u in updates {
         let version = u["version"].as_u64().expect("version");
         let from = u["from_version"].as_u64().expect("from_version");
-        assert_eq!(version, from + 1, "an update advances the version by one: {u}");
+        assert_eq!(
+            version,
+            from + 1,
+            "an update advances the version by one: {u}"
+        );
         if let Some(prev) = last {
-            assert!(version > prev, "versions rise monotonically: {prev} then {version}");
+            assert!(
+                version > prev,
+                "versions rise monotonically: {prev} then {version}"
+            );
         }
         last = Some(version);
         let batches = u["batches"].as_array().expect("batches");
-        assert!(!batches.is_empty(), "an update uses at least one batch: {u}");
+        assert!(
+            !batches.is_empty(),
+            "an update uses at least one batch: {u}"
+        );
         for b in batches {
-            assert_eq!(b["policy_version"].as_u64(), Some(from), "batch carries the version that produced it: {u}");
+            assert_eq!(
+                b["policy_version"].as_u64(),
+                Some(from),
+                "batch carries the version that produced it: {u}"
+            );
         }
     }
 }

@@ -10,7 +10,8 @@ use tests::*;
 fn learner_restart_resumes_and_workers_reconnect() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config(0, "", "").replace("total_env_steps = 1000000", "total_env_steps = 100000000");
+    let cfg =
+        tiny_config(0, "", "").replace("total_env_steps = 1000000", "total_env_steps = 100000000");
     let mut first = start_learner(&run, &cfg, None, &[]);
     let addr = first.addr;
     let url = first.url();
@@ -28,9 +29,12 @@ fn learner_restart_resumes_and_workers_reconnect() {
     assert!(!newest.is_empty(), "checkpoints were written");
     // Every checkpoint on disk loads (digests, shapes): a kill never leaves a corrupt one.
     for ckpt in &newest {
-        learner::PpoLearner::load_checkpoint(&store, ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
+        learner::PpoLearner::load_checkpoint(&store, ckpt)
+            .unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
     }
-    let (_, meta) = learner::PpoLearner::load_latest(&store).unwrap().expect("a good checkpoint");
+    let (_, meta) = learner::PpoLearner::load_latest(&store)
+        .unwrap()
+        .expect("a good checkpoint");
     let resume_version = meta.policy_version;
     assert!(resume_version >= 2);
 
@@ -47,15 +51,27 @@ fn learner_restart_resumes_and_workers_reconnect() {
     let updates = read_updates(&run);
     let resumed = &updates[before..];
     assert_eq!(resumed.len(), 3, "{resumed:?}");
-    assert_eq!(resumed[0]["from_version"].as_u64(), Some(resume_version), "continues from the checkpoint's version");
+    assert_eq!(
+        resumed[0]["from_version"].as_u64(),
+        Some(resume_version),
+        "continues from the checkpoint's version"
+    );
     assert_sync_updates(resumed);
-    assert!(resumed[0]["env_steps"].as_u64().unwrap() > meta.env_steps, "env steps continue too");
+    assert!(
+        resumed[0]["env_steps"].as_u64().unwrap() > meta.env_steps,
+        "env steps continue too"
+    );
     for w in [&mut a, &mut b] {
         let s = w.wait_timeout(Duration::from_secs(10));
         assert!(s.is_some_and(|s| s.success()), "{s:?}\n{}", w.log_tail(20));
-        assert!(w.log_text().contains("reconnecting"), "the worker noticed and reconnected\n{}", w.log_tail(20));
+        assert!(
+            w.log_text().contains("reconnecting"),
+            "the worker noticed and reconnected\n{}",
+            w.log_tail(20)
+        );
     }
     for ckpt in store.list().unwrap() {
-        learner::PpoLearner::load_checkpoint(&store, &ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
+        learner::PpoLearner::load_checkpoint(&store, &ckpt)
+            .unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
     }
 }

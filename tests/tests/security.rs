@@ -8,10 +8,14 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request};
 
+/// Changes a good batch into a hostile one.
+type Mutation = Box<dyn FnOnce(&mut v1::RolloutBatch, &RawSession)>;
+
 const TOKEN: &str = "correct horse battery staple";
 
 fn bearer<T>(mut req: Request<T>, token: &str) -> Request<T> {
-    req.metadata_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
+    req.metadata_mut()
+        .insert("authorization", format!("Bearer {token}").parse().unwrap());
     req
 }
 
@@ -25,12 +29,22 @@ struct RawSession {
 
 fn join_msg(protocol_version: u32) -> v1::WorkerMessage {
     v1::WorkerMessage {
-        kind: Some(worker_message::Kind::Join(v1::Join { name: "hostile".into(), max_envs: 2, protocol_version })),
+        kind: Some(worker_message::Kind::Join(v1::Join {
+            name: "hostile".into(),
+            max_envs: 2,
+            protocol_version,
+        })),
     }
 }
 
-async fn open(url: &str, token: Option<&str>, first: v1::WorkerMessage) -> Result<tonic::Streaming<v1::LearnerMessage>, tonic::Status> {
-    let mut client = LearnerClient::connect(url.to_string()).await.expect("connect");
+async fn open(
+    url: &str,
+    token: Option<&str>,
+    first: v1::WorkerMessage,
+) -> Result<tonic::Streaming<v1::LearnerMessage>, tonic::Status> {
+    let mut client = LearnerClient::connect(url.to_string())
+        .await
+        .expect("connect");
     let (tx, rx) = mpsc::channel(4);
     tx.send(first).await.unwrap();
     let mut req = Request::new(ReceiverStream::new(rx));
@@ -45,22 +59,40 @@ async fn open(url: &str, token: Option<&str>, first: v1::WorkerMessage) -> Resul
 }
 
 async fn join(url: &str) -> RawSession {
-    let mut client = LearnerClient::connect(url.to_string()).await.expect("connect");
+    let mut client = LearnerClient::connect(url.to_string())
+        .await
+        .expect("connect");
     let (tx, rx) = mpsc::channel(4);
     tx.send(join_msg(proto::PROTOCOL_VERSION)).await.unwrap();
-    let mut inbound = client.session(bearer(Request::new(ReceiverStream::new(rx)), TOKEN)).await.expect("join").into_inner();
-    let Some(learner_message::Kind::Assignment(assignment)) = inbound.message().await.unwrap().and_then(|m| m.kind) else {
+    let mut inbound = client
+        .session(bearer(Request::new(ReceiverStream::new(rx)), TOKEN))
+        .await
+        .expect("join")
+        .into_inner();
+    let Some(learner_message::Kind::Assignment(assignment)) =
+        inbound.message().await.unwrap().and_then(|m| m.kind)
+    else {
         panic!("no assignment")
     };
-    let Some(learner_message::Kind::Policy(p)) = inbound.message().await.unwrap().and_then(|m| m.kind) else {
+    let Some(learner_message::Kind::Policy(p)) =
+        inbound.message().await.unwrap().and_then(|m| m.kind)
+    else {
         panic!("no weights")
     };
-    RawSession { tx, inbound, assignment, version: p.version }
+    RawSession {
+        tx,
+        inbound,
+        assignment,
+        version: p.version,
+    }
 }
 
 /// A batch that passes every check, shaped after the assignment.
 fn good_batch(s: &RawSession, obs_dim: usize, act_dim: usize) -> v1::RolloutBatch {
-    let (t, e) = (s.assignment.rollout_steps as usize, s.assignment.n_envs as usize);
+    let (t, e) = (
+        s.assignment.rollout_steps as usize,
+        s.assignment.n_envs as usize,
+    );
     let n = t * e;
     v1::RolloutBatch {
         worker_id: s.assignment.worker_id,
@@ -80,20 +112,34 @@ fn good_batch(s: &RawSession, obs_dim: usize, act_dim: usize) -> v1::RolloutBatc
         truncation_values: vec![0.0; n],
         last_values: vec![0.0; e],
         episodes: vec![],
-        obs_stats: Some(v1::ObsStatistics { count: n as f64, mean: vec![0.0; obs_dim], m2: vec![0.0; obs_dim] }),
+        obs_stats: Some(v1::ObsStatistics {
+            count: n as f64,
+            mean: vec![0.0; obs_dim],
+            m2: vec![0.0; obs_dim],
+        }),
     }
 }
 
 /// Sends `batch` on a fresh session and returns how the learner answered: the status that ended
 /// the stream, or the code of a BatchRejected message.
-async fn answer_to(url: &str, mutate: impl FnOnce(&mut v1::RolloutBatch, &RawSession)) -> (Code, String) {
+async fn answer_to(
+    url: &str,
+    mutate: impl FnOnce(&mut v1::RolloutBatch, &RawSession),
+) -> (Code, String) {
     let mut s = join(url).await;
     let scenario = sim::Scenario::from_toml_str(&s.assignment.scenario_toml, "assignment").unwrap();
     let mut batch = good_batch(&s, scenario.obs_dim(), scenario.act_dim());
     mutate(&mut batch, &s);
-    s.tx.send(v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) }).await.unwrap();
+    s.tx.send(v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Batch(batch)),
+    })
+    .await
+    .unwrap();
     loop {
-        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message()).await.expect("an answer within 20 s") {
+        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message())
+            .await
+            .expect("an answer within 20 s")
+        {
             Err(status) => return (status.code(), status.message().to_string()),
             Ok(None) => panic!("stream closed without a status"),
             Ok(Some(m)) => match m.kind {
@@ -117,16 +163,35 @@ async fn missing_or_wrong_token_is_refused() {
     // A worker process with the wrong token exits at once with a clear message, no retry loop.
     let mut bad = start_worker(dir.path(), &url, "intruder", &["--token", "guess"]);
     let status = bad.wait_timeout(Duration::from_secs(15));
-    assert_eq!(status.and_then(|s| s.code()), Some(2), "{}", bad.log_tail(10));
-    assert!(bad.log_text().contains("UNAUTHENTICATED"), "{}", bad.log_tail(10));
+    assert_eq!(
+        status.and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        bad.log_tail(10)
+    );
+    assert!(
+        bad.log_text().contains("UNAUTHENTICATED"),
+        "{}",
+        bad.log_tail(10)
+    );
     // Without a token (env var cleared by start_worker).
     let mut anon = start_worker(dir.path(), &url, "anonymous", &[]);
-    assert_eq!(anon.wait_timeout(Duration::from_secs(15)).and_then(|s| s.code()), Some(2), "{}", anon.log_tail(10));
+    assert_eq!(
+        anon.wait_timeout(Duration::from_secs(15))
+            .and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        anon.log_tail(10)
+    );
 
     // Raw clients.
-    let err = open(&url, None, join_msg(proto::PROTOCOL_VERSION)).await.unwrap_err();
+    let err = open(&url, None, join_msg(proto::PROTOCOL_VERSION))
+        .await
+        .unwrap_err();
     assert_eq!(err.code(), Code::Unauthenticated);
-    let err = open(&url, Some("Bearer-not"), join_msg(proto::PROTOCOL_VERSION)).await.unwrap_err();
+    let err = open(&url, Some("Bearer-not"), join_msg(proto::PROTOCOL_VERSION))
+        .await
+        .unwrap_err();
     assert_eq!(err.code(), Code::Unauthenticated);
 
     let exit = tokio::task::spawn_blocking(move || {
@@ -135,13 +200,23 @@ async fn missing_or_wrong_token_is_refused() {
     })
     .await
     .unwrap();
-    assert!(exit.0.is_some_and(|s| s.success()), "{:?}\n{}", exit.0, exit.1);
+    assert!(
+        exit.0.is_some_and(|s| s.success()),
+        "{:?}\n{}",
+        exit.0,
+        exit.1
+    );
     let updates = read_updates(&run);
     assert_eq!(updates.len(), 8);
     assert_sync_updates(&updates);
     let status = read_status(&run).unwrap();
     assert!(rejects(&status, "unauthenticated") >= 4, "{status}");
-    let names: Vec<&str> = status["workers"].as_array().unwrap().iter().map(|w| w["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> = status["workers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["name"].as_str().unwrap())
+        .collect();
     assert_eq!(names, ["good"], "refused peers never registered");
 }
 
@@ -152,25 +227,73 @@ async fn missing_or_wrong_token_is_refused() {
 async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config(10, "", "sync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n");
+    let cfg = tiny_config(
+        10,
+        "",
+        "sync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n",
+    );
     let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
     let url = learner.url();
     let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
 
-    let cases: Vec<(&str, Code, Box<dyn FnOnce(&mut v1::RolloutBatch, &RawSession)>)> = vec![
-        ("short obs", Code::InvalidArgument, Box::new(|b, _| {
-            b.obs.pop();
-        })),
-        ("wrong n_envs", Code::InvalidArgument, Box::new(|b, _| b.n_envs += 1)),
-        ("NaN value", Code::InvalidArgument, Box::new(|b, _| b.values[3] = f32::NAN)),
-        ("inf reward", Code::InvalidArgument, Box::new(|b, _| b.rewards[0] = f32::INFINITY)),
-        ("NaN obs stats", Code::InvalidArgument, Box::new(|b, _| b.obs_stats.as_mut().unwrap().mean[0] = f64::NAN)),
-        ("action out of range", Code::InvalidArgument, Box::new(|b, _| b.actions[1] = 1.0e9)),
-        ("log-prob out of range", Code::InvalidArgument, Box::new(|b, _| b.logprobs[1] = 1.0e6)),
-        ("future version", Code::InvalidArgument, Box::new(|b, _| b.policy_version += 5)),
-        ("unknown worker id", Code::FailedPrecondition, Box::new(|b, _| b.worker_id += 1000)),
-        ("no obs stats", Code::InvalidArgument, Box::new(|b, _| b.obs_stats = None)),
-        ("oversized", Code::ResourceExhausted, Box::new(|b, _| b.obs = vec![0.0; 400_000])),
+    let cases: Vec<(&str, Code, Mutation)> = vec![
+        (
+            "short obs",
+            Code::InvalidArgument,
+            Box::new(|b, _| {
+                b.obs.pop();
+            }),
+        ),
+        (
+            "wrong n_envs",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.n_envs += 1),
+        ),
+        (
+            "NaN value",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.values[3] = f32::NAN),
+        ),
+        (
+            "inf reward",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.rewards[0] = f32::INFINITY),
+        ),
+        (
+            "NaN obs stats",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.obs_stats.as_mut().unwrap().mean[0] = f64::NAN),
+        ),
+        (
+            "action out of range",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.actions[1] = 1.0e9),
+        ),
+        (
+            "log-prob out of range",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.logprobs[1] = 1.0e6),
+        ),
+        (
+            "future version",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.policy_version += 5),
+        ),
+        (
+            "unknown worker id",
+            Code::FailedPrecondition,
+            Box::new(|b, _| b.worker_id += 1000),
+        ),
+        (
+            "no obs stats",
+            Code::InvalidArgument,
+            Box::new(|b, _| b.obs_stats = None),
+        ),
+        (
+            "oversized",
+            Code::ResourceExhausted,
+            Box::new(|b, _| b.obs = vec![0.0; 400_000]),
+        ),
     ];
     for (what, want, mutate) in cases {
         let (code, msg) = answer_to(&url, mutate).await;
@@ -181,18 +304,32 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let mut s = join(&url).await;
     let old = s.version;
     while s.version == old {
-        match tokio::time::timeout(Duration::from_secs(30), s.inbound.message()).await.expect("a new version") {
-            Ok(Some(v1::LearnerMessage { kind: Some(learner_message::Kind::Policy(p)) })) => s.version = p.version,
+        match tokio::time::timeout(Duration::from_secs(30), s.inbound.message())
+            .await
+            .expect("a new version")
+        {
+            Ok(Some(v1::LearnerMessage {
+                kind: Some(learner_message::Kind::Policy(p)),
+            })) => s.version = p.version,
             other => panic!("unexpected {other:?}"),
         }
     }
     let scenario = sim::Scenario::from_toml_str(&s.assignment.scenario_toml, "a").unwrap();
     let mut batch = good_batch(&s, scenario.obs_dim(), scenario.act_dim());
     batch.policy_version = old;
-    s.tx.send(v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) }).await.unwrap();
+    s.tx.send(v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Batch(batch)),
+    })
+    .await
+    .unwrap();
     let rejected = loop {
-        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message()).await.expect("an answer") {
-            Ok(Some(v1::LearnerMessage { kind: Some(learner_message::Kind::Rejected(r)) })) => break r,
+        match tokio::time::timeout(Duration::from_secs(20), s.inbound.message())
+            .await
+            .expect("an answer")
+        {
+            Ok(Some(v1::LearnerMessage {
+                kind: Some(learner_message::Kind::Rejected(r)),
+            })) => break r,
             Ok(Some(_)) => continue,
             other => panic!("stale batch should get a BatchRejected, got {other:?}"),
         }
@@ -204,7 +341,11 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     // Protocol errors at join time.
     let err = open(&url, Some(TOKEN), join_msg(99)).await.unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
-    let heartbeat = v1::WorkerMessage { kind: Some(worker_message::Kind::Heartbeat(v1::Heartbeat { unix_millis: 0 })) };
+    let heartbeat = v1::WorkerMessage {
+        kind: Some(worker_message::Kind::Heartbeat(v1::Heartbeat {
+            unix_millis: 0,
+        })),
+    };
     let err = open(&url, Some(TOKEN), heartbeat).await.unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
 
@@ -214,16 +355,31 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     })
     .await
     .unwrap();
-    assert!(exit.0.is_some_and(|s| s.success()), "{:?}\n{}", exit.0, exit.1);
+    assert!(
+        exit.0.is_some_and(|s| s.success()),
+        "{:?}\n{}",
+        exit.0,
+        exit.1
+    );
     let updates = read_updates(&run);
     assert_eq!(updates.len(), 10, "training went on");
     assert_sync_updates(&updates);
     let hostile_ids: Vec<u64> = {
         let status = read_status(&run).unwrap();
-        status["workers"].as_array().unwrap().iter().filter(|w| w["name"] == "hostile").map(|w| w["id"].as_u64().unwrap()).collect()
+        status["workers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|w| w["name"] == "hostile")
+            .map(|w| w["id"].as_u64().unwrap())
+            .collect()
     };
     assert!(
-        updates.iter().all(|u| u["batches"].as_array().unwrap().iter().all(|b| !hostile_ids.contains(&b["worker_id"].as_u64().unwrap()))),
+        updates.iter().all(|u| u["batches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|b| !hostile_ids.contains(&b["worker_id"].as_u64().unwrap()))),
         "no hostile batch reached the model"
     );
     let status = read_status(&run).unwrap();

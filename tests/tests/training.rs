@@ -27,20 +27,44 @@ fn two_workers_train_five_versions() {
     assert_eq!(updates.last().unwrap()["version"].as_u64(), Some(6));
     let workers_used: std::collections::BTreeSet<u64> = updates
         .iter()
-        .flat_map(|u| u["batches"].as_array().unwrap().iter().map(|b| b["worker_id"].as_u64().unwrap()))
+        .flat_map(|u| {
+            u["batches"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|b| b["worker_id"].as_u64().unwrap())
+        })
         .collect();
-    assert_eq!(workers_used.len(), 2, "both workers contributed: {workers_used:?}");
+    assert_eq!(
+        workers_used.len(),
+        2,
+        "both workers contributed: {workers_used:?}"
+    );
     // min_workers = 2: every update waits for both.
-    assert!(updates.iter().all(|u| u["batches"].as_array().unwrap().len() == 2), "{updates:?}");
+    assert!(
+        updates
+            .iter()
+            .all(|u| u["batches"].as_array().unwrap().len() == 2),
+        "{updates:?}"
+    );
     // Finished: the workers exit on their own, successfully.
     for w in [&mut a, &mut b] {
         let s = w.wait_timeout(Duration::from_secs(10));
-        assert!(s.is_some_and(|s| s.success()), "worker did not exit cleanly: {s:?}\n{}", w.log_tail(20));
+        assert!(
+            s.is_some_and(|s| s.success()),
+            "worker did not exit cleanly: {s:?}\n{}",
+            w.log_tail(20)
+        );
     }
     let status = read_status(&run).expect("status.json");
     assert_eq!(status["policy_version"].as_u64(), Some(6));
     assert_eq!(status["finished"].as_bool(), Some(true));
-    let rejected: u64 = status["rejects"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    let rejected: u64 = status["rejects"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
     assert_eq!(rejected, 0, "honest workers are never rejected: {status}");
 }
 
@@ -53,7 +77,8 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     // Bigger batches so that a worker is most likely mid-batch when it is killed.
-    let cfg = tiny_config(12, "", "sync_timeout_secs = 3.0\n").replace("rollout_steps = 16", "rollout_steps = 200");
+    let cfg = tiny_config(12, "", "sync_timeout_secs = 3.0\n")
+        .replace("rollout_steps = 16", "rollout_steps = 200");
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let _a = start_worker(dir.path(), &learner.url(), "steady", &[]);
     let mut b = start_worker(dir.path(), &learner.url(), "doomed", &[]);
@@ -65,37 +90,64 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
     b.kill();
     let killed_at = read_updates(&run).len();
     assert!(
-        wait_until(Duration::from_secs(30), || read_updates(&run).len() >= killed_at + 2),
+        wait_until(Duration::from_secs(30), || read_updates(&run).len()
+            >= killed_at + 2),
         "training stalled after the kill\n{}",
         learner.proc.log_tail(30)
     );
     let after_kill = read_updates(&run);
     // The update right after the kill waited at most the barrier timeout (plus slack).
     for u in &after_kill[killed_at..] {
-        assert!(u["wait_secs"].as_f64().unwrap() < 3.0 + 2.0, "waited too long: {u}");
+        assert!(
+            u["wait_secs"].as_f64().unwrap() < 3.0 + 2.0,
+            "waited too long: {u}"
+        );
     }
     let c = start_worker(dir.path(), &learner.url(), "newcomer", &[]);
     let status = learner.proc.wait_timeout(Duration::from_secs(90));
-    assert!(status.is_some_and(|s| s.success()), "learner did not finish: {status:?}\n{}", learner.proc.log_tail(30));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "learner did not finish: {status:?}\n{}",
+        learner.proc.log_tail(30)
+    );
     let updates = read_updates(&run);
     assert_eq!(updates.len(), 12);
     assert_sync_updates(&updates);
     let status = read_status(&run).unwrap();
     let workers = status["workers"].as_array().unwrap();
-    let id_of = |name: &str| workers.iter().find(|w| w["name"] == name).map(|w| w["id"].as_u64().unwrap());
+    let id_of = |name: &str| {
+        workers
+            .iter()
+            .find(|w| w["name"] == name)
+            .map(|w| w["id"].as_u64().unwrap())
+    };
     let doomed = id_of("doomed").expect("the killed worker is listed");
     let newcomer = id_of("newcomer").expect("the newcomer is listed");
     let doomed_row = workers.iter().find(|w| w["name"] == "doomed").unwrap();
     assert_eq!(doomed_row["state"], "gone", "{doomed_row}");
     // No batch of the killed worker after the kill; the newcomer's batches were used.
-    assert!(updates[killed_at + 1..].iter().all(|u| u["batches"].as_array().unwrap().iter().all(|b| b["worker_id"] != doomed)));
+    assert!(updates[killed_at + 1..].iter().all(|u| {
+        u["batches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|b| b["worker_id"] != doomed)
+    }));
     let newcomer_batches: Vec<&serde_json::Value> = updates
         .iter()
         .flat_map(|u| u["batches"].as_array().unwrap().iter())
         .filter(|b| b["worker_id"] == newcomer)
         .collect();
-    assert!(!newcomer_batches.is_empty(), "the newcomer contributed\n{}", c.log_tail(20));
-    assert!(c.log_text().contains("joined the learner"), "{}", c.log_tail(20));
+    assert!(
+        !newcomer_batches.is_empty(),
+        "the newcomer contributed\n{}",
+        c.log_tail(20)
+    );
+    assert!(
+        c.log_text().contains("joined the learner"),
+        "{}",
+        c.log_tail(20)
+    );
 }
 
 /// (6) Synchronous mode with one worker and fixed seeds is reproducible: the same final weights
@@ -109,15 +161,28 @@ fn sync_mode_with_one_worker_is_reproducible() {
         let mut learner = start_learner(&run, &tiny_config(4, "", ""), None, &[]);
         let _w = start_worker(dir.path(), &learner.url(), &format!("solo{i}"), &[]);
         let status = learner.proc.wait_timeout(Duration::from_secs(60));
-        assert!(status.is_some_and(|s| s.success()), "{status:?}\n{}", learner.proc.log_tail(30));
-        let ckpt = run.join("checkpoints").join("ckpt-000000000004").join("weights.safetensors");
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "{status:?}\n{}",
+            learner.proc.log_tail(30)
+        );
+        let ckpt = run
+            .join("checkpoints")
+            .join("ckpt-000000000004")
+            .join("weights.safetensors");
         let bytes = std::fs::read(&ckpt).unwrap_or_else(|e| panic!("{}: {e}", ckpt.display()));
         finals.push(learner::PolicyWeights::from_bytes(&bytes).unwrap());
     }
     // Compared decoded: the safetensors header's key order is not stable across processes.
     assert_eq!(finals[0].version, 4);
-    assert!(finals[0].params == finals[1].params, "the two runs ended with different parameters");
-    assert!(finals[0].obs_rms == finals[1].obs_rms, "the two runs ended with different normalisers");
+    assert!(
+        finals[0].params == finals[1].params,
+        "the two runs ended with different parameters"
+    );
+    assert!(
+        finals[0].obs_rms == finals[1].obs_rms,
+        "the two runs ended with different normalisers"
+    );
 }
 
 /// Async mode: workers collect back to back; every batch used is at most `max_policy_lag`
@@ -126,17 +191,28 @@ fn sync_mode_with_one_worker_is_reproducible() {
 fn async_mode_bounds_the_policy_lag() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config(8, "", "mode = \"async\"\nmax_policy_lag = 1\nasync_batches = 2\n");
+    let cfg = tiny_config(
+        8,
+        "",
+        "mode = \"async\"\nmax_policy_lag = 1\nasync_batches = 2\n",
+    );
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let _a = start_worker(dir.path(), &learner.url(), "wa", &[]);
     let _b = start_worker(dir.path(), &learner.url(), "wb", &[]);
     let status = learner.proc.wait_timeout(Duration::from_secs(90));
-    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{}", learner.proc.log_tail(30));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{}",
+        learner.proc.log_tail(30)
+    );
     let updates = read_updates(&run);
     assert_eq!(updates.len(), 8);
     let mut last = 0;
     for u in &updates {
-        let (version, from) = (u["version"].as_u64().unwrap(), u["from_version"].as_u64().unwrap());
+        let (version, from) = (
+            u["version"].as_u64().unwrap(),
+            u["from_version"].as_u64().unwrap(),
+        );
         assert_eq!(version, from + 1);
         assert!(version > last);
         last = version;

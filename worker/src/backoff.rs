@@ -28,7 +28,12 @@ impl Backoff {
 
     /// Same with an explicit generator (tests).
     pub fn with_rng(initial: Duration, max: Duration, rng: StdRng) -> Backoff {
-        Backoff { initial, max: max.max(initial), attempt: 0, rng }
+        Backoff {
+            initial,
+            max: max.max(initial),
+            attempt: 0,
+            rng,
+        }
     }
 
     /// The next delay; each call doubles the base until `max`.
@@ -57,7 +62,11 @@ mod tests {
 
     #[test]
     fn grows_to_the_cap_with_jitter_and_resets() {
-        let mut b = Backoff::with_rng(Duration::from_millis(100), Duration::from_secs(2), StdRng::seed_from_u64(1));
+        let mut b = Backoff::with_rng(
+            Duration::from_millis(100),
+            Duration::from_secs(2),
+            StdRng::seed_from_u64(1),
+        );
         let d: Vec<Duration> = (0..8).map(|_| b.next_delay()).collect();
         assert!(d[0] >= Duration::from_millis(50) && d[0] <= Duration::from_millis(100));
         assert!(d[3] >= Duration::from_millis(400) && d[3] <= Duration::from_millis(800));

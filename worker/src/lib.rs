@@ -74,7 +74,11 @@ pub fn default_name() -> String {
     std::env::var("HOSTNAME")
         .ok()
         .filter(|h| !h.is_empty())
-        .or_else(|| std::fs::read_to_string("/etc/hostname").ok().map(|s| s.trim().to_string()))
+        .or_else(|| {
+            std::fs::read_to_string("/etc/hostname")
+                .ok()
+                .map(|s| s.trim().to_string())
+        })
         .filter(|h| !h.is_empty())
         .unwrap_or_else(|| "worker".to_string())
 }
@@ -83,7 +87,9 @@ pub fn default_name() -> String {
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
     /// The learner refused our token (or we sent none).
-    #[error("the learner refused our token (UNAUTHENTICATED): {0}; pass --token or set WAVEBREAK_TOKEN to the learner's token")]
+    #[error(
+        "the learner refused our token (UNAUTHENTICATED): {0}; pass --token or set WAVEBREAK_TOKEN to the learner's token"
+    )]
     Unauthenticated(String),
     /// We speak another protocol version.
     #[error("incompatible protocol: {0}")]
@@ -124,6 +130,9 @@ pub fn endpoint(config: &WorkerConfig) -> Result<Endpoint, WorkerError> {
         .map_err(|e| WorkerError::Config(format!("--connect {}: {e}", config.connect)))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
+        // A batch is ~0.5 MB: large windows avoid flow-control round trips per batch.
+        .initial_stream_window_size(8 * 1024 * 1024)
+        .initial_connection_window_size(16 * 1024 * 1024)
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(20))
         .keep_alive_while_idle(true);
@@ -134,10 +143,15 @@ pub fn endpoint(config: &WorkerConfig) -> Result<Endpoint, WorkerError> {
             if let Some(domain) = &config.tls_domain {
                 tls = tls.domain_name(domain.clone());
             }
-            ep = ep.tls_config(tls).map_err(|e| WorkerError::Config(format!("TLS: {e}")))?;
+            ep = ep
+                .tls_config(tls)
+                .map_err(|e| WorkerError::Config(format!("TLS: {e}")))?;
         }
         (None, true) => {
-            return Err(WorkerError::Config("an https:// address needs --tls-ca (the CA that signed the learner's certificate)".into()));
+            return Err(WorkerError::Config(
+                "an https:// address needs --tls-ca (the CA that signed the learner's certificate)"
+                    .into(),
+            ));
         }
         (None, false) => {}
     }
@@ -148,7 +162,10 @@ pub fn endpoint(config: &WorkerConfig) -> Result<Endpoint, WorkerError> {
 ///
 /// Connection failures and lost streams are retried with [`Backoff`]; a session that got as far
 /// as an assignment resets the backoff.
-pub async fn run(config: WorkerConfig, shutdown: impl Future<Output = ()> + Send) -> Result<Outcome, WorkerError> {
+pub async fn run(
+    config: WorkerConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<Outcome, WorkerError> {
     if config.envs == 0 {
         return Err(WorkerError::Config("--envs must be at least 1".into()));
     }
@@ -158,7 +175,8 @@ pub async fn run(config: WorkerConfig, shutdown: impl Future<Output = ()> + Send
     let mut shutdown = std::pin::pin!(shutdown);
     let mut stats = session::Totals::default();
     loop {
-        let attempt = session::run_session(&config, &endpoint, &auth, &mut stats, &mut shutdown).await;
+        let attempt =
+            session::run_session(&config, &endpoint, &auth, &mut stats, &mut shutdown).await;
         let delay = match attempt {
             Ok(session::End::Outcome(o)) => return Ok(o),
             Err(session::SessionError::Fatal(e)) => return Err(e),

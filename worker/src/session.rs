@@ -45,7 +45,8 @@ impl Auth {
 impl tonic::service::Interceptor for Auth {
     fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
         if let Some(h) = &self.header {
-            req.metadata_mut().insert(proto::AUTHORIZATION_HEADER, h.clone());
+            req.metadata_mut()
+                .insert(proto::AUTHORIZATION_HEADER, h.clone());
         }
         Ok(req)
     }
@@ -90,7 +91,10 @@ struct SimState {
 type JobResult = (SimState, Result<(), learner::CollectError>, Duration);
 
 fn retry(reason: impl Into<String>, joined: bool) -> SessionError {
-    SessionError::Retry { reason: reason.into(), joined }
+    SessionError::Retry {
+        reason: reason.into(),
+        joined,
+    }
 }
 
 /// Classifies a status received while joining: refusals that retrying cannot fix are fatal.
@@ -103,7 +107,10 @@ fn join_error(status: Status) -> SessionError {
             SessionError::Fatal(WorkerError::Incompatible(status.message().to_string()))
         }
         Code::FailedPrecondition | Code::InvalidArgument => {
-            SessionError::Fatal(WorkerError::Refused { code: status.code(), message: status.message().to_string() })
+            SessionError::Fatal(WorkerError::Refused {
+                code: status.code(),
+                message: status.message().to_string(),
+            })
         }
         _ => retry(format!("{:?}: {}", status.code(), status.message()), false),
     }
@@ -147,8 +154,18 @@ pub async fn run_session(
     };
     let assignment = match first.and_then(|m| m.kind) {
         Some(learner_message::Kind::Assignment(a)) => a,
-        Some(other) => return Err(retry(format!("expected an Assignment first, got {other:?}"), false)),
-        None => return Err(retry("the learner closed the stream before assigning work", false)),
+        Some(other) => {
+            return Err(retry(
+                format!("expected an Assignment first, got {other:?}"),
+                false,
+            ));
+        }
+        None => {
+            return Err(retry(
+                "the learner closed the stream before assigning work",
+                false,
+            ));
+        }
     };
     let worker_id = assignment.worker_id;
     let scenario = sim::Scenario::from_toml_str(&assignment.scenario_toml, "assignment")
@@ -158,12 +175,26 @@ pub async fn run_session(
     let sync = match v1::CollectMode::try_from(assignment.mode) {
         Ok(v1::CollectMode::Sync) => true,
         Ok(v1::CollectMode::Async) => false,
-        _ => return Err(SessionError::Fatal(WorkerError::Assignment(format!("unknown collect mode {}", assignment.mode)))),
+        _ => {
+            return Err(SessionError::Fatal(WorkerError::Assignment(format!(
+                "unknown collect mode {}",
+                assignment.mode
+            ))));
+        }
     };
     if n_envs == 0 || n_steps == 0 {
-        return Err(SessionError::Fatal(WorkerError::Assignment("zero envs or zero rollout steps".into())));
+        return Err(SessionError::Fatal(WorkerError::Assignment(
+            "zero envs or zero rollout steps".into(),
+        )));
     }
-    tracing::info!(worker_id, scenario = scenario.name(), n_envs, n_steps, sync, "joined the learner");
+    tracing::info!(
+        worker_id,
+        scenario = scenario.name(),
+        n_envs,
+        n_steps,
+        sync,
+        "joined the learner"
+    );
     let heartbeat = Duration::from_secs(u64::from(assignment.heartbeat_secs.max(1)));
     let mut sim = Some(SimState {
         collector: Collector::new(&scenario, n_envs, assignment.env_seed),
@@ -194,7 +225,9 @@ pub async fn run_session(
             last_collected = Some(policy.version());
             job = Some(tokio::task::spawn_blocking(move || {
                 let t0 = Instant::now();
-                let r = state.collector.collect(&policy, n_steps, &mut state.rng, &mut state.out);
+                let r = state
+                    .collector
+                    .collect(&policy, n_steps, &mut state.rng, &mut state.out);
                 (state, r, t0.elapsed())
             }));
         }

@@ -18,11 +18,32 @@ fn missing_connect_flag_exits_2() {
 #[test]
 fn bad_address_and_zero_envs_exit_2() {
     let out = worker().args(["--connect", "not a url"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = worker().args(["--connect", "http://127.0.0.1:9", "--envs", "0"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = worker().args(["--connect", "https://127.0.0.1:9"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "https without --tls-ca: {}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = worker()
+        .args(["--connect", "http://127.0.0.1:9", "--envs", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = worker()
+        .args(["--connect", "https://127.0.0.1:9"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "https without --tls-ca: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -36,7 +57,11 @@ fn sigterm_while_reconnecting_exits_cleanly() {
         .unwrap();
     std::thread::sleep(Duration::from_millis(800));
     assert!(child.try_wait().unwrap().is_none(), "still retrying");
-    Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
