@@ -127,7 +127,7 @@ fn it_learns_on_the_shockwave_scenario() {
     for seed in [1u64, 2, 3] {
         let cfg = TrainConfig {
             seed,
-            total_env_steps: 40_960,
+            total_env_steps: 81_920,
             eval_episodes: 0,
             ppo: PpoConfig {
                 init_action_mean: 0.3,

@@ -187,6 +187,9 @@ pub async fn serve_with(
         )));
     }
     std::fs::create_dir_all(&config.run_dir).map_err(io(&config.run_dir))?;
+    if !config.resume {
+        set_aside_previous_run(&config.run_dir)?;
+    }
     write_file(
         &config.run_dir.join("config.toml"),
         config.run.to_toml_string().as_bytes(),
@@ -408,6 +411,29 @@ pub fn server_builder() -> Server {
         .initial_connection_window_size(CONNECTION_WINDOW_BYTES)
         .http2_keepalive_interval(Some(Duration::from_secs(10)))
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+}
+
+/// A fresh run in a directory that holds an earlier run: its checkpoints, updates.jsonl and
+/// status.json move to `<run_dir>/previous/` (replacing an older one) so that the two runs never
+/// mix and a later `--resume` cannot pick up the wrong run's checkpoint.
+fn set_aside_previous_run(run_dir: &Path) -> Result<(), ServeError> {
+    let names = ["checkpoints", "updates.jsonl", "status.json"];
+    if !names.iter().any(|n| run_dir.join(n).exists()) {
+        return Ok(());
+    }
+    let previous = run_dir.join("previous");
+    if previous.exists() {
+        std::fs::remove_dir_all(&previous).map_err(io(&previous))?;
+    }
+    std::fs::create_dir_all(&previous).map_err(io(&previous))?;
+    for n in names {
+        let from = run_dir.join(n);
+        if from.exists() {
+            std::fs::rename(&from, previous.join(n)).map_err(io(&from))?;
+        }
+    }
+    tracing::warn!(dir = %previous.display(), "the run directory held an earlier run (no --resume): moved it aside");
+    Ok(())
 }
 
 fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {

@@ -50,6 +50,10 @@ pub struct TrainArgs {
     /// PEM private key for TLS (with --tls-cert).
     #[arg(long, requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
+    /// PEM CA the in-process workers trust (default: --tls-cert itself, right for a self-signed
+    /// certificate).
+    #[arg(long, requires = "tls_cert")]
+    pub tls_ca: Option<PathBuf>,
     /// Log format on standard error.
     #[arg(long, value_enum, default_value = "text")]
     pub log_format: LogFormat,
@@ -276,6 +280,10 @@ async fn train_distributed(
         }),
         _ => None,
     };
+    let local_ca = match &args.tls_ca {
+        Some(path) => Some(read(path)?),
+        None => tls.as_ref().map(|t| t.cert_pem.clone()),
+    };
     let token = args.token.clone().filter(|t| !t.is_empty());
     if token.is_none() && !addr.ip().is_loopback() {
         tracing::warn!(%addr, "listening beyond loopback without --token: anyone who reaches the port can send batches");
@@ -306,7 +314,7 @@ async fn train_distributed(
         wc.envs = cfg.train.n_envs;
         wc.token = token.clone();
         wc.name = format!("local-{i}");
-        wc.tls_ca = tls.as_ref().map(|t| t.cert_pem.clone());
+        wc.tls_ca = local_ca.clone();
         wc.tls_domain = tls.as_ref().map(|_| "localhost".to_string());
         wc.max_message_bytes = cfg.distributed.max_message_bytes;
         let mut rx = workers_stop_rx.clone();

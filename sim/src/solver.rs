@@ -626,7 +626,7 @@ fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, f: f64, fc: f64) {
 /// faces, F_{j+1/2} - F_{j-1/2} = -k (e_{j+1/2} - e_{j-1/2}), so the update is
 /// rho_j += lam k (e_{j+1/2} - e_{j-1/2}). Same values as the demand/supply form up to round-off;
 /// each face is computed once from the old densities (rho_{j+1} is read before it is written),
-/// and comparisons instead of f64::max keep the loop free of NaN handling.
+/// and comparisons instead of f64::max keep the loop branch-free (no NaN handling).
 #[inline]
 fn fused_update(fd: &Greenshields, rho: &mut [f64], f_first: f64, f_last: f64, lam: f64) {
     let n = rho.len();

@@ -20,7 +20,11 @@ fn same_seed_bit_identical_trajectories() {
                 let out = env.step(&a).unwrap();
                 trace.push(out.reward.to_bits());
                 let rm = sc.rho_max();
-                assert!(env.density().iter().all(|&r| r >= -1e-12 * rm && r <= rm * (1.0 + 1e-12)));
+                assert!(
+                    env.density()
+                        .iter()
+                        .all(|&r| r >= -1e-12 * rm && r <= rm * (1.0 + 1e-12))
+                );
                 trace.extend(env.density().iter().map(|r| r.to_bits()));
                 trace.extend(env.av_positions().iter().map(|r| r.to_bits()));
             }

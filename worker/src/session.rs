@@ -90,6 +90,18 @@ struct SimState {
 /// A collection job's result: the state back, the outcome, the time it took.
 type JobResult = (SimState, Result<(), learner::CollectError>, Duration);
 
+/// An error and its sources, `a: b: c` (tonic's transport errors say little at the top level).
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        source = s.source();
+    }
+    text
+}
+
 fn retry(reason: impl Into<String>, joined: bool) -> SessionError {
     SessionError::Retry {
         reason: reason.into(),
@@ -125,7 +137,7 @@ pub async fn run_session(
     shutdown: &mut Pin<&mut (impl Future<Output = ()> + Send)>,
 ) -> Result<End, SessionError> {
     let channel = tokio::select! {
-        c = endpoint.connect() => c.map_err(|e| retry(format!("connect {}: {e}", config.connect), false))?,
+        c = endpoint.connect() => c.map_err(|e| retry(format!("connect {}: {}", config.connect, error_chain(&e)), false))?,
         _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
     };
     let mut client = LearnerClient::with_interceptor(channel, auth.clone())
