@@ -14,7 +14,7 @@ fn main() {
     };
     let show = |label: String, r: (f64, f64, f64, f64, f64, f64, f64)| println!("{label:<28} ret {:8.4} flux {:.4} minflux {:.4} ego {:.4} avgspd {:.4} tv {:.4} std {:.4}", r.0, r.1, r.2, r.3, r.4, r.5, r.6);
     show("no control".into(), run(&vec![1.0; steps]));
-    let mut best = (f64::MIN, String::new());
+    let mut best = (f64::MIN, String::new(), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0));
     for &v in &[0.0f32, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5] {
         for start in [0usize, 2, 4, 6, 8, 12] {
             for len in [4usize, 8, 12, 16, 24, 40] {
@@ -22,10 +22,10 @@ fn main() {
                 s[start.min(steps)..(start + len).min(steps)].fill(v);
                 let r = run(&s);
                 let label = format!("v={v} from {start} for {len}");
-                if r.0 > best.0 { best = (r.0, label.clone()); }
-                if len == 40 && start == 0 || (start == 0 && len == 12) { show(label, r); }
+                if r.0 > best.0 { best = (r.0, label.clone(), r); }
+                if std::env::var("VERBOSE").is_ok() && (len == 40 && start == 0 || (start == 0 && len == 12)) { show(label, r); }
             }
         }
     }
-    println!("best: {} {:.4}", best.1, best.0);
+    show(format!("best: {}", best.1), best.2);
 }

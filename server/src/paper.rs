@@ -50,8 +50,8 @@ pub const HEADLINE_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
 /// The other scenarios of the paper trained by default.
 pub const OTHER_SCENARIOS: [&str; 4] = ["bottleneck", "peak-hour", "incident", "variable-demand"];
 
-/// Default training budget per run (env steps).
-pub const DEFAULT_TOTAL_ENV_STEPS: u64 = 200_000;
+/// Default training budget per run (env steps): the documented reproduction (docs/results.md).
+pub const DEFAULT_TOTAL_ENV_STEPS: u64 = 600_000;
 
 /// Flags of `learner paper`.
 #[derive(clap::Args, Debug, Clone)]
@@ -62,7 +62,7 @@ pub struct PaperArgs {
     /// Training seeds per weight configuration (seeds 1..=N).
     #[arg(long, default_value_t = 3)]
     pub seeds: u64,
-    /// Env steps per training run [default: 200000, or the --train-config file's].
+    /// Env steps per training run [default: 600000 (about 26 min on 2 cores), or the --train-config file's].
     #[arg(long)]
     pub total_env_steps: Option<u64>,
     /// Held-out evaluation episodes per controller.
@@ -465,6 +465,29 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
             &res.weights,
             first_seed,
         )?);
+        // A converged policy often saturates at V_max, where sampled and mean actions clip to
+        // the same value; the oldest kept checkpoint still explores and shows what sampling does.
+        let store_dir = out.join("runs").join(&spec.id).join("checkpoints");
+        let oldest = learner::CheckpointStore::new(&store_dir, 1)
+            .and_then(|store| store.list().map(|l| (store, l)))
+            .ok()
+            .and_then(|(store, list)| {
+                let ckpt = list.last()?.clone();
+                learner::PpoLearner::load_checkpoint(&store, &ckpt).ok()
+            });
+        if let Some((early, meta)) = oldest.filter(|(l, _)| l.version() < res.weights.version) {
+            let note = stochastic_vs_deterministic(
+                &out,
+                &spec.scenario,
+                "benchmark-early",
+                &early.weights(),
+                first_seed,
+            )?;
+            figure_notes.push(format!(
+                "early checkpoint (policy v{}, {} env steps) of the same run, {note}",
+                meta.policy_version, meta.env_steps
+            ));
+        }
     }
     if let Some((spec, res)) = specs
         .iter()
@@ -876,7 +899,7 @@ fn stochastic_vs_deterministic(
     )?;
     let tv = |p: &[(f64, f64)]| time_tv(&p.iter().map(|x| x.1).collect::<Vec<_>>());
     Ok(format!(
-        "{}: AV speed total variation in time {:.3} (stochastic) vs {:.3} (deterministic); episode return {:.3} vs {:.3}.",
+        "{} (`{tag}`): AV speed total variation in time {:.3} (stochastic) vs {:.3} (deterministic); episode return {:.3} vs {:.3}.",
         scenario.name(),
         tv(&ps),
         tv(&pd),
@@ -1003,7 +1026,7 @@ fn readme(r: &ReadmeInputs<'_>) -> String {
     s.push_str("\n## Figures\n\n");
     s.push_str("- `figures/time_space_no-control.png`, `figures/time_space_rule.png`, `figures/time_space_ppo-*.png`: density with the AV trajectory, first held-out seed, training seed 1.\n");
     s.push_str("- `figures/learning_curves.png` (and `learning_curves_other.png`): mean return of the last 32 training episodes against env steps.\n");
-    s.push_str("- `figures/*_stochastic_vs_deterministic_speed.png` with `figures/time_space_*-stochastic.png` / `*-deterministic.png`: the same policy sampling its actions or taking the mean.\n");
+    s.push_str("- `figures/<tag>_stochastic_vs_deterministic_speed.png` with `figures/time_space_*-stochastic.png` / `*-deterministic.png`: the same policy sampling its actions or taking the mean.\n");
     for n in r.notes {
         let _ = writeln!(s, "  - {n}");
     }

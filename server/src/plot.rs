@@ -372,6 +372,22 @@ mod tests {
     }
 
     #[test]
+    fn line_chart_draws_bands_and_rejects_empty_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lines.png");
+        let pts = [(0.0, 1.0), (50_000.0, 2.0), (100_000.0, 1.5)];
+        let band = [(0.0, 0.5, 1.5), (50_000.0, 1.5, 2.5), (100_000.0, 1.0, 2.0)];
+        let lines = [Line { label: "a".into(), points: &pts, band: Some(&band) }];
+        line_chart_png(&path, "t", ("x", "y"), &lines, (400, 300)).unwrap();
+        assert_eq!(&std::fs::read(&path).unwrap()[1..4], b"PNG");
+        let empty = [Line { label: "e".into(), points: &[], band: None }];
+        let err = line_chart_png(&path, "t", ("x", "y"), &empty, (400, 300)).unwrap_err();
+        assert!(err.to_string().contains("no finite points"), "{err}");
+        assert_eq!(tick_label(250_000.0), "250k");
+        assert_eq!(tick_label(0.25), "0.25");
+    }
+
+    #[test]
     fn draws_a_png_and_rejects_ragged_data() {
         let dir = tempfile::tempdir().unwrap();
         let times = [0.0, 0.5, 1.0];

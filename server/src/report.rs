@@ -285,9 +285,10 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
         return "(no no-control row: relative changes not computed)\n".into();
     };
     s.push_str(
-        "## Relative change against no control\n\nMean over training seeds [min, max]; the paper's \
-         claims (for its policy, reported for [0.2, 0.3, 0.5] in the issue) are min flux +15%, avg speed +17%, \
-         deviation -35%. The paper's Table 1 implies the changes in parentheses for avg speed and deviation.\n\n",
+        "## Relative change against no control\n\nMean over training seeds [min, max]. The paper's \
+         headline claims against no control are min flux +15%, avg speed +17%, deviation -35% (checked \
+         on every row; the reproduction target is [0.2, 0.3, 0.5]). In parentheses: the change the \
+         paper's Table 1 implies for the same weights (Table 1 has no min flux column).\n\n",
     );
     s.push_str("| controller | Min flux | Avg. speed | Avg. deviation | Avg. flux | Ego speed | meets the claims? |\n");
     s.push_str("|---|---:|---:|---:|---:|---:|---|\n");

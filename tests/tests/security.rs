@@ -156,7 +156,7 @@ async fn answer_to(
 async fn missing_or_wrong_token_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut learner = start_learner(&run, &tiny_config(8, "", ""), None, &["--token", TOKEN]);
+    let mut learner = start_learner(&run, &tiny_config(0, "", ""), None, &["--token", TOKEN]);
     let url = learner.url();
     let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
 
@@ -194,8 +194,10 @@ async fn missing_or_wrong_token_is_refused() {
         .unwrap_err();
     assert_eq!(err.code(), Code::Unauthenticated);
 
+    // Training ran throughout; stop it (SIGTERM) and look at what it did.
     let exit = tokio::task::spawn_blocking(move || {
-        let s = learner.proc.wait_timeout(Duration::from_secs(60));
+        learner.proc.terminate();
+        let s = learner.proc.wait_timeout(Duration::from_secs(30));
         (s, learner.proc.log_tail(30))
     })
     .await
@@ -207,7 +209,7 @@ async fn missing_or_wrong_token_is_refused() {
         exit.1
     );
     let updates = read_updates(&run);
-    assert_eq!(updates.len(), 8);
+    assert!(!updates.is_empty(), "training went on");
     assert_sync_updates(&updates);
     let status = read_status(&run).unwrap();
     assert!(rejects(&status, "unauthenticated") >= 4, "{status}");
@@ -228,13 +230,13 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let cfg = tiny_config(
-        10,
+        0,
         "",
         "sync_timeout_secs = 1.0\nmax_message_bytes = 1048576\n",
     );
     let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
     let url = learner.url();
-    let _good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
+    let good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
 
     let cases: Vec<(&str, Code, Mutation)> = vec![
         (
@@ -349,8 +351,26 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let err = open(&url, Some(TOKEN), heartbeat).await.unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
 
+    // Training goes on after the attack: two more updates.
+    let after_attack = read_updates(&run).len();
+    let run2 = run.clone();
+    let progressed = tokio::task::spawn_blocking(move || {
+        wait_until(Duration::from_secs(30), || {
+            read_updates(&run2).len() >= after_attack + 2
+        })
+    })
+    .await
+    .unwrap();
+    assert!(
+        progressed,
+        "training stalled after the hostile traffic\n{}\n{}",
+        learner.proc.log_tail(40),
+        good.log_tail(20)
+    );
+    // Training ran throughout; stop it (SIGTERM) and look at what it did.
     let exit = tokio::task::spawn_blocking(move || {
-        let s = learner.proc.wait_timeout(Duration::from_secs(90));
+        learner.proc.terminate();
+        let s = learner.proc.wait_timeout(Duration::from_secs(30));
         (s, learner.proc.log_tail(30))
     })
     .await
@@ -362,7 +382,11 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
         exit.1
     );
     let updates = read_updates(&run);
-    assert_eq!(updates.len(), 10, "training went on");
+    assert!(
+        updates.len() >= 2,
+        "training went on: {} updates",
+        updates.len()
+    );
     assert_sync_updates(&updates);
     let hostile_ids: Vec<u64> = {
         let status = read_status(&run).unwrap();

@@ -77,7 +77,7 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     // Bigger batches so that a worker is most likely mid-batch when it is killed.
-    let cfg = tiny_config(12, "", "sync_timeout_secs = 3.0\n")
+    let cfg = tiny_config(0, "", "sync_timeout_secs = 3.0\n")
         .replace("rollout_steps = 16", "rollout_steps = 200");
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let _a = start_worker(dir.path(), &learner.url(), "steady", &[]);
@@ -104,28 +104,53 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
         );
     }
     let c = start_worker(dir.path(), &learner.url(), "newcomer", &[]);
-    let status = learner.proc.wait_timeout(Duration::from_secs(90));
+    // Wait until the newcomer's batches are used, then stop the learner gracefully (SIGTERM).
+    let newcomer_id = || {
+        read_status(&run).and_then(|s| {
+            s["workers"]
+                .as_array()?
+                .iter()
+                .find(|w| w["name"] == "newcomer")
+                .and_then(|w| w["id"].as_u64())
+        })
+    };
+    let newcomer_used = || {
+        newcomer_id().is_some_and(|id| {
+            read_updates(&run).iter().any(|u| {
+                u["batches"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|b| b["worker_id"] == id)
+            })
+        })
+    };
+    assert!(
+        wait_until(Duration::from_secs(60), newcomer_used),
+        "the newcomer's batches were never used\n{}\n{}",
+        learner.proc.log_tail(30),
+        c.log_tail(20)
+    );
+    learner.proc.terminate();
+    let status = learner.proc.wait_timeout(Duration::from_secs(30));
     assert!(
         status.is_some_and(|s| s.success()),
-        "learner did not finish: {status:?}\n{}",
+        "learner did not stop cleanly on SIGTERM: {status:?}\n{}",
         learner.proc.log_tail(30)
     );
     let updates = read_updates(&run);
-    assert_eq!(updates.len(), 12);
     assert_sync_updates(&updates);
     let status = read_status(&run).unwrap();
     let workers = status["workers"].as_array().unwrap();
-    let id_of = |name: &str| {
+    let row = |name: &str| {
         workers
             .iter()
             .find(|w| w["name"] == name)
-            .map(|w| w["id"].as_u64().unwrap())
+            .unwrap_or_else(|| panic!("{name} listed: {status}"))
     };
-    let doomed = id_of("doomed").expect("the killed worker is listed");
-    let newcomer = id_of("newcomer").expect("the newcomer is listed");
-    let doomed_row = workers.iter().find(|w| w["name"] == "doomed").unwrap();
-    assert_eq!(doomed_row["state"], "gone", "{doomed_row}");
-    // No batch of the killed worker after the kill; the newcomer's batches were used.
+    let doomed = row("doomed")["id"].as_u64().unwrap();
+    assert_eq!(row("doomed")["state"], "gone");
+    // No batch of the killed worker after the update it died in.
     assert!(updates[killed_at + 1..].iter().all(|u| {
         u["batches"]
             .as_array()
@@ -133,16 +158,8 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
             .iter()
             .all(|b| b["worker_id"] != doomed)
     }));
-    let newcomer_batches: Vec<&serde_json::Value> = updates
-        .iter()
-        .flat_map(|u| u["batches"].as_array().unwrap().iter())
-        .filter(|b| b["worker_id"] == newcomer)
-        .collect();
-    assert!(
-        !newcomer_batches.is_empty(),
-        "the newcomer contributed\n{}",
-        c.log_tail(20)
-    );
+    // The sync barrier only takes batches of the current version, so the newcomer's used batches
+    // prove it collected with the weights current when it joined (checked per batch above).
     assert!(
         c.log_text().contains("joined the learner"),
         "{}",
