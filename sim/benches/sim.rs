@@ -8,7 +8,7 @@
 //! - heap bytes of a VecEnv of 1 024 default envs.
 //!
 //! This is a bench binary (harness = false): it measures and prints, it never passes or fails on
-//! a wall-clock number. Figures are recorded in docs/bench/sim.md.
+//! a wall-clock number. Figures are recorded in docs/benchmarks.md.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};

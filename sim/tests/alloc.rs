@@ -2,7 +2,9 @@
 //!
 //! This test binary installs a counting global allocator (stats_alloc) and runs without the
 //! libtest harness (`harness = false`): the count covers the whole process, and the harness's
-//! own threads allocate while a test runs.
+//! own threads allocate while a test runs. `main` speaks the small part of libtest's command line
+//! that cargo test and cargo-nextest use (`--list --format terse`, `--ignored`, a name filter,
+//! `--exact`), so both runners list and run it like any other test.
 
 use std::alloc::System;
 
@@ -11,11 +13,38 @@ use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
+const NAME: &str = "vec_env_step_allocates_nothing";
+
 fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let flag = |f: &str| args.iter().any(|a| a == f);
+    let ignored_only = flag("--ignored");
+    // Positional arguments are name filters; option values (`--format terse`) are skipped.
+    let mut filters = Vec::new();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if a == "--format" || a == "--test-threads" || a == "--color" || a == "--skip" {
+            it.next();
+        } else if !a.starts_with('-') {
+            filters.push(a.as_str());
+        }
+    }
+    let selected = !ignored_only
+        && (filters.is_empty()
+            || filters.iter().any(|f| if flag("--exact") { *f == NAME } else { NAME.contains(f) }));
+    if flag("--list") {
+        if selected {
+            println!("{NAME}: test");
+        }
+        return;
+    }
+    if !selected {
+        println!("\nrunning 0 tests\n\ntest result: ok. 0 passed; 0 failed; 0 ignored\n");
+        return;
+    }
+    println!("\nrunning 1 test");
     vec_env_step_allocates_nothing();
-    println!(
-        "alloc: VecEnv::step allocated nothing in any built-in scenario (including auto-resets)"
-    );
+    println!("test {NAME} ... ok\n\ntest result: ok. 1 passed; 0 failed; 0 ignored\n");
 }
 
 fn vec_env_step_allocates_nothing() {
