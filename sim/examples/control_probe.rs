@@ -6,7 +6,8 @@
 //! - `const V`: the AV's desired speed is V for the whole episode;
 //! - `block V a..b`: V on control steps a..b, V_max elsewhere (an open-loop slow-down);
 //! - `rule`: a state-dependent jam-absorption rule: slow to `vs` while the mean sensed density on
-//!   the `d` (fraction of L) ahead of the AV exceeds `thr`, V_max otherwise.
+//!   the `d` (fraction of L) ahead of the AV exceeds `thr`, V_max otherwise;
+//! - `prop`: drive at k times the bulk speed of the `d` ahead, V = k (1 - mean sensed density).
 //!
 //! `cargo run --release -p sim --example control_probe -- <scenario or path> [n_seeds] [first_seed]`
 //! (defaults 16 seeds from 0, the calibration seeds). `QUIET=1` prints one summary line.
@@ -18,6 +19,7 @@ enum Ctl {
     Const(f32),
     Block(f32, usize, usize),
     Rule { vs: f32, d: f64, thr: f32 },
+    Prop { k: f32, d: f64 },
 }
 
 impl Ctl {
@@ -26,8 +28,17 @@ impl Ctl {
             Ctl::Const(v) => format!("const {v}"),
             Ctl::Block(v, a, b) => format!("block {v} steps {a}..{b}"),
             Ctl::Rule { vs, d, thr } => format!("rule vs={vs} d={d} thr={thr}"),
+            Ctl::Prop { k, d } => format!("prop k={k} d={d}"),
         }
     }
+}
+
+/// Mean sensed density over the `d` (fraction of L) downstream of AV 0, if any bin is there.
+fn ahead(obs: &[f32], b: usize, d: f64) -> Option<f32> {
+    let pos = obs[b] as f64;
+    let first = ((pos * b as f64) as usize + 1).min(b);
+    let last = (((pos + d) * b as f64).ceil() as usize).clamp(first, b);
+    (last > first).then(|| obs[first..last].iter().sum::<f32>() / (last - first) as f32)
 }
 
 fn run(sc: &Scenario, ctl: Ctl, seeds: &[u64]) -> Vec<EpisodeSummary> {
@@ -46,17 +57,11 @@ fn run(sc: &Scenario, ctl: Ctl, seeds: &[u64]) -> Vec<EpisodeSummary> {
                             1.0
                         }
                     }
-                    Ctl::Rule { vs, d, thr } => {
-                        let pos = obs[b] as f64;
-                        let first = ((pos * b as f64) as usize + 1).min(b);
-                        let last = (((pos + d) * b as f64).ceil() as usize).clamp(first, b);
-                        if last > first {
-                            let m = obs[first..last].iter().sum::<f32>() / (last - first) as f32;
-                            if m > thr { vs } else { 1.0 }
-                        } else {
-                            1.0
-                        }
-                    }
+                    Ctl::Rule { vs, d, thr } => match ahead(obs, b, d) {
+                        Some(m) if m > thr => vs,
+                        _ => 1.0,
+                    },
+                    Ctl::Prop { k, d } => ahead(obs, b, d).map_or(1.0, |m| k * (1.0 - m)),
                 };
                 k += 1;
                 a.fill(v);
@@ -128,12 +133,20 @@ fn main() {
     let seeds: Vec<u64> = (first..first + n).collect();
     let steps = sc.episode_steps() as usize;
     let nc = row("no control".into(), run(&sc, Ctl::Const(1.0), &seeds));
-    let speeds = [0.0f32, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8];
+    let speeds = [
+        0.0f32, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8,
+    ];
     let mut families: Vec<(&str, Vec<Ctl>)> = vec![
         ("const", speeds.iter().map(|&v| Ctl::Const(v)).collect()),
         ("block", Vec::new()),
         ("rule", Vec::new()),
+        ("prop", Vec::new()),
     ];
+    for k in [0.3f32, 0.5, 0.7, 0.8, 0.9, 0.95] {
+        for d in [0.05, 0.1, 0.2, 0.4] {
+            families[3].1.push(Ctl::Prop { k, d });
+        }
+    }
     for &v in &speeds {
         for a in (0..steps).step_by((steps / 10).max(1)) {
             for len in [2usize, 4, 6, 8, 12, 16, 24, 32] {
@@ -172,7 +185,12 @@ fn main() {
         }
         let best = best.unwrap();
         let d: Vec<f64> = best.ret.iter().zip(&nc.ret).map(|(a, b)| a - b).collect();
-        summary += &format!(" | {fam}: {:+.4} (sd {:.4}) [{}]", mean(&d), sd(&d), best.label);
+        summary += &format!(
+            " | {fam}: {:+.4} (sd {:.4}) [{}]",
+            mean(&d),
+            sd(&d),
+            best.label
+        );
         if !quiet {
             show(&best, &nc);
         }
