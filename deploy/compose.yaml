@@ -32,7 +32,9 @@ services:
       timeout: 2s
       retries: 30
       start_period: 2s
-    restart: unless-stopped
+    # A crash restarts the learner (it resumes from its checkpoint); a run that reached its
+    # budget exits 0 and stays down instead of resuming, finding itself done, and looping.
+    restart: on-failure
 
   worker:
     image: ${WAVEBREAK_IMAGE:-wavebreak:latest}

@@ -58,7 +58,9 @@ async fn probe(endpoint: &str, service: &str) -> anyhow::Result<ServingStatus> {
         .await
         .with_context(|| format!("connecting to {endpoint}"))?;
     let reply = HealthClient::new(channel)
-        .check(HealthCheckRequest { service: service.to_string() })
+        .check(HealthCheckRequest {
+            service: service.to_string(),
+        })
         .await
         .with_context(|| format!("health check of {endpoint}"))?
         .into_inner();

@@ -20,20 +20,22 @@
 //! - [`registry`]: the workers, their liveness and what they were sent.
 //! - [`auth`]: the bearer-token interceptor (constant-time compare).
 //! - [`status`]: the status snapshot the dashboard reads, reject counters.
+//! - [`live`]: feeds the `dashboard` crate (status, metrics.csv, TensorBoard, evaluation PNG).
 //! - [`config`]: the run file: `TrainConfig` plus a `[distributed]` table.
 //! - [`health`]: `learner health`, the gRPC health probe used by container healthchecks.
 //! - [`logging`]: tracing set-up shared by the subcommands.
 
-pub mod health;
-pub mod baselines;
-pub mod eval;
-pub mod paper;
-pub mod report;
 pub mod auth;
+pub mod baselines;
 pub mod config;
+pub mod eval;
+pub mod health;
+pub mod live;
 pub mod logging;
+pub mod paper;
 pub mod plot;
 pub mod registry;
+pub mod report;
 pub mod serve;
 pub mod service;
 pub mod simulate;
@@ -48,8 +50,8 @@ pub struct UsageError(pub String);
 
 /// Maps an error to the process exit code: 2 for bad input (configuration, scenario, flags), 1 otherwise.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
-    let bad_input = err.chain().any(|cause| {
-        cause.is::<UsageError>() || cause.is::<sim::ConfigError>()
-    });
+    let bad_input = err
+        .chain()
+        .any(|cause| cause.is::<UsageError>() || cause.is::<sim::ConfigError>());
     if bad_input { 2 } else { 1 }
 }

@@ -76,7 +76,11 @@ pub fn colormap(u: f64) -> RGBColor {
         (0.8, (250, 130, 20)),
         (1.0, (122, 4, 3)),
     ];
-    let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 };
+    let u = if u.is_finite() {
+        u.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     for w in STOPS.windows(2) {
         let (u0, c0) = w[0];
         let (u1, c1) = w[1];
@@ -93,7 +97,10 @@ pub fn colormap(u: f64) -> RGBColor {
 fn check(field: &TimeSpace<'_>, figure: &'static str) -> Result<(), PlotError> {
     let bad = |reason: String| PlotError::BadData { figure, reason };
     if field.times.len() < 2 {
-        return Err(bad(format!("need at least 2 saved times, got {}", field.times.len())));
+        return Err(bad(format!(
+            "need at least 2 saved times, got {}",
+            field.times.len()
+        )));
     }
     if field.positions.is_empty() {
         return Err(bad("no cells".into()));
@@ -105,8 +112,11 @@ fn check(field: &TimeSpace<'_>, figure: &'static str) -> Result<(), PlotError> {
             field.times.len()
         )));
     }
-    if let Some((i, row)) =
-        field.values.iter().enumerate().find(|(_, r)| r.len() != field.positions.len())
+    if let Some((i, row)) = field
+        .values
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.len() != field.positions.len())
     {
         return Err(bad(format!(
             "row {i} has {} values, expected {}",
@@ -116,7 +126,9 @@ fn check(field: &TimeSpace<'_>, figure: &'static str) -> Result<(), PlotError> {
     }
     let (lo, hi) = field.range;
     if !(lo.is_finite() && hi.is_finite() && hi > lo) {
-        return Err(bad(format!("colour range [{lo}, {hi}] is empty or not finite")));
+        return Err(bad(format!(
+            "colour range [{lo}, {hi}] is empty or not finite"
+        )));
     }
     Ok(())
 }
@@ -164,8 +176,16 @@ pub fn time_space_png(
     let nt = field.times.len();
     let nx = field.positions.len();
     let edge = |v: &[f64], i: usize, lower: f64, upper: f64| -> (f64, f64) {
-        let a = if i == 0 { lower } else { 0.5 * (v[i - 1] + v[i]) };
-        let b = if i + 1 == v.len() { upper } else { 0.5 * (v[i] + v[i + 1]) };
+        let a = if i == 0 {
+            lower
+        } else {
+            0.5 * (v[i - 1] + v[i])
+        };
+        let b = if i + 1 == v.len() {
+            upper
+        } else {
+            0.5 * (v[i] + v[i + 1])
+        };
         (a, b)
     };
     chart
@@ -234,7 +254,10 @@ pub fn time_space_png(
     cb.draw_series((0..bands).map(|b| {
         let a = lo + (hi - lo) * b as f64 / bands as f64;
         let c = lo + (hi - lo) * (b + 1) as f64 / bands as f64;
-        Rectangle::new([(0.0, a), (1.0, c)], colormap((b as f64 + 0.5) / bands as f64).filled())
+        Rectangle::new(
+            [(0.0, a), (1.0, c)],
+            colormap((b as f64 + 0.5) / bands as f64).filled(),
+        )
     }))
     .map_err(|e| draw_err(&e))?;
     root.present().map_err(|e| draw_err(&e))?;
@@ -284,16 +307,27 @@ pub fn line_chart_png(
     lines: &[Line<'_>],
     size: (u32, u32),
 ) -> Result<(), PlotError> {
-    let bad = |reason: String| PlotError::BadData { figure: "line chart", reason };
+    let bad = |reason: String| PlotError::BadData {
+        figure: "line chart",
+        reason,
+    };
     let all = lines
         .iter()
         .flat_map(|l| {
             l.points.iter().copied().chain(
-                l.band.unwrap_or(&[]).iter().flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]),
+                l.band
+                    .unwrap_or(&[])
+                    .iter()
+                    .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]),
             )
         })
         .filter(|(x, y)| x.is_finite() && y.is_finite());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for (x, y) in all {
         x0 = x0.min(x);
         x1 = x1.max(x);
@@ -337,15 +371,25 @@ pub fn line_chart_png(
             let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, _, hi)| (x, hi)).collect();
             poly.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
             chart
-                .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.2).filled())))
+                .draw_series(std::iter::once(Polygon::new(
+                    poly,
+                    colour.mix(0.2).filled(),
+                )))
                 .map_err(|e| draw_err(&e))?;
         }
-        let pts: Vec<(f64, f64)> = line.points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
+        let pts: Vec<(f64, f64)> = line
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
         chart
             .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
             .map_err(|e| draw_err(&e))?
             .label(line.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -377,10 +421,18 @@ mod tests {
         let path = dir.path().join("lines.png");
         let pts = [(0.0, 1.0), (50_000.0, 2.0), (100_000.0, 1.5)];
         let band = [(0.0, 0.5, 1.5), (50_000.0, 1.5, 2.5), (100_000.0, 1.0, 2.0)];
-        let lines = [Line { label: "a".into(), points: &pts, band: Some(&band) }];
+        let lines = [Line {
+            label: "a".into(),
+            points: &pts,
+            band: Some(&band),
+        }];
         line_chart_png(&path, "t", ("x", "y"), &lines, (400, 300)).unwrap();
         assert_eq!(&std::fs::read(&path).unwrap()[1..4], b"PNG");
-        let empty = [Line { label: "e".into(), points: &[], band: None }];
+        let empty = [Line {
+            label: "e".into(),
+            points: &[],
+            band: None,
+        }];
         let err = line_chart_png(&path, "t", ("x", "y"), &empty, (400, 300)).unwrap_err();
         assert!(err.to_string().contains("no finite points"), "{err}");
         assert_eq!(tick_label(250_000.0), "250k");
@@ -407,7 +459,10 @@ mod tests {
             &path,
             "test",
             &field,
-            &[Trajectory { label: "AV 0".into(), points: &traj }],
+            &[Trajectory {
+                label: "AV 0".into(),
+                points: &traj,
+            }],
             (500, 300),
         )
         .unwrap();
@@ -415,7 +470,10 @@ mod tests {
         assert_eq!(&bytes[1..4], b"PNG");
 
         let ragged = vec![vec![0.1, 0.9], vec![0.5], vec![0.9, 0.1]];
-        let bad = TimeSpace { values: &ragged, ..field };
+        let bad = TimeSpace {
+            values: &ragged,
+            ..field
+        };
         let err = time_space_png(&path, "t", &bad, &[], (500, 300)).unwrap_err();
         assert!(err.to_string().contains("row 1 has 1 values"), "{err}");
     }

@@ -129,6 +129,9 @@ pub struct UpdateReport {
     pub stats: UpdateStats,
     /// Episodes finished in these batches.
     pub episodes: EpisodeMeans,
+    /// The weights this update published (for evaluations beside training; not in updates.jsonl).
+    #[serde(skip)]
+    pub weights: Arc<PolicyWeights>,
 }
 
 /// A progress callback, called after every update.
@@ -673,6 +676,7 @@ impl Trainer {
             batches: records,
             stats,
             episodes: episodes.clone(),
+            weights: Arc::new(weights),
         };
         let steps_here: u64 = report.batches.iter().map(|b| b.env_steps).sum();
         self.status.update(|s| {

@@ -59,7 +59,11 @@ struct MetricsFile<'a> {
 /// Runs `learner simulate`.
 pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let scenario = Scenario::load(&args.scenario)?;
-    let scenario = if args.no_av { scenario.without_avs() } else { scenario };
+    let scenario = if args.no_av {
+        scenario.without_avs()
+    } else {
+        scenario
+    };
     let (controller_name, speeds) = match args.av_speed {
         Some(v) => {
             if !v.is_finite() || v < 0.0 || v > scenario.v_max() {
@@ -69,12 +73,19 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
                 ))
                 .into());
             }
-            (format!("constant speed {v}"), vec![v / scenario.v_max(); scenario.n_avs()])
+            (
+                format!("constant speed {v}"),
+                vec![v / scenario.v_max(); scenario.n_avs()],
+            )
         }
         None if scenario.n_avs() == 0 => ("no AV".to_string(), Vec::new()),
         None => ("scenario speeds".to_string(), scenario.av_speeds()),
     };
-    let loaded = match args.policy.as_deref().and_then(|p| p.strip_prefix("checkpoint:")) {
+    let loaded = match args
+        .policy
+        .as_deref()
+        .and_then(|p| p.strip_prefix("checkpoint:"))
+    {
         Some(dir) => {
             let loaded = crate::eval::load_policy(Path::new(dir), crate::eval::Select::Latest)
                 .map_err(|e| UsageError(e.to_string()))?;
@@ -87,13 +98,24 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let (controller_name, mut driver): (String, crate::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
             (_, Some(l)) => {
-                let mode = if args.stochastic { learner::ActMode::Stochastic } else { learner::ActMode::Deterministic };
+                let mode = if args.stochastic {
+                    learner::ActMode::Stochastic
+                } else {
+                    learner::ActMode::Deterministic
+                };
                 let name = format!(
                     "policy v{} ({})",
                     l.weights.version,
-                    if args.stochastic { "stochastic" } else { "deterministic" }
+                    if args.stochastic {
+                        "stochastic"
+                    } else {
+                        "deterministic"
+                    }
                 );
-                (name, Box::new(crate::eval::policy_controller(&l.policy, mode, args.seed)))
+                (
+                    name,
+                    Box::new(crate::eval::policy_controller(&l.policy, mode, args.seed)),
+                )
             }
             (Some(p), None) => {
                 let b = parse_baseline(p)?;
@@ -138,7 +160,11 @@ fn parse_baseline(p: &str) -> Result<crate::baselines::Baseline, UsageError> {
         "no-control" => Ok(Baseline::NoControl),
         "rule" => Ok(Baseline::Rule(RuleParams::default())),
         _ => {
-            let v: f64 = p.strip_prefix("constant:").ok_or_else(bad)?.parse().map_err(|_| bad())?;
+            let v: f64 = p
+                .strip_prefix("constant:")
+                .ok_or_else(bad)?
+                .parse()
+                .map_err(|_| bad())?;
             crate::baselines::validate_constant(v).map_err(|_| bad())?;
             Ok(Baseline::Constant(v))
         }
@@ -153,7 +179,8 @@ pub fn write_outputs(
     seed: u64,
     controller: &str,
 ) -> anyhow::Result<()> {
-    fs::create_dir_all(out).with_context(|| format!("creating output directory {}", out.display()))?;
+    fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
 
     let mut csv = String::with_capacity(record.times.len() * (record.cell_centers.len() * 10 + 16));
     csv.push('t');
@@ -182,16 +209,29 @@ pub fn write_outputs(
         controller: controller.to_string(),
         summary: &record.summary,
     };
-    write_file(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    write_file(
+        &out.join("metrics.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )?;
 
     let n_avs = record.avs.iter().map(|s| s.av + 1).max().unwrap_or(0);
     let paths: Vec<Vec<(f64, f64)>> = (0..n_avs)
-        .map(|k| record.avs.iter().filter(|s| s.av == k).map(|s| (s.t, s.position)).collect())
+        .map(|k| {
+            record
+                .avs
+                .iter()
+                .filter(|s| s.av == k)
+                .map(|s| (s.t, s.position))
+                .collect()
+        })
         .collect();
     let trajectories: Vec<Trajectory<'_>> = paths
         .iter()
         .enumerate()
-        .map(|(k, p)| Trajectory { label: format!("AV {k}"), points: p })
+        .map(|(k, p)| Trajectory {
+            label: format!("AV {k}"),
+            points: p,
+        })
         .collect();
     let field = TimeSpace {
         times: &record.times,
@@ -202,7 +242,13 @@ pub fn write_outputs(
         value_label: "density",
     };
     let title = format!("{} (seed {seed}, {controller})", scenario.name());
-    plot::time_space_png(&out.join("time_space.png"), &title, &field, &trajectories, (900, 520))?;
+    plot::time_space_png(
+        &out.join("time_space.png"),
+        &title,
+        &field,
+        &trajectories,
+        (900, 520),
+    )?;
     Ok(())
 }
 

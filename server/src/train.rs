@@ -10,6 +10,7 @@
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use learner::{Policy, PolicyWeights};
@@ -19,6 +20,7 @@ use crate::UsageError;
 use crate::config::{Mode, RunConfig};
 use crate::logging::LogFormat;
 use crate::serve::{Hooks, ServeConfig, TlsIdentity, UpdateReport, serve_with};
+use crate::status::StatusHandle;
 
 /// Flags of `learner train`.
 #[derive(clap::Args, Debug)]
@@ -72,6 +74,21 @@ pub struct TrainArgs {
     /// Skip the final evaluation and summary.json.
     #[arg(long)]
     pub no_eval: bool,
+    /// Address of the dashboard's web server (port 0: any free port; the bound one is printed
+    /// and written to `<run-dir>/dashboard.addr`).
+    #[arg(
+        long,
+        default_value = "127.0.0.1:8080",
+        conflicts_with = "no_dashboard"
+    )]
+    pub dashboard: String,
+    /// Serve no dashboard (metrics.csv and the TensorBoard events are still written).
+    #[arg(long)]
+    pub no_dashboard: bool,
+    /// During training, evaluate the newest policy for the dashboard's time-space diagram at most
+    /// this often (one deterministic episode on a side thread; 0: only after training).
+    #[arg(long, default_value_t = 60.0, value_name = "SECS")]
+    pub eval_every_secs: f64,
 }
 
 /// The metrics compared in summary.json (means over the evaluation episodes).
@@ -158,23 +175,31 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     crate::logging::init(args.log_format);
     let cfg = run_config(&args)?;
     let scenario = sim::Scenario::load(&cfg.train.scenario)?;
-    let weights = if args.local {
-        train_in_process(&cfg, &args)?
-    } else {
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .enable_all()
-            .build()?;
-        let weights = runtime.block_on(train_distributed(cfg.clone(), &args))?;
-        runtime.shutdown_timeout(std::time::Duration::from_secs(1));
-        weights
-    };
-    let Some((weights, env_steps)) = weights else {
-        return Ok(());
-    };
-    if args.no_eval {
+    if args.local {
+        let Some((weights, env_steps)) = train_in_process(&cfg, &args)? else {
+            return Ok(());
+        };
+        if !args.no_eval {
+            write_summary(&scenario, &cfg, &args, &weights, env_steps)?;
+        }
         return Ok(());
     }
-    let summary = compare(&scenario, &cfg, &weights, env_steps)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let result = runtime.block_on(train_distributed(cfg, scenario, &args));
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    result
+}
+
+fn write_summary(
+    scenario: &sim::Scenario,
+    cfg: &RunConfig,
+    args: &TrainArgs,
+    weights: &PolicyWeights,
+    env_steps: u64,
+) -> anyhow::Result<()> {
+    let summary = compare(scenario, cfg, weights, env_steps)?;
     print_summary(&summary);
     let path = args.run_dir.join("summary.json");
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
@@ -263,10 +288,25 @@ fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| usage(format!("{}: {e}", path.display())))
 }
 
+/// Binds the dashboard's listener, or fails naming the address and the flags.
+async fn bind_dashboard(addr: &str) -> anyhow::Result<tokio::net::TcpListener> {
+    let parsed: SocketAddr = addr.parse().map_err(|e| {
+        usage(format!(
+            "--dashboard {addr}: {e} (expected HOST:PORT, e.g. 127.0.0.1:8080)"
+        ))
+    })?;
+    tokio::net::TcpListener::bind(parsed).await.map_err(|e| {
+        anyhow::anyhow!(
+            "cannot serve the dashboard on {parsed}: {e} (is another learner running? choose another address with --dashboard ADDR, e.g. --dashboard 127.0.0.1:0, or turn it off with --no-dashboard)"
+        )
+    })
+}
+
 async fn train_distributed(
     cfg: RunConfig,
+    scenario: sim::Scenario,
     args: &TrainArgs,
-) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
+) -> anyhow::Result<()> {
     let addr: SocketAddr = args.listen.parse().map_err(|e| {
         usage(format!(
             "--listen {}: {e} (expected HOST:PORT, e.g. 127.0.0.1:50051)",
@@ -288,9 +328,15 @@ async fn train_distributed(
     if token.is_none() && !addr.ip().is_loopback() {
         tracing::warn!(%addr, "listening beyond loopback without --token: anyone who reaches the port can send batches");
     }
-    let listener = tokio::net::TcpListener::bind(addr)
-        .await
-        .with_context(|| format!("cannot listen on {addr}"))?;
+    // The dashboard first: a taken port fails before anything else has started.
+    let dashboard_listener = if args.no_dashboard {
+        None
+    } else {
+        Some(bind_dashboard(&args.dashboard).await?)
+    };
+    let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| {
+        format!("cannot listen on {addr} (choose another address with --listen ADDR)")
+    })?;
     let bound = listener.local_addr()?;
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
     // Tests and scripts read the port from here (or from the stdout line below).
@@ -298,7 +344,49 @@ async fn train_distributed(
         .with_context(|| args.run_dir.join("learner.addr").display().to_string())?;
     println!("listening on {bound}");
     tracing::info!(%bound, "listening");
+
+    // One shutdown for everything: the signal (or the end of the run) raises this flag.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let signal_task = {
+        let stop_tx = stop_tx.clone();
+        tokio::spawn(async move {
+            shutdown_signal().await;
+            let _ = stop_tx.send(true);
+        })
+    };
+    let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|s| *s).await;
+    };
+
+    // The dashboard, on its own listener.
+    let (dash_tx, dash_rx) = dashboard::channel(crate::live::initial_status(&args.run_dir, &cfg));
+    let dashboard_task = match dashboard_listener {
+        Some(l) => {
+            let dash_bound = l.local_addr()?;
+            let path = args.run_dir.join("dashboard.addr");
+            std::fs::write(&path, dash_bound.to_string())
+                .with_context(|| path.display().to_string())?;
+            let host = if dash_bound.ip().is_unspecified() {
+                "127.0.0.1".to_string()
+            } else {
+                dash_bound.ip().to_string()
+            };
+            println!("dashboard on http://{host}:{}/", dash_bound.port());
+            tracing::info!(addr = %dash_bound, url = %format!("http://{host}:{}/", dash_bound.port()), "dashboard");
+            Some(tokio::spawn(dashboard::serve(
+                l,
+                dash_rx,
+                stopped(stop_rx.clone()),
+            )))
+        }
+        None => None,
+    };
     let _ = std::io::stdout().flush();
+    let run_log = dashboard::RunLog::create(
+        &args.run_dir,
+        &crate::live::initial_status(&args.run_dir, &cfg).run_name,
+    )
+    .with_context(|| format!("run log in {}", args.run_dir.display()))?;
 
     // Local workers: the worker library as tasks of this runtime, over real loopback gRPC.
     let (stop_workers, workers_stop_rx) = tokio::sync::watch::channel(false);
@@ -327,17 +415,44 @@ async fn train_distributed(
     }
 
     let config = ServeConfig {
-        run: cfg,
+        run: cfg.clone(),
         run_dir: args.run_dir.clone(),
         resume: args.resume,
         token,
         tls,
     };
+    let service_status = StatusHandle::new();
+    let periodic =
+        (args.eval_every_secs.is_finite() && args.eval_every_secs > 0.0 && !args.no_dashboard)
+            .then(|| crate::live::PeriodicEval {
+                scenario: scenario.clone(),
+                seed: cfg.train.eval_seed,
+                run_dir: args.run_dir.clone(),
+                every: std::time::Duration::from_secs_f64(args.eval_every_secs),
+            });
+    let feed = Arc::new(Mutex::new(crate::live::UpdateFeed::new(
+        dash_tx.clone(),
+        service_status.clone(),
+        Some(run_log),
+        periodic,
+    )));
+    let (refresh_stop, refresh_stop_rx) = tokio::sync::watch::channel(false);
+    let refresher = tokio::spawn(crate::live::refresh_loop(
+        service_status.clone(),
+        dash_tx.clone(),
+        refresh_stop_rx,
+    ));
     let hooks = Hooks {
-        on_update: Some(Box::new(print_progress)),
-        ..Hooks::default()
+        status: service_status,
+        on_update: Some(Box::new({
+            let feed = feed.clone();
+            move |r: &UpdateReport| {
+                print_progress(r);
+                feed.lock().unwrap_or_else(|p| p.into_inner()).on_update(r);
+            }
+        })),
     };
-    let outcome = serve_with(listener, config, shutdown_signal(), hooks).await;
+    let outcome = serve_with(listener, config, stopped(stop_rx.clone()), hooks).await;
     let _ = stop_workers.send(true);
     for w in workers {
         match w.await {
@@ -346,7 +461,39 @@ async fn train_distributed(
             Err(e) => tracing::warn!(error = %e, "a local worker panicked"),
         }
     }
-    let outcome = outcome?;
+    let _ = refresh_stop.send(true);
+    let _ = refresher.await;
+    let result = match outcome {
+        Ok(outcome) => {
+            dash_tx.send_modify(|s| {
+                crate::live::apply_snapshot(Arc::make_mut(s), &outcome.status);
+            });
+            finish(&scenario, &cfg, args, outcome, &feed)
+        }
+        Err(e) => Err(e.into()),
+    };
+    let _ = stop_tx.send(true);
+    signal_task.abort();
+    if let Some(task) = dashboard_task {
+        match tokio::time::timeout(std::time::Duration::from_secs(5), task).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the dashboard server failed"),
+            Ok(Err(e)) => tracing::warn!(error = %e, "the dashboard task panicked"),
+            Err(_) => tracing::warn!("the dashboard did not drain within 5 s"),
+        }
+    }
+    result
+}
+
+/// After the service: the final line, and for a finished run the dashboard's evaluation and
+/// summary.json.
+fn finish(
+    scenario: &sim::Scenario,
+    cfg: &RunConfig,
+    args: &TrainArgs,
+    outcome: crate::serve::ServeOutcome,
+    feed: &Mutex<crate::live::UpdateFeed>,
+) -> anyhow::Result<()> {
     let rejects: u64 = outcome.status.rejects.values().sum();
     println!(
         "trained to version {} ({} updates here, {} env steps in total, {:.0} env steps/s, {} rejected){}",
@@ -361,10 +508,30 @@ async fn train_distributed(
             " — stopped before the budget"
         }
     );
-    if !outcome.finished {
-        return Ok(None);
+    feed.lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .wait_for_evaluations(std::time::Duration::from_secs(30));
+    if !outcome.finished || args.no_eval {
+        return Ok(());
     }
-    Ok(Some((outcome.weights, outcome.env_steps)))
+    // One deterministic episode for the dashboard's time-space diagram; the PPO evaluation
+    // threads are not needed by anyone else now, so this runs right here.
+    match crate::live::evaluate_for_dashboard(
+        scenario,
+        &outcome.weights,
+        cfg.train.eval_seed,
+        outcome.env_steps,
+        &args.run_dir,
+    ) {
+        Ok((row, png)) => {
+            feed.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .on_eval(row, Some(png));
+            tracing::info!(version = row.version, "evaluation diagram on the dashboard");
+        }
+        Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
+    }
+    write_summary(scenario, cfg, args, &outcome.weights, outcome.env_steps)
 }
 
 /// Evaluates no control and the trained policy on the same fixed seeds.

@@ -58,6 +58,8 @@ fn tiny_run_with_local_workers_writes_the_summary() {
             "127.0.0.1:0",
             "--local-workers",
             "2",
+            "--dashboard",
+            "127.0.0.1:0",
             "--config",
         ])
         .arg(&config)

@@ -31,7 +31,13 @@ fn main() {
     }
     let selected = !ignored_only
         && (filters.is_empty()
-            || filters.iter().any(|f| if flag("--exact") { *f == NAME } else { NAME.contains(f) }));
+            || filters.iter().any(|f| {
+                if flag("--exact") {
+                    *f == NAME
+                } else {
+                    NAME.contains(f)
+                }
+            }));
     if flag("--list") {
         if selected {
             println!("{NAME}: test");

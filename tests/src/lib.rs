@@ -207,6 +207,8 @@ pub fn start_learner(
         "--local-workers",
         "0",
         "--no-eval",
+        "--dashboard",
+        "127.0.0.1:0",
         "--listen",
         &listen,
     ])

@@ -11,7 +11,10 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .canonicalize()
+        .unwrap()
 }
 
 /// target/<profile>/ of this test run: the test binary lives in target/<profile>/deps/.
@@ -29,8 +32,9 @@ fn bin_dir() -> PathBuf {
 }
 
 fn run(cmd: &mut Command) -> Output {
-    let out = cmd.stdin(Stdio::null()).output().unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
-    out
+    cmd.stdin(Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"))
 }
 
 fn ok(cmd: &mut Command) -> String {
@@ -45,14 +49,23 @@ fn ok(cmd: &mut Command) -> String {
 }
 
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// A minimal HTTP/1.1 GET on loopback (no client crate needed for one JSON document).
 fn http_get(port: u16, path: &str) -> Option<String> {
-    let mut s = TcpStream::connect_timeout(&([127, 0, 0, 1], port).into(), Duration::from_secs(2)).ok()?;
+    let mut s =
+        TcpStream::connect_timeout(&([127, 0, 0, 1], port).into(), Duration::from_secs(2)).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
     let mut buf = String::new();
     s.read_to_string(&mut buf).ok()?;
     let (head, body) = buf.split_once("\r\n\r\n")?;
@@ -72,7 +85,8 @@ struct Cluster {
 impl Cluster {
     fn compose(&self) -> Command {
         let mut c = Command::new("docker-compose");
-        c.current_dir(repo()).args(["-p", &self.project, "-f", "deploy/compose.yaml"]);
+        c.current_dir(repo())
+            .args(["-p", &self.project, "-f", "deploy/compose.yaml"]);
         for (k, v) in &self.env {
             c.env(k, v);
         }
@@ -88,7 +102,12 @@ impl Cluster {
     }
 
     /// Waits until `pred` holds for the status, or panics with the last status and the logs.
-    fn wait_for(&self, what: &str, limit: Duration, pred: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
+    fn wait_for(
+        &self,
+        what: &str,
+        limit: Duration,
+        pred: impl Fn(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
         let start = Instant::now();
         let mut last = None;
         while start.elapsed() < limit {
@@ -111,22 +130,35 @@ impl Cluster {
 
 impl Drop for Cluster {
     fn drop(&mut self) {
-        let _ = run(self.compose().args(["down", "-v", "--remove-orphans", "-t", "2"]));
+        let _ = run(self
+            .compose()
+            .args(["down", "-v", "--remove-orphans", "-t", "2"]));
         let _ = run(Command::new("docker").args(["rmi", "-f", &self.image]));
     }
 }
 
 fn docker_available() -> bool {
-    Command::new("docker").arg("info").stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+    Command::new("docker")
+        .arg("info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
 }
 
 #[test]
 fn compose_cluster_trains_survives_faults_and_tears_down() {
-    assert!(docker_available(), "this test needs a running Docker engine (`docker info` failed)");
+    assert!(
+        docker_available(),
+        "this test needs a running Docker engine (`docker info` failed)"
+    );
     let pid = std::process::id();
     let project = format!("wbtest{pid}");
     let image = format!("wavebreak-test:{pid}");
-    ok(Command::new("bash").arg(repo().join("deploy/build-image.sh")).args(["--tag", &image, "--bin-dir"]).arg(bin_dir()));
+    ok(Command::new("bash")
+        .arg(repo().join("deploy/build-image.sh"))
+        .args(["--tag", &image, "--bin-dir"])
+        .arg(bin_dir()));
 
     let dashboard_port = free_port();
     let cluster = Cluster {
@@ -136,7 +168,10 @@ fn compose_cluster_trains_survives_faults_and_tears_down() {
             ("WAVEBREAK_IMAGE".into(), image.clone()),
             ("WAVEBREAK_TOKEN".into(), "compose-test-secret".into()),
             ("WAVEBREAK_GRPC_PORT".into(), free_port().to_string()),
-            ("WAVEBREAK_DASHBOARD_PORT".into(), dashboard_port.to_string()),
+            (
+                "WAVEBREAK_DASHBOARD_PORT".into(),
+                dashboard_port.to_string(),
+            ),
             ("WAVEBREAK_WORKER_ENVS".into(), "8".into()),
         ],
         dashboard_port,
@@ -154,30 +189,41 @@ fn compose_cluster_trains_survives_faults_and_tears_down() {
     let victim = w1.lines().next().expect("no worker container").to_string();
     ok(Command::new("docker").args(["kill", &victim]));
     let before = cluster.version().unwrap();
-    cluster.wait_for("training to go on after a worker was killed", Duration::from_secs(120), |s| {
-        s["policy_version"].as_u64().unwrap_or(0) >= before + 2
-    });
+    cluster.wait_for(
+        "training to go on after a worker was killed",
+        Duration::from_secs(120),
+        |s| s["policy_version"].as_u64().unwrap_or(0) >= before + 2,
+    );
 
     // 3. Restart the learner: it resumes from its checkpoint and the workers rejoin by themselves.
     let before = cluster.version().unwrap();
     ok(cluster.compose().args(["restart", "-t", "5", "learner"]));
-    let s = cluster.wait_for("the learner to resume and train on", Duration::from_secs(180), |s| {
-        s["policy_version"].as_u64().unwrap_or(0) > before
-            && s["workers"].as_array().is_some_and(|w| !w.is_empty())
-    });
-    assert!(s["policy_version"].as_u64().unwrap() > before, "did not resume: {s}");
+    let s = cluster.wait_for(
+        "the learner to resume and train on",
+        Duration::from_secs(180),
+        |s| {
+            s["policy_version"].as_u64().unwrap_or(0) > before
+                && s["workers"].as_array().is_some_and(|w| !w.is_empty())
+        },
+    );
+    assert!(
+        s["policy_version"].as_u64().unwrap() > before,
+        "did not resume: {s}"
+    );
 
     // 4. A worker with a wrong token is refused and exits non-zero (no retry loop).
     let network = format!("{project}_default");
-    let out = run(Command::new("timeout").args(["60", "docker", "run", "--rm", "--network", &network]).args([
-        "--entrypoint",
-        "/usr/local/bin/worker",
-        &image,
-        "--connect",
-        "http://learner:50051",
-        "--token",
-        "wrong-token",
-    ]));
+    let out = run(Command::new("timeout")
+        .args(["60", "docker", "run", "--rm", "--network", &network])
+        .args([
+            "--entrypoint",
+            "/usr/local/bin/worker",
+            &image,
+            "--connect",
+            "http://learner:50051",
+            "--token",
+            "wrong-token",
+        ]));
     let code = out.status.code();
     assert!(
         code.is_some_and(|c| c != 0 && c != 124),
@@ -186,7 +232,9 @@ fn compose_cluster_trains_survives_faults_and_tears_down() {
     );
 
     // 5. Down leaves no containers or networks behind.
-    ok(cluster.compose().args(["down", "-v", "--remove-orphans", "-t", "2"]));
+    ok(cluster
+        .compose()
+        .args(["down", "-v", "--remove-orphans", "-t", "2"]));
     let label = format!("label=com.docker.compose.project={project}");
     let left = ok(Command::new("docker").args(["ps", "-aq", "--filter", &label]));
     assert!(left.trim().is_empty(), "containers left behind: {left}");

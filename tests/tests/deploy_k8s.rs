@@ -14,7 +14,10 @@ fn k8s_dir() -> PathBuf {
 }
 
 fn validator() -> &'static str {
-    let ok = Command::new("kubernetes-validate").arg("--version").output().is_ok_and(|o| o.status.success());
+    let ok = Command::new("kubernetes-validate")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
     assert!(
         ok,
         "kubernetes-validate is not installed: `pip install kubernetes-validate` (.ci/run does this)"
@@ -53,17 +56,41 @@ fn validate(files: &[PathBuf]) -> std::process::Output {
 #[test]
 fn every_kustomize_resource_exists_and_validates_strictly() {
     let resources = kustomize_resources();
-    for needed in ["learner.yaml", "learner-service.yaml", "worker.yaml", "configmap.yaml", "secret.yaml"] {
-        assert!(resources.iter().any(|r| r == needed), "kustomization.yaml lacks {needed}: {resources:?}");
+    for needed in [
+        "learner.yaml",
+        "learner-service.yaml",
+        "worker.yaml",
+        "configmap.yaml",
+        "secret.yaml",
+    ] {
+        assert!(
+            resources.iter().any(|r| r == needed),
+            "kustomization.yaml lacks {needed}: {resources:?}"
+        );
     }
     let files: Vec<PathBuf> = resources.iter().map(|r| k8s_dir().join(r)).collect();
     for f in &files {
-        assert!(f.exists(), "kustomization.yaml lists {} which does not exist", f.display());
+        assert!(
+            f.exists(),
+            "kustomization.yaml lists {} which does not exist",
+            f.display()
+        );
     }
     let out = validate(&files);
-    let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "manifests failed validation:\n{report}");
-    assert_eq!(report.matches("passed").count(), files.len(), "not every file passed:\n{report}");
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "manifests failed validation:\n{report}"
+    );
+    assert_eq!(
+        report.matches("passed").count(),
+        files.len(),
+        "not every file passed:\n{report}"
+    );
 }
 
 #[test]
@@ -72,7 +99,9 @@ fn the_validator_rejects_a_broken_manifest() {
     // count must fail, or the test above proves nothing.
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(k8s_dir().join("worker.yaml")).unwrap();
-    let broken = text.replace("replicas: 4", "replicas: \"four\"").replace("readinessProbe:", "readynessProbe:");
+    let broken = text
+        .replace("replicas: 4", "replicas: \"four\"")
+        .replace("readinessProbe:", "readynessProbe:");
     assert_ne!(broken, text);
     let path = dir.path().join("worker.yaml");
     std::fs::write(&path, broken).unwrap();

@@ -13,6 +13,7 @@
 //! - [`session`]: one stream: Join, Assignment, weights, collect on a blocking thread, send,
 //!   heartbeats.
 //! - [`backoff`]: exponential backoff with full jitter.
+//! - [`health`]: the gRPC health service of `--health-listen` (SERVING once joined).
 //! - [`WorkerConfig`], [`WorkerError`], [`Outcome`].
 
 use std::future::Future;
@@ -22,6 +23,7 @@ use std::time::Duration;
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint};
 
 pub mod backoff;
+pub mod health;
 pub mod session;
 
 pub use backoff::Backoff;
@@ -49,6 +51,9 @@ pub struct WorkerConfig {
     pub max_message_bytes: usize,
     /// Stop after this many batches (0: no limit); for benchmarks and tests.
     pub max_batches: u64,
+    /// Set to true while a session with the learner is up (joined, assigned), false while
+    /// connecting or reconnecting; `--health-listen` reports it.
+    pub joined: Option<tokio::sync::watch::Sender<bool>>,
 }
 
 impl WorkerConfig {
@@ -65,6 +70,7 @@ impl WorkerConfig {
             backoff_max: Duration::from_secs(10),
             max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
             max_batches: 0,
+            joined: None,
         }
     }
 }
@@ -177,6 +183,9 @@ pub async fn run(
     loop {
         let attempt =
             session::run_session(&config, &endpoint, &auth, &mut stats, &mut shutdown).await;
+        if let Some(joined) = &config.joined {
+            joined.send_replace(false);
+        }
         let delay = match attempt {
             Ok(session::End::Outcome(o)) => return Ok(o),
             Err(session::SessionError::Fatal(e)) => return Err(e),

@@ -22,7 +22,7 @@ struct Args {
     #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true)]
     token: Option<String>,
     /// Name shown by the learner (default: the host name).
-    #[arg(long)]
+    #[arg(long, env = "WAVEBREAK_WORKER_NAME")]
     name: Option<String>,
     /// PEM file of the CA that signed the learner's certificate (turns TLS on).
     #[arg(long)]
@@ -36,6 +36,10 @@ struct Args {
     /// Largest delay between reconnection attempts, milliseconds.
     #[arg(long, default_value_t = 10_000)]
     max_backoff_ms: u64,
+    /// Serve gRPC health here (grpc.health.v1): SERVING once joined to the learner,
+    /// NOT_SERVING while connecting or reconnecting. For readiness probes.
+    #[arg(long, value_name = "ADDR")]
+    health_listen: Option<std::net::SocketAddr>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -110,7 +114,41 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let result = runtime.block_on(worker::run(config, shutdown_signal()));
+    let health_listen = args.health_listen;
+    let result = runtime.block_on(async move {
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let health = match health_listen {
+            Some(addr) => {
+                let listener = match tokio::net::TcpListener::bind(addr).await {
+                    Ok(l) => l,
+                    Err(e) => {
+                        return Err(worker::WorkerError::Config(format!(
+                            "--health-listen {addr}: cannot listen: {e}"
+                        )));
+                    }
+                };
+                let bound = listener.local_addr().map_or(addr, |a| a);
+                tracing::info!(addr = %bound, "gRPC health listening");
+                let (joined_tx, joined_rx) = tokio::sync::watch::channel(false);
+                config.joined = Some(joined_tx);
+                let mut rx = stop_rx.clone();
+                Some(tokio::spawn(worker::health::serve_health(
+                    listener,
+                    joined_rx,
+                    async move {
+                        let _ = rx.wait_for(|s| *s).await;
+                    },
+                )))
+            }
+            None => None,
+        };
+        let result = worker::run(config, shutdown_signal()).await;
+        let _ = stop_tx.send(true);
+        if let Some(h) = health {
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(2), h).await;
+        }
+        result
+    });
     // A batch being collected on a blocking thread is abandoned rather than awaited.
     runtime.shutdown_timeout(std::time::Duration::from_millis(500));
     match result {

@@ -207,6 +207,9 @@ pub async fn run_session(
         sync,
         "joined the learner"
     );
+    if let Some(joined) = &config.joined {
+        joined.send_replace(true);
+    }
     let heartbeat = Duration::from_secs(u64::from(assignment.heartbeat_secs.max(1)));
     let mut sim = Some(SimState {
         collector: Collector::new(&scenario, n_envs, assignment.env_seed),

@@ -1,0 +1,350 @@
+//! Feeds the learner's dashboard (crate `dashboard`) from the training service: one
+//! [`dashboard::UpdateRow`] per update (pushed to the page and appended to the run directory's
+//! metrics.csv and TensorBoard events through [`dashboard::RunLog`]), the workers table and the
+//! rejects refreshed about once a second from the service's [`StatusHandle`], and the newest
+//! evaluation's time-space diagram.
+//!
+//! Every change is a `send_modify` on the dashboard's watch channel: the HTTP side only reads the
+//! newest `Arc<Status>`, so a slow browser never holds up training.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use dashboard::{EvalRow, LagStats, RunLog, Status, UpdateRow, WorkerRow};
+
+use crate::config::{Mode, RunConfig};
+use crate::serve::UpdateReport;
+use crate::status::{StatusHandle, StatusSnapshot, WorkerState};
+
+/// Batches over which the mean and max batch lag are taken.
+const LAG_WINDOW: usize = 256;
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The dashboard's initial status for a run.
+pub fn initial_status(run_dir: &Path, cfg: &RunConfig) -> Status {
+    let run_name = run_dir.file_name().map_or_else(
+        || run_dir.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let now = unix_now();
+    Status {
+        run_name,
+        mode: mode_name(cfg.distributed.mode).to_string(),
+        started_unix: now,
+        snapshot_unix: now,
+        target_env_steps: cfg.train.total_env_steps,
+        ..Status::default()
+    }
+}
+
+fn mode_name(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Sync => "sync",
+        Mode::Async => "async",
+    }
+}
+
+/// The dashboard's name for a worker state (the page styles `active` and `gone`).
+fn state_name(state: WorkerState) -> &'static str {
+    match state {
+        WorkerState::Collecting => "active",
+        WorkerState::Waiting => "idle",
+        WorkerState::Gone => "gone",
+    }
+}
+
+/// The service's worker list as dashboard rows.
+pub fn worker_rows(snapshot: &StatusSnapshot) -> Vec<WorkerRow> {
+    snapshot
+        .workers
+        .iter()
+        .map(|w| WorkerRow {
+            id: w.id,
+            name: w.name.clone(),
+            addr: w.addr.clone().unwrap_or_default(),
+            envs: u32::try_from(w.envs).unwrap_or(u32::MAX),
+            batches: w.batches,
+            steps_per_sec: w.steps_per_sec,
+            last_seen_secs_ago: w.last_seen_secs,
+            state: state_name(w.state).to_string(),
+        })
+        .collect()
+}
+
+/// Copies the parts of the service status that change between updates (workers, rejects,
+/// counters) into the dashboard status.
+pub fn apply_snapshot(s: &mut Status, snapshot: &StatusSnapshot) {
+    s.snapshot_unix = unix_now();
+    s.policy_version = s.policy_version.max(snapshot.policy_version);
+    s.env_steps = s.env_steps.max(snapshot.env_steps);
+    s.batches_accepted = s.batches_accepted.max(snapshot.batches_used);
+    s.workers = worker_rows(snapshot);
+    s.rejects = snapshot.rejects.clone();
+}
+
+/// Refreshes the dashboard from the service status once a second until `stop` is set.
+pub async fn refresh_loop(
+    service: StatusHandle,
+    dash: dashboard::StatusHandle,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) {
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                let snapshot = service.snapshot();
+                dash.send_modify(|s| apply_snapshot(Arc::make_mut(s), &snapshot));
+            }
+            _ = stop.wait_for(|s| *s) => break,
+        }
+    }
+}
+
+/// Evaluations during training: one deterministic episode of the newest policy at most every
+/// `every`, on a thread of its own so the trainer never waits for it.
+pub struct PeriodicEval {
+    /// The run's scenario.
+    pub scenario: sim::Scenario,
+    /// Episode seed (the run's `eval_seed`).
+    pub seed: u64,
+    /// Where `eval/` goes.
+    pub run_dir: PathBuf,
+    /// Least time between two evaluations.
+    pub every: Duration,
+}
+
+/// The per-update half of the feed: owns the run log and the lag window.
+pub struct UpdateFeed {
+    dash: dashboard::StatusHandle,
+    service: StatusHandle,
+    log: Option<RunLog>,
+    lags: VecDeque<u64>,
+    /// `elapsed_secs` of the previous update (for the per-update throughput).
+    prev_elapsed: Option<f64>,
+    periodic: Option<PeriodicEval>,
+    last_eval: Option<Instant>,
+    /// Set while an evaluation thread runs (one at a time: they share `eval/`).
+    eval_running: Arc<AtomicBool>,
+    /// Finished evaluations, recorded in TensorBoard at the next update.
+    evals_tx: mpsc::Sender<EvalRow>,
+    evals_rx: mpsc::Receiver<EvalRow>,
+}
+
+impl UpdateFeed {
+    /// A feed into `dash`; `log` records every row (metrics.csv, TensorBoard).
+    pub fn new(
+        dash: dashboard::StatusHandle,
+        service: StatusHandle,
+        log: Option<RunLog>,
+        periodic: Option<PeriodicEval>,
+    ) -> Self {
+        let (evals_tx, evals_rx) = mpsc::channel();
+        UpdateFeed {
+            dash,
+            service,
+            log,
+            lags: VecDeque::with_capacity(LAG_WINDOW),
+            prev_elapsed: None,
+            periodic,
+            last_eval: None,
+            eval_running: Arc::new(AtomicBool::new(false)),
+            evals_tx,
+            evals_rx,
+        }
+    }
+
+    /// Waits (at most `limit`) for a periodic evaluation still running, so that the final one
+    /// does not write `eval/` at the same time.
+    pub fn wait_for_evaluations(&mut self, limit: Duration) {
+        let deadline = Instant::now() + limit;
+        while self.eval_running.load(Ordering::Acquire) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.record_finished_evals();
+    }
+
+    fn record_finished_evals(&mut self) {
+        while let Ok(row) = self.evals_rx.try_recv() {
+            if let Some(log) = self.log.as_mut()
+                && let Err(e) = log.append_eval(&row)
+            {
+                tracing::error!(error = %e, "cannot write the evaluation to the run log");
+            }
+        }
+    }
+
+    fn maybe_evaluate(&mut self, r: &UpdateReport) {
+        let Some(p) = &self.periodic else { return };
+        if self.last_eval.is_some_and(|t| t.elapsed() < p.every)
+            || self.eval_running.swap(true, Ordering::AcqRel)
+        {
+            return;
+        }
+        self.last_eval = Some(Instant::now());
+        let (scenario, seed, run_dir) = (p.scenario.clone(), p.seed, p.run_dir.clone());
+        let weights = r.weights.clone();
+        let env_steps = r.env_steps;
+        let running = self.eval_running.clone();
+        let dash = self.dash.clone();
+        let tx = self.evals_tx.clone();
+        let spawned = std::thread::Builder::new()
+            .name("dashboard-eval".into())
+            .spawn(move || {
+                match evaluate_for_dashboard(&scenario, &weights, seed, env_steps, &run_dir) {
+                    Ok((row, png)) => {
+                        dash.send_modify(|s| {
+                            let s = Arc::make_mut(s);
+                            s.latest_eval = Some(row);
+                            s.latest_eval_png = Some(Arc::new(png));
+                        });
+                        let _ = tx.send(row);
+                        tracing::debug!(version = row.version, "evaluation for the dashboard");
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "the dashboard's evaluation episode failed")
+                    }
+                }
+                running.store(false, Ordering::Release);
+            });
+        if spawned.is_err() {
+            self.eval_running.store(false, Ordering::Release);
+        }
+    }
+
+    /// Records one update: a metrics.csv row, TensorBoard scalars, a point on every chart.
+    pub fn on_update(&mut self, r: &UpdateReport) {
+        let steps_here: u64 = r.batches.iter().map(|b| b.env_steps).sum();
+        let interval = match self.prev_elapsed {
+            Some(prev) => r.elapsed_secs - prev,
+            None => r.wait_secs + r.update_secs,
+        };
+        self.prev_elapsed = Some(r.elapsed_secs);
+        let rate = if interval > 0.0 {
+            steps_here as f64 / interval
+        } else {
+            0.0
+        };
+        let batch_lags: Vec<u64> = r
+            .batches
+            .iter()
+            .map(|b| r.from_version.saturating_sub(b.policy_version))
+            .collect();
+        let mean_lag = if batch_lags.is_empty() {
+            0.0
+        } else {
+            batch_lags.iter().sum::<u64>() as f64 / batch_lags.len() as f64
+        };
+        for &l in &batch_lags {
+            if self.lags.len() == LAG_WINDOW {
+                self.lags.pop_front();
+            }
+            self.lags.push_back(l);
+        }
+        let episode = |x: f64| if r.episodes.episodes > 0 { x } else { f64::NAN };
+        let row = UpdateRow {
+            version: r.version,
+            env_steps: r.env_steps,
+            wall_seconds: r.elapsed_secs,
+            mean_return: episode(r.episodes.episode_return),
+            min_flux: episode(r.episodes.min_flux),
+            avg_speed: episode(r.episodes.avg_speed),
+            speed_tv: episode(r.episodes.speed_tv),
+            policy_loss: r.stats.policy_loss,
+            value_loss: r.stats.value_loss,
+            entropy: r.stats.entropy,
+            approx_kl: r.stats.approx_kl,
+            clip_frac: r.stats.clip_frac,
+            explained_variance: r.stats.explained_variance,
+            grad_norm: r.stats.grad_norm,
+            learning_rate: r.stats.learning_rate,
+            env_steps_per_sec: rate,
+            mean_lag,
+        };
+        if let Some(log) = self.log.as_mut()
+            && let Err(e) = log.append(&row)
+        {
+            // Losing the record must not stop training; say so once and stop writing.
+            tracing::error!(error = %e, "cannot write the run log; metrics.csv and TensorBoard stop here");
+            self.log = None;
+        }
+        let lag = LagStats {
+            last: batch_lags.last().copied().unwrap_or(0),
+            mean: if self.lags.is_empty() {
+                0.0
+            } else {
+                self.lags.iter().sum::<u64>() as f64 / self.lags.len() as f64
+            },
+            max: self.lags.iter().copied().max().unwrap_or(0),
+        };
+        let snapshot = self.service.snapshot();
+        self.dash.send_modify(|s| {
+            let s = Arc::make_mut(s);
+            apply_snapshot(s, &snapshot);
+            s.policy_version = r.version;
+            s.env_steps = r.env_steps;
+            s.env_steps_per_sec = rate;
+            s.batch_lag = lag;
+            s.push_update(row);
+        });
+        self.record_finished_evals();
+        self.maybe_evaluate(r);
+    }
+
+    /// Records an evaluation (TensorBoard `eval/*`) and shows it with its diagram.
+    pub fn on_eval(&mut self, eval: EvalRow, png: Option<Vec<u8>>) {
+        if let Some(log) = self.log.as_mut()
+            && let Err(e) = log.append_eval(&eval)
+        {
+            tracing::error!(error = %e, "cannot write the evaluation to the run log");
+        }
+        self.dash.send_modify(|s| {
+            let s = Arc::make_mut(s);
+            s.latest_eval = Some(eval);
+            if let Some(png) = png {
+                s.latest_eval_png = Some(Arc::new(png));
+            }
+        });
+    }
+}
+
+/// One deterministic evaluation episode of `weights` on `seed`: its summary row and the PNG of
+/// its time-space diagram (also written to `<run_dir>/eval/time_space.png` with the episode's
+/// CSVs).
+pub fn evaluate_for_dashboard(
+    scenario: &sim::Scenario,
+    weights: &learner::PolicyWeights,
+    seed: u64,
+    env_steps: u64,
+    run_dir: &Path,
+) -> anyhow::Result<(EvalRow, Vec<u8>)> {
+    let policy = learner::Policy::from_weights(weights)?;
+    let mut controller = learner::deterministic_controller(&policy);
+    let record = sim::run_episode(scenario, seed, &mut controller)?;
+    let out = run_dir.join("eval");
+    let name = format!("policy v{}", weights.version);
+    crate::simulate::write_outputs(&out, scenario, &record, seed, &name)?;
+    let png_path = out.join("time_space.png");
+    let png =
+        std::fs::read(&png_path).map_err(|e| anyhow::anyhow!("{}: {e}", png_path.display()))?;
+    let e = &record.summary;
+    let row = EvalRow {
+        version: weights.version,
+        env_steps,
+        episodes: 1,
+        mean_return: e.episode_return,
+        min_flux: e.min_flux,
+        avg_speed: e.avg_speed,
+        speed_tv: e.speed_tv,
+    };
+    Ok((row, png))
+}

@@ -1,0 +1,680 @@
+//! A real `learner train` with its dashboard: `/api/status` follows the training (policy version
+//! rising, env steps, the workers table), `/metrics` parses as Prometheus text, the run
+//! directory gets metrics.csv rows and a TensorBoard event file that `dashboard::tensorboard`
+//! reads; the page renders the real training in headless Chromium (screenshot kept under
+//! `target/test-artifacts/`); and `--log-format json` writes one JSON object per stderr line.
+
+use std::collections::BTreeMap;
+use std::io::{Read as _, Write as _};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn learner() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_learner"))
+}
+
+const TINY: &str = "n_envs = 2\nrollout_steps = 16\neval_episodes = 1\n[ppo]\nn_minibatches = 2\nupdate_epochs = 1\nactor_hidden = [16]\ncritic_hidden = [16]\n[distributed]\nheartbeat_secs = 1\n";
+
+/// A `learner train` child, killed when dropped.
+struct Run {
+    child: Child,
+    dir: PathBuf,
+    dashboard: SocketAddr,
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Run {
+    fn start(dir: &Path, extra: &[&str]) -> Run {
+        let config = dir.join("tiny.toml");
+        std::fs::write(&config, TINY).unwrap();
+        let run = dir.join("run");
+        let child = learner()
+            .args([
+                "train",
+                "--listen",
+                "127.0.0.1:0",
+                "--dashboard",
+                "127.0.0.1:0",
+                "--local-workers",
+                "1",
+                "--config",
+            ])
+            .arg(&config)
+            .arg("--run-dir")
+            .arg(&run)
+            .args(extra)
+            .env_remove("WAVEBREAK_TOKEN")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(dir.join("stdout.log")).unwrap())
+            .stderr(std::fs::File::create(dir.join("stderr.log")).unwrap())
+            .spawn()
+            .unwrap();
+        let mut r = Run {
+            child,
+            dir: run.clone(),
+            dashboard: "127.0.0.1:0".parse().unwrap(),
+        };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(a) = std::fs::read_to_string(run.join("dashboard.addr"))
+                .ok()
+                .and_then(|s| s.trim().parse().ok())
+            {
+                r.dashboard = a;
+                break;
+            }
+            assert!(
+                r.child.try_wait().unwrap().is_none(),
+                "learner exited before serving the dashboard: {}",
+                std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default()
+            );
+            assert!(Instant::now() < deadline, "no dashboard.addr within 30 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        r
+    }
+
+    fn get(&self, path: &str) -> Option<(u16, String)> {
+        http_get(self.dashboard, path)
+    }
+
+    fn status(&self) -> Option<serde_json::Value> {
+        let (code, body) = self.get("/api/status")?;
+        (code == 200).then(|| serde_json::from_str(&body).expect("/api/status is JSON"))
+    }
+
+    fn wait_status(
+        &self,
+        what: &str,
+        pred: impl Fn(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
+        let deadline = Instant::now() + Duration::from_secs(90);
+        let mut last = None;
+        while Instant::now() < deadline {
+            if let Some(s) = self.status() {
+                if pred(&s) {
+                    return s;
+                }
+                last = Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        panic!("timed out waiting for {what}; last status {last:?}");
+    }
+
+    fn wait_exit(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "learner did not exit within {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn terminate(&self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+/// A GET over HTTP/1.1 with `Connection: close`: status code and body.
+fn http_get(addr: SocketAddr, path: &str) -> Option<(u16, String)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).ok()?;
+    let raw = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = raw.split_once("\r\n\r\n")?;
+    assert!(
+        !head
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked"),
+        "expected a sized body: {head}"
+    );
+    let code = head.split(' ').nth(1)?.parse().ok()?;
+    Some((code, body.to_string()))
+}
+
+#[test]
+fn real_training_feeds_the_dashboard_and_the_run_directory() {
+    let t0 = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let mut run = Run::start(dir.path(), &["--max-updates", "1000000", "--no-eval"]);
+
+    let first = run.wait_status("policy version 2 and a worker", |s| {
+        s["policy_version"].as_u64().unwrap_or(0) >= 2
+            && s["workers"].as_array().is_some_and(|w| !w.is_empty())
+    });
+    let v1 = first["policy_version"].as_u64().unwrap();
+    assert!(first["env_steps"].as_u64().unwrap() > 0, "{first}");
+    assert_eq!(first["mode"], "sync");
+    assert!(first["target_env_steps"].as_u64().unwrap() > 0, "{first}");
+    let w = &first["workers"][0];
+    assert_eq!(w["name"], "local-0", "{first}");
+    assert!(w["id"].is_u64() && w["envs"].as_u64() == Some(2), "{first}");
+    assert!(
+        w["addr"]
+            .as_str()
+            .is_some_and(|a| a.parse::<SocketAddr>().is_ok()),
+        "{first}"
+    );
+    assert!(first["updates"].as_array().is_some_and(|u| !u.is_empty()));
+    assert!(first["rejects"].is_object() && first["batch_lag"]["mean"].is_number());
+    let later = run.wait_status("the version to rise", |s| {
+        s["policy_version"].as_u64().unwrap_or(0) > v1
+    });
+    let u = later["updates"].as_array().unwrap().last().unwrap().clone();
+    for key in [
+        "approx_kl",
+        "clip_frac",
+        "entropy",
+        "explained_variance",
+        "value_loss",
+        "learning_rate",
+    ] {
+        assert!(u[key].is_number(), "{key}: {u}");
+    }
+
+    let (code, metrics) = run.get("/metrics").expect("/metrics answers");
+    assert_eq!(code, 200);
+    let fams = parse_prometheus(&metrics);
+    for f in [
+        "wavebreak_policy_version",
+        "wavebreak_env_steps_total",
+        "wavebreak_workers",
+        "wavebreak_approx_kl",
+    ] {
+        assert!(
+            fams.get(f).is_some_and(|f| !f.samples.is_empty()),
+            "{f} missing:\n{metrics}"
+        );
+    }
+    assert_eq!(run.get("/healthz").map(|r| r.0), Some(200));
+
+    run.terminate();
+    let status = run.wait_exit(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "{status}: {}",
+        std::fs::read_to_string(dir.path().join("stderr.log")).unwrap_or_default()
+    );
+    let updates = std::fs::read_to_string(run.dir.join("updates.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(updates >= 3);
+
+    // metrics.csv: the header, then one row per update.
+    let csv = std::fs::read_to_string(run.dir.join("metrics.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        dashboard::UpdateRow::FIELDS.join(",")
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), updates);
+    assert!(
+        rows.iter()
+            .enumerate()
+            .all(|(i, r)| r.starts_with(&format!("{},", i + 1))),
+        "{csv}"
+    );
+
+    // TensorBoard: our reader decodes every record, the scalars are there at step = env_steps.
+    let evs = read_tensorboard(&run.dir);
+    let kl: Vec<_> = evs
+        .iter()
+        .flat_map(|e| e.scalars.iter().map(move |s| (e.step, s)))
+        .filter(|(_, s)| s.tag == "ppo/approx_kl")
+        .collect();
+    assert_eq!(kl.len(), updates, "one ppo/approx_kl per update");
+    assert!(kl.windows(2).all(|w| w[0].0 < w[1].0), "steps rise");
+    assert!(run.dir.join("config.toml").is_file());
+    eprintln!("took {:?}", t0.elapsed());
+}
+
+/// Every record of the run directory's one event file.
+fn read_tensorboard(dir: &Path) -> Vec<dashboard::tensorboard::Event> {
+    let events: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .collect();
+    assert_eq!(events.len(), 1, "{events:?}");
+    dashboard::tensorboard::read_events(&events[0]).expect("events file reads back")
+}
+
+#[test]
+fn a_taken_dashboard_port_is_a_clear_error() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let out = learner()
+        .args([
+            "train",
+            "--listen",
+            "127.0.0.1:0",
+            "--local-workers",
+            "0",
+            "--dashboard",
+            &addr,
+        ])
+        .arg("--run-dir")
+        .arg(dir.path().join("run"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&addr) && err.contains("--dashboard") && err.contains("--no-dashboard"),
+        "{err}"
+    );
+}
+
+#[test]
+fn json_logs_are_one_object_per_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY).unwrap();
+    let out = learner()
+        .args([
+            "train",
+            "--log-format",
+            "json",
+            "--listen",
+            "127.0.0.1:0",
+            "--dashboard",
+            "127.0.0.1:0",
+            "--local-workers",
+            "2",
+            "--max-updates",
+            "3",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("--run-dir")
+        .arg(dir.path().join("run"))
+        .env("RUST_LOG", "info,server=debug,worker=debug")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let mut n = 0;
+    let mut messages = Vec::new();
+    for line in stderr.lines() {
+        let v: serde_json::Value =
+            serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line:?}"));
+        assert!(v.is_object(), "{line}");
+        assert!(
+            v["level"].is_string() && v["timestamp"].is_string(),
+            "{line}"
+        );
+        messages.push(v["fields"]["message"].as_str().unwrap_or("").to_string());
+        n += 1;
+    }
+    assert!(n >= 5, "only {n} log lines:\n{stderr}");
+    for m in [
+        "listening",
+        "dashboard",
+        "joined the learner",
+        "worker joined",
+    ] {
+        assert!(
+            messages.iter().any(|x| x == m),
+            "no {m:?} event in {messages:?}"
+        );
+    }
+    // The finished run evaluated once for the dashboard: the diagram and eval/ scalars.
+    let run = dir.path().join("run");
+    let png = std::fs::read(run.join("eval/time_space.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    let evs = read_tensorboard(&run);
+    assert!(
+        evs.iter()
+            .any(|e| e.scalars.iter().any(|s| s.tag == "eval/mean_return")),
+        "final evaluation recorded"
+    );
+    assert_eq!(
+        std::fs::read_to_string(run.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        4,
+        "header and 3 rows"
+    );
+}
+
+#[test]
+fn the_page_shows_real_training_in_headless_chromium() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = Run::start(dir.path(), &["--max-updates", "100000", "--no-eval"]);
+    // The first update triggers an evaluation for the page's time-space diagram.
+    run.wait_status("3 versions and an evaluation", |s| {
+        s["policy_version"].as_u64().unwrap_or(0) >= 3 && s["has_eval_png"] == true
+    });
+    let (code, png) = run.get("/eval.png").expect("/eval.png answers");
+    assert_eq!(code, 200);
+    assert!(png.len() > 1000);
+    let url = format!("http://{}/", run.dashboard);
+    let shots = artifact_dir();
+    let shot = shots.join("dashboard-live.png");
+    let _ = std::fs::remove_file(&shot);
+    let dom = run_chromium(&url, &["--dump-dom".to_owned()]);
+    std::fs::write(shots.join("dashboard-live-dom.html"), &dom).unwrap();
+    run_chromium(
+        &url,
+        &[
+            format!("--screenshot={}", shot.display()),
+            "--window-size=1280,1700".to_owned(),
+        ],
+    );
+    let polls: u32 = text_of(&dom, "poll-count").parse().unwrap();
+    assert!(polls >= 2, "page polled {polls} times");
+    let shown: u64 = text_of(&dom, "policy-version").parse().unwrap();
+    assert!(shown >= 3, "{shown}");
+    assert_eq!(text_of(&dom, "run-name"), "run");
+    assert_eq!(text_of(&dom, "mode"), "sync");
+    assert_eq!(text_of(&dom, "connection"), "live");
+    for chart in [
+        "chart-return",
+        "chart-approx-kl",
+        "chart-entropy",
+        "chart-value-loss",
+        "chart-steps-per-sec",
+    ] {
+        let fig = element(&dom, chart, "figure");
+        assert!(
+            fig.contains("<svg") && fig.contains("<polyline"),
+            "#{chart}: {fig}"
+        );
+    }
+    let workers = element(&dom, "workers", "table");
+    assert!(workers.matches("data-worker-id=").count() >= 1, "{workers}");
+    assert!(workers.contains("local-0"), "{workers}");
+    let img_at = dom.find("id=\"eval-img\"").unwrap();
+    let img_tag =
+        &dom[dom[..img_at].rfind('<').unwrap()..img_at + dom[img_at..].find('>').unwrap()];
+    assert!(img_tag.contains("src=\"/eval.png?v="), "{img_tag}");
+    assert!(!img_tag.contains("hidden"), "{img_tag}");
+    assert!(
+        text_of(&dom, "eval-summary").starts_with("policy v"),
+        "{}",
+        text_of(&dom, "eval-summary")
+    );
+    let png = std::fs::read(&shot).expect("screenshot written");
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    run.terminate();
+    let mut run = run;
+    let status = run.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "SIGTERM ends the run cleanly: {status}");
+    eprintln!("screenshot: {}", shot.display());
+}
+
+fn chromium() -> PathBuf {
+    if let Ok(p) = std::env::var("WAVEBREAK_CHROMIUM") {
+        return PathBuf::from(p);
+    }
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for dir in std::env::split_paths(&path) {
+        for name in ["chromium", "chromium-browser", "google-chrome"] {
+            let p = dir.join(name);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    panic!(
+        "headless Chromium not found: install Debian's `chromium` (.ci/run does) or set WAVEBREAK_CHROMIUM"
+    );
+}
+
+/// `<target dir>/test-artifacts`.
+fn artifact_dir() -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
+    let dir = target.join("test-artifacts");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run_chromium(url: &str, extra: &[String]) -> String {
+    let profile = tempfile::tempdir().unwrap();
+    let mut child = Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--no-first-run",
+            "--no-default-browser-check",
+            "--disable-extensions",
+            "--disable-dev-shm-usage",
+            "--hide-scrollbars",
+            "--virtual-time-budget=6000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .args(extra)
+        .arg(url)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromium starts");
+    let mut out = String::new();
+    let mut stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let _ = stdout.read_to_string(&mut out);
+        out
+    });
+    let deadline = Instant::now() + Duration::from_secs(90);
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            assert!(s.success(), "chromium failed: {s}");
+            break;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("chromium did not finish within 90 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    reader.join().unwrap()
+}
+
+fn text_of<'a>(dom: &'a str, id: &str) -> &'a str {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("DOM has no #{id}"));
+    let start = at + dom[at..].find('>').unwrap() + 1;
+    let end = start + dom[start..].find('<').unwrap();
+    dom[start..end].trim()
+}
+
+fn element<'a>(dom: &'a str, id: &str, tag: &str) -> &'a str {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("DOM has no #{id}"));
+    let end = at + dom[at..].find(&format!("</{tag}>")).unwrap();
+    &dom[at..end]
+}
+
+/// One metric family of the text format.
+#[derive(Debug, Default)]
+struct Family {
+    kind: String,
+    help: bool,
+    samples: Vec<(BTreeMap<String, String>, f64)>,
+}
+
+/// A strict-enough parser of the Prometheus text format 0.0.4: every sample belongs to a family
+/// declared by `# HELP` and `# TYPE` before it, names and labels are well-formed, label values are
+/// properly escaped, values are floats (`NaN`, `+Inf`, `-Inf` allowed), counters end in `_total`,
+/// and no family is declared twice or has a duplicate series.
+fn parse_prometheus(text: &str) -> BTreeMap<String, Family> {
+    fn valid_name(n: &str) -> bool {
+        let mut c = n.chars();
+        c.next()
+            .is_some_and(|f| f.is_ascii_alphabetic() || f == '_' || f == ':')
+            && c.all(|x| x.is_ascii_alphanumeric() || x == '_' || x == ':')
+    }
+    let mut fams: BTreeMap<String, Family> = BTreeMap::new();
+    assert!(text.ends_with('\n'), "exposition must end with a newline");
+    for (no, line) in text.lines().enumerate() {
+        let ctx = || format!("line {}: {line:?}", no + 1);
+        if line.is_empty() {
+            continue;
+        }
+        if let Some(rest) = line.strip_prefix("# HELP ") {
+            let (name, _help) = rest.split_once(' ').unwrap_or((rest, ""));
+            assert!(valid_name(name), "{}", ctx());
+            let f = fams.entry(name.to_owned()).or_default();
+            assert!(!f.help, "HELP twice, {}", ctx());
+            assert!(f.samples.is_empty(), "HELP after samples, {}", ctx());
+            f.help = true;
+        } else if let Some(rest) = line.strip_prefix("# TYPE ") {
+            let (name, kind) = rest.split_once(' ').expect("TYPE name kind");
+            assert!(valid_name(name), "{}", ctx());
+            assert!(
+                ["counter", "gauge", "histogram", "summary", "untyped"].contains(&kind),
+                "{}",
+                ctx()
+            );
+            if kind == "counter" {
+                assert!(
+                    name.ends_with("_total"),
+                    "counter without _total, {}",
+                    ctx()
+                );
+            }
+            let f = fams.entry(name.to_owned()).or_default();
+            assert!(f.kind.is_empty(), "TYPE twice, {}", ctx());
+            assert!(f.samples.is_empty(), "TYPE after samples, {}", ctx());
+            f.kind = kind.to_owned();
+        } else if line.starts_with('#') {
+            continue;
+        } else {
+            let name_end = line
+                .find(['{', ' '])
+                .unwrap_or_else(|| panic!("no value, {}", ctx()));
+            let name = &line[..name_end];
+            assert!(valid_name(name), "{}", ctx());
+            let mut rest = &line[name_end..];
+            let mut labels = BTreeMap::new();
+            if let Some(r) = rest.strip_prefix('{') {
+                let mut it = r.chars();
+                loop {
+                    let mut lname = String::new();
+                    let mut c = it
+                        .next()
+                        .unwrap_or_else(|| panic!("open labels, {}", ctx()));
+                    if c == '}' && lname.is_empty() {
+                        break;
+                    }
+                    while c != '=' {
+                        lname.push(c);
+                        c = it
+                            .next()
+                            .unwrap_or_else(|| panic!("label without =, {}", ctx()));
+                    }
+                    assert!(
+                        valid_name(&lname) && !lname.contains(':'),
+                        "label {lname:?}, {}",
+                        ctx()
+                    );
+                    assert_eq!(it.next(), Some('"'), "{}", ctx());
+                    let mut value = String::new();
+                    loop {
+                        match it.next() {
+                            Some('\\') => match it.next() {
+                                Some('\\') => value.push('\\'),
+                                Some('"') => value.push('"'),
+                                Some('n') => value.push('\n'),
+                                e => panic!("bad escape {e:?}, {}", ctx()),
+                            },
+                            Some('"') => break,
+                            None => panic!("unterminated label value, {}", ctx()),
+                            Some(c) => value.push(c),
+                        }
+                    }
+                    assert!(
+                        labels.insert(lname, value).is_none(),
+                        "duplicate label, {}",
+                        ctx()
+                    );
+                    match it.next() {
+                        Some(',') => {}
+                        Some('}') => break,
+                        other => panic!("expected , or }} got {other:?}, {}", ctx()),
+                    }
+                }
+                rest = it.as_str();
+            }
+            assert!(
+                rest.starts_with(' '),
+                "no space before the value, {}",
+                ctx()
+            );
+            let mut parts = rest.split_whitespace();
+            let v = parts
+                .next()
+                .unwrap_or_else(|| panic!("no value, {}", ctx()));
+            let value: f64 = match v {
+                "NaN" => f64::NAN,
+                "+Inf" => f64::INFINITY,
+                "-Inf" => f64::NEG_INFINITY,
+                v => v
+                    .parse()
+                    .unwrap_or_else(|_| panic!("bad value {v:?}, {}", ctx())),
+            };
+            if let Some(ts) = parts.next() {
+                ts.parse::<i64>()
+                    .unwrap_or_else(|_| panic!("bad timestamp, {}", ctx()));
+            }
+            assert!(parts.next().is_none(), "trailing text, {}", ctx());
+            let f = fams
+                .get_mut(name)
+                .unwrap_or_else(|| panic!("sample before its HELP/TYPE, {}", ctx()));
+            assert!(
+                f.help && !f.kind.is_empty(),
+                "missing HELP or TYPE, {}",
+                ctx()
+            );
+            assert!(
+                !f.samples.iter().any(|(l, _)| *l == labels),
+                "duplicate series, {}",
+                ctx()
+            );
+            f.samples.push((labels, value));
+        }
+    }
+    for (name, f) in &fams {
+        assert!(f.help && !f.kind.is_empty(), "{name} lacks HELP or TYPE");
+    }
+    fams
+}
