@@ -40,12 +40,14 @@
 //! - [`runlog`]: [`RunLog`], `metrics.csv` plus a TensorBoard event file with the same scalars.
 //! - [`tensorboard`]: TFRecord framing with masked CRC32C, a hand-written `Event` protobuf encoder
 //!   and decoder, [`tensorboard::EventWriter`] and [`tensorboard::read_events`].
+//! - [`testing`]: test support, a strict Prometheus text-format checker (panics on violations).
 
 pub mod http;
 pub mod prometheus;
 pub mod runlog;
 pub mod status;
 pub mod tensorboard;
+pub mod testing;
 
 pub use http::{router, serve};
 pub use prometheus::prometheus_text;
