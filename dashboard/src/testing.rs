@@ -163,3 +163,79 @@ pub fn parse_prometheus(text: &str) -> BTreeMap<String, Family> {
     }
     fams
 }
+
+/// The flags every headless-Chromium check of the page uses: no sandbox or GPU (containers), no
+/// background traffic, no first-run UI, and a virtual time budget long enough for several polls
+/// of `/api/status`. Add `--user-data-dir=<fresh dir>`, `--dump-dom` or `--screenshot=...`.
+pub const HEADLESS_CHROMIUM_FLAGS: [&str; 10] = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--no-first-run",
+    "--no-default-browser-check",
+    "--disable-extensions",
+    "--disable-dev-shm-usage",
+    "--hide-scrollbars",
+    "--virtual-time-budget=6000",
+];
+
+/// The Chromium binary: `WAVEBREAK_CHROMIUM` if set, else `chromium`, `chromium-browser` or
+/// `google-chrome` on `PATH`. Panics with install instructions when there is none.
+pub fn chromium() -> std::path::PathBuf {
+    if let Ok(p) = std::env::var("WAVEBREAK_CHROMIUM") {
+        let p = std::path::PathBuf::from(p);
+        assert!(
+            p.is_file(),
+            "WAVEBREAK_CHROMIUM={} is not a file",
+            p.display()
+        );
+        return p;
+    }
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for dir in std::env::split_paths(&path) {
+        for name in ["chromium", "chromium-browser", "google-chrome"] {
+            let p = dir.join(name);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    panic!(
+        "headless Chromium not found: install Debian's package (`apt-get update && apt-get install \
+         -y chromium`, as .ci/run does) or set WAVEBREAK_CHROMIUM to a Chrome/Chromium binary"
+    );
+}
+
+/// Where tests keep their artifacts (screenshots, DOM dumps): `<target dir>/test-artifacts`,
+/// created if needed.
+pub fn artifact_dir() -> std::path::PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
+    let dir = target.join("test-artifacts");
+    std::fs::create_dir_all(&dir).expect("creating the test-artifacts directory");
+    dir
+}
+
+/// Text content of the first element of a dumped DOM with `id`, assuming it holds only text.
+pub fn text_of<'a>(dom: &'a str, id: &str) -> &'a str {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("DOM has no #{id}"));
+    let start = at + dom[at..].find('>').map_or(0, |i| i + 1);
+    let end = start + dom[start..].find('<').unwrap_or(dom.len() - start);
+    dom[start..end].trim()
+}
+
+/// The markup from the element with `id` to the next `</{tag}>`.
+pub fn element<'a>(dom: &'a str, id: &str, tag: &str) -> &'a str {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("DOM has no #{id}"));
+    let end = at
+        + dom[at..]
+            .find(&format!("</{tag}>"))
+            .unwrap_or_else(|| panic!("#{id} has no closing </{tag}>"));
+    &dom[at..end]
+}

@@ -7,68 +7,22 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use common::Fixture;
+use dashboard::testing::{HEADLESS_CHROMIUM_FLAGS, artifact_dir, chromium, element, text_of};
 use tokio::process::Command;
-
-fn chromium() -> PathBuf {
-    if let Ok(p) = std::env::var("WAVEBREAK_CHROMIUM") {
-        let p = PathBuf::from(p);
-        assert!(
-            p.is_file(),
-            "WAVEBREAK_CHROMIUM={} is not a file",
-            p.display()
-        );
-        return p;
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for dir in std::env::split_paths(&path) {
-        for name in ["chromium", "chromium-browser", "google-chrome"] {
-            let p = dir.join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!(
-        "headless Chromium not found: install Debian's package (`apt-get update && apt-get install \
-         -y chromium`, as .ci/run does) or set WAVEBREAK_CHROMIUM to a Chrome/Chromium binary"
-    );
-}
-
-/// Where test artifacts go: `<target dir>/test-artifacts`.
-fn artifact_dir() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
-    let dir = target.join("test-artifacts");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 /// Runs headless Chromium on `url` with `extra` arguments and returns its stdout.
 async fn run_chromium(url: &str, extra: &[String]) -> String {
     let profile = tempfile::tempdir().unwrap();
     let mut cmd = Command::new(chromium());
-    cmd.args([
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--no-first-run",
-        "--no-default-browser-check",
-        "--disable-extensions",
-        "--disable-dev-shm-usage",
-        "--hide-scrollbars",
-        "--virtual-time-budget=6000",
-    ])
-    .arg(format!("--user-data-dir={}", profile.path().display()))
-    .args(extra)
-    .arg(url)
-    .kill_on_drop(true)
-    .stdin(std::process::Stdio::null());
+    cmd.args(HEADLESS_CHROMIUM_FLAGS)
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .args(extra)
+        .arg(url)
+        .kill_on_drop(true)
+        .stdin(std::process::Stdio::null());
     let out = tokio::time::timeout(Duration::from_secs(90), cmd.output())
         .await
         .expect("chromium finished within 90 s")
@@ -80,25 +34,6 @@ async fn run_chromium(url: &str, extra: &[String]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Text content of the first element with `id`, assuming it holds only text.
-fn text_of<'a>(dom: &'a str, id: &str) -> &'a str {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("DOM has no #{id}"));
-    let start = at + dom[at..].find('>').unwrap() + 1;
-    let end = start + dom[start..].find('<').unwrap();
-    dom[start..end].trim()
-}
-
-/// The markup from the element with `id` to the next `</{tag}>`.
-fn element<'a>(dom: &'a str, id: &str, tag: &str) -> &'a str {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("DOM has no #{id}"));
-    let end = at + dom[at..].find(&format!("</{tag}>")).unwrap();
-    &dom[at..end]
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

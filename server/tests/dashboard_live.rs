@@ -4,7 +4,9 @@
 //! reads; the page renders the real training in headless Chromium (screenshot kept under
 //! `target/test-artifacts/`); and `--log-format json` writes one JSON object per stderr line.
 
-use dashboard::testing::parse_prometheus;
+use dashboard::testing::{
+    HEADLESS_CHROMIUM_FLAGS, artifact_dir, chromium, element, parse_prometheus, text_of,
+};
 use std::io::{Read as _, Write as _};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
@@ -434,49 +436,10 @@ fn the_page_shows_real_training_in_headless_chromium() {
     eprintln!("screenshot: {}", shot.display());
 }
 
-fn chromium() -> PathBuf {
-    if let Ok(p) = std::env::var("WAVEBREAK_CHROMIUM") {
-        return PathBuf::from(p);
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for dir in std::env::split_paths(&path) {
-        for name in ["chromium", "chromium-browser", "google-chrome"] {
-            let p = dir.join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!(
-        "headless Chromium not found: install Debian's `chromium` (.ci/run does) or set WAVEBREAK_CHROMIUM"
-    );
-}
-
-/// `<target dir>/test-artifacts`.
-fn artifact_dir() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
-    let dir = target.join("test-artifacts");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 fn run_chromium(url: &str, extra: &[String]) -> String {
     let profile = tempfile::tempdir().unwrap();
     let mut child = Command::new(chromium())
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-background-networking",
-            "--no-first-run",
-            "--no-default-browser-check",
-            "--disable-extensions",
-            "--disable-dev-shm-usage",
-            "--hide-scrollbars",
-            "--virtual-time-budget=6000",
-        ])
+        .args(HEADLESS_CHROMIUM_FLAGS)
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .args(extra)
         .arg(url)
@@ -505,21 +468,4 @@ fn run_chromium(url: &str, extra: &[String]) -> String {
         std::thread::sleep(Duration::from_millis(100));
     }
     reader.join().unwrap()
-}
-
-fn text_of<'a>(dom: &'a str, id: &str) -> &'a str {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("DOM has no #{id}"));
-    let start = at + dom[at..].find('>').unwrap() + 1;
-    let end = start + dom[start..].find('<').unwrap();
-    dom[start..end].trim()
-}
-
-fn element<'a>(dom: &'a str, id: &str, tag: &str) -> &'a str {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("DOM has no #{id}"));
-    let end = at + dom[at..].find(&format!("</{tag}>")).unwrap();
-    &dom[at..end]
 }
