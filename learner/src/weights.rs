@@ -30,6 +30,39 @@ pub const WEIGHTS_FORMAT_VERSION: u32 = 1;
 /// Largest observation or action dimension accepted from bytes (guards allocations).
 const MAX_DIM: usize = 1 << 20;
 
+/// Rewrites a safetensors blob's JSON header with its keys sorted, so equal weights give equal
+/// bytes. `safetensors::serialize` writes the `__metadata__` map in `HashMap` order, which differs
+/// between runs; the tensor data (and their offsets, relative to the end of the header) are kept
+/// as they are. The header stays space-padded to a multiple of 8 bytes, as the format asks.
+fn canonical_header(blob: Vec<u8>) -> Vec<u8> {
+    use std::collections::BTreeMap;
+    let n = u64::from_le_bytes(blob[..8].try_into().expect("8-byte length prefix")) as usize;
+    let header: BTreeMap<String, serde_json::Value> =
+        serde_json::from_slice(&blob[8..8 + n]).expect("safetensors wrote a JSON object");
+    // serde_json's own map may keep insertion order (feature `preserve_order`): sort nested maps.
+    fn sorted(v: serde_json::Value) -> serde_json::Value {
+        match v {
+            serde_json::Value::Object(m) => {
+                let b: BTreeMap<String, serde_json::Value> =
+                    m.into_iter().map(|(k, v)| (k, sorted(v))).collect();
+                serde_json::to_value(b).expect("a map of JSON values")
+            }
+            other => other,
+        }
+    }
+    let header: BTreeMap<String, serde_json::Value> =
+        header.into_iter().map(|(k, v)| (k, sorted(v))).collect();
+    let mut json = serde_json::to_vec(&header).expect("a map of JSON values");
+    while json.len() % 8 != 0 {
+        json.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + json.len() + blob.len() - 8 - n);
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&blob[8 + n..]);
+    out
+}
+
 /// Why a weight blob was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
@@ -266,8 +299,9 @@ impl PolicyWeights {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        safetensors::serialize(views, Some(meta))
-            .expect("serialising in-memory tensors cannot fail")
+        let blob = safetensors::serialize(views, Some(meta))
+            .expect("serialising in-memory tensors cannot fail");
+        canonical_header(blob)
     }
 
     /// Parses and checks a blob written by [`PolicyWeights::to_bytes`]. Never panics.
@@ -440,6 +474,23 @@ mod tests {
     }
 
     #[test]
+    fn equal_weights_give_equal_bytes() {
+        // Each `to_bytes` builds a fresh HashMap (a fresh random seed): without the canonical
+        // header the metadata order, hence the bytes, would differ between calls.
+        let w = sample();
+        let first = w.to_bytes();
+        for _ in 0..20 {
+            assert_eq!(w.clone().to_bytes(), first);
+        }
+        let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0);
+        let header = std::str::from_utf8(&first[8..8 + n]).unwrap();
+        let meta_at = header.find("__metadata__").unwrap();
+        assert!(header.find("actor.0.bias").unwrap() > meta_at, "{header}");
+        assert!(header.find("\"act_dim\"").unwrap() < header.find("\"obs_dim\"").unwrap());
+    }
+
+    #[test]
     fn init_biases_the_mean_head_and_log_std() {
         let w = sample();
         let specs = w.arch.param_specs();
@@ -533,13 +584,24 @@ mod tests {
         });
         let e = PolicyWeights::from_bytes(&future).unwrap_err().to_string();
         assert!(e.contains("99"), "{e}");
+        // Name the tensors: `SafeTensors::tensors` comes back in HashMap order, so `t[0]` may be
+        // an f64 tensor, where an f32 NaN pattern in the low bytes is a finite number.
         let nan = reserialise(&w, |t, _| {
-            t[0].3[..4].copy_from_slice(&f32::NAN.to_le_bytes())
+            let i = t.iter().position(|x| x.0 == "actor.0.weight").unwrap();
+            t[i].3[..4].copy_from_slice(&f32::NAN.to_le_bytes())
         });
-        assert!(matches!(
-            PolicyWeights::from_bytes(&nan),
-            Err(WeightsError::NonFinite(_))
-        ));
+        match PolicyWeights::from_bytes(&nan) {
+            Err(WeightsError::NonFinite(name)) => assert_eq!(name, "actor.0.weight"),
+            other => panic!("expected NonFinite(actor.0.weight), got {other:?}"),
+        }
+        let inf_var = reserialise(&w, |t, _| {
+            let i = t.iter().position(|x| x.0 == "obs_rms.var").unwrap();
+            t[i].3[..8].copy_from_slice(&f64::INFINITY.to_le_bytes())
+        });
+        match PolicyWeights::from_bytes(&inf_var) {
+            Err(WeightsError::NonFinite(name)) => assert_eq!(name, "obs_rms.var"),
+            other => panic!("expected NonFinite(obs_rms.var), got {other:?}"),
+        }
         let huge = reserialise(&w, |_, m| {
             m.insert("actor_hidden".into(), "64,99999999999".into());
         });
