@@ -285,7 +285,16 @@ impl CheckpointStore {
             .map(|(_, p)| p);
         for (i, p) in all.iter().enumerate() {
             if i >= self.keep_last && Some(p) != best.as_ref() {
-                fs::remove_dir_all(p).map_err(io(p))?;
+                // Rename out of the listing first (one atomic step), then delete: a crash while
+                // deleting leaves a `.tmp-` directory that the sweep below removes, never a
+                // half-deleted checkpoint that `list` would still offer.
+                let name = p
+                    .file_name()
+                    .and_then(|n| n.to_str())
+                    .unwrap_or("checkpoint");
+                let doomed = self.dir.join(format!(".tmp-prune-{name}"));
+                fs::rename(p, &doomed).map_err(io(p))?;
+                fs::remove_dir_all(&doomed).map_err(io(&doomed))?;
             }
         }
         for entry in fs::read_dir(&self.dir).map_err(io(&self.dir))?.flatten() {

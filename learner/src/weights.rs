@@ -53,7 +53,7 @@ fn canonical_header(blob: Vec<u8>) -> Vec<u8> {
     let header: BTreeMap<String, serde_json::Value> =
         header.into_iter().map(|(k, v)| (k, sorted(v))).collect();
     let mut json = serde_json::to_vec(&header).expect("a map of JSON values");
-    while json.len() % 8 != 0 {
+    while !json.len().is_multiple_of(8) {
         json.push(b' ');
     }
     let mut out = Vec::with_capacity(8 + json.len() + blob.len() - 8 - n);

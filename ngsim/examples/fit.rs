@@ -3,7 +3,7 @@
 //! per 10 veh/km density bin holding at least 20 space-time bins, each density bin weighted
 //! equally).
 //!
-//! `cargo run -p ngsim --example fit -- /work/shared/data/ngsim`
+//! `cargo run -p ngsim --example fit [-- DIR]` (default: the repository's `data/ngsim/`)
 
 use std::process::ExitCode;
 
@@ -33,10 +33,10 @@ fn report(site: &Site) -> Result<(), DataError> {
 }
 
 fn main() -> ExitCode {
-    let Some(dir) = std::env::args().nth(1) else {
-        eprintln!("usage: fit <directory with NGSIM_*_Data.txt>");
-        return ExitCode::from(2);
-    };
+    // The data vendored into the repository, unless a directory is given.
+    let dir = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../data/ngsim").to_string());
     let mut failed = false;
     for spec in [US101, I80] {
         if let Err(e) = Site::load(&dir, &spec).and_then(|site| report(&site)) {

@@ -261,15 +261,16 @@ fn fits_reject_too_few_points_and_rising_speed() {
     assert!(e.to_string().contains("slope < 0"), "{e}");
 }
 
-/// The shared data directory beside the repository (CI has a copy of shared/ beside the clone).
-const SHARED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/ngsim");
+/// The NGSIM data vendored into the repository (`data/ngsim/`, copied from the shared folder).
+const SHIPPED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/ngsim");
 
 fn shipped_site() -> Site {
-    let dir = Path::new(SHARED_DATA);
+    let dir = Path::new(SHIPPED_DATA);
+    // The data are part of the repository: a missing file is a failure, never a skip.
     assert!(
         dir.join("NGSIM_US101_Density_Data.txt").is_file(),
         "NGSIM data not found: looked for NGSIM_US101_Density_Data.txt in {} \
-         (the shared/ directory must sit beside the repository)",
+         (data/ngsim/ is part of the repository)",
         dir.display()
     );
     Site::load(dir, &US101).unwrap_or_else(|e| panic!("loading US-101 from {}: {e}", dir.display()))

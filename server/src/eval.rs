@@ -485,10 +485,10 @@ struct EvalManifest<'a> {
 /// default benchmark.
 fn resolve_scenario(requested: Option<&str>, loaded: &LoadedPolicy) -> anyhow::Result<Scenario> {
     if let Some(s) = requested {
-        return Ok(Scenario::load(s)?);
+        return Ok(crate::ngsim_scenario::load(s)?);
     }
     match loaded.train_scenario() {
-        Some(s) => Scenario::load(&s).map_err(|e| {
+        Some(s) => crate::ngsim_scenario::load(&s).map_err(|e| {
             UsageError(format!(
                 "checkpoint {} was trained on scenario `{s}`, which cannot be loaded ({e}); pass --scenario",
                 loaded.checkpoint.display()
@@ -508,7 +508,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     // A scenario given on the command line is checked before the checkpoint, so that a typo in
     // it is reported as such.
     if let Some(s) = &args.scenario {
-        Scenario::load(s)?;
+        crate::ngsim_scenario::load(s)?;
     }
     let loaded =
         load_policy(&args.checkpoint, args.select).map_err(|e| UsageError(e.to_string()))?;

@@ -12,6 +12,10 @@
 //! - [`baselines`]: no control, constant speed and the density rule.
 //! - [`report`]: the tables (CSV, Markdown), the paper's Table 1 and relative changes.
 //! - [`paper`]: `learner paper`, the whole reproduction: training, evaluation, report folder.
+//! - [`ngsim_scenario`]: data-driven scenarios (`[data]`: a measured NGSIM site) resolved into
+//!   sim scenarios; the one place the tools load scenarios through ([`ngsim_scenario::load`]).
+//! - [`fit_fd`]: `learner fit-fd`, the fitted Greenshields diagram of a site and its PNG.
+//! - [`replay`]: `learner replay`, the model without control against a measured field.
 //! - [`train`]: `learner train`, flags and the default run (local workers, evaluation, summary).
 //! - [`serve`]: `serve(listener, config, shutdown)`, the learner service as a library function;
 //!   the trainer loop (sync barrier, async lag window, updates off the runtime, checkpoints).
@@ -29,12 +33,15 @@ pub mod auth;
 pub mod baselines;
 pub mod config;
 pub mod eval;
+pub mod fit_fd;
 pub mod health;
 pub mod live;
 pub mod logging;
+pub mod ngsim_scenario;
 pub mod paper;
 pub mod plot;
 pub mod registry;
+pub mod replay;
 pub mod report;
 pub mod serve;
 pub mod service;
@@ -50,8 +57,8 @@ pub struct UsageError(pub String);
 
 /// Maps an error to the process exit code: 2 for bad input (configuration, scenario, flags), 1 otherwise.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
-    let bad_input = err
-        .chain()
-        .any(|cause| cause.is::<UsageError>() || cause.is::<sim::ConfigError>());
+    let bad_input = err.chain().any(|cause| {
+        cause.is::<UsageError>() || cause.is::<sim::ConfigError>() || cause.is::<ngsim::DataError>()
+    });
     if bad_input { 2 } else { 1 }
 }

@@ -25,10 +25,16 @@ enum Command {
     Paper(server::paper::PaperArgs),
     /// Probe a gRPC health service (exit 0 when SERVING): the container healthcheck.
     Health(server::health::HealthArgs),
+    /// Fit a Greenshields fundamental diagram to measured NGSIM data; print it, draw it (PNG).
+    FitFd(server::fit_fd::FitFdArgs),
+    /// Run the model without control against a measured field (data scenario): errors vs persistence.
+    Replay(server::replay::ReplayArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // Data-driven scenarios (`[data]`, e.g. ngsim-us101) resolve wherever a scenario is loaded.
+    server::ngsim_scenario::install();
     let result = match cli.command {
         Command::Simulate(args) => {
             server::logging::init_cli();
@@ -44,6 +50,11 @@ fn main() -> std::process::ExitCode {
             server::paper::run(&args)
         }
         Command::Health(args) => server::health::run(&args),
+        Command::FitFd(args) => server::fit_fd::run(&args),
+        Command::Replay(args) => {
+            server::logging::init_cli();
+            server::replay::run(&args)
+        }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

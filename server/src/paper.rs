@@ -197,10 +197,10 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     }
     let list = args.baselines.baselines()?;
     // Every input is checked before any training starts.
-    let benchmark = Scenario::load(&args.benchmark)?;
+    let benchmark = crate::ngsim_scenario::load(&args.benchmark)?;
     let others: Vec<Scenario> = parse_scenarios(&args.scenarios)
         .iter()
-        .map(|s| Scenario::load(s))
+        .map(|s| crate::ngsim_scenario::load(s))
         .collect::<Result<_, _>>()?;
     let mut base = match &args.train_config {
         Some(p) => TrainConfig::load(p)?,

@@ -33,7 +33,8 @@ pub enum PlotError {
     },
 }
 
-fn register_font() {
+/// Registers the embedded font (once); every figure of this crate calls it before drawing.
+pub(crate) fn register_font() {
     REGISTER.call_once(|| {
         // The font is compiled in, so failing to parse it is a build defect, not a user error;
         // plotters then falls back to drawing no text, which keeps the figure usable.
@@ -151,10 +152,63 @@ pub fn time_space_png(
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw_err(&e))?;
     let (main, bar) = root.split_horizontally(size.0.saturating_sub(110));
+    draw_field(&main, title, field, trajectories, ("time", "position"))
+        .map_err(|e| draw_err(&e))?;
+    draw_colour_bar(&bar, field.range, field.value_label).map_err(|e| draw_err(&e))?;
+    root.present().map_err(|e| draw_err(&e))?;
+    Ok(())
+}
 
+/// Draws two time-space diagrams side by side with one colour scale (both panels' `range` must
+/// be equal), e.g. a measured and a simulated field; `axes` labels time and position.
+pub fn time_space_pair_png(
+    path: &Path,
+    panels: [(&str, &TimeSpace<'_>); 2],
+    axes: (&str, &str),
+    size: (u32, u32),
+) -> Result<(), PlotError> {
+    for (_, f) in &panels {
+        check(f, "time-space pair")?;
+    }
+    if panels[0].1.range != panels[1].1.range {
+        return Err(PlotError::BadData {
+            figure: "time-space pair",
+            reason: format!(
+                "colour ranges differ: {:?} and {:?}",
+                panels[0].1.range, panels[1].1.range
+            ),
+        });
+    }
+    register_font();
+    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(&e))?;
+    let (main, bar) = root.split_horizontally(size.0.saturating_sub(110));
+    let (left, right) = main.split_horizontally(size.0.saturating_sub(110) / 2);
+    for ((title, field), area) in panels.iter().zip([&left, &right]) {
+        draw_field(area, title, field, &[], axes).map_err(|e| draw_err(&e))?;
+    }
+    let f = panels[0].1;
+    draw_colour_bar(&bar, f.range, f.value_label).map_err(|e| draw_err(&e))?;
+    root.present().map_err(|e| draw_err(&e))?;
+    Ok(())
+}
+
+/// The heatmap of one field (time on x, position on y) with trajectories over it.
+fn draw_field<DB: DrawingBackend>(
+    main: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    field: &TimeSpace<'_>,
+    trajectories: &[Trajectory<'_>],
+    axes: (&str, &str),
+) -> Result<(), String> {
+    let draw_err = |e: &dyn std::fmt::Display| e.to_string();
     let t0 = field.times[0];
     let t1 = *field.times.last().unwrap_or(&t0);
-    let mut chart = ChartBuilder::on(&main)
+    let mut chart = ChartBuilder::on(main)
         .caption(title, ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(40)
@@ -164,8 +218,8 @@ pub fn time_space_png(
     chart
         .configure_mesh()
         .disable_mesh()
-        .x_desc("time")
-        .y_desc("position")
+        .x_desc(axes.0)
+        .y_desc(axes.1)
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| draw_err(&e))?;
@@ -235,8 +289,17 @@ pub fn time_space_png(
             .map_err(|e| draw_err(&e))?;
     }
 
-    // The colour bar: 100 bands from lo to hi with a labelled axis.
-    let mut cb = ChartBuilder::on(&bar)
+    Ok(())
+}
+
+/// The colour bar of a time-space diagram: 100 bands from lo to hi with a labelled axis.
+fn draw_colour_bar<DB: DrawingBackend>(
+    bar: &DrawingArea<DB, plotters::coord::Shift>,
+    (lo, hi): (f64, f64),
+    value_label: &str,
+) -> Result<(), String> {
+    let draw_err = |e: &dyn std::fmt::Display| e.to_string();
+    let mut cb = ChartBuilder::on(bar)
         .margin_top(40)
         .margin_bottom(50)
         .margin_right(10)
@@ -246,7 +309,7 @@ pub fn time_space_png(
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
-        .y_desc(field.value_label)
+        .y_desc(value_label)
         .label_style(("sans-serif", 13))
         .draw()
         .map_err(|e| draw_err(&e))?;
@@ -260,7 +323,6 @@ pub fn time_space_png(
         )
     }))
     .map_err(|e| draw_err(&e))?;
-    root.present().map_err(|e| draw_err(&e))?;
     Ok(())
 }
 
@@ -276,7 +338,7 @@ pub struct Line<'a> {
 }
 
 /// A few distinguishable colours for lines.
-const PALETTE: [RGBColor; 8] = [
+pub(crate) const PALETTE: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),

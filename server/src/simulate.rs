@@ -58,7 +58,7 @@ struct MetricsFile<'a> {
 
 /// Runs `learner simulate`.
 pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
-    let scenario = Scenario::load(&args.scenario)?;
+    let scenario = crate::ngsim_scenario::load(&args.scenario)?;
     let scenario = if args.no_av {
         scenario.without_avs()
     } else {

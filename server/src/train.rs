@@ -174,7 +174,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
 pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     crate::logging::init(args.log_format);
     let cfg = run_config(&args)?;
-    let scenario = sim::Scenario::load(&cfg.train.scenario)?;
+    let scenario = crate::ngsim_scenario::load(&cfg.train.scenario)?;
     if args.local {
         let Some((weights, env_steps)) = train_in_process(&cfg, &args)? else {
             return Ok(());

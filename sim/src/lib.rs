@@ -35,6 +35,7 @@ pub use env::{ActionError, Env, Simulation, StepOutcome};
 pub use metrics::{EpisodeSummary, StepMetrics};
 pub use record::{AvSample, EpisodeRecord, run_episode};
 pub use scenario::{
-    BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS, Scenario,
+    BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
+    MAX_PROFILE_BINS, Scenario, ScenarioResolver, set_scenario_resolver,
 };
 pub use vec_env::{VecEnv, episode_seed};

@@ -7,7 +7,7 @@
 //! is documented field by field in `docs/scenarios.md`.
 
 use std::fmt;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use serde::{Deserialize, Serialize};
 
@@ -144,7 +144,11 @@ struct RawRoad {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawInitial {
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     segments: Vec<RawSegment>,
+    /// An explicit profile: densities over equal bins tiling [0, length] (e.g. measured data).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    profile: Option<Vec<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     shift_range: Option<[f64; 2]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -444,6 +448,72 @@ fn table_at(text: &str, at: usize) -> Option<String> {
         .map(|l| l.to_string())
 }
 
+/// The most bins an `[initial] profile` may have: the reset integrates every bin over every cell
+/// (O(cells x bins) per episode).
+pub const MAX_PROFILE_BINS: usize = 10_000;
+
+/// `[initial] profile = [rho_0, .., rho_{n-1}]`: densities over n equal bins tiling
+/// [0, length], as one fixed segment per bin. The solver's initial cell averages are exact
+/// integrals of piecewise-constant data over each cell (finite-volume projection, LeVeque,
+/// *Finite Volume Methods for Hyperbolic Problems*, 2002, eq. 4.3), so the profile is resampled
+/// onto any number of cells conservatively: sum_j rho_j dx = sum_k rho_k (length / n).
+fn profile_segments(
+    c: &Check<'_>,
+    init: &RawInitial,
+    length: f64,
+    rho_max: f64,
+) -> Result<Option<Vec<Segment>>, ConfigError> {
+    let Some(p) = &init.profile else {
+        return Ok(None);
+    };
+    let shown = format!("({} values)", p.len());
+    if !init.segments.is_empty() {
+        return Err(c.err(
+            "initial.profile",
+            shown,
+            "either `segments` or `profile`, not both",
+        ));
+    }
+    if p.is_empty() || p.len() > MAX_PROFILE_BINS {
+        return Err(c.err(
+            "initial.profile",
+            shown,
+            format!("between 1 and {MAX_PROFILE_BINS} densities (equal bins along the road)"),
+        ));
+    }
+    let n = p.len();
+    let width = length / n as f64;
+    let mut out = Vec::with_capacity(n);
+    for (k, &rho) in p.iter().enumerate() {
+        let rho = c.within(&format!("initial.profile[{k}]"), rho, 0.0, rho_max)?;
+        out.push(Segment {
+            from: k as f64 * width,
+            to: if k + 1 == n {
+                length
+            } else {
+                (k + 1) as f64 * width
+            },
+            rho: Range::fixed(rho),
+        });
+    }
+    Ok(Some(out))
+}
+
+/// Resolves scenario names or files that `sim` cannot build by itself, such as data-driven
+/// scenarios (a `[data]` table naming measured fields: this crate reads no data files). It
+/// returns `None` to let [`Scenario::load`] handle the name as usual. The `learner` tool
+/// installs one (`server::ngsim_scenario`), so every place that loads a scenario by name or path
+/// (simulate, train, eval, paper, `learner::train_local`) accepts those scenarios.
+pub type ScenarioResolver = fn(&str) -> Option<Result<Scenario, ConfigError>>;
+
+static RESOLVER: OnceLock<ScenarioResolver> = OnceLock::new();
+
+/// Installs the process-wide [`ScenarioResolver`] consulted first by [`Scenario::load`]. Only
+/// the first call installs; returns whether this call did.
+pub fn set_scenario_resolver(resolver: ScenarioResolver) -> bool {
+    RESOLVER.set(resolver).is_ok()
+}
+
 fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     let c = Check { origin };
     if raw.name.trim().is_empty() {
@@ -464,12 +534,13 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     let tol = 1e-9 * length;
 
     // [initial]
+    let profile = profile_segments(&c, &raw.initial, length, rho_max)?;
     let segs = &raw.initial.segments;
-    if segs.is_empty() {
+    if segs.is_empty() && profile.is_none() {
         return Err(c.err(
             "initial.segments",
             "[]",
-            "at least one segment covering [0, road.length]",
+            "at least one segment covering [0, road.length] (or an `initial.profile`)",
         ));
     }
     let mut segments = Vec::with_capacity(segs.len());
@@ -527,6 +598,9 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
             to,
             rho,
         });
+    }
+    if let Some(p) = profile {
+        segments = p;
     }
     if let Some(last) = segments.last_mut() {
         last.to = length;
@@ -845,6 +919,11 @@ impl Scenario {
 
     /// Loads a built-in scenario by name, or a scenario file by path.
     pub fn load(name_or_path: &str) -> Result<Scenario, ConfigError> {
+        if let Some(resolver) = RESOLVER.get()
+            && let Some(resolved) = resolver(name_or_path)
+        {
+            return resolved;
+        }
         if let Some((name, text)) = BUILTINS.iter().find(|(n, _)| *n == name_or_path) {
             return Scenario::from_toml_str(text, &format!("scenarios/{name}.toml (built-in)"));
         }
@@ -855,6 +934,19 @@ impl Scenario {
                 origin: name_or_path.to_string(),
                 message: e.to_string(),
             })?;
+            if let Ok(table) = text.parse::<toml::Table>()
+                && table.contains_key("data")
+            {
+                return Err(ConfigError::Invalid {
+                    origin: name_or_path.to_string(),
+                    field: "data".to_string(),
+                    value: "(a table)".to_string(),
+                    expected: "a scenario without a [data] table here: data-driven scenarios \
+                               are resolved by the `learner` tool (server::ngsim_scenario), as \
+                               sim reads no data files"
+                        .to_string(),
+                });
+            }
             return Scenario::from_toml_str(&text, name_or_path);
         }
         if name_or_path.ends_with(".toml") || name_or_path.contains(std::path::MAIN_SEPARATOR) {
