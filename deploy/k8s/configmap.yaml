@@ -1,5 +1,7 @@
 # The training configuration the learner reads (`learner train --config /etc/wavebreak/train.toml`).
-# Every key is documented in docs/training.md; omitted keys take their defaults.
+# The keys are TrainConfig's (learner/src/config.rs, each documented there) plus an optional
+# [distributed] table (docs/protocol.md); omitted keys take their defaults. This is the run of
+# `learner train` without --config (server/default-run.toml), with a larger budget.
 apiVersion: v1
 kind: ConfigMap
 metadata:
@@ -7,5 +9,11 @@ metadata:
 data:
   train.toml: |
     scenario = "shockwave"
+    reward_weights = [1.0, 0.0, 0.0]
     seed = 0
-    total_env_steps = 2000000
+    n_envs = 16
+    rollout_steps = 128
+    total_env_steps = 4000000
+    [ppo]
+    learning_rate = 1e-3
+    init_log_std = -0.5

@@ -356,6 +356,11 @@ impl PpoConfig {
 pub struct TrainConfig {
     /// Built-in scenario name (`sim::Scenario::builtin_names`) or path to a scenario TOML.
     pub scenario: String,
+    /// Reward weights [w1, w2, w3] of r = w1 min-flux + w2 ego-speed - w3 TV(speed) that replace
+    /// the scenario's `[control] reward_weights` (None: the scenario's own). Lets one scenario be
+    /// trained for another objective without copying its file; see [`TrainConfig::scenario_for_training`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward_weights: Option<[f64; 3]>,
     /// Master seed: network init, minibatch order, env seeds and action noise derive from it.
     pub seed: u64,
     /// Environments per collector (per worker in the distributed path).
@@ -380,6 +385,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
             scenario: "shockwave".to_string(),
+            reward_weights: None,
             seed: 1,
             n_envs: 16,
             rollout_steps: 128,
@@ -444,6 +450,16 @@ impl TrainConfig {
         if self.keep_checkpoints == 0 {
             return Err(invalid(origin, "keep_checkpoints", 0, "at least 1"));
         }
+        if let Some(w) = self.reward_weights
+            && (w.iter().any(|x| !x.is_finite()) || w.iter().all(|&x| x == 0.0))
+        {
+            return Err(invalid(
+                origin,
+                "reward_weights",
+                format!("{w:?}"),
+                "three finite weights, not all zero",
+            ));
+        }
         self.ppo.validate_in(origin, "ppo.")
     }
 
@@ -472,6 +488,15 @@ impl TrainConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// The scenario this run trains on: `scenario` with `reward_weights` applied when set. Every
+    /// training path (in-process, the learner service and what it sends to workers) uses this.
+    pub fn scenario_for_training(&self, loaded: sim::Scenario) -> sim::Scenario {
+        match self.reward_weights {
+            Some(w) => loaded.with_reward_weights(w),
+            None => loaded,
+        }
+    }
+
     /// The PPO configuration the learner must be built with: `anneal_env_steps` = 0 resolved to
     /// `total_env_steps`. The server and [`crate::train_local`] both use this.
     pub fn resolved_ppo(&self) -> PpoConfig {
@@ -494,6 +519,36 @@ mod tests {
         let text = cfg.to_toml_string();
         let back = TrainConfig::from_toml_str(&text, "t.toml").unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn reward_weights_override_the_scenario_and_are_checked() {
+        let cfg =
+            TrainConfig::from_toml_str("reward_weights = [1.0, 0.0, 0.0]\n", "run.toml").unwrap();
+        assert_eq!(cfg.reward_weights, Some([1.0, 0.0, 0.0]));
+        let back = TrainConfig::from_toml_str(&cfg.to_toml_string(), "t.toml").unwrap();
+        assert_eq!(back, cfg);
+        let sc = sim::Scenario::load("shockwave").unwrap();
+        assert_eq!(sc.reward_weights(), [0.2, 0.3, 0.5]);
+        assert_eq!(
+            cfg.scenario_for_training(sc.clone()).reward_weights(),
+            [1.0, 0.0, 0.0]
+        );
+        assert_eq!(
+            TrainConfig::default()
+                .scenario_for_training(sc)
+                .reward_weights(),
+            [0.2, 0.3, 0.5]
+        );
+        for bad in ["[0.0, 0.0, 0.0]", "[1.0, nan, 0.0]"] {
+            let e = TrainConfig::from_toml_str(&format!("reward_weights = {bad}\n"), "run.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("run.toml") && e.contains("reward_weights"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

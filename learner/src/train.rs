@@ -106,7 +106,9 @@ pub fn train_local(
 ) -> Result<TrainOutcome, LearnerError> {
     cfg.validate()?;
     let started = Instant::now();
-    let scenario = Scenario::load(&cfg.scenario).map_err(|e| LearnerError::Sim(e.to_string()))?;
+    let scenario = cfg.scenario_for_training(
+        Scenario::load(&cfg.scenario).map_err(|e| LearnerError::Sim(e.to_string()))?,
+    );
     let store = run_dir
         .map(|d| CheckpointStore::new(d.join("checkpoints"), cfg.keep_checkpoints))
         .transpose()?;

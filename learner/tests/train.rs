@@ -4,6 +4,7 @@
 use learner::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use sim::EpisodeSummary;
 
 #[test]
 fn collector_fills_a_valid_rollout_with_truncations_bootstrapped() {
@@ -91,19 +92,52 @@ fn std_dev(x: &[f64]) -> f64 {
     (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() as f64 - 1.0).max(1.0)).sqrt()
 }
 
-/// It learns: PPO trained for a few seconds per seed on the shockwave scenario against no control
-/// (action 1.0, drive at V_max) and a uniformly random policy, all evaluated on the same 16 fixed
-/// episode seeds; the trained policy is evaluated deterministically.
+/// The PPO settings the learning test and the default `learner train` run use on shockwave:
+/// CleanRL's defaults with a larger learning rate (1e-3) and a wider initial action noise
+/// (log-std -0.5), 32 environments x 128 steps per batch. Sized with
+/// `cargo run -p learner --example learn_probe` (docs/scenarios.md, "Can control help?").
+fn tuned(seed: u64, scenario: &std::path::Path, env_steps: u64) -> TrainConfig {
+    TrainConfig {
+        scenario: scenario.display().to_string(),
+        seed,
+        n_envs: 32,
+        rollout_steps: 128,
+        total_env_steps: env_steps,
+        eval_episodes: 0,
+        ppo: PpoConfig {
+            learning_rate: 1e-3,
+            init_log_std: -0.5,
+            ..PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+/// It learns: PPO trained for 614k env steps per seed (three seeds, in parallel) on the
+/// shockwave scenario, evaluated deterministically on 16 held-out episode seeds, against no
+/// control (action 1.0: drive at V_max, i.e. follow traffic), a uniformly random policy and the
+/// untrained initial policy, all on the same seeds.
 ///
-/// On the current shockwave scenario with its default reward weights, no control is already the
-/// best open-loop behaviour we could find (a search over speed schedules finds nothing above it:
-/// a desired speed above the ambient traffic speed changes nothing, and every slow-down lowers
-/// the ego speed and adds speed variation). The default initial policy (mean 0.75) therefore
-/// starts *at* that optimum, so this test starts from a poor policy (mean 0.3, ~as bad as random)
-/// and requires training to reach no control's return and to beat random by far.
+/// The objective is the paper's headline metric alone, the minimum flux (reward weights
+/// [1, 0, 0]). With the paper's default weights [0.2, 0.3, 0.5] no controller we could find
+/// (open-loop schedules, density rules, PPO; on ~850 redesigns of the scenario and with a
+/// capacity drop) beats no control at all, so a test on them could not tell learning from not
+/// learning; under [1, 0, 0] an AV that holds back the arriving traffic drains the jam sooner
+/// and a simple rule gains +0.56 (docs/scenarios.md, "Can control help?").
+///
+/// Measured with these seeds (learn_probe): +0.39, +0.41, +0.18 over no control. Asserted: every
+/// seed beats no control and its own initial policy by more than 2.5 standard errors of the
+/// paired per-episode differences, and no control on at least 11 of the 16 episodes; the mean
+/// over seeds beats no control by more than twice the spread (sd) of the trained returns over
+/// seeds, and random by more than twice that spread plus random's own.
 #[test]
 fn it_learns_on_the_shockwave_scenario() {
-    let sc = sim::Scenario::load("shockwave").unwrap();
+    let sc = sim::Scenario::load("shockwave")
+        .unwrap()
+        .with_reward_weights([1.0, 0.0, 0.0]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("shockwave-min-flux.toml");
+    std::fs::write(&path, sc.to_toml_string()).unwrap();
     let eval_seeds: Vec<u64> = (0..16).map(|i| 5_000 + i).collect();
     let no_control = evaluate(&sc, &mut |_, a: &mut [f32]| a.fill(1.0), &eval_seeds).unwrap();
     let nc = mean_return(&no_control);
@@ -121,51 +155,77 @@ fn it_learns_on_the_shockwave_scenario() {
         })
         .collect();
     let rnd = random.iter().sum::<f64>() / 3.0;
+    let paired = |a: &[EpisodeSummary], b: &[EpisodeSummary]| {
+        let d: Vec<f64> = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| x.episode_return - y.episode_return)
+            .collect();
+        let m = d.iter().sum::<f64>() / d.len() as f64;
+        let se = std_dev(&d) / (d.len() as f64).sqrt();
+        (m, se, d.iter().filter(|&&x| x > 0.0).count())
+    };
 
-    let mut trained = Vec::new();
-    let mut initial = Vec::new();
-    for seed in [1u64, 2, 3] {
-        let cfg = TrainConfig {
-            seed,
-            total_env_steps: 81_920,
-            eval_episodes: 0,
-            ppo: PpoConfig {
-                init_action_mean: 0.3,
-                ..PpoConfig::default()
-            },
-            ..TrainConfig::default()
-        };
-        let first = PpoLearner::new(cfg.resolved_ppo(), sc.obs_dim(), sc.act_dim(), seed).unwrap();
-        let p0 = Policy::from_weights(&first.weights()).unwrap();
-        initial.push(mean_return(
-            &evaluate(&sc, &mut deterministic_controller(&p0), &eval_seeds).unwrap(),
-        ));
-        let out = train_local(&cfg, None, &mut |_| {}).unwrap();
-        let policy = Policy::from_weights(&out.weights).unwrap();
-        trained.push(mean_return(
-            &evaluate(&sc, &mut deterministic_controller(&policy), &eval_seeds).unwrap(),
-        ));
-    }
-    let per_episode_nc: Vec<f64> = no_control.iter().map(|e| e.episode_return).collect();
+    // (initial policy's episodes, trained policy's episodes) per training seed.
+    let runs: Vec<(Vec<EpisodeSummary>, Vec<EpisodeSummary>)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = [1u64, 2, 3]
+            .into_iter()
+            .map(|seed| {
+                let (sc, path, eval_seeds) = (&sc, &path, &eval_seeds);
+                scope.spawn(move || {
+                    let cfg = tuned(seed, path, 614_400);
+                    let first =
+                        PpoLearner::new(cfg.resolved_ppo(), sc.obs_dim(), sc.act_dim(), seed)
+                            .unwrap();
+                    let p0 = Policy::from_weights(&first.weights()).unwrap();
+                    let initial =
+                        evaluate(sc, &mut deterministic_controller(&p0), eval_seeds).unwrap();
+                    let out = train_local(&cfg, None, &mut |_| {}).unwrap();
+                    let policy = Policy::from_weights(&out.weights).unwrap();
+                    let trained =
+                        evaluate(sc, &mut deterministic_controller(&policy), eval_seeds).unwrap();
+                    (initial, trained)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let trained: Vec<f64> = runs.iter().map(|r| mean_return(&r.1)).collect();
+    let mean_trained = trained.iter().sum::<f64>() / trained.len() as f64;
+    let spread = std_dev(&trained);
     println!(
-        "shockwave, 16 eval episodes: trained {trained:?} (mean {:.4}, sd over seeds {:.4}); initial {initial:?}; \
-         no control {nc:.4} (sd over episodes {:.4}); random {random:?} (mean {rnd:.4}, sd over seeds {:.4})",
-        trained.iter().sum::<f64>() / 3.0,
-        std_dev(&trained),
-        std_dev(&per_episode_nc),
+        "shockwave, w = [1, 0, 0], 16 held-out episodes: trained {trained:?} (mean {mean_trained:.4}, \
+         sd over seeds {spread:.4}); no control {nc:.4}; random {random:?} (mean {rnd:.4}, sd \
+         over seeds {:.4})",
         std_dev(&random),
     );
-    let spread = std_dev(&trained) + std_dev(&random);
-    for (&t, &i) in trained.iter().zip(&initial) {
-        assert!(
-            t > rnd + 5.0 * spread.max(0.05),
-            "trained {t:.4} vs random {rnd:.4} (spread {spread:.4})"
+    for ((initial, run), &t) in runs.iter().zip(&trained) {
+        let (m, se, better) = paired(run, &no_control);
+        let (mi, sei, _) = paired(run, initial);
+        println!(
+            "  trained {t:.4}: {m:+.4} over no control (se {se:.4}, better on {better} of 16), \
+             {mi:+.4} over its initial policy (se {sei:.4})"
         );
-        assert!(t > i + 1.0, "training improved {i:.4} -> {t:.4}");
-        // Reaches no control (the optimum here, see above) up to 1% of its return.
         assert!(
-            t >= nc - 0.01 * nc.abs(),
-            "trained {t:.4} vs no control {nc:.4}"
+            m > 2.5 * se && m > 0.0,
+            "trained {t:.4} vs no control {nc:.4}: {m:+.4} (se {se:.4})"
+        );
+        assert!(
+            better >= 11,
+            "better than no control on only {better} of 16 episodes"
+        );
+        assert!(
+            mi > 2.5 * sei && mi > 0.0,
+            "training gained {mi:+.4} (se {sei:.4}) over the initial policy"
         );
     }
+    assert!(
+        mean_trained - nc > 2.0 * spread,
+        "mean trained {mean_trained:.4} vs no control {nc:.4}: not outside twice the spread {spread:.4}"
+    );
+    let spread_r = spread + std_dev(&random);
+    assert!(
+        mean_trained - rnd > 2.0 * spread_r,
+        "mean trained {mean_trained:.4} vs random {rnd:.4}: not outside twice the spread {spread_r:.4}"
+    );
 }

@@ -163,6 +163,9 @@ impl DistributedConfig {
     }
 }
 
+/// The text of `server/default-run.toml`, the run of `learner train` with no `--config`.
+pub const DEFAULT_RUN: &str = include_str!("../default-run.toml");
+
 /// A training run file: TrainConfig fields at the top level plus an optional `[distributed]`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RunConfig {
@@ -200,6 +203,13 @@ impl RunConfig {
         Ok(RunConfig { train, distributed })
     }
 
+    /// The run `learner train` does without `--config`: `server/default-run.toml`, compiled in
+    /// (shockwave, objective min flux, 1.5 M env steps; the file says why).
+    pub fn default_run() -> RunConfig {
+        Self::from_toml_str(DEFAULT_RUN, "server/default-run.toml")
+            .expect("the shipped default run file is valid (tested)")
+    }
+
     /// Reads a run file.
     pub fn load(path: &Path) -> Result<RunConfig, ConfigFileError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Io {
@@ -223,6 +233,15 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_default_run_file_is_valid_and_says_what_it_trains() {
+        let cfg = RunConfig::default_run();
+        assert_eq!(cfg.train.scenario, "shockwave");
+        assert_eq!(cfg.train.reward_weights, Some([1.0, 0.0, 0.0]));
+        assert_eq!(cfg.distributed, DistributedConfig::default());
+        cfg.train.validate().unwrap();
+    }
 
     #[test]
     fn distributed_table_is_split_off() {

@@ -613,6 +613,8 @@ fn train_one(
     let cfg = TrainConfig {
         scenario: scenario_path.display().to_string(),
         seed: spec.seed,
+        // The run's weights are in its scenario file (Table 1's row or the scenario's own).
+        reward_weights: None,
         ..base.clone()
     };
     report::write(&dir.join("train.toml"), &cfg.to_toml_string())?;

@@ -180,7 +180,7 @@ pub async fn serve_with(
     let started = Instant::now();
     let train = &config.run.train;
     let dist = config.run.distributed.clone();
-    let scenario = crate::ngsim_scenario::load(&train.scenario)?;
+    let scenario = train.scenario_for_training(crate::ngsim_scenario::load(&train.scenario)?);
     let (obs_dim, act_dim) = (scenario.obs_dim(), scenario.act_dim());
     let needed = 2 * train.ppo.n_minibatches;
     if train.n_envs * train.rollout_steps < needed {

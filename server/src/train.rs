@@ -149,7 +149,7 @@ fn usage(msg: impl Into<String>) -> anyhow::Error {
 pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let mut cfg = match &args.config {
         Some(path) => RunConfig::load(path).map_err(|e| usage(e.to_string()))?,
-        None => RunConfig::default(),
+        None => RunConfig::default_run(),
     };
     if let Some(n) = args.total_env_steps {
         cfg.train.total_env_steps = n;
@@ -174,7 +174,9 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
 pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     crate::logging::init(args.log_format);
     let cfg = run_config(&args)?;
-    let scenario = crate::ngsim_scenario::load(&cfg.train.scenario)?;
+    let scenario = cfg
+        .train
+        .scenario_for_training(crate::ngsim_scenario::load(&cfg.train.scenario)?);
     if args.local {
         let Some((weights, env_steps)) = train_in_process(&cfg, &args)? else {
             return Ok(());

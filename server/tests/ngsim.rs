@@ -192,7 +192,7 @@ fn bad_data_tables_name_the_field() {
         e.contains("field `data.start` = 2700") && e.contains("a time in [0, 2690] s"),
         "{e}"
     );
-    let e = err(&with("horizon = 300.0", "horizon = 2000.0"));
+    let e = err(&with("horizon = 60.0", "horizon = 2000.0"));
     assert!(
         e.contains("field `data.horizon` = 2000") && e.contains("within the recording"),
         "{e}"
