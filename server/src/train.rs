@@ -129,8 +129,10 @@ impl EvalMetrics {
 pub struct Summary {
     /// Scenario name.
     pub scenario: String,
-    /// Evaluation seeds.
+    /// Evaluation seeds: the held-out window of `learner eval` (7 000 000 000 + i, i < 32).
     pub seeds: Vec<u64>,
+    /// The reward weights [w1, w2, w3] the policy was trained for (`episode_return` uses them).
+    pub reward_weights: [f64; 3],
     /// Final policy version.
     pub policy_version: u64,
     /// Env steps trained.
@@ -182,7 +184,7 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
             return Ok(());
         };
         if !args.no_eval {
-            write_summary(&scenario, &cfg, &args, &weights, env_steps)?;
+            write_summary(&scenario, &args, &weights, env_steps)?;
         }
         return Ok(());
     }
@@ -196,12 +198,11 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
 
 fn write_summary(
     scenario: &sim::Scenario,
-    cfg: &RunConfig,
     args: &TrainArgs,
     weights: &PolicyWeights,
     env_steps: u64,
 ) -> anyhow::Result<()> {
-    let summary = compare(scenario, cfg, weights, env_steps)?;
+    let summary = compare(scenario, weights, env_steps)?;
     print_summary(&summary);
     let path = args.run_dir.join("summary.json");
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
@@ -533,18 +534,20 @@ fn finish(
         }
         Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
     }
-    write_summary(scenario, cfg, args, &outcome.weights, outcome.env_steps)
+    write_summary(scenario, args, &outcome.weights, outcome.env_steps)
 }
 
-/// Evaluates no control and the trained policy on the same fixed seeds.
+/// Episodes of the final comparison in summary.json (held-out seeds 7 000 000 000 + i).
+pub const SUMMARY_EPISODES: usize = 32;
+
+/// Evaluates no control and the trained policy on the same fixed held-out seeds.
 pub fn compare(
     scenario: &sim::Scenario,
-    cfg: &RunConfig,
     weights: &PolicyWeights,
     env_steps: u64,
 ) -> anyhow::Result<Summary> {
-    let n = cfg.train.eval_episodes.max(1) as u64;
-    let seeds: Vec<u64> = (0..n).map(|i| cfg.train.eval_seed + i).collect();
+    // Held-out seeds, disjoint from training episodes and checkpoint evaluations (eval.rs).
+    let seeds = crate::eval::held_out_seeds(crate::eval::HELD_OUT_SEED_BASE, SUMMARY_EPISODES);
     let mut full_speed = |_: &[f32], actions: &mut [f32]| actions.fill(1.0);
     let baseline = learner::evaluate(scenario, &mut full_speed, &seeds)?;
     let policy = Policy::from_weights(weights)?;
@@ -553,6 +556,7 @@ pub fn compare(
     Ok(Summary {
         scenario: scenario.name().to_string(),
         seeds,
+        reward_weights: scenario.reward_weights(),
         policy_version: weights.version,
         env_steps,
         no_control: EvalMetrics::of(&baseline),
@@ -569,14 +573,37 @@ fn print_summary(s: &Summary) {
         s.policy_version,
         s.env_steps
     );
+    let w = s.reward_weights;
     println!(
-        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "", "avg_flux", "min_flux", "ego_speed", "avg_speed", "speed_tv"
+        "(deterministic policy, mean over episodes; return under weights [{}, {}, {}])",
+        w[0], w[1], w[2]
     );
-    for (name, m) in [("no control", &s.no_control), ("trained", &s.trained)] {
+    println!(
+        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "", "avg_flux", "min_flux", "ego_speed", "avg_speed", "speed_tv", "return"
+    );
+    let (a, b) = (&s.no_control, &s.trained);
+    for (name, m) in [("no control", a), ("trained", b)] {
         println!(
-            "{:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
-            name, m.avg_flux, m.min_flux, m.ego_speed, m.avg_speed, m.speed_tv
+            "{:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            name, m.avg_flux, m.min_flux, m.ego_speed, m.avg_speed, m.speed_tv, m.episode_return
         );
     }
+    let pct = |t: f64, n: f64| {
+        if n.abs() > 1e-12 {
+            format!("{:+.1}%", 100.0 * (t - n) / n.abs())
+        } else {
+            "-".into()
+        }
+    };
+    println!(
+        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "change",
+        pct(b.avg_flux, a.avg_flux),
+        pct(b.min_flux, a.min_flux),
+        pct(b.ego_speed, a.ego_speed),
+        pct(b.avg_speed, a.avg_speed),
+        pct(b.speed_tv, a.speed_tv),
+        pct(b.episode_return, a.episode_return)
+    );
 }
