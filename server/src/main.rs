@@ -35,6 +35,11 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     // Data-driven scenarios (`[data]`, e.g. ngsim-us101) resolve wherever a scenario is loaded.
     server::ngsim_scenario::install();
+    // With `train --log-format json` every stderr line is JSON, the fatal error too.
+    let json_errors = matches!(
+        &cli.command,
+        Command::Train(a) if a.log_format == server::logging::LogFormat::Json
+    );
     let result = match cli.command {
         Command::Simulate(args) => {
             server::logging::init_cli();
@@ -59,8 +64,14 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
-            std::process::ExitCode::from(server::exit_code(&err))
+            let code = server::exit_code(&err);
+            if json_errors {
+                // The JSON subscriber is installed by `train` before anything can fail.
+                tracing::error!(error = %format!("{err:#}"), exit_code = code, "fatal error");
+            } else {
+                eprintln!("error: {err:#}");
+            }
+            std::process::ExitCode::from(code)
         }
     }
 }

@@ -27,6 +27,37 @@ fn bad_listen_address_is_a_usage_error() {
 }
 
 #[test]
+fn with_json_logs_the_fatal_error_is_a_json_line_too() {
+    let out = learner()
+        .args([
+            "train",
+            "--log-format",
+            "json",
+            "--config",
+            "/nonexistent/run.toml",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<serde_json::Value> = stderr
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+        .collect();
+    let last = lines.last().expect("an error line");
+    assert_eq!(last["level"], "ERROR", "{last}");
+    assert_eq!(last["fields"]["exit_code"], 2, "{last}");
+    assert!(
+        last["fields"]["error"]
+            .as_str()
+            .unwrap()
+            .contains("/nonexistent/run.toml"),
+        "{last}"
+    );
+}
+
+#[test]
 fn missing_config_file_is_a_usage_error() {
     let out = learner()
         .args(["train", "--config", "/nonexistent/run.toml"])
