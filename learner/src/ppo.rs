@@ -256,6 +256,11 @@ impl PpoLearner {
     }
 
     /// One PPO update on `batches`; the version increases by one.
+    ///
+    /// Transactional: if it fails part-way (a non-finite loss or gradient norm in some minibatch,
+    /// i.e. the optimisation diverged), the parameters, Adam moments, reward-scaling statistics
+    /// and shuffling RNG are restored, so the learner is exactly as before the call and its
+    /// checkpoints stay consistent.
     pub fn update(&mut self, batches: &[Rollout]) -> Result<UpdateStats, LearnerError> {
         for (index, b) in batches.iter().enumerate() {
             b.validate()
@@ -275,8 +280,19 @@ impl PpoLearner {
         if n < needed {
             return Err(LearnerError::TooFewSamples { got: n, needed });
         }
+        let before = (
+            self.params.clone(),
+            self.adam.clone(),
+            self.ret_rms.clone(),
+            self.rng.clone(),
+        );
         let pool = Arc::clone(&self.pool);
-        pool.install(|| self.update_in_pool(batches, n))
+        let result = pool.install(|| self.update_in_pool(batches, n));
+        if result.is_err() {
+            (self.params, self.adam, self.ret_rms, self.rng) = before;
+            self.model.set(&self.params)?;
+        }
+        result
     }
 
     fn update_in_pool(

@@ -355,3 +355,31 @@ fn malformed_rollouts_are_rejected() {
     ));
     assert_eq!(learner.version(), 0);
 }
+
+#[test]
+fn a_diverging_update_fails_and_leaves_the_learner_unchanged() {
+    let cfg = PpoConfig {
+        normalize_rewards: false,
+        ..small_cfg()
+    };
+    let mut a = PpoLearner::new(cfg.clone(), OBS, ACT, 5).unwrap();
+    let mut b = PpoLearner::new(cfg, OBS, ACT, 5).unwrap();
+    run(&mut a, 2, 900);
+    run(&mut b, 2, 900);
+    // Finite but absurd rewards: the value loss overflows f32 to infinity.
+    let policy = Policy::from_weights(&a.weights()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut bad = bandit_rollout(&policy, &mut rng, 32, 8);
+    bad.rewards.iter_mut().for_each(|r| *r = 1e30);
+    let err = a.update(&[bad]).unwrap_err();
+    assert!(
+        matches!(err, LearnerError::NonFinite { .. }),
+        "expected NonFinite, got {err}"
+    );
+    // Parameters, Adam moments, version and the shuffling RNG are as before the failed call:
+    // the next updates equal those of a learner that never saw the bad batch.
+    assert_same_learner(&a, &b);
+    run(&mut a, 2, 900);
+    run(&mut b, 2, 900);
+    assert_same_learner(&a, &b);
+}

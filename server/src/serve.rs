@@ -652,7 +652,19 @@ impl Trainer {
         let weights = ppo.weights();
         let version = ppo.version();
         self.ppo = Some(ppo);
-        let stats = result?;
+        let stats = match result {
+            Ok(stats) => stats,
+            Err(e) => {
+                // The update diverged (a non-finite loss or gradient). PpoLearner::update is
+                // transactional, so the learner is still the last published version: save it,
+                // so a `--resume` after a config change loses nothing, then stop with the cause.
+                tracing::error!(version, error = %e, "PPO update failed; saving a checkpoint of the last good version and stopping");
+                if let Some(ppo) = self.ppo.take() {
+                    self.ppo = Some(self.checkpoint(ppo).await?);
+                }
+                return Err(e.into());
+            }
+        };
         self.updates += 1;
         self.env_steps += records.iter().map(|r| r.env_steps).sum::<u64>();
         self.shared.published.send_replace(Published {
