@@ -37,7 +37,8 @@
 //!   that polls `/api/status` every 1.5 s and draws SVG charts), `/api/status`, `/metrics`,
 //!   `/healthz`, `/eval.png`. The JSON shape is documented in `docs/dashboard.md`.
 //! - [`prometheus`]: [`prometheus_text`], the `/metrics` body.
-//! - [`runlog`]: [`RunLog`], `metrics.csv` plus a TensorBoard event file with the same scalars.
+//! - [`runlog`]: [`RunLog`], `metrics.csv` plus a TensorBoard event file with the same scalars;
+//!   [`read_metrics`] reads the rows back (a resumed run's chart history).
 //! - [`tensorboard`]: TFRecord framing with masked CRC32C, a hand-written `Event` protobuf encoder
 //!   and decoder, [`tensorboard::EventWriter`] and [`tensorboard::read_events`].
 //! - [`testing`]: test support, a strict Prometheus text-format checker (panics on violations).
@@ -51,7 +52,7 @@ pub mod testing;
 
 pub use http::{router, serve};
 pub use prometheus::prometheus_text;
-pub use runlog::{RunLog, RunLogError};
+pub use runlog::{MetricsHistory, RunLog, RunLogError, read_metrics};
 pub use status::{
     EvalRow, LagStats, Status, StatusHandle, StatusReceiver, UpdateRow, WorkerRow, channel,
 };

@@ -96,7 +96,13 @@ impl RunLog {
             .map_err(io_err)?;
         let mut csv = BufWriter::new(file);
         match existing_header {
-            Some(h) if h == expected => {}
+            Some(h) if h == expected => {
+                // A run killed in the middle of a row leaves it without its newline: end it, so
+                // the next row starts a line of its own (readers skip the broken one).
+                if !ends_with_newline(&csv_path).map_err(io_err)? {
+                    writeln!(csv).map_err(io_err)?;
+                }
+            }
             Some(h) if h.is_empty() => writeln!(csv, "{expected}").map_err(io_err)?,
             Some(found) => {
                 return Err(RunLogError::HeaderMismatch {
@@ -172,6 +178,93 @@ impl RunLog {
     }
 }
 
+/// What [`read_metrics`] found in a run directory's `metrics.csv`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MetricsHistory {
+    /// The rows, in file order (oldest first).
+    pub rows: Vec<UpdateRow>,
+    /// Lines that were not a row of this header (e.g. one cut short by a kill), skipped.
+    pub skipped_lines: usize,
+}
+
+/// Reads the rows a [`RunLog`] appended to `<run_dir>/metrics.csv`, so that a resumed run can show
+/// its history again. A missing file is an empty history; a file with another header is
+/// [`RunLogError::HeaderMismatch`] (as for [`RunLog::create`]); lines that do not parse as a row
+/// (wrong field count, not a number) are skipped and counted.
+pub fn read_metrics(run_dir: &Path) -> Result<MetricsHistory, RunLogError> {
+    let path = run_dir.join(METRICS_CSV);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(MetricsHistory::default()),
+        Err(source) => return Err(RunLogError::Io { path, source }),
+    };
+    let mut lines = text.lines();
+    let expected = UpdateRow::FIELDS.join(",");
+    match lines.next().map(str::trim_end) {
+        None | Some("") => return Ok(MetricsHistory::default()),
+        Some(h) if h == expected => {}
+        Some(found) => {
+            return Err(RunLogError::HeaderMismatch {
+                path,
+                found: found.to_owned(),
+                expected,
+            });
+        }
+    }
+    let mut history = MetricsHistory::default();
+    for line in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match parse_row(line.trim_end()) {
+            Some(row) => history.rows.push(row),
+            None => history.skipped_lines += 1,
+        }
+    }
+    Ok(history)
+}
+
+/// One metrics.csv line back into an [`UpdateRow`] (the inverse of [`RunLog::append`]).
+fn parse_row(line: &str) -> Option<UpdateRow> {
+    let fields: Vec<&str> = line.split(',').collect();
+    if fields.len() != UpdateRow::FIELDS.len() {
+        return None;
+    }
+    let f = |i: usize| fields[i].trim().parse::<f64>().ok();
+    Some(UpdateRow {
+        version: fields[0].trim().parse().ok()?,
+        env_steps: fields[1].trim().parse().ok()?,
+        wall_seconds: f(2)?,
+        mean_return: f(3)?,
+        min_flux: f(4)?,
+        avg_speed: f(5)?,
+        speed_tv: f(6)?,
+        policy_loss: f(7)?,
+        value_loss: f(8)?,
+        entropy: f(9)?,
+        approx_kl: f(10)?,
+        clip_frac: f(11)?,
+        explained_variance: f(12)?,
+        grad_norm: f(13)?,
+        learning_rate: f(14)?,
+        env_steps_per_sec: f(15)?,
+        mean_lag: f(16)?,
+    })
+}
+
+/// Whether a non-empty file ends with `\n` (an empty file counts as ending with one).
+fn ends_with_newline(path: &Path) -> io::Result<bool> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = File::open(path)?;
+    if f.metadata()?.len() == 0 {
+        return Ok(true);
+    }
+    f.seek(SeekFrom::End(-1))?;
+    let mut last = [0u8; 1];
+    f.read_exact(&mut last)?;
+    Ok(last[0] == b'\n')
+}
+
 fn step_of(env_steps: u64) -> i64 {
     i64::try_from(env_steps).unwrap_or(i64::MAX)
 }
@@ -220,6 +313,67 @@ mod tests {
             .unwrap();
         assert_eq!(ret.value, -7.0);
         assert_eq!(evs[3].scalars.len(), UpdateRow::FIELDS.len() - 1);
+    }
+
+    #[test]
+    fn read_metrics_gives_back_the_appended_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(read_metrics(dir.path()).unwrap(), MetricsHistory::default());
+        let mut rows = Vec::new();
+        {
+            let mut log = RunLog::create(dir.path(), "t").unwrap();
+            for v in 1..=3 {
+                let mut r = row(v);
+                r.min_flux = f64::NAN;
+                r.grad_norm = f64::INFINITY;
+                r.policy_loss = -0.1 / 3.0;
+                r.wall_seconds = v as f64 * 0.1;
+                log.append(&r).unwrap();
+                rows.push(r);
+            }
+        }
+        let h = read_metrics(dir.path()).unwrap();
+        assert_eq!(h.skipped_lines, 0);
+        assert_eq!(h.rows.len(), 3);
+        for (got, want) in h.rows.iter().zip(&rows) {
+            assert!(got.min_flux.is_nan());
+            assert_eq!(
+                UpdateRow {
+                    min_flux: 0.0,
+                    ..*got
+                },
+                UpdateRow {
+                    min_flux: 0.0,
+                    ..*want
+                }
+            );
+        }
+    }
+
+    #[test]
+    fn a_row_cut_short_is_skipped_and_the_next_one_starts_a_new_line() {
+        let dir = tempfile::tempdir().unwrap();
+        RunLog::create(dir.path(), "t")
+            .unwrap()
+            .append(&row(1))
+            .unwrap();
+        let path = dir.path().join(METRICS_CSV);
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"2,2000,0.5,-8").unwrap();
+        drop(f);
+        RunLog::create(dir.path(), "t")
+            .unwrap()
+            .append(&row(3))
+            .unwrap();
+        let h = read_metrics(dir.path()).unwrap();
+        assert_eq!(h.rows.iter().map(|r| r.version).collect::<Vec<_>>(), [1, 3]);
+        assert_eq!(h.skipped_lines, 1);
+
+        std::fs::write(&path, "a,b\n1,2\n").unwrap();
+        assert!(matches!(
+            read_metrics(dir.path()),
+            Err(RunLogError::HeaderMismatch { .. })
+        ));
     }
 
     #[test]

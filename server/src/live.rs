@@ -4,6 +4,12 @@
 //! rejects refreshed about once a second from the service's [`StatusHandle`], and the newest
 //! evaluation's time-space diagram.
 //!
+//! `learner train --local` uses the same feed without a service: [`UpdateFeed::in_process`] and
+//! [`UpdateFeed::on_local_update`] turn each [`learner::UpdateReport`] of `learner::train_local`
+//! into the same row ([`local_update_row`]) and show one worker row, `in-process`.
+//!
+//! A resumed run starts its charts from the run directory's metrics.csv ([`restore_history`]).
+//!
 //! Every change is a `send_modify` on the dashboard's watch channel: the HTTP side only reads the
 //! newest `Arc<Status>`, so a slow browser never holds up training.
 
@@ -44,6 +50,102 @@ pub fn initial_status(run_dir: &Path, cfg: &RunConfig) -> Status {
         snapshot_unix: now,
         target_env_steps: cfg.train.total_env_steps,
         ..Status::default()
+    }
+}
+
+/// Name of the worker row `learner train --local` shows (the process itself).
+pub const IN_PROCESS_WORKER: &str = "in-process";
+
+/// The dashboard's initial status for `learner train --local`: mode `local` and the one worker
+/// row, the process itself, not yet collecting.
+pub fn initial_local_status(run_dir: &Path, cfg: &RunConfig) -> Status {
+    let mut s = initial_status(run_dir, cfg);
+    s.mode = "local".to_string();
+    s.workers = vec![in_process_worker(cfg.train.n_envs, 0, 0.0, "idle")];
+    s
+}
+
+fn in_process_worker(envs: usize, batches: u64, steps_per_sec: f64, state: &str) -> WorkerRow {
+    WorkerRow {
+        id: 0,
+        name: IN_PROCESS_WORKER.to_string(),
+        addr: String::new(),
+        envs: u32::try_from(envs).unwrap_or(u32::MAX),
+        batches,
+        steps_per_sec,
+        last_seen_secs_ago: 0.0,
+        state: state.to_string(),
+    }
+}
+
+/// Puts the rows of `<run_dir>/metrics.csv` (an earlier run in the same directory, i.e. the run
+/// being resumed) on the charts, before any update of this process. Returns how many rows it
+/// restored; an unreadable file is logged and restores nothing (training does not depend on it).
+///
+/// The counters (`policy_version`, `env_steps`) are left alone: the service or the first update
+/// sets them from the checkpoint actually resumed, which may be older than the newest row. The
+/// rows newer than that checkpoint are dropped from the charts when its first update arrives
+/// (see [`push_row`]).
+pub fn restore_history(status: &mut Status, run_dir: &Path) -> usize {
+    match dashboard::read_metrics(run_dir) {
+        Ok(history) => {
+            if history.skipped_lines > 0 {
+                tracing::warn!(
+                    skipped = history.skipped_lines,
+                    "metrics.csv: lines that are not a row were left off the charts"
+                );
+            }
+            let n = history.rows.len();
+            for row in history.rows {
+                push_row(status, row);
+            }
+            if n > 0 {
+                tracing::info!(rows = n, "chart history restored from metrics.csv");
+            }
+            n
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot restore the chart history; the charts start empty");
+            0
+        }
+    }
+}
+
+/// Appends `row` to the charts. Rows of the same or a later version are dropped first: after a
+/// resume from a checkpoint older than the newest row of metrics.csv, those rows belong to updates
+/// the resume went back over, and the curve continues from the checkpoint instead of folding back.
+pub fn push_row(s: &mut Status, row: UpdateRow) {
+    if s.last_update().is_some_and(|l| l.version >= row.version) {
+        s.updates.retain(|u| u.version < row.version);
+    }
+    s.push_update(row);
+}
+
+/// The dashboard row of one update of `learner::train_local` (the adapter from
+/// [`learner::UpdateReport`] to what [`RunLog`] and [`Status`] take).
+///
+/// `mean_return` is train_local's running mean over the last (up to) 32 finished training
+/// episodes (`NaN` until one has finished); `min_flux`, `avg_speed` and `speed_tv` are `NaN`, as
+/// the report does not carry them; `mean_lag` is 0 (one process collects with the current policy).
+pub fn local_update_row(r: &learner::UpdateReport) -> UpdateRow {
+    UpdateRow {
+        version: r.version,
+        env_steps: r.env_steps,
+        wall_seconds: r.wall_time_s,
+        mean_return: r.mean_episode_return.unwrap_or(f64::NAN),
+        min_flux: f64::NAN,
+        avg_speed: f64::NAN,
+        speed_tv: f64::NAN,
+        policy_loss: r.stats.policy_loss,
+        value_loss: r.stats.value_loss,
+        entropy: r.stats.entropy,
+        approx_kl: r.stats.approx_kl,
+        clip_frac: r.stats.clip_frac,
+        explained_variance: r.stats.explained_variance,
+        grad_norm: r.stats.grad_norm,
+        learning_rate: r.stats.learning_rate,
+        env_steps_per_sec: r.env_steps_per_s,
+        mean_lag: 0.0,
     }
 }
 
@@ -126,7 +228,12 @@ pub struct PeriodicEval {
 /// The per-update half of the feed: owns the run log and the lag window.
 pub struct UpdateFeed {
     dash: dashboard::StatusHandle,
-    service: StatusHandle,
+    /// The service's status (workers, rejects); `None` for `--local`.
+    service: Option<StatusHandle>,
+    /// Environments of the in-process worker row (`--local`).
+    local_envs: usize,
+    /// Updates this feed has recorded (the in-process worker's batches).
+    updates_here: u64,
     log: Option<RunLog>,
     lags: VecDeque<u64>,
     /// `elapsed_secs` of the previous update (for the per-update throughput).
@@ -151,7 +258,9 @@ impl UpdateFeed {
         let (evals_tx, evals_rx) = mpsc::channel();
         UpdateFeed {
             dash,
-            service,
+            service: Some(service),
+            local_envs: 0,
+            updates_here: 0,
             log,
             lags: VecDeque::with_capacity(LAG_WINDOW),
             prev_elapsed: None,
@@ -160,6 +269,76 @@ impl UpdateFeed {
             eval_running: Arc::new(AtomicBool::new(false)),
             evals_tx,
             evals_rx,
+        }
+    }
+
+    /// A feed for `learner train --local` (no service: the worker table is the one
+    /// `in-process` row with `envs` environments). Evaluations during training need the weights
+    /// of each update, which `learner::train_local` does not report, so there are none; the
+    /// final one goes through [`UpdateFeed::on_eval`].
+    pub fn in_process(dash: dashboard::StatusHandle, log: Option<RunLog>, envs: usize) -> Self {
+        let (evals_tx, evals_rx) = mpsc::channel();
+        UpdateFeed {
+            dash,
+            service: None,
+            local_envs: envs,
+            updates_here: 0,
+            log,
+            lags: VecDeque::new(),
+            prev_elapsed: None,
+            periodic: None,
+            last_eval: None,
+            eval_running: Arc::new(AtomicBool::new(false)),
+            evals_tx,
+            evals_rx,
+        }
+    }
+
+    /// Records one update of `learner::train_local`: a metrics.csv row, TensorBoard scalars, a
+    /// point on every chart, the counters and the in-process worker row.
+    pub fn on_local_update(&mut self, r: &learner::UpdateReport) {
+        let row = local_update_row(r);
+        self.append_to_log(&row);
+        self.updates_here += 1;
+        let worker = in_process_worker(
+            self.local_envs,
+            self.updates_here,
+            r.env_steps_per_s,
+            "active",
+        );
+        self.dash.send_modify(|s| {
+            let s = Arc::make_mut(s);
+            s.snapshot_unix = unix_now();
+            s.policy_version = r.version;
+            s.env_steps = r.env_steps;
+            s.env_steps_per_sec = r.env_steps_per_s;
+            // One rollout batch per update, always of the current policy: no lag.
+            s.batches_accepted += 1;
+            s.batch_lag = LagStats::default();
+            s.workers = vec![worker];
+            push_row(s, row);
+        });
+    }
+
+    /// Marks the in-process worker row `gone` (the training loop has returned).
+    pub fn local_finished(&mut self) {
+        self.dash.send_modify(|s| {
+            let s = Arc::make_mut(s);
+            s.snapshot_unix = unix_now();
+            for w in &mut s.workers {
+                w.state = "gone".to_string();
+                w.steps_per_sec = 0.0;
+            }
+        });
+    }
+
+    fn append_to_log(&mut self, row: &UpdateRow) {
+        if let Some(log) = self.log.as_mut()
+            && let Err(e) = log.append(row)
+        {
+            // Losing the record must not stop training; say so once and stop writing.
+            tracing::error!(error = %e, "cannot write the run log; metrics.csv and TensorBoard stop here");
+            self.log = None;
         }
     }
 
@@ -270,13 +449,7 @@ impl UpdateFeed {
             env_steps_per_sec: rate,
             mean_lag,
         };
-        if let Some(log) = self.log.as_mut()
-            && let Err(e) = log.append(&row)
-        {
-            // Losing the record must not stop training; say so once and stop writing.
-            tracing::error!(error = %e, "cannot write the run log; metrics.csv and TensorBoard stop here");
-            self.log = None;
-        }
+        self.append_to_log(&row);
         let lag = LagStats {
             last: batch_lags.last().copied().unwrap_or(0),
             mean: if self.lags.is_empty() {
@@ -286,15 +459,17 @@ impl UpdateFeed {
             },
             max: self.lags.iter().copied().max().unwrap_or(0),
         };
-        let snapshot = self.service.snapshot();
+        let snapshot = self.service.as_ref().map(StatusHandle::snapshot);
         self.dash.send_modify(|s| {
             let s = Arc::make_mut(s);
-            apply_snapshot(s, &snapshot);
+            if let Some(snapshot) = &snapshot {
+                apply_snapshot(s, snapshot);
+            }
             s.policy_version = r.version;
             s.env_steps = r.env_steps;
             s.env_steps_per_sec = rate;
             s.batch_lag = lag;
-            s.push_update(row);
+            push_row(s, row);
         });
         self.record_finished_evals();
         self.maybe_evaluate(r);
@@ -347,4 +522,50 @@ pub fn evaluate_for_dashboard(
         speed_tv: e.speed_tv,
     };
     Ok((row, png))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(version: u64) -> UpdateRow {
+        UpdateRow {
+            version,
+            env_steps: version * 100,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_row_of_an_older_version_drops_the_rows_it_supersedes() {
+        let mut s = Status::default();
+        for v in 1..=5 {
+            push_row(&mut s, row(v));
+        }
+        // Resumed from the checkpoint of version 3: its first update is version 4.
+        push_row(&mut s, row(4));
+        let versions: Vec<u64> = s.updates.iter().map(|u| u.version).collect();
+        assert_eq!(versions, [1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn restore_history_puts_metrics_csv_on_the_charts() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut empty = Status::default();
+        assert_eq!(restore_history(&mut empty, dir.path()), 0);
+        assert!(empty.updates.is_empty());
+        {
+            let mut log = RunLog::create(dir.path(), "t").unwrap();
+            for v in 1..=3 {
+                log.append(&row(v)).unwrap();
+            }
+        }
+        let mut s = Status::default();
+        assert_eq!(restore_history(&mut s, dir.path()), 3);
+        assert_eq!(s.updates, [row(1), row(2), row(3)]);
+        assert_eq!(
+            s.policy_version, 0,
+            "counters come from the resumed checkpoint"
+        );
+    }
 }

@@ -5,7 +5,10 @@
 //! per update, then a deterministic evaluation of "no control" (every AV drives at V_max, action
 //! 1.0) against the trained policy on fixed seeds, printed and written to
 //! `<run-dir>/summary.json`. `--local` trains with `learner::train_local` in this process, no
-//! network (the baseline the distributed path is measured against).
+//! network (the baseline the distributed path is measured against), with the same dashboard and
+//! run log (`live::UpdateFeed::in_process`). Both paths serve the dashboard through
+//! `start_dashboard`, and a resumed run starts its charts from metrics.csv
+//! (`live::restore_history`).
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -86,7 +89,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_dashboard: bool,
     /// During training, evaluate the newest policy for the dashboard's time-space diagram at most
-    /// this often (one deterministic episode on a side thread; 0: only after training).
+    /// this often (one deterministic episode on a side thread; 0: only after training; no effect
+    /// with --local, which evaluates only after training).
     #[arg(long, default_value_t = 60.0, value_name = "SECS")]
     pub eval_every_secs: f64,
 }
@@ -180,13 +184,7 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
         .train
         .scenario_for_training(crate::ngsim_scenario::load(&cfg.train.scenario)?);
     if args.local {
-        let Some((weights, env_steps)) = train_in_process(&cfg, &args)? else {
-            return Ok(());
-        };
-        if !args.no_eval {
-            write_summary(&scenario, &args, &weights, env_steps)?;
-        }
-        return Ok(());
+        return train_in_process(&cfg, &scenario, &args);
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -212,15 +210,53 @@ fn write_summary(
     Ok(())
 }
 
+/// `--local`: `learner::train_local` on this thread, with the dashboard (on a small runtime of
+/// its own) and the run log fed from its reports.
+///
+/// No signal handler is installed: Ctrl-C ends the process at once, as it always has for
+/// `--local` (train_local cannot be interrupted; every metrics.csv row is already flushed and
+/// `--resume` continues from the newest checkpoint).
 fn train_in_process(
     cfg: &RunConfig,
+    scenario: &sim::Scenario,
     args: &TrainArgs,
-) -> anyhow::Result<Option<(PolicyWeights, u64)>> {
-    if !args.resume && args.run_dir.join("checkpoints").exists() {
+) -> anyhow::Result<()> {
+    let resuming = args.resume || args.run_dir.join("checkpoints").exists();
+    if !args.resume && resuming {
         tracing::info!(
             "--local without --resume still continues from existing checkpoints (train_local's behaviour)"
         );
     }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("dashboard")
+        .enable_all()
+        .build()?;
+    // The dashboard first: a taken port fails before training starts.
+    let dashboard_listener = if args.no_dashboard {
+        None
+    } else {
+        Some(runtime.block_on(bind_dashboard(&args.dashboard))?)
+    };
+    std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
+    let mut initial = crate::live::initial_local_status(&args.run_dir, cfg);
+    if resuming {
+        crate::live::restore_history(&mut initial, &args.run_dir);
+    }
+    let run_name = initial.run_name.clone();
+    let (dash_tx, dash_rx) = dashboard::channel(initial);
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let dashboard_task = match dashboard_listener {
+        Some(l) => {
+            let _guard = runtime.enter();
+            Some(start_dashboard(l, &args.run_dir, dash_rx, stop_rx)?)
+        }
+        None => None,
+    };
+    let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
+        .with_context(|| format!("run log in {}", args.run_dir.display()))?;
+    let mut feed = crate::live::UpdateFeed::in_process(dash_tx, Some(run_log), cfg.train.n_envs);
+
     let mut on_update = |r: &learner::UpdateReport| {
         println!(
             "update {:>4}  env steps {:>9}  return {:>9}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s",
@@ -233,16 +269,76 @@ fn train_in_process(
             r.stats.explained_variance,
             r.env_steps_per_s
         );
+        let _ = std::io::stdout().flush();
+        feed.on_local_update(r);
     };
-    let outcome = learner::train_local(&cfg.train, Some(&args.run_dir), &mut on_update)?;
-    println!(
-        "trained {} updates, {} env steps in {:.1} s ({:.0} env steps/s)",
-        outcome.updates,
-        outcome.env_steps,
-        outcome.wall_time_s,
-        outcome.env_steps as f64 / outcome.wall_time_s.max(1e-9)
-    );
-    Ok(Some((outcome.weights, outcome.env_steps)))
+    let trained = learner::train_local(&cfg.train, Some(&args.run_dir), &mut on_update);
+    feed.local_finished();
+    let result = trained.map_err(anyhow::Error::from).and_then(|outcome| {
+        println!(
+            "trained {} updates, {} env steps in {:.1} s ({:.0} env steps/s)",
+            outcome.updates,
+            outcome.env_steps,
+            outcome.wall_time_s,
+            outcome.env_steps as f64 / outcome.wall_time_s.max(1e-9)
+        );
+        if args.no_eval {
+            return Ok(());
+        }
+        // As the distributed path does: the final policy's diagram on the dashboard and eval/*
+        // in TensorBoard, then summary.json.
+        match crate::live::evaluate_for_dashboard(
+            scenario,
+            &outcome.weights,
+            cfg.train.eval_seed,
+            outcome.env_steps,
+            &args.run_dir,
+        ) {
+            Ok((row, png)) => feed.on_eval(row, Some(png)),
+            Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
+        }
+        write_summary(scenario, args, &outcome.weights, outcome.env_steps)
+    });
+    let _ = stop_tx.send(true);
+    if let Some(task) = dashboard_task {
+        runtime.block_on(stop_dashboard(task));
+    }
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    result
+}
+
+/// Serves the dashboard on `listener` until `stop` is raised: writes `<run_dir>/dashboard.addr`,
+/// prints `dashboard on http://HOST:PORT/` and logs it. Must be called within a Tokio runtime.
+fn start_dashboard(
+    listener: tokio::net::TcpListener,
+    run_dir: &Path,
+    rx: dashboard::StatusReceiver,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<std::io::Result<()>>> {
+    let dash_bound = listener.local_addr()?;
+    let path = run_dir.join("dashboard.addr");
+    std::fs::write(&path, dash_bound.to_string()).with_context(|| path.display().to_string())?;
+    let host = if dash_bound.ip().is_unspecified() {
+        "127.0.0.1".to_string()
+    } else {
+        dash_bound.ip().to_string()
+    };
+    println!("dashboard on http://{host}:{}/", dash_bound.port());
+    let _ = std::io::stdout().flush();
+    tracing::info!(addr = %dash_bound, url = %format!("http://{host}:{}/", dash_bound.port()), "dashboard");
+    Ok(tokio::spawn(dashboard::serve(listener, rx, async move {
+        let _ = stop.wait_for(|s| *s).await;
+    })))
+}
+
+/// Waits (at most 5 s) for the dashboard server to drain after its stop was raised.
+async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
+    match tokio::time::timeout(std::time::Duration::from_secs(5), task).await {
+        Ok(Ok(Ok(()))) => {}
+        Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the dashboard server failed"),
+        Ok(Err(e)) => tracing::warn!(error = %e, "the dashboard task panicked"),
+        Err(_) => tracing::warn!("the dashboard did not drain within 5 s"),
+    }
 }
 
 fn print_progress(r: &UpdateReport) {
@@ -361,35 +457,20 @@ async fn train_distributed(
         let _ = rx.wait_for(|s| *s).await;
     };
 
-    // The dashboard, on its own listener.
-    let (dash_tx, dash_rx) = dashboard::channel(crate::live::initial_status(&args.run_dir, &cfg));
+    // The dashboard, on its own listener; a resumed run starts with its charts' history.
+    let mut initial = crate::live::initial_status(&args.run_dir, &cfg);
+    if args.resume {
+        crate::live::restore_history(&mut initial, &args.run_dir);
+    }
+    let run_name = initial.run_name.clone();
+    let (dash_tx, dash_rx) = dashboard::channel(initial);
     let dashboard_task = match dashboard_listener {
-        Some(l) => {
-            let dash_bound = l.local_addr()?;
-            let path = args.run_dir.join("dashboard.addr");
-            std::fs::write(&path, dash_bound.to_string())
-                .with_context(|| path.display().to_string())?;
-            let host = if dash_bound.ip().is_unspecified() {
-                "127.0.0.1".to_string()
-            } else {
-                dash_bound.ip().to_string()
-            };
-            println!("dashboard on http://{host}:{}/", dash_bound.port());
-            tracing::info!(addr = %dash_bound, url = %format!("http://{host}:{}/", dash_bound.port()), "dashboard");
-            Some(tokio::spawn(dashboard::serve(
-                l,
-                dash_rx,
-                stopped(stop_rx.clone()),
-            )))
-        }
+        Some(l) => Some(start_dashboard(l, &args.run_dir, dash_rx, stop_rx.clone())?),
         None => None,
     };
     let _ = std::io::stdout().flush();
-    let run_log = dashboard::RunLog::create(
-        &args.run_dir,
-        &crate::live::initial_status(&args.run_dir, &cfg).run_name,
-    )
-    .with_context(|| format!("run log in {}", args.run_dir.display()))?;
+    let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
+        .with_context(|| format!("run log in {}", args.run_dir.display()))?;
 
     // Local workers: the worker library as tasks of this runtime, over real loopback gRPC.
     let (stop_workers, workers_stop_rx) = tokio::sync::watch::channel(false);
@@ -478,12 +559,7 @@ async fn train_distributed(
     let _ = stop_tx.send(true);
     signal_task.abort();
     if let Some(task) = dashboard_task {
-        match tokio::time::timeout(std::time::Duration::from_secs(5), task).await {
-            Ok(Ok(Ok(()))) => {}
-            Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the dashboard server failed"),
-            Ok(Err(e)) => tracing::warn!(error = %e, "the dashboard task panicked"),
-            Err(_) => tracing::warn!("the dashboard did not drain within 5 s"),
-        }
+        stop_dashboard(task).await;
     }
     result
 }

@@ -1,0 +1,516 @@
+//! `learner train --local` with its dashboard and run log, and resumed runs' chart history:
+//!
+//! - an in-process run serves `/api/status` (mode `local`, the `in-process` worker row, a rising
+//!   policy version, PPO diagnostics) and `/metrics`, and writes metrics.csv (one row per update)
+//!   and a TensorBoard event file;
+//! - a resumed run, `--local` or distributed, shows the first run's rows on `/api/status` (what the
+//!   page's charts draw) from start-up and appends to the same metrics.csv, with a new event file.
+
+use std::io::{Read as _, Write as _};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// 2048 env steps per update, about 50 ms each at opt-level 2.
+const LOCAL: &str = "n_envs = 8\nrollout_steps = 256\neval_episodes = 1\n[ppo]\nn_minibatches = 4\nupdate_epochs = 4\n";
+const STEPS_PER_UPDATE: u64 = 8 * 256;
+
+/// The tiny distributed run of dashboard_live.rs.
+const TINY: &str = "n_envs = 2\nrollout_steps = 16\neval_episodes = 1\n[ppo]\nn_minibatches = 2\nupdate_epochs = 1\nactor_hidden = [16]\ncritic_hidden = [16]\n[distributed]\nheartbeat_secs = 1\n";
+
+/// A `learner train` child, killed when dropped.
+struct Run {
+    child: Child,
+    logs: PathBuf,
+    dashboard: Option<SocketAddr>,
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Run {
+    /// Starts `learner train --config <config> --run-dir <run> <extra>`; logs go to
+    /// `<logs>.stdout` / `<logs>.stderr`.
+    fn start(config: &Path, run: &Path, logs: &Path, extra: &[&str]) -> Run {
+        let _ = std::fs::remove_file(run.join("dashboard.addr"));
+        let child = Command::new(env!("CARGO_BIN_EXE_learner"))
+            .arg("train")
+            .arg("--config")
+            .arg(config)
+            .arg("--run-dir")
+            .arg(run)
+            .args(extra)
+            .env_remove("WAVEBREAK_TOKEN")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(logs.with_extension("stdout")).unwrap())
+            .stderr(std::fs::File::create(logs.with_extension("stderr")).unwrap())
+            .spawn()
+            .unwrap();
+        Run {
+            child,
+            logs: logs.to_owned(),
+            dashboard: None,
+        }
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(self.logs.with_extension("stderr")).unwrap_or_default()
+    }
+
+    fn stdout(&self) -> String {
+        std::fs::read_to_string(self.logs.with_extension("stdout")).unwrap_or_default()
+    }
+
+    /// Waits for `<run>/dashboard.addr` (written before training starts).
+    fn wait_dashboard(&mut self, run: &Path) -> SocketAddr {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(a) = std::fs::read_to_string(run.join("dashboard.addr"))
+                .ok()
+                .and_then(|s| s.trim().parse().ok())
+            {
+                self.dashboard = Some(a);
+                return a;
+            }
+            assert!(
+                self.child.try_wait().unwrap().is_none(),
+                "learner exited before serving the dashboard: {}",
+                self.stderr()
+            );
+            assert!(Instant::now() < deadline, "no dashboard.addr within 30 s");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn status(&self, query: &str) -> Option<serde_json::Value> {
+        let (code, body) = http_get(self.dashboard?, &format!("/api/status{query}"))?;
+        (code == 200).then(|| serde_json::from_str(&body).expect("/api/status is JSON"))
+    }
+
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().unwrap()
+    }
+
+    fn wait_exit(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(s) = self.exited() {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "learner did not exit within {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// SIGTERM: the distributed path stops cleanly on it.
+    fn terminate(&self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+
+    fn wait_success(&mut self, limit: Duration) {
+        let status = self.wait_exit(limit);
+        assert!(
+            status.success(),
+            "{status}\n{}\n{}",
+            self.stdout(),
+            self.stderr()
+        );
+    }
+}
+
+/// A GET over HTTP/1.1 with `Connection: close`: status code and body.
+fn http_get(addr: SocketAddr, path: &str) -> Option<(u16, String)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).ok()?;
+    let raw = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = raw.split_once("\r\n\r\n")?;
+    let code = head.split(' ').nth(1)?.parse().ok()?;
+    Some((code, body.to_string()))
+}
+
+/// metrics.csv as (version, env_steps, approx_kl) per row, after checking the header.
+fn csv_rows(run: &Path) -> Vec<(u64, u64, f64)> {
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        dashboard::UpdateRow::FIELDS.join(",")
+    );
+    let kl = dashboard::UpdateRow::FIELDS
+        .iter()
+        .position(|f| *f == "approx_kl")
+        .unwrap();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), dashboard::UpdateRow::FIELDS.len(), "{l}");
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[kl].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// The run directory's TensorBoard event files, oldest name first.
+fn event_files(run: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(run)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+/// `(step, value)` of every `tag` scalar in an event file.
+fn scalars(file: &Path, tag: &str) -> Vec<(i64, f32)> {
+    dashboard::tensorboard::read_events(file)
+        .expect("event file reads back")
+        .iter()
+        .flat_map(|e| {
+            e.scalars
+                .iter()
+                .filter(|s| s.tag == tag)
+                .map(move |s| (e.step, s.value))
+        })
+        .collect()
+}
+
+/// `(version, env_steps, approx_kl)` of the status's update rows.
+fn status_rows(s: &serde_json::Value) -> Vec<(u64, u64, Option<f64>)> {
+    s["updates"]
+        .as_array()
+        .expect("updates")
+        .iter()
+        .map(|u| {
+            (
+                u["version"].as_u64().unwrap(),
+                u["env_steps"].as_u64().unwrap(),
+                u["approx_kl"].as_f64(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
+    let t0 = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("local.toml");
+    std::fs::write(&config, LOCAL).unwrap();
+    let run_dir = dir.path().join("run");
+    let updates = 40u64;
+    let budget = (updates * STEPS_PER_UPDATE).to_string();
+    let mut run = Run::start(
+        &config,
+        &run_dir,
+        &dir.path().join("learner"),
+        &[
+            "--local",
+            "--dashboard",
+            "127.0.0.1:0",
+            "--no-eval",
+            "--total-env-steps",
+            &budget,
+        ],
+    );
+    run.wait_dashboard(&run_dir);
+
+    // Follow the page's data while the run lasts.
+    let mut versions: Vec<u64> = Vec::new();
+    let mut with_update = None;
+    let mut metrics_ok = false;
+    while run.exited().is_none() {
+        if let Some(s) = run.status("?max_updates=20") {
+            let v = s["policy_version"].as_u64().unwrap();
+            if versions.last() != Some(&v) {
+                versions.push(v);
+            }
+            if v >= 1 && with_update.is_none() {
+                with_update = Some(s);
+            }
+            if v >= 1
+                && !metrics_ok
+                && let Some((200, text)) = http_get(run.dashboard.unwrap(), "/metrics")
+            {
+                let fams = dashboard::testing::parse_prometheus(&text);
+                for f in ["wavebreak_policy_version", "wavebreak_approx_kl"] {
+                    assert!(
+                        fams.get(f).is_some_and(|f| !f.samples.is_empty()),
+                        "{f} missing:\n{text}"
+                    );
+                }
+                metrics_ok = true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    run.wait_success(Duration::from_secs(5));
+    assert!(
+        versions.windows(2).all(|w| w[0] < w[1]),
+        "the version never goes back: {versions:?}"
+    );
+    assert!(
+        versions.iter().filter(|&&v| v > 0).count() >= 2,
+        "saw the policy version rise while training: {versions:?}"
+    );
+    assert!(metrics_ok, "/metrics was read during training");
+    let s = with_update.expect("a status after the first update");
+    assert_eq!(s["mode"], "local", "{s}");
+    assert_eq!(s["run_name"], "run", "{s}");
+    assert_eq!(
+        s["target_env_steps"].as_u64(),
+        Some(updates * STEPS_PER_UPDATE)
+    );
+    assert!(s["env_steps"].as_u64().unwrap() >= STEPS_PER_UPDATE, "{s}");
+    assert!(s["env_steps_per_sec"].as_f64().unwrap() > 0.0, "{s}");
+    let workers = s["workers"].as_array().unwrap();
+    assert_eq!(workers.len(), 1, "{s}");
+    assert_eq!(workers[0]["name"], "in-process", "{s}");
+    assert_eq!(workers[0]["envs"], 8, "{s}");
+    assert_eq!(workers[0]["state"], "active", "{s}");
+    let u = s["updates"].as_array().unwrap().last().unwrap();
+    for key in [
+        "approx_kl",
+        "clip_frac",
+        "entropy",
+        "explained_variance",
+        "policy_loss",
+        "value_loss",
+        "grad_norm",
+        "learning_rate",
+        "env_steps_per_sec",
+        "mean_lag",
+    ] {
+        assert!(u[key].is_number(), "{key}: {u}");
+    }
+
+    // metrics.csv: one row per update, versions 1..=N at 2048 env steps each.
+    let rows = csv_rows(&run_dir);
+    assert_eq!(rows.len() as u64, updates, "{:?}", run.stdout());
+    for (i, (v, steps, _)) in rows.iter().enumerate() {
+        assert_eq!(*v, i as u64 + 1);
+        assert_eq!(*steps, (i as u64 + 1) * STEPS_PER_UPDATE);
+    }
+    // TensorBoard: one event file, one ppo/approx_kl per update at step = env_steps, the same
+    // values as metrics.csv.
+    let files = event_files(&run_dir);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let kl = scalars(&files[0], "ppo/approx_kl");
+    assert_eq!(kl.len(), rows.len());
+    for ((step, value), (_, steps, csv_kl)) in kl.iter().zip(&rows) {
+        assert_eq!(*step as u64, *steps);
+        assert_eq!(*value, *csv_kl as f32);
+    }
+    eprintln!("took {:?}", t0.elapsed());
+}
+
+#[test]
+fn a_resumed_local_run_starts_with_the_first_runs_history() {
+    let t0 = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("local.toml");
+    std::fs::write(&config, LOCAL).unwrap();
+    let run_dir = dir.path().join("run");
+
+    // First run: 5 updates, no dashboard (the run log is written all the same).
+    let first = 5u64;
+    let mut run = Run::start(
+        &config,
+        &run_dir,
+        &dir.path().join("first"),
+        &[
+            "--local",
+            "--no-dashboard",
+            "--no-eval",
+            "--total-env-steps",
+            &(first * STEPS_PER_UPDATE).to_string(),
+        ],
+    );
+    run.wait_success(Duration::from_secs(30));
+    assert!(!run_dir.join("dashboard.addr").exists());
+    let before = csv_rows(&run_dir);
+    assert_eq!(before.len() as u64, first);
+    assert_eq!(event_files(&run_dir).len(), 1);
+
+    // Resumed: the charts' data holds the first run's rows before this run's first update.
+    let total = first + 40;
+    let mut run = Run::start(
+        &config,
+        &run_dir,
+        &dir.path().join("second"),
+        &[
+            "--local",
+            "--resume",
+            "--dashboard",
+            "127.0.0.1:0",
+            "--no-eval",
+            "--total-env-steps",
+            &(total * STEPS_PER_UPDATE).to_string(),
+        ],
+    );
+    run.wait_dashboard(&run_dir);
+    let mut early = None;
+    let mut later = None;
+    while run.exited().is_none() {
+        if let Some(s) = run.status("") {
+            let v = s["policy_version"].as_u64().unwrap();
+            if early.is_none() {
+                early = Some(s);
+            } else if v > first + 1 {
+                later = Some(s);
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let early = early.expect("a status while the resumed run trained");
+    let rows = status_rows(&early);
+    assert!(
+        rows.len() as u64 >= first,
+        "history restored at start-up: {rows:?}"
+    );
+    for ((v, steps, kl), (cv, csteps, ckl)) in rows.iter().zip(&before) {
+        assert_eq!((v, steps), (cv, csteps));
+        assert_eq!(kl.map(|k| k as f32), Some(*ckl as f32));
+    }
+    let later = later.expect("a status after the resumed run's first updates");
+    let rows = status_rows(&later);
+    let versions: Vec<u64> = rows.iter().map(|r| r.0).collect();
+    assert_eq!(
+        versions,
+        (1..=versions.len() as u64).collect::<Vec<_>>(),
+        "one curve: the first run's rows, then this run's"
+    );
+    run.wait_success(Duration::from_secs(30));
+
+    // The same metrics.csv, appended to; a second event file holding this run's updates.
+    let after = csv_rows(&run_dir);
+    assert_eq!(after.len() as u64, total);
+    assert_eq!(&after[..before.len()], &before[..]);
+    assert!(
+        after
+            .iter()
+            .enumerate()
+            .all(|(i, r)| r.0 == i as u64 + 1 && r.1 == (i as u64 + 1) * STEPS_PER_UPDATE),
+        "{after:?}"
+    );
+    let files = event_files(&run_dir);
+    assert_eq!(files.len(), 2, "{files:?}");
+    let second: Vec<i64> = files
+        .iter()
+        .map(|f| scalars(f, "ppo/approx_kl"))
+        .find(|kl| kl.len() as u64 == total - first)
+        .expect("the resumed run's event file")
+        .iter()
+        .map(|(step, _)| *step)
+        .collect();
+    assert_eq!(second[0] as u64, (first + 1) * STEPS_PER_UPDATE);
+    eprintln!("took {:?}", t0.elapsed());
+}
+
+#[test]
+fn a_resumed_distributed_run_starts_with_the_first_runs_history() {
+    let t0 = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY).unwrap();
+    let run_dir = dir.path().join("run");
+    let common = [
+        "--listen",
+        "127.0.0.1:0",
+        "--local-workers",
+        "1",
+        "--no-eval",
+    ];
+
+    let mut run = Run::start(
+        &config,
+        &run_dir,
+        &dir.path().join("first"),
+        &[&common[..], &["--no-dashboard", "--max-updates", "3"]].concat(),
+    );
+    run.wait_success(Duration::from_secs(60));
+    let before = csv_rows(&run_dir);
+    assert_eq!(before.len(), 3);
+
+    let mut run = Run::start(
+        &config,
+        &run_dir,
+        &dir.path().join("second"),
+        &[
+            &common[..],
+            &[
+                "--resume",
+                "--dashboard",
+                "127.0.0.1:0",
+                "--max-updates",
+                "1000000",
+            ],
+        ]
+        .concat(),
+    );
+    run.wait_dashboard(&run_dir);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let (early, later) = {
+        let mut early: Option<serde_json::Value> = None;
+        loop {
+            assert!(Instant::now() < deadline, "no update after the resume");
+            assert!(run.exited().is_none(), "{}", run.stderr());
+            if let Some(s) = run.status("") {
+                let v = s["policy_version"].as_u64().unwrap();
+                match early.take() {
+                    None => early = Some(s),
+                    Some(e) if v >= 5 && status_rows(&s).last().is_some_and(|r| r.0 >= 5) => {
+                        break (e, s);
+                    }
+                    Some(e) => early = Some(e),
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let rows = status_rows(&early);
+    assert!(rows.len() >= 3, "history restored at start-up: {early}");
+    for ((v, steps, kl), (cv, csteps, ckl)) in rows.iter().zip(&before) {
+        assert_eq!((v, steps), (cv, csteps));
+        assert_eq!(kl.map(|k| k as f32), Some(*ckl as f32));
+    }
+    let versions: Vec<u64> = status_rows(&later).iter().map(|r| r.0).collect();
+    assert_eq!(
+        versions,
+        (1..=versions.len() as u64).collect::<Vec<_>>(),
+        "one curve: the first run's rows, then this run's"
+    );
+    run.terminate();
+    run.wait_success(Duration::from_secs(30));
+    let after = csv_rows(&run_dir);
+    assert_eq!(&after[..3], &before[..], "metrics.csv appended to");
+    assert!(after.len() >= 5);
+    assert_eq!(event_files(&run_dir).len(), 2);
+    eprintln!("took {:?}", t0.elapsed());
+}
