@@ -52,7 +52,7 @@ pub mod testing;
 
 pub use http::{router, serve};
 pub use prometheus::prometheus_text;
-pub use runlog::{MetricsHistory, RunLog, RunLogError, read_metrics};
+pub use runlog::{METRICS_CSV, MetricsHistory, RunLog, RunLogError, read_metrics};
 pub use status::{
     EvalRow, LagStats, Status, StatusHandle, StatusReceiver, UpdateRow, WorkerRow, channel,
 };

@@ -419,9 +419,15 @@ pub fn server_builder() -> Server {
 /// A fresh run in a directory that holds an earlier run: its checkpoints, updates.jsonl and
 /// status.json move to `<run_dir>/previous/` (replacing an older one) so that the two runs never
 /// mix and a later `--resume` cannot pick up the wrong run's checkpoint.
-fn set_aside_previous_run(run_dir: &Path) -> Result<(), ServeError> {
-    let names = ["checkpoints", "updates.jsonl", "status.json"];
-    if !names.iter().any(|n| run_dir.join(n).exists()) {
+/// A fresh run (no `--resume`) in a directory that holds an earlier one moves the earlier run's
+/// files into `<run_dir>/previous/` (replacing an older `previous/`): checkpoints,
+/// updates.jsonl, status.json, and the dashboard's metrics.csv and TensorBoard event files, so
+/// the new run neither resumes nor appends to them. Only the first three mark an earlier run:
+/// `learner train` calls this before it opens its run log, and [`serve`] calls it again, when a
+/// metrics.csv of this run may already exist and must stay.
+pub fn set_aside_previous_run(run_dir: &Path) -> Result<(), ServeError> {
+    let marks = ["checkpoints", "updates.jsonl", "status.json"];
+    if !marks.iter().any(|n| run_dir.join(n).exists()) {
         return Ok(());
     }
     let previous = run_dir.join("previous");
@@ -429,10 +435,19 @@ fn set_aside_previous_run(run_dir: &Path) -> Result<(), ServeError> {
         std::fs::remove_dir_all(&previous).map_err(io(&previous))?;
     }
     std::fs::create_dir_all(&previous).map_err(io(&previous))?;
+    let mut names: Vec<String> = marks.iter().map(|n| n.to_string()).collect();
+    names.push(dashboard::METRICS_CSV.to_string());
+    for entry in std::fs::read_dir(run_dir).map_err(io(run_dir))?.flatten() {
+        if let Some(n) = entry.file_name().to_str()
+            && n.starts_with("events.out.tfevents.")
+        {
+            names.push(n.to_string());
+        }
+    }
     for n in names {
-        let from = run_dir.join(n);
+        let from = run_dir.join(&n);
         if from.exists() {
-            std::fs::rename(&from, previous.join(n)).map_err(io(&from))?;
+            std::fs::rename(&from, previous.join(&n)).map_err(io(&from))?;
         }
     }
     tracing::warn!(dir = %previous.display(), "the run directory held an earlier run (no --resume): moved it aside");

@@ -457,6 +457,11 @@ async fn train_distributed(
         let _ = rx.wait_for(|s| *s).await;
     };
 
+    // A fresh run moves an earlier run's files (metrics.csv and event files included) aside
+    // before the run log opens them; serve's own call then finds nothing more to move.
+    if !args.resume {
+        crate::serve::set_aside_previous_run(&args.run_dir)?;
+    }
     // The dashboard, on its own listener; a resumed run starts with its charts' history.
     let mut initial = crate::live::initial_status(&args.run_dir, &cfg);
     if args.resume {

@@ -514,3 +514,51 @@ fn a_resumed_distributed_run_starts_with_the_first_runs_history() {
     assert_eq!(event_files(&run_dir).len(), 2);
     eprintln!("took {:?}", t0.elapsed());
 }
+
+#[test]
+fn a_fresh_run_in_an_old_run_directory_sets_the_old_record_aside() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY).unwrap();
+    let run_dir = dir.path().join("run");
+    let args = |updates: &'static str| {
+        vec![
+            "--listen",
+            "127.0.0.1:0",
+            "--local-workers",
+            "1",
+            "--no-eval",
+            "--no-dashboard",
+            "--max-updates",
+            updates,
+        ]
+    };
+    let mut run = Run::start(&config, &run_dir, &dir.path().join("first"), &args("3"));
+    run.wait_success(Duration::from_secs(60));
+    assert_eq!(csv_rows(&run_dir).len(), 3);
+    let first_events = event_files(&run_dir);
+    assert_eq!(first_events.len(), 1);
+
+    // No --resume: a new run from version 0, whose record must not be appended to the old one.
+    let mut run = Run::start(&config, &run_dir, &dir.path().join("second"), &args("2"));
+    run.wait_success(Duration::from_secs(60));
+    let rows = csv_rows(&run_dir);
+    assert_eq!(
+        rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+        vec![1, 2],
+        "metrics.csv holds only the new run"
+    );
+    let previous = run_dir.join("previous");
+    assert_eq!(
+        csv_rows(&previous).len(),
+        3,
+        "the old rows are in previous/"
+    );
+    assert_eq!(event_files(&previous).len(), 1);
+    assert_eq!(
+        event_files(&run_dir).len(),
+        1,
+        "one event file of the new run"
+    );
+    assert!(previous.join("checkpoints").is_dir());
+}
