@@ -1,5 +1,6 @@
 //! Test support: a strict checker of the Prometheus text exposition format, shared by this crate's
 //! tests and the server's live-dashboard tests.
+//! Also the small HTTP GET ([`http_get`]) the server's dashboard tests read pages with.
 //!
 //! It is meant for tests: on the first violation it panics with a message naming the line, so a
 //! failing assertion points at what is wrong. Nothing in the dashboard itself calls it.
@@ -238,4 +239,31 @@ pub fn element<'a>(dom: &'a str, id: &str, tag: &str) -> &'a str {
             .find(&format!("</{tag}>"))
             .unwrap_or_else(|| panic!("#{id} has no closing </{tag}>"));
     &dom[at..end]
+}
+
+/// A GET over HTTP/1.1 with `Connection: close` to a dashboard: status code and body, or None
+/// when the server cannot be reached or answers garbage. Panics on a chunked body (the dashboard
+/// sends sized bodies, and this reader does not de-chunk).
+pub fn http_get(addr: std::net::SocketAddr, path: &str) -> Option<(u16, String)> {
+    use std::io::{Read, Write};
+    use std::time::Duration;
+    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).ok()?;
+    let raw = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = raw.split_once("\r\n\r\n")?;
+    assert!(
+        !head
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked"),
+        "expected a sized body: {head}"
+    );
+    let code = head.split(' ').nth(1)?.parse().ok()?;
+    Some((code, body.to_string()))
 }

@@ -6,8 +6,7 @@
 //! - a resumed run, `--local` or distributed, shows the first run's rows on `/api/status` (what the
 //!   page's charts draw) from start-up and appends to the same metrics.csv, with a new event file.
 
-use std::io::{Read as _, Write as _};
-use std::net::{SocketAddr, TcpStream};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -128,22 +127,7 @@ impl Run {
     }
 }
 
-/// A GET over HTTP/1.1 with `Connection: close`: status code and body.
-fn http_get(addr: SocketAddr, path: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw).ok()?;
-    let raw = String::from_utf8_lossy(&raw).into_owned();
-    let (head, body) = raw.split_once("\r\n\r\n")?;
-    let code = head.split(' ').nth(1)?.parse().ok()?;
-    Some((code, body.to_string()))
-}
+use dashboard::testing::http_get;
 
 /// metrics.csv as (version, env_steps, approx_kl) per row, after checking the header.
 fn csv_rows(run: &Path) -> Vec<(u64, u64, f64)> {
