@@ -396,15 +396,38 @@ impl EventWriter {
     }
 
     /// Writes one event (buffered; see [`EventWriter::flush`]).
+    ///
+    /// Non-finite scalars (NaN, ±inf) are left out: TensorBoard would draw them as gaps at best
+    /// and spoil a chart's axis range at worst, and "no value at this step" is what they mean
+    /// (e.g. `min_flux` of an update in which no episode finished). An event whose scalars were
+    /// all left out, and that carries nothing else, is not written at all.
     pub fn write_event(&mut self, event: &Event) -> Result<(), TbError> {
-        let record = encode_record(&encode_event(event));
+        let record = if event.scalars.iter().all(|s| s.value.is_finite()) {
+            encode_record(&encode_event(event))
+        } else {
+            let kept = Event {
+                scalars: event
+                    .scalars
+                    .iter()
+                    .filter(|s| s.value.is_finite())
+                    .cloned()
+                    .collect(),
+                ..event.clone()
+            };
+            if kept.scalars.is_empty() && kept.file_version.is_none() {
+                return Ok(());
+            }
+            encode_record(&encode_event(&kept))
+        };
         self.file.write_all(&record).map_err(|source| TbError::Io {
             path: self.path.clone(),
             source,
         })
     }
 
-    /// Writes one event holding `scalars` at `step`, stamped with the current time.
+    /// Writes one event holding `scalars` at `step`, stamped with the current time. Values that
+    /// are not finite as 32-bit floats (NaN, ±inf, or beyond `f32::MAX`) are skipped, as in
+    /// [`EventWriter::write_event`].
     pub fn write_scalars(&mut self, step: i64, scalars: &[(&str, f64)]) -> Result<(), TbError> {
         let event = Event {
             wall_time: unix_now(),
@@ -549,6 +572,71 @@ mod tests {
         ));
         std::fs::write(&path, &bytes[..n - 3]).unwrap();
         assert!(matches!(read_events(&path), Err(TbError::Truncated { .. })));
+    }
+
+    #[test]
+    fn non_finite_scalars_are_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.write_scalars(
+            10,
+            &[
+                ("a/nan", f64::NAN),
+                ("a/ok", 0.25),
+                ("a/inf", f64::INFINITY),
+                ("a/neg_inf", f64::NEG_INFINITY),
+                ("a/too_big_for_f32", 1e300),
+                ("a/max", f64::from(f32::MAX)),
+            ],
+        )
+        .unwrap();
+        // Nothing finite left: no event at all.
+        w.write_scalars(20, &[("a/nan", f64::NAN), ("a/inf", f64::INFINITY)])
+            .unwrap();
+        w.write_event(&Event {
+            wall_time: 1.0,
+            step: 30,
+            file_version: None,
+            scalars: vec![
+                Scalar {
+                    tag: "b/nan".into(),
+                    value: f32::NAN,
+                },
+                Scalar {
+                    tag: "b/ok".into(),
+                    value: -1.5,
+                },
+            ],
+        })
+        .unwrap();
+        w.write_scalars(40, &[("a/ok", 0.5)]).unwrap();
+        w.flush().unwrap();
+        let evs = read_events(w.path()).unwrap();
+        let got: Vec<(i64, Vec<(&str, f32)>)> = evs[1..]
+            .iter()
+            .map(|e| {
+                (
+                    e.step,
+                    e.scalars
+                        .iter()
+                        .map(|s| (s.tag.as_str(), s.value))
+                        .collect(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (10, vec![("a/ok", 0.25), ("a/max", f32::MAX)]),
+                (30, vec![("b/ok", -1.5)]),
+                (40, vec![("a/ok", 0.5)]),
+            ]
+        );
+        assert!(
+            evs.iter()
+                .flat_map(|e| &e.scalars)
+                .all(|s| s.value.is_finite())
+        );
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! The dashboard's HTTP endpoints against a real server on port 0: `/api/status` has its
-//! documented shape (docs/dashboard.md), `/metrics` parses as Prometheus text, `/healthz`,
+//! The dashboard's HTTP endpoints against a real server on port 0: `/api/status` has exactly
+//! the shape docs/dashboard.md documents (its field tables are parsed from the page), `/metrics` parses as Prometheus text, `/healthz`,
 //! `/eval.png`, and bad requests get 4xx rather than a panic.
 
 mod common;
@@ -9,6 +9,117 @@ use std::collections::{BTreeMap, BTreeSet};
 use common::{Fixture, get, request};
 use dashboard::testing::parse_prometheus;
 use serde_json::Value;
+
+/// The `/api/status` section of docs/dashboard.md.
+fn api_status_doc() -> String {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/dashboard.md");
+    let doc = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let start = doc
+        .find("\n## `/api/status`\n")
+        .expect("docs/dashboard.md has a `/api/status` section");
+    let section = &doc[start + 1..];
+    let end = section[3..].find("\n## ").map_or(section.len(), |i| i + 3);
+    section[..end].to_string()
+}
+
+/// The `| `field` | type | meaning |` table that follows the line starting with `after` in the
+/// section: (field, type) in order. Panics if there is none or a row is malformed.
+fn doc_table(section: &str, after: &str) -> Vec<(String, String)> {
+    let mut lines = section
+        .lines()
+        .skip_while(|l| !l.starts_with(after))
+        .skip(1)
+        .skip_while(|l| !l.starts_with('|'));
+    let header = lines
+        .next()
+        .unwrap_or_else(|| panic!("no table after {after:?}"));
+    assert_eq!(
+        header.split('|').map(str::trim).collect::<Vec<_>>(),
+        ["", "field", "type", "meaning", ""],
+        "{after}: header"
+    );
+    assert!(
+        lines.next().is_some_and(|l| l.starts_with("| ---")),
+        "{after}: separator"
+    );
+    let rows: Vec<(String, String)> = lines
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            assert_eq!(cells.len(), 5, "{after}: row {l:?}");
+            let field = cells[1]
+                .strip_prefix('`')
+                .and_then(|f| f.strip_suffix('`'))
+                .unwrap_or_else(|| panic!("{after}: field not in backticks: {l:?}"));
+            (field.to_string(), cells[2].to_string())
+        })
+        .collect();
+    assert!(!rows.is_empty(), "{after}: empty table");
+    rows
+}
+
+/// The update object's field list: the backticked, comma-separated list after "in this order:".
+fn doc_update_fields(section: &str) -> Vec<String> {
+    let para = &section[section.find("**Update object.**").expect("update object")..];
+    let list = &para[para.find("in this order:").expect("in this order:")..];
+    let open = list.find('`').unwrap() + 1;
+    let close = open + list[open..].find('`').unwrap();
+    list[open..close]
+        .split(',')
+        .map(|f| f.trim().to_string())
+        .collect()
+}
+
+/// The example (the section's JSON code block), parsed.
+fn doc_example(section: &str) -> Value {
+    let start = section.find("```json\n").expect("a JSON example") + 8;
+    let end = start + section[start..].find("```").unwrap();
+    serde_json::from_str(&section[start..end])
+        .unwrap_or_else(|e| panic!("the example in docs/dashboard.md is not JSON: {e}"))
+}
+
+fn keys(v: &Value) -> BTreeSet<String> {
+    v.as_object()
+        .unwrap_or_else(|| panic!("not an object: {v}"))
+        .keys()
+        .cloned()
+        .collect()
+}
+
+/// Checks that `v` is what the documented `ty` says: `string`, `integer`, `number` (or `null`,
+/// non-finite floats are null), `boolean`, `list ...`, `object ...`/`... object`, `... or `null``.
+fn assert_doc_type(what: &str, ty: &str, v: &Value) {
+    if ty.contains("`null`") && v.is_null() {
+        return;
+    }
+    let ok = if ty.starts_with("list") {
+        v.is_array()
+    } else if ty.contains("object") {
+        v.is_object()
+    } else {
+        match ty {
+            "string" => v.is_string(),
+            "integer" => v.is_u64() || v.is_i64(),
+            "number" => v.is_number() || v.is_null(),
+            "boolean" => v.is_boolean(),
+            other => panic!("{what}: undocumented type {other:?} in docs/dashboard.md"),
+        }
+    };
+    assert!(ok, "{what}: documented as {ty}, served {v}");
+}
+
+/// Checks that `v` has exactly the fields of `table`, each of its documented type.
+fn assert_documented(what: &str, table: &[(String, String)], v: &Value) {
+    let want: BTreeSet<String> = table.iter().map(|(f, _)| f.clone()).collect();
+    assert_eq!(
+        keys(v),
+        want,
+        "{what}: the keys served (left) and documented in docs/dashboard.md (right) differ"
+    );
+    for (field, ty) in table {
+        assert_doc_type(&format!("{what}.{field}"), ty, &v[field]);
+    }
+}
 
 #[tokio::test]
 async fn api_status_has_the_documented_shape() {
@@ -23,60 +134,72 @@ async fn api_status_has_the_documented_shape() {
     );
     let j: Value = serde_json::from_slice(&r.body).expect("/api/status is JSON");
 
-    let int = |k: &str| {
-        j[k].as_u64()
-            .unwrap_or_else(|| panic!("{k} should be a non-negative integer: {}", j[k]))
-    };
-    let num = |v: &Value, k: &str| {
-        assert!(v[k].is_number() || v[k].is_null(), "{k}: {}", v[k]);
-    };
-    assert_eq!(int("policy_version"), 7);
-    assert_eq!(int("env_steps"), 7 * 8192);
-    int("target_env_steps");
-    int("batches_accepted");
-    for k in [
-        "started_unix",
-        "snapshot_unix",
-        "served_unix",
-        "env_steps_per_sec",
-    ] {
-        num(&j, k);
+    // The exact key sets and types of docs/dashboard.md, read from the page itself.
+    let doc = api_status_doc();
+    let top = doc_table(&doc, "## `/api/status`");
+    let worker = doc_table(&doc, "**Worker object.**");
+    let lag = doc_table(&doc, "**Batch lag object.**");
+    let eval = doc_table(&doc, "**Eval object.**");
+    let update_fields = doc_update_fields(&doc);
+    assert_eq!(
+        update_fields,
+        dashboard::UpdateRow::FIELDS,
+        "the update object's fields in docs/dashboard.md, in metrics.csv order"
+    );
+    assert_documented("/api/status", &top, &j);
+    for w in j["workers"].as_array().unwrap() {
+        assert_documented("worker", &worker, w);
     }
+    assert_documented("batch_lag", &lag, &j["batch_lag"]);
+    assert!(j["latest_eval"].is_object(), "an eval at version 5");
+    assert_documented("latest_eval", &eval, &j["latest_eval"]);
+    for u in j["updates"].as_array().unwrap() {
+        let want: BTreeSet<String> = update_fields.iter().cloned().collect();
+        assert_eq!(keys(u), want, "update object");
+        for f in &update_fields {
+            let ty = if matches!(f.as_str(), "version" | "env_steps") {
+                "integer"
+            } else {
+                "number"
+            };
+            assert_doc_type(&format!("update.{f}"), ty, &u[f]);
+        }
+    }
+    // The example has the same shape (it is abridged in its lists only).
+    let ex = doc_example(&doc);
+    assert_eq!(keys(&ex), keys(&j), "the example's top-level keys");
+    assert_eq!(
+        keys(&ex["workers"][0]),
+        keys(&j["workers"][0]),
+        "the example's worker"
+    );
+    assert_eq!(
+        keys(&ex["batch_lag"]),
+        keys(&j["batch_lag"]),
+        "the example's batch_lag"
+    );
+    assert_eq!(
+        keys(&ex["latest_eval"]),
+        keys(&j["latest_eval"]),
+        "the example's latest_eval"
+    );
+    assert_eq!(
+        keys(&ex["updates"][0]),
+        keys(&j["updates"][0]),
+        "the example's update"
+    );
+
+    // The values of the fake training.
+    assert_eq!(j["policy_version"], 7);
+    assert_eq!(j["env_steps"], 7 * 8192);
     assert_eq!(j["run_name"], "fake-run");
-    assert!(j["mode"].is_string());
-    assert!(j["has_eval_png"].is_boolean());
-
-    let workers = j["workers"].as_array().expect("workers is a list");
-    assert_eq!(workers.len(), 3);
-    for w in workers {
-        assert!(
-            w["id"].is_u64() && w["envs"].is_u64() && w["batches"].is_u64(),
-            "{w}"
-        );
-        assert!(w["name"].is_string() && w["addr"].is_string() && w["state"].is_string());
-        num(w, "steps_per_sec");
-        num(w, "last_seen_secs_ago");
-    }
-
+    assert_eq!(j["workers"].as_array().unwrap().len(), 3);
     let updates = j["updates"].as_array().expect("updates is a list");
     assert_eq!(updates.len(), 7);
-    for u in updates {
-        let keys: BTreeSet<&str> = u.as_object().unwrap().keys().map(|k| k.as_str()).collect();
-        let want: BTreeSet<&str> = dashboard::UpdateRow::FIELDS.into_iter().collect();
-        assert_eq!(keys, want);
-        assert!(u["version"].is_u64() && u["env_steps"].is_u64());
-    }
-
     let rejects = j["rejects"].as_object().expect("rejects is an object");
     assert!(rejects.values().all(Value::is_u64));
     assert_eq!(rejects["non_finite"], 1);
-    for k in ["last", "max"] {
-        assert!(j["batch_lag"][k].is_u64(), "batch_lag.{k}");
-    }
-    num(&j["batch_lag"], "mean");
-    let ev = &j["latest_eval"];
-    assert!(ev.is_object(), "an eval at version 5: {ev}");
-    assert_eq!(ev["version"], 5);
+    assert_eq!(j["latest_eval"]["version"], 5);
 
     // max_updates thins the curve, keeping the newest row.
     let j2: Value =
@@ -86,6 +209,28 @@ async fn api_status_has_the_documented_shape() {
     assert_eq!(ups[2]["version"], 7);
     assert_eq!(ups[0]["version"], 1);
     fx.stop().await;
+}
+
+#[test]
+fn the_doc_table_parser_reads_the_tables_and_refuses_a_bad_one() {
+    let doc = api_status_doc();
+    let top = doc_table(&doc, "## `/api/status`");
+    assert_eq!(top[0], ("run_name".to_string(), "string".to_string()));
+    assert!(
+        top.iter()
+            .any(|(f, t)| f == "latest_eval" && t.contains("`null`"))
+    );
+    let bad = "**X.**\n\n| field | type | meaning |\n| --- | --- | --- |\n| id | integer | no backticks |\n";
+    assert!(std::panic::catch_unwind(|| doc_table(bad, "**X.**")).is_err());
+    assert!(std::panic::catch_unwind(|| doc_table(bad, "**Y.**")).is_err());
+    assert!(
+        std::panic::catch_unwind(|| assert_doc_type("x", "integer", &Value::from(0.5))).is_err()
+    );
+    assert!(
+        std::panic::catch_unwind(|| assert_doc_type("x", "number", &Value::from("1"))).is_err()
+    );
+    assert_doc_type("x", "eval object or `null`", &Value::Null);
+    assert_doc_type("x", "number", &Value::Null);
 }
 
 #[tokio::test]

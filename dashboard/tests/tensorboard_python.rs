@@ -1,6 +1,8 @@
 //! The event files written by `RunLog` load in the `tensorboard` Python package, both through its
 //! raw event-file loader (which checks every masked CRC32C and drops the rest of a file at the
-//! first bad one) and through `EventAccumulator` (what `tensorboard --logdir` uses).
+//! first bad one) and through `EventAccumulator`; and a parent `runs/` directory of runs loads
+//! through `EventMultiplexer.AddRunsFromDirectory`, as `tensorboard --logdir runs` does, with a
+//! resumed run's two event files merged and non-finite values left out.
 //!
 //! Needs `python3` with `pip install tensorboard` (.ci/run installs it); fails with a clear message
 //! otherwise.
@@ -25,6 +27,23 @@ acc.Reload()
 tags = sorted(acc.Tags()["scalars"])
 scalars = {t: [[s.step, s.value] for s in acc.Scalars(t)] for t in tags}
 print(json.dumps({"events": len(raw), "file_version": first, "tags": tags, "scalars": scalars}))
+"#;
+
+/// `tensorboard --logdir runs`: every directory below `runs` holding event files is a run,
+/// named by its path relative to `runs`. Prints {run: {tag: [[step, value], ...]}}.
+const MULTIPLEXER: &str = r#"
+import json, sys, warnings
+warnings.filterwarnings("ignore")
+from tensorboard.backend.event_processing import event_accumulator, event_multiplexer
+
+mux = event_multiplexer.EventMultiplexer(size_guidance={event_accumulator.SCALARS: 0})
+mux.AddRunsFromDirectory(sys.argv[1])
+mux.Reload()
+out = {}
+for run, tags in sorted(mux.Runs().items()):
+    out[run] = {t: [[e.step, e.value] for e in mux.Scalars(run, t)] for t in sorted(tags["scalars"])}
+# allow_nan=False: a NaN that reached TensorBoard fails here, loudly.
+print(json.dumps(out, allow_nan=False))
 "#;
 
 fn python() -> String {
@@ -144,4 +163,115 @@ fn event_file_loads_in_python_tensorboard() {
     let kl = &j["scalars"]["ppo/approx_kl"][0][1];
     assert_eq!(kl.as_f64(), Some(0.0078125));
     assert_eq!(j["scalars"]["eval/mean_return"][0][1].as_f64(), Some(-4.5));
+}
+
+#[test]
+fn a_runs_directory_loads_like_tensorboard_logdir_runs() {
+    let py = python();
+    require_tensorboard(&py);
+
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    // run-a: three updates, the second without finished episodes (NaN episode metrics) and an
+    // infinite gradient norm; then resumed: a second event file in the same directory.
+    let a = runs.join("run-a");
+    {
+        let mut log = RunLog::create(&a, "run-a").unwrap();
+        for v in 1..=3 {
+            let mut r = row(v);
+            if v == 2 {
+                r.mean_return = f64::NAN;
+                r.min_flux = f64::NAN;
+                r.grad_norm = f64::INFINITY;
+            }
+            log.append(&r).unwrap();
+        }
+    }
+    {
+        let mut log = RunLog::create(&a, "run-a").unwrap();
+        log.append(&row(4)).unwrap();
+    }
+    // run-b, one level deeper (TensorBoard finds runs recursively).
+    {
+        let mut log = RunLog::create(&runs.join("sweep").join("run-b"), "run-b").unwrap();
+        for v in 1..=2 {
+            log.append(&row(v)).unwrap();
+        }
+    }
+    let files_a = std::fs::read_dir(&a)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .count();
+    assert_eq!(files_a, 2, "a resumed run has two event files");
+
+    let out = Command::new(&py)
+        .arg("-c")
+        .arg(MULTIPLEXER)
+        .arg(&runs)
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "python tensorboard failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let j: Value = serde_json::from_str(stdout.lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("python printed no JSON ({e}):\n{stdout}"));
+
+    let run_names: Vec<&str> = j.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    assert_eq!(run_names, ["run-a", "sweep/run-b"], "{j}");
+
+    let points = |run: &str, tag: &str| -> Vec<(u64, f64)> {
+        j[run][tag]
+            .as_array()
+            .unwrap_or_else(|| panic!("{run} has no {tag}: {}", j[run]))
+            .iter()
+            .map(|p| (p[0].as_u64().unwrap(), p[1].as_f64().unwrap()))
+            .collect()
+    };
+    let steps = |v: &[u64]| -> Vec<u64> { v.iter().map(|&v| row(v).env_steps).collect() };
+    let at = |p: Vec<(u64, f64)>| -> Vec<u64> { p.into_iter().map(|(s, _)| s).collect() };
+
+    // Both event files of run-a, in order; the NaN and infinite values are simply absent.
+    assert_eq!(at(points("run-a", "ppo/approx_kl")), steps(&[1, 2, 3, 4]));
+    assert_eq!(
+        at(points("run-a", "throughput/version")),
+        steps(&[1, 2, 3, 4])
+    );
+    assert_eq!(
+        at(points("run-a", "episode/mean_return")),
+        steps(&[1, 3, 4])
+    );
+    assert_eq!(at(points("run-a", "episode/min_flux")), steps(&[1, 3, 4]));
+    assert_eq!(at(points("run-a", "ppo/grad_norm")), steps(&[1, 3, 4]));
+    let returns = points("run-a", "episode/mean_return");
+    for (p, v) in returns.iter().zip([1, 3, 4]) {
+        assert_eq!(p.1, row(v).mean_return as f32 as f64);
+    }
+    assert_eq!(
+        points("run-a", "throughput/version")
+            .iter()
+            .map(|p| p.1)
+            .collect::<Vec<_>>(),
+        [1.0, 2.0, 3.0, 4.0]
+    );
+
+    assert_eq!(
+        at(points("sweep/run-b", "episode/mean_return")),
+        steps(&[1, 2])
+    );
+    for field in &UpdateRow::FIELDS[2..] {
+        assert_eq!(
+            points("sweep/run-b", &update_tag(field)).len(),
+            2,
+            "run-b: {field}"
+        );
+    }
 }

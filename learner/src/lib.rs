@@ -25,7 +25,7 @@
 //! - [`ppo`]: [`PpoLearner`] and the update, [`UpdateStats`], [`LearnerError`].
 //! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
 //! - [`collect`]: [`Collector`], `VecEnv` + `Policy` -> `Rollout` with reused buffers.
-//! - [`train`]: [`train_local`] and [`evaluate`].
+//! - [`train`]: [`train_local`] (and [`train_local_with`]), [`evaluate`], [`EpisodeMeans`].
 
 pub mod checkpoint;
 pub mod collect;
@@ -49,6 +49,7 @@ pub use policy::{ActBatch, ActMode, Policy, PolicyError};
 pub use ppo::{LearnerError, PpoLearner, UpdateStats};
 pub use rollout::{Rollout, RolloutError, compute_gae};
 pub use train::{
-    TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return, train_local,
+    EpisodeMeans, TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return,
+    train_local, train_local_with,
 };
 pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

@@ -11,6 +11,8 @@
 //! Output (in `--out DIR`): `metrics.csv` (one row per controller, mean and standard deviation
 //! over episodes of every metric), `metrics.md` (the same as a Markdown table, Table 1's columns
 //! first), `eval.json` (what was run: checkpoint, scenario, seeds, mode, baselines).
+//! Standard output gets the Markdown table; progress (one unit per episode of each controller)
+//! goes to standard error, a bar on a terminal and plain lines otherwise ([`crate::progress`]).
 
 use std::path::{Path, PathBuf};
 
@@ -25,6 +27,7 @@ use sim::{EpisodeSummary, Scenario};
 
 use crate::UsageError;
 use crate::baselines::{self, Baseline, RuleParams};
+use crate::progress::Progress;
 use crate::report;
 
 /// First held-out evaluation seed (see the module documentation).
@@ -369,11 +372,40 @@ pub fn evaluate_controller(
     controller: &mut dyn FnMut(&[f32], &mut [f32]),
     seeds: &[u64],
 ) -> Result<ControllerEval, EvalError> {
-    let episodes =
-        learner::evaluate(scenario, controller, seeds).map_err(|source| EvalError::Sim {
-            controller: name.to_string(),
-            source,
-        })?;
+    evaluate_controller_with_progress(
+        scenario,
+        name,
+        description,
+        weights,
+        controller,
+        seeds,
+        &Progress::hidden(),
+    )
+}
+
+/// [`evaluate_controller`], counting one unit of `progress` per finished episode (its message
+/// is the controller's name while it runs).
+pub fn evaluate_controller_with_progress(
+    scenario: &Scenario,
+    name: &str,
+    description: &str,
+    weights: Option<[f64; 3]>,
+    controller: &mut dyn FnMut(&[f32], &mut [f32]),
+    seeds: &[u64],
+    progress: &Progress,
+) -> Result<ControllerEval, EvalError> {
+    progress.set_message(name);
+    let mut episodes = Vec::with_capacity(seeds.len());
+    // One seed at a time through `learner::evaluate`: the same episodes, with progress between.
+    for seed in seeds {
+        let summaries = learner::evaluate(scenario, controller, std::slice::from_ref(seed))
+            .map_err(|source| EvalError::Sim {
+                controller: name.to_string(),
+                source,
+            })?;
+        episodes.extend(summaries);
+        progress.inc(1);
+    }
     Ok(ControllerEval {
         name: name.to_string(),
         weights,
@@ -388,15 +420,26 @@ pub fn evaluate_baselines(
     list: &[Baseline],
     seeds: &[u64],
 ) -> Result<Vec<ControllerEval>, EvalError> {
+    evaluate_baselines_with_progress(scenario, list, seeds, &Progress::hidden())
+}
+
+/// [`evaluate_baselines`], counting one unit of `progress` per episode.
+pub fn evaluate_baselines_with_progress(
+    scenario: &Scenario,
+    list: &[Baseline],
+    seeds: &[u64],
+    progress: &Progress,
+) -> Result<Vec<ControllerEval>, EvalError> {
     list.iter()
         .map(|b| {
-            evaluate_controller(
+            evaluate_controller_with_progress(
                 scenario,
                 &b.name(),
                 &b.describe(),
                 None,
                 &mut b.controller(scenario),
                 seeds,
+                progress,
             )
         })
         .collect()
@@ -528,7 +571,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let seeds = held_out_seeds(args.seed, args.episodes);
     tracing::info!(checkpoint = %loaded.checkpoint.display(), scenario = scenario.name(), episodes = seeds.len(), mode = mode_name, "evaluating");
 
-    let mut rows = evaluate_baselines(&scenario, &list, &seeds)?;
+    // Every baseline and the policy, one unit per episode.
+    let progress = Progress::new("eval", ((list.len() + 1) * seeds.len()) as u64, "episodes");
+    let mut rows = evaluate_baselines_with_progress(&scenario, &list, &seeds, &progress)?;
     let mut controller = policy_controller(&loaded.policy, mode, args.seed);
     let name = format!("ppo-{mode_name}");
     let description = format!(
@@ -536,14 +581,16 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         loaded.weights.version,
         loaded.checkpoint.display()
     );
-    rows.push(evaluate_controller(
+    rows.push(evaluate_controller_with_progress(
         &scenario,
         &name,
         &description,
         Some(scenario.reward_weights()),
         &mut controller,
         &seeds,
+        &progress,
     )?);
+    progress.finish();
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output directory {}", args.out.display()))?;

@@ -40,6 +40,7 @@ pub mod logging;
 pub mod ngsim_scenario;
 pub mod paper;
 pub mod plot;
+pub mod progress;
 pub mod registry;
 pub mod replay;
 pub mod report;

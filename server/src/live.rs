@@ -5,8 +5,10 @@
 //! evaluation's time-space diagram.
 //!
 //! `learner train --local` uses the same feed without a service: [`UpdateFeed::in_process`] and
-//! [`UpdateFeed::on_local_update`] turn each [`learner::UpdateReport`] of `learner::train_local`
-//! into the same row ([`local_update_row`]) and show one worker row, `in-process`.
+//! [`UpdateFeed::on_local_update`] turn each [`learner::UpdateReport`] of
+//! `learner::train_local_with` into the same row ([`local_update_row`]: the same per-update
+//! episode means), show one worker row, `in-process`, and run the same periodic evaluations from
+//! the weights each update reports.
 //!
 //! A resumed run starts its charts from the run directory's metrics.csv ([`restore_history`]).
 //!
@@ -124,18 +126,21 @@ pub fn push_row(s: &mut Status, row: UpdateRow) {
 /// The dashboard row of one update of `learner::train_local` (the adapter from
 /// [`learner::UpdateReport`] to what [`RunLog`] and [`Status`] take).
 ///
-/// `mean_return` is train_local's running mean over the last (up to) 32 finished training
-/// episodes (`NaN` until one has finished); `min_flux`, `avg_speed` and `speed_tv` are `NaN`, as
-/// the report does not carry them; `mean_lag` is 0 (one process collects with the current policy).
+/// `mean_return`, `min_flux`, `avg_speed` and `speed_tv` are the means over the episodes that
+/// finished in this update's batch (`NaN` when none did), as on the distributed path (not
+/// train_local's running `mean_episode_return`); `mean_lag` is 0 (one process collects with the
+/// current policy).
 pub fn local_update_row(r: &learner::UpdateReport) -> UpdateRow {
+    let episode =
+        |f: fn(&learner::EpisodeMeans) -> f64| r.episode_means.as_ref().map_or(f64::NAN, f);
     UpdateRow {
         version: r.version,
         env_steps: r.env_steps,
         wall_seconds: r.wall_time_s,
-        mean_return: r.mean_episode_return.unwrap_or(f64::NAN),
-        min_flux: f64::NAN,
-        avg_speed: f64::NAN,
-        speed_tv: f64::NAN,
+        mean_return: episode(|m| m.episode_return),
+        min_flux: episode(|m| m.min_flux),
+        avg_speed: episode(|m| m.avg_speed),
+        speed_tv: episode(|m| m.speed_tv),
         policy_loss: r.stats.policy_loss,
         value_loss: r.stats.value_loss,
         entropy: r.stats.entropy,
@@ -273,10 +278,15 @@ impl UpdateFeed {
     }
 
     /// A feed for `learner train --local` (no service: the worker table is the one
-    /// `in-process` row with `envs` environments). Evaluations during training need the weights
-    /// of each update, which `learner::train_local` does not report, so there are none; the
-    /// final one goes through [`UpdateFeed::on_eval`].
-    pub fn in_process(dash: dashboard::StatusHandle, log: Option<RunLog>, envs: usize) -> Self {
+    /// `in-process` row with `envs` environments). `periodic` evaluates the weights
+    /// [`UpdateFeed::on_local_update`] is given, as on the distributed path; the final
+    /// evaluation goes through [`UpdateFeed::on_eval`].
+    pub fn in_process(
+        dash: dashboard::StatusHandle,
+        log: Option<RunLog>,
+        envs: usize,
+        periodic: Option<PeriodicEval>,
+    ) -> Self {
         let (evals_tx, evals_rx) = mpsc::channel();
         UpdateFeed {
             dash,
@@ -286,7 +296,7 @@ impl UpdateFeed {
             log,
             lags: VecDeque::new(),
             prev_elapsed: None,
-            periodic: None,
+            periodic,
             last_eval: None,
             eval_running: Arc::new(AtomicBool::new(false)),
             evals_tx,
@@ -294,9 +304,10 @@ impl UpdateFeed {
         }
     }
 
-    /// Records one update of `learner::train_local`: a metrics.csv row, TensorBoard scalars, a
-    /// point on every chart, the counters and the in-process worker row.
-    pub fn on_local_update(&mut self, r: &learner::UpdateReport) {
+    /// Records one update of `learner::train_local_with`: a metrics.csv row, TensorBoard scalars,
+    /// a point on every chart, the counters and the in-process worker row; starts a periodic
+    /// evaluation of `weights` (the update's) when one is due.
+    pub fn on_local_update(&mut self, r: &learner::UpdateReport, weights: &learner::PolicyWeights) {
         let row = local_update_row(r);
         self.append_to_log(&row);
         self.updates_here += 1;
@@ -318,6 +329,8 @@ impl UpdateFeed {
             s.workers = vec![worker];
             push_row(s, row);
         });
+        self.record_finished_evals();
+        self.maybe_evaluate(r.env_steps, || Arc::new(weights.clone()));
     }
 
     /// Marks the in-process worker row `gone` (the training loop has returned).
@@ -362,7 +375,13 @@ impl UpdateFeed {
         }
     }
 
-    fn maybe_evaluate(&mut self, r: &UpdateReport) {
+    /// Starts an evaluation of `weights()` on a thread of its own when one is due (`weights` is
+    /// called only then).
+    fn maybe_evaluate(
+        &mut self,
+        env_steps: u64,
+        weights: impl FnOnce() -> Arc<learner::PolicyWeights>,
+    ) {
         let Some(p) = &self.periodic else { return };
         if self.last_eval.is_some_and(|t| t.elapsed() < p.every)
             || self.eval_running.swap(true, Ordering::AcqRel)
@@ -371,8 +390,7 @@ impl UpdateFeed {
         }
         self.last_eval = Some(Instant::now());
         let (scenario, seed, run_dir) = (p.scenario.clone(), p.seed, p.run_dir.clone());
-        let weights = r.weights.clone();
-        let env_steps = r.env_steps;
+        let weights = weights();
         let running = self.eval_running.clone();
         let dash = self.dash.clone();
         let tx = self.evals_tx.clone();
@@ -472,7 +490,7 @@ impl UpdateFeed {
             push_row(s, row);
         });
         self.record_finished_evals();
-        self.maybe_evaluate(r);
+        self.maybe_evaluate(r.env_steps, || r.weights.clone());
     }
 
     /// Records an evaluation (TensorBoard `eval/*`) and shows it with its diagram.
@@ -546,6 +564,41 @@ mod tests {
         push_row(&mut s, row(4));
         let versions: Vec<u64> = s.updates.iter().map(|u| u.version).collect();
         assert_eq!(versions, [1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn a_local_row_has_the_updates_own_episode_means_or_nan() {
+        let mut r = learner::UpdateReport {
+            version: 7,
+            env_steps: 700,
+            stats: learner::UpdateStats::default(),
+            mean_episode_return: Some(-3.0),
+            episodes: 0,
+            episode_means: None,
+            env_steps_per_s: 1.0,
+            wall_time_s: 2.0,
+            eval_return: None,
+        };
+        let row = local_update_row(&r);
+        assert_eq!((row.version, row.env_steps, row.mean_lag), (7, 700, 0.0));
+        for x in [row.mean_return, row.min_flux, row.avg_speed, row.speed_tv] {
+            assert!(x.is_nan(), "{row:?}");
+        }
+        r.episodes = 2;
+        r.episode_means = Some(learner::EpisodeMeans {
+            episodes: 2,
+            episode_return: -12.5,
+            min_flux: 0.13,
+            avg_speed: 0.33,
+            speed_tv: 0.85,
+            ..Default::default()
+        });
+        let row = local_update_row(&r);
+        assert_eq!(
+            (row.mean_return, row.min_flux, row.avg_speed, row.speed_tv),
+            (-12.5, 0.13, 0.33, 0.85),
+            "the update's means, not the running mean_episode_return"
+        );
     }
 
     #[test]

@@ -19,9 +19,12 @@
 //!
 //! Re-running with the same `--out` resumes: each run continues from its newest checkpoint
 //! (a finished run is not retrained) and its learning curve is appended to, not restarted.
+//!
+//! Progress of the training (env steps over all runs) and of the evaluation (episodes) goes to
+//! standard error: bars on a terminal, plain lines otherwise ([`crate::progress`]).
 
 use std::fmt::Write as _;
-use std::io::{IsTerminal as _, Write as _};
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -34,6 +37,7 @@ use sim::{EpisodeRecord, Scenario};
 use crate::UsageError;
 use crate::eval::{self, BaselineArgs, ControllerEval, Metric};
 use crate::plot::{self, Line};
+use crate::progress::Progress;
 use crate::report::{self, TableEntry};
 
 /// Table 1's reward weights [w1, w2, w3], in the paper's order.
@@ -113,62 +117,6 @@ struct RunResult {
     resumed_finished: bool,
 }
 
-/// Progress: an indicatif bar on a terminal, plain lines on stderr otherwise.
-struct Progress {
-    bar: indicatif::ProgressBar,
-    plain: bool,
-    total: u64,
-    done: Mutex<(u64, u64)>,
-}
-
-impl Progress {
-    fn new(total: u64) -> Progress {
-        let plain = !std::io::stderr().is_terminal();
-        let bar = if plain {
-            indicatif::ProgressBar::hidden()
-        } else {
-            let bar = indicatif::ProgressBar::new(total);
-            let style = indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40.cyan/blue}] {pos}/{len} env steps, eta {eta} {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-            bar.set_style(style.progress_chars("=> "));
-            bar
-        };
-        Progress {
-            bar,
-            plain,
-            total,
-            done: Mutex::new((0, 0)),
-        }
-    }
-
-    fn inc(&self, n: u64) {
-        self.bar.inc(n);
-        if self.plain && self.total > 0 {
-            let mut d = self.done.lock().unwrap_or_else(|e| e.into_inner());
-            d.0 += n;
-            let tenth = d.0 * 10 / self.total;
-            if tenth > d.1 {
-                d.1 = tenth;
-                eprintln!("progress: {}% of {} env steps", tenth * 10, self.total);
-            }
-        }
-    }
-
-    fn line(&self, msg: &str) {
-        if self.plain {
-            eprintln!("{msg}");
-        } else {
-            self.bar.println(msg);
-        }
-    }
-
-    fn finish(&self) {
-        self.bar.finish_and_clear();
-    }
-}
-
 fn table1_name(w: &[f64; 3]) -> String {
     format!("ppo-{}-{}-{}", w[0], w[1], w[2])
 }
@@ -244,8 +192,8 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     // 1. Training.
     let batch = (base.n_envs * base.rollout_steps) as u64;
     let per_run = base.total_env_steps.div_ceil(batch) * batch;
-    let progress = Progress::new(per_run * specs.len() as u64);
-    progress.line(&format!(
+    let progress = Progress::new("paper training", per_run * specs.len() as u64, "env steps");
+    progress.println(&format!(
         "learner paper: {} training runs of {} env steps, {} at a time, into {}",
         specs.len(),
         per_run,
@@ -259,15 +207,24 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     // 2. Evaluation on the held-out seeds.
     let eval_started = Instant::now();
     let seeds = eval::held_out_seeds(eval::HELD_OUT_SEED_BASE, args.episodes);
-    eprintln!("evaluating on {} held-out seeds", seeds.len());
-    let mut entries: Vec<TableEntry> = eval::evaluate_baselines(&benchmark, &list, &seeds)?
-        .into_iter()
-        .map(|e| TableEntry {
-            name: e.name.clone(),
-            weights: None,
-            per_seed: vec![e],
-        })
-        .collect();
+    // Episodes: the baselines on the benchmark; per Table 1 row no control under its weights and
+    // each training seed's policy; per other scenario its baselines and its policy.
+    let n_list = list.len() as u64;
+    let eval_units = seeds.len() as u64
+        * (n_list
+            + TABLE1_WEIGHTS.len() as u64 * (1 + args.seeds)
+            + others.len() as u64 * (n_list + 1));
+    let eval_progress = Progress::new("paper evaluation", eval_units, "episodes");
+    eval_progress.println(&format!("evaluating on {} held-out seeds", seeds.len()));
+    let mut entries: Vec<TableEntry> =
+        eval::evaluate_baselines_with_progress(&benchmark, &list, &seeds, &eval_progress)?
+            .into_iter()
+            .map(|e| TableEntry {
+                name: e.name.clone(),
+                weights: None,
+                per_seed: vec![e],
+            })
+            .collect();
     let mut per_seed_rows: Vec<(String, Option<u64>, ControllerEval)> = entries
         .iter()
         .map(|e| (e.name.clone(), None, e.per_seed[0].clone()))
@@ -279,10 +236,14 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     );
     for (row, w) in TABLE1_WEIGHTS.iter().enumerate() {
         let scenario = benchmark.with_reward_weights(*w);
-        let nc_w =
-            eval::evaluate_baselines(&scenario, &[crate::baselines::Baseline::NoControl], &seeds)?
-                .remove(0)
-                .mean(Metric::Return);
+        let nc_w = eval::evaluate_baselines_with_progress(
+            &scenario,
+            &[crate::baselines::Baseline::NoControl],
+            &seeds,
+            &eval_progress,
+        )?
+        .remove(0)
+        .mean(Metric::Return);
         let mut per_seed = Vec::new();
         for (spec, res) in specs
             .iter()
@@ -296,13 +257,14 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
                 report::weights_label(w),
                 spec.seed
             );
-            let ev = eval::evaluate_controller(
+            let ev = eval::evaluate_controller_with_progress(
                 &scenario,
                 &name,
                 &desc,
                 Some(*w),
                 &mut learner::deterministic_controller(&policy),
                 &seeds,
+                &eval_progress,
             )?;
             per_seed_rows.push((name, Some(spec.seed), ev.clone()));
             per_seed.push(ev);
@@ -346,20 +308,21 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         .filter(|(s, _)| s.table_row.is_none())
     {
         let sc = &spec.scenario;
-        let mut rows = eval::evaluate_baselines(sc, &list, &seeds)?;
+        let mut rows = eval::evaluate_baselines_with_progress(sc, &list, &seeds, &eval_progress)?;
         let policy = Policy::from_weights(&res.weights)?;
         let desc = format!(
             "PPO, weights {}, training seed {}",
             report::weights_label(&spec.weights),
             spec.seed
         );
-        rows.push(eval::evaluate_controller(
+        rows.push(eval::evaluate_controller_with_progress(
             sc,
             "ppo",
             &desc,
             Some(spec.weights),
             &mut learner::deterministic_controller(&policy),
             &seeds,
+            &eval_progress,
         )?);
         for r in &rows {
             let _ = write!(other_csv, "{},{}", sc.name(), r.name);
@@ -374,6 +337,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         report::write(&out.join("other_scenarios.md"), &other_md)?;
         report::write(&out.join("other_scenarios.csv"), &other_csv)?;
     }
+    eval_progress.finish();
     let eval_wall = eval_started.elapsed().as_secs_f64();
 
     // 3. Figures.
@@ -559,7 +523,7 @@ fn train_all(
                     }
                     if let Ok(r) = &res {
                         let k = finished.fetch_add(1, Ordering::Relaxed) + 1;
-                        progress.line(&format!(
+                        progress.println(&format!(
                             "[{k}/{}] {} trained: {} env steps in {:.0} s",
                             specs.len(),
                             spec.id,

@@ -7,6 +7,9 @@
 //! - `metrics.json`: the episode summary ([`sim::EpisodeSummary`]) plus what was run;
 //! - `time_space.png`: the density heatmap (time on x, position on y, labelled colour bar) with
 //!   the AV trajectories drawn over it.
+//!
+//! Progress (one unit per control step) goes to standard error: a bar on a terminal, plain
+//! lines otherwise ([`crate::progress`]); standard output only gets the summary.
 
 use std::fmt::Write as _;
 use std::fs;
@@ -17,6 +20,7 @@ use sim::{EpisodeRecord, Scenario};
 
 use crate::UsageError;
 use crate::plot::{self, TimeSpace, Trajectory};
+use crate::progress::Progress;
 
 /// Flags of `learner simulate`.
 #[derive(clap::Args, Debug, Clone)]
@@ -131,7 +135,18 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
             ),
         };
     tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %controller_name, "simulating");
-    let record = sim::run_episode(&scenario, args.seed, &mut driver)?;
+    // One unit per control step: the driver is called once per step.
+    let progress = Progress::new(
+        "simulate",
+        u64::from(scenario.episode_steps()),
+        "control steps",
+    );
+    let mut counted = |obs: &[f32], actions: &mut [f32]| {
+        driver(obs, actions);
+        progress.inc(1);
+    };
+    let record = sim::run_episode(&scenario, args.seed, &mut counted)?;
+    progress.finish();
     write_outputs(&args.out, &scenario, &record, args.seed, &controller_name)?;
     let s = &record.summary;
     println!(

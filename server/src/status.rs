@@ -75,50 +75,10 @@ pub struct WorkerStatus {
     pub state: WorkerState,
 }
 
-/// Means of the episodes that finished in one update's batches.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeMeans {
-    /// Episodes averaged.
-    pub episodes: usize,
-    /// Mean episode return.
-    pub episode_return: f64,
-    /// Mean of avg_flux.
-    pub avg_flux: f64,
-    /// Mean of min_flux.
-    pub min_flux: f64,
-    /// Mean of ego_speed.
-    pub ego_speed: f64,
-    /// Mean of avg_speed.
-    pub avg_speed: f64,
-    /// Mean of speed_tv.
-    pub speed_tv: f64,
-}
-
-impl EpisodeMeans {
-    /// Means of `episodes` (all zero for none).
-    pub fn of<'a>(episodes: impl IntoIterator<Item = &'a sim::EpisodeSummary>) -> EpisodeMeans {
-        let mut m = EpisodeMeans::default();
-        for e in episodes {
-            m.episodes += 1;
-            m.episode_return += e.episode_return;
-            m.avg_flux += e.avg_flux;
-            m.min_flux += e.min_flux;
-            m.ego_speed += e.ego_speed;
-            m.avg_speed += e.avg_speed;
-            m.speed_tv += e.speed_tv;
-        }
-        if m.episodes > 0 {
-            let n = m.episodes as f64;
-            m.episode_return /= n;
-            m.avg_flux /= n;
-            m.min_flux /= n;
-            m.ego_speed /= n;
-            m.avg_speed /= n;
-            m.speed_tv /= n;
-        }
-        m
-    }
-}
+/// Means of the episodes that finished in one update's batches: the learner crate's, so that
+/// `learner train --local` (`learner::UpdateReport::episode_means`) and the service compute the
+/// dashboard's episode metrics the same way.
+pub use learner::EpisodeMeans;
 
 /// Everything the dashboard shows; a plain value, cloned out of the shared state.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

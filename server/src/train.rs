@@ -2,12 +2,14 @@
 //!
 //! Without arguments this is README's main command: the learner service on 127.0.0.1 with two
 //! in-process workers (the `worker` library, talking real gRPC over loopback), a progress line
-//! per update, then a deterministic evaluation of "no control" (every AV drives at V_max, action
-//! 1.0) against the trained policy on fixed seeds, printed and written to
-//! `<run-dir>/summary.json`. `--local` trains with `learner::train_local` in this process, no
-//! network (the baseline the distributed path is measured against), with the same dashboard and
-//! run log (`live::UpdateFeed::in_process`). Both paths serve the dashboard through
-//! `start_dashboard`, and a resumed run starts its charts from metrics.csv
+//! per update (an INFO event of target `wavebreak::progress` on stderr: a readable line in text
+//! mode, the fields in JSON; see [`crate::logging`]), then a deterministic evaluation of "no
+//! control" (every AV drives at V_max, action 1.0) against the trained policy on fixed seeds,
+//! printed and written to `<run-dir>/summary.json`. `--local` trains with
+//! `learner::train_local_with` in this process, no network (the baseline the distributed path is
+//! measured against), with the same progress events, config.toml, dashboard (episode metrics,
+//! periodic evaluations) and run log (`live::UpdateFeed::in_process`). Both paths serve the
+//! dashboard through `start_dashboard`, and a resumed run starts its charts from metrics.csv
 //! (`live::restore_history`).
 
 use std::io::Write;
@@ -89,8 +91,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_dashboard: bool,
     /// During training, evaluate the newest policy for the dashboard's time-space diagram at most
-    /// this often (one deterministic episode on a side thread; 0: only after training; no effect
-    /// with --local, which evaluates only after training).
+    /// this often, starting after the first update (one deterministic episode on a side thread;
+    /// 0: only after training).
     #[arg(long, default_value_t = 60.0, value_name = "SECS")]
     pub eval_every_secs: f64,
 }
@@ -239,6 +241,8 @@ fn train_in_process(
         Some(runtime.block_on(bind_dashboard(&args.dashboard))?)
     };
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
+    // The resolved run (file, flags and defaults), as the distributed path writes it.
+    write_config(&args.run_dir, cfg)?;
     let mut initial = crate::live::initial_local_status(&args.run_dir, cfg);
     if resuming {
         crate::live::restore_history(&mut initial, &args.run_dir);
@@ -255,25 +259,21 @@ fn train_in_process(
     };
     let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
         .with_context(|| format!("run log in {}", args.run_dir.display()))?;
-    let mut feed = crate::live::UpdateFeed::in_process(dash_tx, Some(run_log), cfg.train.n_envs);
+    let mut feed = crate::live::UpdateFeed::in_process(
+        dash_tx,
+        Some(run_log),
+        cfg.train.n_envs,
+        periodic_eval(args, cfg, scenario),
+    );
 
-    let mut on_update = |r: &learner::UpdateReport| {
-        println!(
-            "update {:>4}  env steps {:>9}  return {:>9}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s",
-            r.version,
-            r.env_steps,
-            r.mean_episode_return
-                .map_or("-".to_string(), |x| format!("{x:.3}")),
-            r.stats.approx_kl,
-            r.stats.clip_frac,
-            r.stats.explained_variance,
-            r.env_steps_per_s
-        );
-        let _ = std::io::stdout().flush();
-        feed.on_local_update(r);
+    let mut on_update = |r: &learner::UpdateReport, weights: &PolicyWeights| {
+        Progress::local(r).log();
+        feed.on_local_update(r, weights);
     };
-    let trained = learner::train_local(&cfg.train, Some(&args.run_dir), &mut on_update);
+    let trained = learner::train_local_with(&cfg.train, Some(&args.run_dir), &mut on_update);
     feed.local_finished();
+    // The last periodic evaluation writes eval/ too: let it finish first.
+    feed.wait_for_evaluations(std::time::Duration::from_secs(30));
     let result = trained.map_err(anyhow::Error::from).and_then(|outcome| {
         println!(
             "trained {} updates, {} env steps in {:.1} s ({:.0} env steps/s)",
@@ -305,6 +305,30 @@ fn train_in_process(
     }
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));
     result
+}
+
+/// Writes `<run_dir>/config.toml`: the resolved run (write then rename).
+fn write_config(run_dir: &Path, cfg: &RunConfig) -> anyhow::Result<()> {
+    let path = run_dir.join("config.toml");
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, cfg.to_toml_string()).with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, &path).with_context(|| path.display().to_string())
+}
+
+/// The dashboard's evaluations during training (`--eval-every-secs`; none without a dashboard).
+fn periodic_eval(
+    args: &TrainArgs,
+    cfg: &RunConfig,
+    scenario: &sim::Scenario,
+) -> Option<crate::live::PeriodicEval> {
+    (args.eval_every_secs.is_finite() && args.eval_every_secs > 0.0 && !args.no_dashboard).then(
+        || crate::live::PeriodicEval {
+            scenario: scenario.clone(),
+            seed: cfg.train.eval_seed,
+            run_dir: args.run_dir.clone(),
+            every: std::time::Duration::from_secs_f64(args.eval_every_secs),
+        },
+    )
 }
 
 /// Serves the dashboard on `listener` until `stop` is raised: writes `<run_dir>/dashboard.addr`,
@@ -341,30 +365,105 @@ async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
     }
 }
 
-fn print_progress(r: &UpdateReport) {
-    let ret = if r.episodes.episodes > 0 {
-        format!("{:.3}", r.episodes.episode_return)
-    } else {
-        "-".into()
-    };
-    println!(
-        "update {:>4}  env steps {:>9}  workers {}  return {:>8}  min flux {:.4}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
-        r.version,
-        r.env_steps,
-        r.batches.len(),
-        ret,
-        r.episodes.min_flux,
-        r.stats.approx_kl,
-        r.stats.clip_frac,
-        r.stats.explained_variance,
-        r.env_steps_per_sec,
-        if r.timed_out {
-            "  (barrier timed out)"
-        } else {
-            ""
+/// One update as the progress line tells it, for both paths.
+#[derive(Clone, Debug, Default)]
+struct Progress {
+    version: u64,
+    env_steps: u64,
+    /// Batches (one per worker) in the update; `None` for `--local`.
+    workers: Option<usize>,
+    /// Episodes finished in the update's batches; the means below are over them.
+    episodes: usize,
+    means: Option<learner::EpisodeMeans>,
+    stats: learner::UpdateStats,
+    steps_per_sec: f64,
+    timed_out: bool,
+}
+
+impl Progress {
+    fn distributed(r: &UpdateReport) -> Progress {
+        Progress {
+            version: r.version,
+            env_steps: r.env_steps,
+            workers: Some(r.batches.len()),
+            episodes: r.episodes.episodes,
+            means: (r.episodes.episodes > 0).then(|| r.episodes.clone()),
+            stats: r.stats,
+            steps_per_sec: r.env_steps_per_sec,
+            timed_out: r.timed_out,
         }
-    );
-    let _ = std::io::stdout().flush();
+    }
+
+    fn local(r: &learner::UpdateReport) -> Progress {
+        Progress {
+            version: r.version,
+            env_steps: r.env_steps,
+            workers: None,
+            episodes: r.episodes,
+            means: r.episode_means.clone(),
+            stats: r.stats,
+            steps_per_sec: r.env_steps_per_s,
+            timed_out: false,
+        }
+    }
+
+    /// The readable line: `update    3  env steps      96  return  -1.234  min flux 0.1234  ...`.
+    fn line(&self) -> String {
+        let or_dash = |x: Option<f64>, digits: usize| {
+            x.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+        };
+        let m = self.means.as_ref();
+        format!(
+            "update {:>4}  env steps {:>9}  {}return {:>8}  min flux {:>6}  speed {:>6}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
+            self.version,
+            self.env_steps,
+            self.workers
+                .map_or_else(String::new, |w| format!("workers {w}  ")),
+            or_dash(m.map(|m| m.episode_return), 3),
+            or_dash(m.map(|m| m.min_flux), 4),
+            or_dash(m.map(|m| m.avg_speed), 4),
+            self.stats.approx_kl,
+            self.stats.clip_frac,
+            self.stats.explained_variance,
+            self.steps_per_sec,
+            if self.timed_out {
+                "  (barrier timed out)"
+            } else {
+                ""
+            }
+        )
+    }
+
+    /// The progress event ([`crate::logging::PROGRESS_TARGET`], INFO): the line as its message,
+    /// the numbers as fields (episode means absent when no episode finished).
+    fn log(&self) {
+        if !tracing::enabled!(target: crate::logging::PROGRESS_TARGET, tracing::Level::INFO) {
+            return;
+        }
+        let m = self.means.as_ref();
+        let s = &self.stats;
+        tracing::info!(
+            target: crate::logging::PROGRESS_TARGET,
+            version = self.version,
+            env_steps = self.env_steps,
+            workers = self.workers.map(|w| w as u64),
+            episodes = self.episodes as u64,
+            mean_return = m.map(|m| m.episode_return),
+            min_flux = m.map(|m| m.min_flux),
+            avg_speed = m.map(|m| m.avg_speed),
+            speed_tv = m.map(|m| m.speed_tv),
+            approx_kl = s.approx_kl,
+            clip_frac = s.clip_frac,
+            explained_variance = s.explained_variance,
+            entropy = s.entropy,
+            value_loss = s.value_loss,
+            policy_loss = s.policy_loss,
+            steps_per_sec = self.steps_per_sec,
+            timed_out = self.timed_out,
+            "{}",
+            self.line()
+        );
+    }
 }
 
 async fn shutdown_signal() {
@@ -511,14 +610,7 @@ async fn train_distributed(
         tls,
     };
     let service_status = StatusHandle::new();
-    let periodic =
-        (args.eval_every_secs.is_finite() && args.eval_every_secs > 0.0 && !args.no_dashboard)
-            .then(|| crate::live::PeriodicEval {
-                scenario: scenario.clone(),
-                seed: cfg.train.eval_seed,
-                run_dir: args.run_dir.clone(),
-                every: std::time::Duration::from_secs_f64(args.eval_every_secs),
-            });
+    let periodic = periodic_eval(args, &cfg, &scenario);
     let feed = Arc::new(Mutex::new(crate::live::UpdateFeed::new(
         dash_tx.clone(),
         service_status.clone(),
@@ -536,7 +628,7 @@ async fn train_distributed(
         on_update: Some(Box::new({
             let feed = feed.clone();
             move |r: &UpdateReport| {
-                print_progress(r);
+                Progress::distributed(r).log();
                 feed.lock().unwrap_or_else(|p| p.into_inner()).on_update(r);
             }
         })),

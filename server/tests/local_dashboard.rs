@@ -1,8 +1,10 @@
 //! `learner train --local` with its dashboard and run log, and resumed runs' chart history:
 //!
 //! - an in-process run serves `/api/status` (mode `local`, the `in-process` worker row, a rising
-//!   policy version, PPO diagnostics) and `/metrics`, and writes metrics.csv (one row per update)
-//!   and a TensorBoard event file;
+//!   policy version, PPO diagnostics, the learning curve's episode metrics, an evaluation's
+//!   time-space diagram during training) and `/metrics`, writes metrics.csv (one row per update,
+//!   episode metrics consistent with the episodes' physics and reward), a TensorBoard event file
+//!   and the resolved config.toml, and logs one readable progress line per update on stderr;
 //! - a resumed run, `--local` or distributed, shows the first run's rows on `/api/status` (what the
 //!   page's charts draw) from start-up and appends to the same metrics.csv, with a new event file.
 
@@ -45,6 +47,7 @@ impl Run {
             .arg(run)
             .args(extra)
             .env_remove("WAVEBREAK_TOKEN")
+            .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(logs.with_extension("stdout")).unwrap())
             .stderr(std::fs::File::create(logs.with_extension("stderr")).unwrap())
@@ -184,6 +187,29 @@ fn scalars(file: &Path, tag: &str) -> Vec<(i64, f32)> {
         .collect()
 }
 
+/// Checks one update's episode metrics against what shockwave's episodes can say: min flux in
+/// (0, f_max], average speed in (0, V_max], speed TV >= 0, and the mean return consistent with
+/// the reward, `return = sum over 40 steps of w1 min_flux + w2 ego_speed - w3 speed_tv` with the
+/// AVs' speed in [0, V_max].
+fn assert_plausible_episode_metrics(what: &str, ret: f64, min_flux: f64, avg: f64, tv: f64) {
+    let sc = sim::Scenario::load("shockwave").unwrap();
+    let (v_max, f_max) = (sc.v_max(), 0.25 * sc.v_max() * sc.rho_max());
+    let [w1, w2, w3] = sc.reward_weights();
+    let steps = f64::from(sc.episode_steps());
+    assert!(
+        min_flux > 0.0 && min_flux <= f_max,
+        "{what}: min_flux {min_flux}"
+    );
+    assert!(avg > 0.0 && avg <= v_max, "{what}: avg_speed {avg}");
+    assert!(tv >= 0.0 && tv.is_finite(), "{what}: speed_tv {tv}");
+    let lo = steps * (w1 * min_flux - w3 * tv);
+    let hi = steps * (w1 * min_flux + w2 * v_max - w3 * tv);
+    assert!(
+        ret >= lo - 1e-9 && ret <= hi + 1e-9,
+        "{what}: mean_return {ret} outside [{lo}, {hi}] (min_flux {min_flux}, speed_tv {tv})"
+    );
+}
+
 /// `(version, env_steps, approx_kl)` of the status's update rows.
 fn status_rows(s: &serde_json::Value) -> Vec<(u64, u64, Option<f64>)> {
     s["updates"]
@@ -227,12 +253,18 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
     // Follow the page's data while the run lasts.
     let mut versions: Vec<u64> = Vec::new();
     let mut with_update = None;
+    let mut with_eval = None;
+    let mut eval_png = None;
     let mut metrics_ok = false;
     while run.exited().is_none() {
         if let Some(s) = run.status("?max_updates=20") {
             let v = s["policy_version"].as_u64().unwrap();
             if versions.last() != Some(&v) {
                 versions.push(v);
+            }
+            if with_eval.is_none() && s["has_eval_png"] == true {
+                eval_png = http_get(run.dashboard.unwrap(), "/eval.png");
+                with_eval = Some(s.clone());
             }
             if v >= 1 && with_update.is_none() {
                 with_update = Some(s);
@@ -289,9 +321,41 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
         "learning_rate",
         "env_steps_per_sec",
         "mean_lag",
+        // The learning curve: every 256-step batch finishes 40-step episodes.
+        "mean_return",
+        "min_flux",
+        "avg_speed",
+        "speed_tv",
     ] {
         assert!(u[key].is_number(), "{key}: {u}");
     }
+    let f = |k: &str| u[k].as_f64().unwrap();
+    assert_plausible_episode_metrics(
+        "/api/status",
+        f("mean_return"),
+        f("min_flux"),
+        f("avg_speed"),
+        f("speed_tv"),
+    );
+
+    // An evaluation during training (--no-eval skips only the final one): the newest policy's
+    // time-space diagram on the page, its episode in eval/ and its scalars in TensorBoard.
+    let e = with_eval.expect("an evaluation on /api/status while training");
+    let ev = &e["latest_eval"];
+    assert!(ev["version"].as_u64().is_some_and(|v| v >= 1), "{e}");
+    assert_eq!(ev["episodes"], 1, "{e}");
+    assert_plausible_episode_metrics(
+        "latest_eval",
+        ev["mean_return"].as_f64().unwrap(),
+        ev["min_flux"].as_f64().unwrap(),
+        ev["avg_speed"].as_f64().unwrap(),
+        ev["speed_tv"].as_f64().unwrap(),
+    );
+    let (code, png) = eval_png.expect("/eval.png answers");
+    assert_eq!(code, 200);
+    assert!(png.len() > 1000, "{} bytes", png.len());
+    let png = std::fs::read(run_dir.join("eval/time_space.png")).expect("eval/time_space.png");
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
 
     // metrics.csv: one row per update, versions 1..=N at 2048 env steps each.
     let rows = csv_rows(&run_dir);
@@ -300,8 +364,38 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
         assert_eq!(*v, i as u64 + 1);
         assert_eq!(*steps, (i as u64 + 1) * STEPS_PER_UPDATE);
     }
+    // Every row has the learning curve's episode metrics (this update's finished episodes), and
+    // the page's rows are metrics.csv's.
+    let history = dashboard::read_metrics(&run_dir).unwrap();
+    assert_eq!(history.skipped_lines, 0);
+    for r in &history.rows {
+        assert_plausible_episode_metrics(
+            &format!("metrics.csv v{}", r.version),
+            r.mean_return,
+            r.min_flux,
+            r.avg_speed,
+            r.speed_tv,
+        );
+    }
+    let csv_row = history
+        .rows
+        .iter()
+        .find(|r| r.version == u["version"].as_u64().unwrap())
+        .unwrap();
+    for (key, csv) in [
+        ("mean_return", csv_row.mean_return),
+        ("min_flux", csv_row.min_flux),
+        ("avg_speed", csv_row.avg_speed),
+        ("speed_tv", csv_row.speed_tv),
+    ] {
+        assert!(
+            (f(key) - csv).abs() <= 1e-9 * csv.abs().max(1.0),
+            "{key}: {u} vs {csv_row:?}"
+        );
+    }
+
     // TensorBoard: one event file, one ppo/approx_kl per update at step = env_steps, the same
-    // values as metrics.csv.
+    // values as metrics.csv; the evaluation's eval/mean_return.
     let files = event_files(&run_dir);
     assert_eq!(files.len(), 1, "{files:?}");
     let kl = scalars(&files[0], "ppo/approx_kl");
@@ -310,6 +404,48 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
         assert_eq!(*step as u64, *steps);
         assert_eq!(*value, *csv_kl as f32);
     }
+    assert!(
+        !scalars(&files[0], "eval/mean_return").is_empty(),
+        "the evaluation during training is in TensorBoard"
+    );
+
+    // The resolved run: the config file with the flags applied.
+    let text = std::fs::read_to_string(run_dir.join("config.toml")).expect("config.toml");
+    let resolved = server::config::RunConfig::from_toml_str(&text, "config.toml").unwrap();
+    assert_eq!(resolved.train.total_env_steps, updates * STEPS_PER_UPDATE);
+    assert_eq!(
+        (resolved.train.n_envs, resolved.train.rollout_steps),
+        (8, 256)
+    );
+    assert_eq!(resolved.train.ppo.update_epochs, 4);
+
+    // One readable progress line per update on stderr (text, no colours in a file, no fields).
+    let stderr = run.stderr();
+    let progress: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains(" INFO update "))
+        .collect();
+    assert_eq!(progress.len() as u64, updates, "{stderr}");
+    let last = progress.last().unwrap();
+    assert!(
+        last.contains(&format!(
+            "update {updates:>4}  env steps {:>9}  return ",
+            updates * STEPS_PER_UPDATE
+        )),
+        "{last}"
+    );
+    assert!(
+        last.contains("min flux 0.") && last.contains(" steps/s"),
+        "{last}"
+    );
+    assert!(
+        !last.contains("version=") && !stderr.contains('\x1b'),
+        "{stderr}"
+    );
+    assert!(
+        !run.stdout().lines().any(|l| l.starts_with("update ")),
+        "progress is not printed twice"
+    );
     eprintln!("took {:?}", t0.elapsed());
 }
 

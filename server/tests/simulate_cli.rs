@@ -32,7 +32,7 @@ fn learner() -> Command {
 }
 
 fn simulate(args: &[&str], scenario: &Path, out: &Path) -> Output {
-    let o = learner()
+    learner()
         .arg("simulate")
         .arg("--scenario")
         .arg(scenario)
@@ -40,8 +40,7 @@ fn simulate(args: &[&str], scenario: &Path, out: &Path) -> Output {
         .arg("--out")
         .arg(out)
         .output()
-        .expect("the learner binary runs");
-    o
+        .expect("the learner binary runs")
 }
 
 fn ok(o: Output) -> Output {
@@ -66,7 +65,10 @@ fn read_density(dir: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let rows = lines
         .map(|l| {
             l.split(',')
-                .map(|v| v.parse::<f64>().unwrap_or_else(|_| panic!("not a number: {v}")))
+                .map(|v| {
+                    v.parse::<f64>()
+                        .unwrap_or_else(|_| panic!("not a number: {v}"))
+                })
                 .collect::<Vec<f64>>()
         })
         .collect();
@@ -136,7 +138,11 @@ fn writes_the_four_files_in_their_documented_formats() {
     assert_eq!(rows.len(), 11, "frames at t = 0, 0.05, ..., 0.5");
     for (k, r) in rows.iter().enumerate() {
         assert_eq!(r.len(), 401);
-        assert!((r[0] - 0.05 * k as f64).abs() < 1e-2, "frame {k} at t = {}", r[0]);
+        assert!(
+            (r[0] - 0.05 * k as f64).abs() < 1e-2,
+            "frame {k} at t = {}",
+            r[0]
+        );
         assert!(
             r[1..].iter().all(|&v| (0.0..=1.0).contains(&v)),
             "0 <= rho <= rho_max in frame {k}"
@@ -146,14 +152,23 @@ fn writes_the_four_files_in_their_documented_formats() {
     // The AV is slower than traffic (0.3 < v(0.35) = 0.65): it builds a queue behind it and
     // leaves a lighter zone ahead.
     let last = &rows[10][1..];
-    assert!(last.iter().cloned().fold(0.0, f64::max) > 0.5, "a queue behind the AV");
-    assert!(last.iter().cloned().fold(1.0, f64::min) < 0.3, "a lighter zone ahead");
+    assert!(
+        last.iter().cloned().fold(0.0, f64::max) > 0.5,
+        "a queue behind the AV"
+    );
+    assert!(
+        last.iter().cloned().fold(1.0, f64::min) < 0.3,
+        "a lighter zone ahead"
+    );
 
     // av.csv: one row per saved time; the free road ahead lets the AV drive at its 0.3.
     let av = read_av(&out);
     assert_eq!(av.len(), 11);
     assert!(av.iter().all(|r| r.1 == 0));
-    assert!(av.windows(2).all(|w| w[1].2 >= w[0].2), "the AV never goes back");
+    assert!(
+        av.windows(2).all(|w| w[1].2 >= w[0].2),
+        "the AV never goes back"
+    );
     assert!((av[0].2 - 0.5).abs() < 1e-12);
     let (t_end, y_end) = (av[10].0, av[10].2);
     assert!(
@@ -196,13 +211,20 @@ fn no_av_leaves_uniform_traffic_uniform_and_the_av_shows_in_the_figure() {
     // Uniform data on a transparent open road is an exact steady state.
     let (_, rows) = read_density(&free);
     for r in &rows {
-        assert!(r[1..].iter().all(|&v| (v - 0.35).abs() < 1e-12), "t = {}", r[0]);
+        assert!(
+            r[1..].iter().all(|&v| (v - 0.35).abs() < 1e-12),
+            "t = {}",
+            r[0]
+        );
     }
     assert!(read_av(&free).is_empty(), "no AV rows without an AV");
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(free.join("metrics.json")).unwrap()).unwrap();
     let avg_flux = m["summary"]["avg_flux"].as_f64().unwrap();
-    assert!((avg_flux - 0.35 * 0.65).abs() < 1e-9, "f(0.35) = 0.2275, got {avg_flux}");
+    assert!(
+        (avg_flux - 0.35 * 0.65).abs() < 1e-9,
+        "f(0.35) = 0.2275, got {avg_flux}"
+    );
 
     // The figure of the uniform field is mostly the colour map's colour for 0.35.
     let (_, _, px_free, bpp) = read_png(&free.join("time_space.png"));
@@ -214,7 +236,11 @@ fn no_av_leaves_uniform_traffic_uniform_and_the_av_shows_in_the_figure() {
     ok(simulate(&["--av-speed", "0.1"], &scenario, &slow));
     let av = read_av(&slow);
     let last = av.last().unwrap();
-    assert!((last.2 - (0.5 + 0.1 * last.0)).abs() < 2.0 / 400.0, "AV at {}", last.2);
+    assert!(
+        (last.2 - (0.5 + 0.1 * last.0)).abs() < 2.0 / 400.0,
+        "AV at {}",
+        last.2
+    );
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(slow.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(m["controller"], "constant speed 0.1");
@@ -228,7 +254,14 @@ fn the_same_seed_gives_the_same_files_and_another_seed_another_episode() {
     let run = |seed: &str, name: &str| {
         let out = dir.path().join(name);
         ok(learner()
-            .args(["simulate", "--scenario", "shockwave", "--seed", seed, "--out"])
+            .args([
+                "simulate",
+                "--scenario",
+                "shockwave",
+                "--seed",
+                seed,
+                "--out",
+            ])
             .arg(&out)
             .output()
             .unwrap());
@@ -276,7 +309,10 @@ fn bad_input_names_what_was_wrong_and_writes_nothing() {
     let p = bad("cfl.toml", "cfl = 0.9", "cfl = 1.0");
     fails(&simulate(&[], &p, &out), &["cfl.toml", "cfl", "1"]);
     let p = bad("off-road.toml", "position = 0.5", "position = 1.5");
-    fails(&simulate(&[], &p, &out), &["off-road.toml", "position", "1.5"]);
+    fails(
+        &simulate(&[], &p, &out),
+        &["off-road.toml", "position", "1.5"],
+    );
     let o = learner()
         .args(["simulate", "--scenario", "atlantis", "--out"])
         .arg(&out)

@@ -115,10 +115,19 @@ fn tiny_run_with_local_workers_writes_the_summary() {
             .is_ok(),
         "{listening}"
     );
+    // The progress line per update is a log event (text on stderr by default).
+    let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(
-        stdout.lines().filter(|l| l.starts_with("update ")).count(),
+        stderr
+            .lines()
+            .filter(|l| l.contains(" INFO update "))
+            .count(),
         2,
-        "{stdout}"
+        "{stderr}"
+    );
+    assert!(
+        !stdout.lines().any(|l| l.starts_with("update ")),
+        "not on stdout as well: {stdout}"
     );
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();

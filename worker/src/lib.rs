@@ -14,6 +14,7 @@
 //!   heartbeats.
 //! - [`backoff`]: exponential backoff with full jitter.
 //! - [`health`]: the gRPC health service of `--health-listen` (SERVING once joined).
+//! - [`logging`]: the tracing subscriber of `--log-format` (text, or one JSON object per line).
 //! - [`WorkerConfig`], [`WorkerError`], [`Outcome`].
 
 use std::future::Future;
@@ -24,9 +25,13 @@ use tonic::transport::{Certificate, ClientTlsConfig, Endpoint};
 
 pub mod backoff;
 pub mod health;
+pub mod logging;
 pub mod session;
 
 pub use backoff::Backoff;
+
+/// Default interval of the "worker progress" log line.
+pub const DEFAULT_PROGRESS_EVERY: Duration = Duration::from_secs(10);
 
 /// How to reach the learner and what to offer it.
 #[derive(Clone, Debug)]
@@ -54,6 +59,9 @@ pub struct WorkerConfig {
     /// Set to true while a session with the learner is up (joined, assigned), false while
     /// connecting or reconnecting; `--health-listen` reports it.
     pub joined: Option<tokio::sync::watch::Sender<bool>>,
+    /// How often a session logs "worker progress" (batches and env steps, totals and rates over
+    /// the interval); `--progress-every`. Must be more than zero.
+    pub progress_every: Duration,
 }
 
 impl WorkerConfig {
@@ -71,6 +79,7 @@ impl WorkerConfig {
             max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
             max_batches: 0,
             joined: None,
+            progress_every: DEFAULT_PROGRESS_EVERY,
         }
     }
 }
@@ -174,6 +183,11 @@ pub async fn run(
 ) -> Result<Outcome, WorkerError> {
     if config.envs == 0 {
         return Err(WorkerError::Config("--envs must be at least 1".into()));
+    }
+    if config.progress_every.is_zero() {
+        return Err(WorkerError::Config(
+            "--progress-every must be more than 0 seconds".into(),
+        ));
     }
     let auth = session::Auth::new(config.token.as_deref())?;
     let endpoint = endpoint(&config)?;

@@ -5,8 +5,10 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::Parser;
+use worker::logging::LogFormat;
 
 /// A stateless wavebreak simulation worker: everything it runs comes from the learner.
 #[derive(Parser, Debug)]
@@ -30,9 +32,12 @@ struct Args {
     /// Name to expect in the learner's certificate (default: the host of --connect).
     #[arg(long)]
     tls_domain: Option<String>,
-    /// Log format on standard error.
+    /// Log format on standard error: readable text, or one JSON object per line.
     #[arg(long, value_enum, default_value = "text")]
     log_format: LogFormat,
+    /// Seconds between "worker progress" log lines (batches, env steps and their rates).
+    #[arg(long, value_name = "SECS", default_value = "10", value_parser = parse_secs)]
+    progress_every: Duration,
     /// Largest delay between reconnection attempts, milliseconds.
     #[arg(long, default_value_t = 10_000)]
     max_backoff_ms: u64,
@@ -42,22 +47,22 @@ struct Args {
     health_listen: Option<std::net::SocketAddr>,
 }
 
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum LogFormat {
-    Text,
-    Json,
-}
-
-fn init_logging(format: LogFormat) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    let _ = match format {
-        LogFormat::Text => builder.with_target(false).try_init(),
-        LogFormat::Json => builder.json().try_init(),
-    };
+/// `--progress-every`: a finite number of seconds greater than zero.
+fn parse_secs(s: &str) -> Result<Duration, String> {
+    let secs: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("expected a number of seconds, got {s:?}"))?;
+    if !secs.is_finite() || secs <= 0.0 {
+        return Err(format!(
+            "expected a number of seconds greater than 0, got {s}"
+        ));
+    }
+    match Duration::try_from_secs_f64(secs) {
+        Ok(d) if !d.is_zero() => Ok(d),
+        Ok(_) => Err(format!("{s} seconds is shorter than a nanosecond")),
+        Err(e) => Err(format!("{s} seconds: {e}")),
+    }
 }
 
 async fn shutdown_signal() {
@@ -85,23 +90,22 @@ async fn shutdown_signal() {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    init_logging(args.log_format);
+    worker::logging::init(args.log_format);
+    let json = args.log_format == LogFormat::Json;
     let mut config = worker::WorkerConfig::new(args.connect);
     config.envs = args.envs;
+    config.progress_every = args.progress_every;
     config.token = args.token.filter(|t| !t.is_empty());
     if let Some(name) = args.name {
         config.name = name;
     }
     config.tls_domain = args.tls_domain;
-    config.backoff_max = std::time::Duration::from_millis(args.max_backoff_ms.max(1));
+    config.backoff_max = Duration::from_millis(args.max_backoff_ms.max(1));
     config.backoff_initial = config.backoff_initial.min(config.backoff_max);
     if let Some(path) = &args.tls_ca {
         match worker::read_pem(path) {
             Ok(pem) => config.tls_ca = Some(pem),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+            Err(e) => return fatal(json, &e.to_string(), 2),
         }
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
@@ -109,10 +113,7 @@ fn main() -> ExitCode {
         .build()
     {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the runtime: {e}");
-            return ExitCode::from(1);
-        }
+        Err(e) => return fatal(json, &format!("cannot start the runtime: {e}"), 1),
     };
     let health_listen = args.health_listen;
     let result = runtime.block_on(async move {
@@ -145,19 +146,18 @@ fn main() -> ExitCode {
         let result = worker::run(config, shutdown_signal()).await;
         let _ = stop_tx.send(true);
         if let Some(h) = health {
-            let _ = tokio::time::timeout(std::time::Duration::from_secs(2), h).await;
+            let _ = tokio::time::timeout(Duration::from_secs(2), h).await;
         }
         result
     });
     // A batch being collected on a blocking thread is abandoned rather than awaited.
-    runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+    runtime.shutdown_timeout(Duration::from_millis(500));
     match result {
         Ok(outcome) => {
             tracing::info!(?outcome, "worker stopped");
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("error: {e}");
             let code = match e {
                 worker::WorkerError::Unauthenticated(_)
                 | worker::WorkerError::Incompatible(_)
@@ -165,7 +165,18 @@ fn main() -> ExitCode {
                 | worker::WorkerError::Config(_) => 2,
                 _ => 1,
             };
-            ExitCode::from(code)
+            fatal(json, &e.to_string(), code)
         }
     }
+}
+
+/// Reports a fatal error, as a JSON line with `--log-format json` (every stderr line is JSON
+/// then), as `error: ...` otherwise, and returns the exit code.
+fn fatal(json: bool, message: &str, code: u8) -> ExitCode {
+    if json {
+        tracing::error!(error = %message, exit_code = code, "fatal error");
+    } else {
+        eprintln!("error: {message}");
+    }
+    ExitCode::from(code)
 }

@@ -4,6 +4,10 @@
 //! so the async side keeps reading policy updates and sending heartbeats while a batch is being
 //! collected. Outgoing messages go through a bounded mpsc behind a `ReceiverStream`: a failed send
 //! means the learner is gone and the session ends (to be retried).
+//!
+//! Every [`WorkerConfig::progress_every`] (10 s by default, `--progress-every`) a session logs
+//! "worker progress" with `batches` and `env_steps` (totals over the worker's life) and
+//! `batches_per_sec`, `env_steps_per_sec` over the last `interval_secs`.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -223,10 +227,14 @@ pub async fn run_session(
     let mut sequence: u64 = 0;
     let mut beat = tokio::time::interval(heartbeat);
     beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut report = tokio::time::interval(Duration::from_secs(10));
-    report.tick().await;
-    let since = Instant::now();
-    let session_start_steps = totals.env_steps;
+    // `run` refuses a zero interval; tokio's interval would panic on one.
+    let every = config.progress_every.max(Duration::from_millis(1));
+    let mut report = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
+    report.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // Rates are over the time since the previous progress line (the session start at first).
+    let mut since = Instant::now();
+    let mut last_batches = totals.batches;
+    let mut last_steps = totals.env_steps;
 
     loop {
         // Start a batch when idle and there is a policy to collect with (in sync mode: a version
@@ -314,11 +322,18 @@ pub async fn run_session(
                 }
             }
             _ = report.tick() => {
-                let secs = since.elapsed().as_secs_f64();
+                let secs = since.elapsed().as_secs_f64().max(1e-9);
+                since = Instant::now();
+                let batches = totals.batches - last_batches;
+                let steps = totals.env_steps - last_steps;
+                (last_batches, last_steps) = (totals.batches, totals.env_steps);
                 tracing::info!(
                     worker_id,
                     batches = totals.batches,
-                    env_steps_per_sec = ((totals.env_steps - session_start_steps) as f64 / secs).round(),
+                    env_steps = totals.env_steps,
+                    batches_per_sec = (batches as f64 / secs * 1000.0).round() / 1000.0,
+                    env_steps_per_sec = (steps as f64 / secs).round(),
+                    interval_secs = (secs * 1000.0).round() / 1000.0,
                     "worker progress"
                 );
             }
