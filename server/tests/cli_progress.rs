@@ -6,56 +6,18 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use learner::{CheckpointMeta, CheckpointStore, PpoConfig, PpoLearner};
+use learner::PpoConfig;
+
+mod common;
+use common::TINY_TRAIN;
 
 /// 20 cells, 50 control steps of one PDE step each: enough steps to see the rate limit.
-const SCENARIO: &str = r#"
-name = "tiny-progress"
-[road]
-length = 1.0
-cells = 20
-boundary = "open"
-[initial]
-segments = [
-  { from = 0.0, to = 0.4, rho_range = [0.6, 0.7] },
-  { from = 0.4, to = 0.6, rho_range = [0.85, 0.95] },
-  { from = 0.6, to = 1.0, rho = 0.55 },
-]
-[[av]]
-position_range = [0.05, 0.2]
-alpha = 0.6
-speed = 1.0
-[time]
-horizon = 2.25
-cfl = 0.9
-save_every = 0.045
-[control]
-interval = 0.045
-sensors = 5
-"#;
-
-/// Two updates of 20 samples with 8-wide networks.
-const TINY_TRAIN: &str = r#"
-n_envs = 2
-rollout_steps = 10
-total_env_steps = 40
-checkpoint_every = 1
-eval_episodes = 1
-[ppo]
-actor_hidden = [8]
-critic_hidden = [8]
-update_epochs = 1
-n_minibatches = 2
-"#;
-
 fn scenario() -> sim::Scenario {
-    sim::Scenario::from_toml_str(SCENARIO, "tiny-progress.toml").unwrap()
+    common::tiny_scenario("tiny-progress", 50)
 }
 
 fn write_scenario(dir: &Path) -> PathBuf {
-    let p = dir.join("tiny-progress.toml");
-    std::fs::write(&p, SCENARIO).unwrap();
-    p
+    common::write_tiny_scenario(dir, "tiny-progress", 50)
 }
 
 /// `learner ...`, to be run with stdout and stderr piped (what `output()` does). `NO_COLOR` is
@@ -194,17 +156,7 @@ fn simulate_prints_plain_progress_per_control_step_on_stderr() {
 
 /// A checkpoint of an untrained 8-wide policy for the scenario.
 fn checkpoint(dir: &Path) -> PathBuf {
-    let sc = scenario();
-    let cfg = PpoConfig {
-        actor_hidden: vec![8],
-        critic_hidden: vec![8],
-        ..PpoConfig::default()
-    };
-    let learner = PpoLearner::new(cfg, sc.obs_dim(), sc.act_dim(), 7).unwrap();
-    let store = CheckpointStore::new(dir.join("checkpoints"), 2).unwrap();
-    learner
-        .save_checkpoint(&store, &CheckpointMeta::new(0, vec![7], 0.0, None, None))
-        .unwrap();
+    common::untrained_checkpoint(dir, &scenario(), PpoConfig::default().init_action_mean);
     dir.to_path_buf()
 }
 

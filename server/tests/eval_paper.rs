@@ -4,79 +4,30 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use learner::{CheckpointMeta, CheckpointStore, PpoConfig, PpoLearner};
+use learner::{PpoConfig, PpoLearner};
 use server::baselines::Baseline;
 use server::eval::{self, Metric};
 
-/// 20 cells, 10 control steps of one PDE step each: a shockwave in miniature.
-const TINY: &str = r#"
-name = "tiny"
-[road]
-length = 1.0
-cells = 20
-boundary = "open"
-[initial]
-segments = [
-  { from = 0.0, to = 0.4, rho_range = [0.6, 0.7] },
-  { from = 0.4, to = 0.6, rho_range = [0.85, 0.95] },
-  { from = 0.6, to = 1.0, rho = 0.55 },
-]
-[[av]]
-position_range = [0.05, 0.2]
-alpha = 0.6
-speed = 1.0
-[time]
-horizon = 0.45
-cfl = 0.9
-save_every = 0.045
-[control]
-interval = 0.045
-sensors = 5
-"#;
-
-/// Two updates of 20 samples with 8-wide networks.
-const TINY_TRAIN: &str = r#"
-n_envs = 2
-rollout_steps = 10
-total_env_steps = 40
-checkpoint_every = 1
-eval_episodes = 1
-[ppo]
-actor_hidden = [8]
-critic_hidden = [8]
-update_epochs = 1
-n_minibatches = 2
-"#;
+mod common;
+use common::TINY_TRAIN;
 
 fn learner_bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_learner"))
 }
 
+/// 20 cells, 10 control steps of one PDE step each: a shockwave in miniature.
 fn write_tiny(dir: &Path) -> PathBuf {
-    let p = dir.join("tiny.toml");
-    std::fs::write(&p, TINY).unwrap();
-    p
+    common::write_tiny_scenario(dir, "tiny", 10)
 }
 
 fn tiny() -> sim::Scenario {
-    sim::Scenario::from_toml_str(TINY, "tiny.toml").unwrap()
+    common::tiny_scenario("tiny", 10)
 }
 
 /// A checkpoint whose policy drives at (about) V_max: the mean head's bias is 1.0 and its
 /// weights are orthogonal with gain 0.01.
 fn vmax_checkpoint(dir: &Path) -> PathBuf {
-    let sc = tiny();
-    let cfg = PpoConfig {
-        actor_hidden: vec![8],
-        critic_hidden: vec![8],
-        init_action_mean: 1.0,
-        ..PpoConfig::default()
-    };
-    let learner = PpoLearner::new(cfg, sc.obs_dim(), sc.act_dim(), 7).unwrap();
-    let store = CheckpointStore::new(dir.join("checkpoints"), 2).unwrap();
-    learner
-        .save_checkpoint(&store, &CheckpointMeta::new(0, vec![7], 0.0, None, None))
-        .unwrap()
+    common::untrained_checkpoint(dir, &tiny(), 1.0)
 }
 
 fn run(cmd: &mut Command) -> Output {
