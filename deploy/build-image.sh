@@ -55,9 +55,13 @@ if [ "$base" = scratch ]; then
     printf 'hosts: files dns\n' > "$ctx/rootfs/etc/nsswitch.conf"
     printf 'root:x:0:0::/:/nonexistent\nwavebreak:x:65532:65532::/runs:/nonexistent\n' > "$ctx/rootfs/etc/passwd"
     printf 'root:x:0:\nwavebreak:x:65532:\n' > "$ctx/rootfs/etc/group"
-    if [ -f /etc/ssl/certs/ca-certificates.crt ]; then
-        cp /etc/ssl/certs/ca-certificates.crt "$ctx/rootfs/etc/ssl/certs/"
-    fi
+fi
+# CA certificates on either base (debian:bookworm-slim has none: ca-certificates is not in it),
+# the host's bundle at Debian's path. The binaries themselves trust only --tls-ca.
+if [ -f /etc/ssl/certs/ca-certificates.crt ]; then
+    cp /etc/ssl/certs/ca-certificates.crt "$ctx/rootfs/etc/ssl/certs/"
+else
+    echo "build-image.sh: warning: no /etc/ssl/certs/ca-certificates.crt on this host; the image has no CA bundle" >&2
 fi
 cp "$here/Dockerfile" "$ctx/Dockerfile"
 docker build --build-arg "BASE=$base" -t "$tag" "$ctx"

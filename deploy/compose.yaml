@@ -3,6 +3,9 @@
 #   deploy/build-image.sh                                  # builds wavebreak:latest offline
 #   WAVEBREAK_TOKEN=change-me docker-compose -f deploy/compose.yaml up --scale worker=4
 #
+# That is Compose v1 (`docker-compose`, Debian's package, what CI has); the v2 plugin takes the same
+# file and arguments as `docker compose`. tests/tests/deploy_compose.rs runs this file for real.
+#
 # Watch it at http://127.0.0.1:8080 (the dashboard); gRPC is on 127.0.0.1:50051.
 version: "2.4"
 

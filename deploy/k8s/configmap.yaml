@@ -1,7 +1,9 @@
 # The training configuration the learner reads (`learner train --config /etc/wavebreak/train.toml`).
 # The keys are TrainConfig's (learner/src/config.rs, each documented there) plus an optional
 # [distributed] table (docs/protocol.md); omitted keys take their defaults. This is the run of
-# `learner train` without --config (server/default-run.toml), with a larger budget.
+# `learner train` without --config (server/default-run.toml, which says why each value) with a
+# larger budget: only total_env_steps differs. tests/tests/deploy_k8s.rs loads this text with the
+# learner's own loader (server::config::RunConfig) and compares it with that file.
 apiVersion: v1
 kind: ConfigMap
 metadata:
@@ -10,10 +12,13 @@ data:
   train.toml: |
     scenario = "shockwave"
     reward_weights = [1.0, 0.0, 0.0]
-    seed = 0
+    seed = 1
     n_envs = 16
     rollout_steps = 128
-    total_env_steps = 4000000
+    total_env_steps = 4_000_000
+    checkpoint_every = 10
+    keep_checkpoints = 3
+    eval_episodes = 4
     [ppo]
     learning_rate = 1e-3
     init_log_std = -0.5

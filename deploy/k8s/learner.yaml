@@ -5,7 +5,7 @@ kind: StatefulSet
 metadata:
   name: learner
 spec:
-  serviceName: learner
+  serviceName: learner-headless
   replicas: 1
   selector:
     matchLabels:
@@ -22,6 +22,7 @@ spec:
       containers:
         - name: learner
           image: wavebreak
+          imagePullPolicy: IfNotPresent
           args:
             - train
             - --config=/etc/wavebreak/train.toml

@@ -21,6 +21,7 @@ spec:
       containers:
         - name: worker
           image: wavebreak
+          imagePullPolicy: IfNotPresent
           command: ["/usr/local/bin/worker"]
           args:
             - --connect=http://learner:50051
