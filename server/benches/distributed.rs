@@ -133,7 +133,7 @@ async fn ingest(batch: &Rollout, clients: usize, batches_per_client: u64) -> f64
         server::serve::server_builder()
             .add_service(svc)
             .serve_with_incoming_shutdown(
-                tokio_stream::wrappers::TcpListenerStream::new(listener),
+                server::serve::accepted_without_nagle(listener),
                 async move {
                     let _ = stop.wait_for(|s| *s).await;
                 },

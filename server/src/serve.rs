@@ -22,7 +22,7 @@ use prost::bytes::Bytes;
 use serde::Serialize;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 
 use crate::auth::TokenCheck;
@@ -300,7 +300,7 @@ pub async fn serve_with(
             .add_service(health_service)
             .add_service(reflection)
             .add_service(learner_service)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), server_stop),
+            .serve_with_incoming_shutdown(accepted_without_nagle(listener), server_stop),
     );
 
     // Keeps the status fresh between updates (worker last-seen, rejects).
@@ -405,6 +405,16 @@ pub async fn serve_with(
 pub const STREAM_WINDOW_BYTES: u32 = 8 * 1024 * 1024;
 /// Connection-level window (all streams of one worker connection).
 pub const CONNECTION_WINDOW_BYTES: u32 = 16 * 1024 * 1024;
+
+/// The learner's accepted connections, with TCP_NODELAY set on each.
+///
+/// `Server::tcp_nodelay` only reaches sockets tonic accepts itself (`serve(addr)`); with our own
+/// listener every accepted stream kept Nagle's algorithm, and each policy push (a small write
+/// after a pause) waited for the worker's delayed ACK: about 40 ms per update, measured as
+/// `new policy` arriving 40 ms after `update` in the logs (server/benches/distributed.rs).
+pub fn accepted_without_nagle(listener: tokio::net::TcpListener) -> TcpIncoming {
+    TcpIncoming::from(listener).with_nodelay(Some(true))
+}
 
 /// The tonic server settings of the learner: keepalive, no Nagle, large flow-control windows.
 pub fn server_builder() -> Server {
@@ -767,4 +777,24 @@ fn append_jsonl(path: &Path, value: &impl Serialize) -> Result<(), ServeError> {
         .open(path)
         .map_err(io(path))?;
     f.write_all(&line).map_err(io(path))
+}
+
+#[cfg(test)]
+mod nagle_tests {
+    use tokio_stream::StreamExt as _;
+
+    #[tokio::test]
+    async fn accepted_connections_have_tcp_nodelay() {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        // The platform default is Nagle on: the wrapper must be what turns it off.
+        let plain = tokio::net::TcpStream::connect(addr).await.unwrap();
+        assert!(!plain.nodelay().unwrap(), "a fresh socket has Nagle on");
+        let mut incoming = super::accepted_without_nagle(listener);
+        let accepted = incoming.next().await.unwrap().unwrap();
+        assert!(
+            accepted.nodelay().unwrap(),
+            "TCP_NODELAY on the accepted socket"
+        );
+    }
 }
