@@ -1,31 +1,14 @@
 //! `learner simulate`, the real binary: the four output files and their formats, `--no-av`,
 //! `--av-speed`, `--seed`, and bad input (exit code 2, the file, field and value named, nothing
-//! written). The scenario is the schema example of the simulator issue (docs/scenarios.md).
+//! written). The scenario is the schema example of the simulator issue,
+//! scenarios/examples/riemann-example.toml.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// The issue's schema example: uniform 0.35 on [0, 1], one AV at 0.5 with alpha 0.6 and desired
 /// speed 0.3, horizon 0.5, a frame every 0.05.
-const RIEMANN_EXAMPLE: &str = r#"
-name = "riemann-example"
-[road]
-length = 1.0
-cells = 400
-v_max = 1.0
-rho_max = 1.0
-boundary = "open"
-[initial]
-segments = [ { from = 0.0, to = 0.5, rho = 0.35 }, { from = 0.5, to = 1.0, rho = 0.35 } ]
-[[av]]
-position = 0.5
-alpha = 0.6
-speed = 0.3
-[time]
-horizon = 0.5
-cfl = 0.9
-save_every = 0.05
-"#;
+const RIEMANN_EXAMPLE: &str = include_str!("../../scenarios/examples/riemann-example.toml");
 
 fn learner() -> Command {
     Command::new(env!("CARGO_BIN_EXE_learner"))

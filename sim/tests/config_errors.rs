@@ -2,25 +2,7 @@
 
 use sim::{ConfigError, Scenario};
 
-const GOOD: &str = r#"
-name = "riemann-example"
-[road]
-length = 1.0
-cells = 400
-v_max = 1.0
-rho_max = 1.0
-boundary = "open"
-[initial]
-segments = [ { from = 0.0, to = 0.5, rho = 0.35 }, { from = 0.5, to = 1.0, rho = 0.35 } ]
-[[av]]
-position = 0.5
-alpha = 0.6
-speed = 0.3
-[time]
-horizon = 0.5
-cfl = 0.9
-save_every = 0.05
-"#;
+const GOOD: &str = include_str!("../../scenarios/examples/riemann-example.toml");
 
 fn err(text: &str) -> String {
     match Scenario::from_toml_str(text, "bad.toml") {
