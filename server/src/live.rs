@@ -131,26 +131,44 @@ pub fn push_row(s: &mut Status, row: UpdateRow) {
 /// train_local's running `mean_episode_return`); `mean_lag` is 0 (one process collects with the
 /// current policy).
 pub fn local_update_row(r: &learner::UpdateReport) -> UpdateRow {
-    let episode =
-        |f: fn(&learner::EpisodeMeans) -> f64| r.episode_means.as_ref().map_or(f64::NAN, f);
+    update_row(
+        (r.version, r.env_steps, r.wall_time_s),
+        r.episode_means.as_ref(),
+        &r.stats,
+        r.env_steps_per_s,
+        0.0,
+    )
+}
+
+/// One dashboard row, the same mapping on both paths: `(version, env_steps, wall_seconds)`, the
+/// update's episode means (`NaN` columns when no episode finished), its PPO diagnostics, the
+/// env-steps rate and the mean policy lag of its batches.
+fn update_row(
+    (version, env_steps, wall_seconds): (u64, u64, f64),
+    episodes: Option<&learner::EpisodeMeans>,
+    stats: &learner::UpdateStats,
+    env_steps_per_sec: f64,
+    mean_lag: f64,
+) -> UpdateRow {
+    let episode = |f: fn(&learner::EpisodeMeans) -> f64| episodes.map_or(f64::NAN, f);
     UpdateRow {
-        version: r.version,
-        env_steps: r.env_steps,
-        wall_seconds: r.wall_time_s,
+        version,
+        env_steps,
+        wall_seconds,
         mean_return: episode(|m| m.episode_return),
         min_flux: episode(|m| m.min_flux),
         avg_speed: episode(|m| m.avg_speed),
         speed_tv: episode(|m| m.speed_tv),
-        policy_loss: r.stats.policy_loss,
-        value_loss: r.stats.value_loss,
-        entropy: r.stats.entropy,
-        approx_kl: r.stats.approx_kl,
-        clip_frac: r.stats.clip_frac,
-        explained_variance: r.stats.explained_variance,
-        grad_norm: r.stats.grad_norm,
-        learning_rate: r.stats.learning_rate,
-        env_steps_per_sec: r.env_steps_per_s,
-        mean_lag: 0.0,
+        policy_loss: stats.policy_loss,
+        value_loss: stats.value_loss,
+        entropy: stats.entropy,
+        approx_kl: stats.approx_kl,
+        clip_frac: stats.clip_frac,
+        explained_variance: stats.explained_variance,
+        grad_norm: stats.grad_norm,
+        learning_rate: stats.learning_rate,
+        env_steps_per_sec,
+        mean_lag,
     }
 }
 
@@ -447,26 +465,14 @@ impl UpdateFeed {
             }
             self.lags.push_back(l);
         }
-        let episode = |x: f64| if r.episodes.episodes > 0 { x } else { f64::NAN };
-        let row = UpdateRow {
-            version: r.version,
-            env_steps: r.env_steps,
-            wall_seconds: r.elapsed_secs,
-            mean_return: episode(r.episodes.episode_return),
-            min_flux: episode(r.episodes.min_flux),
-            avg_speed: episode(r.episodes.avg_speed),
-            speed_tv: episode(r.episodes.speed_tv),
-            policy_loss: r.stats.policy_loss,
-            value_loss: r.stats.value_loss,
-            entropy: r.stats.entropy,
-            approx_kl: r.stats.approx_kl,
-            clip_frac: r.stats.clip_frac,
-            explained_variance: r.stats.explained_variance,
-            grad_norm: r.stats.grad_norm,
-            learning_rate: r.stats.learning_rate,
-            env_steps_per_sec: rate,
+        let finished = (r.episodes.episodes > 0).then_some(&r.episodes);
+        let row = update_row(
+            (r.version, r.env_steps, r.elapsed_secs),
+            finished,
+            &r.stats,
+            rate,
             mean_lag,
-        };
+        );
         self.append_to_log(&row);
         let lag = LagStats {
             last: batch_lags.last().copied().unwrap_or(0),
