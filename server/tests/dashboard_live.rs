@@ -12,7 +12,7 @@ use dashboard::testing::{
 use std::io::Read as _;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn learner() -> Command {
@@ -35,17 +35,25 @@ const CURVE_CHARTS: [&str; 4] = [
     "chart-speed-tv",
 ];
 
-/// A `learner train` child, killed when dropped.
+mod common;
+use common::LearnerRun;
+
+/// A `learner train` child with its run directory, killed when dropped.
 struct Run {
-    child: Child,
+    process: LearnerRun,
     dir: PathBuf,
-    dashboard: SocketAddr,
 }
 
-impl Drop for Run {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+impl std::ops::Deref for Run {
+    type Target = LearnerRun;
+    fn deref(&self) -> &LearnerRun {
+        &self.process
+    }
+}
+
+impl std::ops::DerefMut for Run {
+    fn deref_mut(&mut self) -> &mut LearnerRun {
+        &mut self.process
     }
 }
 
@@ -60,99 +68,26 @@ impl Run {
         Run::spawn(dir, TINY, &args)
     }
 
-    /// `learner train --dashboard 127.0.0.1:0 --config <config> --run-dir <dir>/run <extra>`;
-    /// returns once the dashboard is up.
+    /// `learner train --dashboard 127.0.0.1:0 --config <config> --run-dir <dir>/run <extra>`
+    /// (logs in `<dir>/learner.stdout` and `.stderr`); returns once the dashboard is up.
     fn spawn(dir: &Path, config_text: &str, extra: &[&str]) -> Run {
         let config = dir.join("tiny.toml");
         std::fs::write(&config, config_text).unwrap();
         let run = dir.join("run");
-        let child = learner()
-            .args(["train", "--dashboard", "127.0.0.1:0", "--config"])
-            .arg(&config)
-            .arg("--run-dir")
-            .arg(&run)
-            .args(extra)
-            .env_remove("WAVEBREAK_TOKEN")
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(dir.join("stdout.log")).unwrap())
-            .stderr(std::fs::File::create(dir.join("stderr.log")).unwrap())
-            .spawn()
-            .unwrap();
-        let mut r = Run {
-            child,
-            dir: run.clone(),
-            dashboard: "127.0.0.1:0".parse().unwrap(),
-        };
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Some(a) = std::fs::read_to_string(run.join("dashboard.addr"))
-                .ok()
-                .and_then(|s| s.trim().parse().ok())
-            {
-                r.dashboard = a;
-                break;
-            }
-            assert!(
-                r.child.try_wait().unwrap().is_none(),
-                "learner exited before serving the dashboard: {}",
-                std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default()
-            );
-            assert!(Instant::now() < deadline, "no dashboard.addr within 30 s");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        r
-    }
-
-    fn get(&self, path: &str) -> Option<(u16, String)> {
-        http_get(self.dashboard, path)
-    }
-
-    fn status(&self) -> Option<serde_json::Value> {
-        let (code, body) = self.get("/api/status")?;
-        (code == 200).then(|| serde_json::from_str(&body).expect("/api/status is JSON"))
-    }
-
-    fn wait_status(
-        &self,
-        what: &str,
-        pred: impl Fn(&serde_json::Value) -> bool,
-    ) -> serde_json::Value {
-        let deadline = Instant::now() + Duration::from_secs(90);
-        let mut last = None;
-        while Instant::now() < deadline {
-            if let Some(s) = self.status() {
-                if pred(&s) {
-                    return s;
-                }
-                last = Some(s);
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        panic!("timed out waiting for {what}; last status {last:?}");
-    }
-
-    fn wait_exit(&mut self, limit: Duration) -> std::process::ExitStatus {
-        let deadline = Instant::now() + limit;
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "learner did not exit within {limit:?}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn terminate(&self) {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            "--dashboard".as_ref(),
+            "127.0.0.1:0".as_ref(),
+            "--config".as_ref(),
+            config.as_os_str(),
+            "--run-dir".as_ref(),
+            run.as_os_str(),
+        ];
+        args.extend(extra.iter().map(std::ffi::OsStr::new));
+        let mut process = LearnerRun::train(&args, &[], &dir.join("learner"));
+        process.wait_dashboard(&run);
+        Run { process, dir: run }
     }
 }
-
-use dashboard::testing::http_get;
 
 #[test]
 fn real_training_feeds_the_dashboard_and_the_run_directory() {
@@ -212,11 +147,7 @@ fn real_training_feeds_the_dashboard_and_the_run_directory() {
 
     run.terminate();
     let status = run.wait_exit(Duration::from_secs(60));
-    assert!(
-        status.success(),
-        "{status}: {}",
-        std::fs::read_to_string(dir.path().join("stderr.log")).unwrap_or_default()
-    );
+    assert!(status.success(), "{status}: {}", run.stderr());
     let updates = std::fs::read_to_string(run.dir.join("updates.jsonl"))
         .unwrap()
         .lines()
@@ -485,7 +416,7 @@ fn check_page(
     charts: &[&str],
     screenshot: bool,
 ) -> std::collections::BTreeMap<String, usize> {
-    let url = format!("http://{}/", run.dashboard);
+    let url = format!("http://{}/", run.dashboard.expect("the dashboard is up"));
     let shots = artifact_dir();
     let dom = run_chromium(&url, &["--dump-dom".to_owned()]);
     std::fs::write(shots.join(format!("{name}-dom.html")), &dom).unwrap();

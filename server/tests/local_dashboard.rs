@@ -8,9 +8,8 @@
 //! - a resumed run, `--local` or distributed, shows the first run's rows on `/api/status` (what the
 //!   page's charts draw) from start-up and appends to the same metrics.csv, with a new event file.
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+
 use std::time::{Duration, Instant};
 
 /// 2048 env steps per update, about 50 ms each at opt-level 2.
@@ -20,114 +19,21 @@ const STEPS_PER_UPDATE: u64 = 8 * 256;
 /// The tiny distributed run of dashboard_live.rs.
 const TINY: &str = "n_envs = 2\nrollout_steps = 16\neval_episodes = 1\n[ppo]\nn_minibatches = 2\nupdate_epochs = 1\nactor_hidden = [16]\ncritic_hidden = [16]\n[distributed]\nheartbeat_secs = 1\n";
 
-/// A `learner train` child, killed when dropped.
-struct Run {
-    child: Child,
-    logs: PathBuf,
-    dashboard: Option<SocketAddr>,
-}
+mod common;
+use common::LearnerRun as Run;
 
-impl Drop for Run {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Run {
-    /// Starts `learner train --config <config> --run-dir <run> <extra>`; logs go to
-    /// `<logs>.stdout` / `<logs>.stderr`.
-    fn start(config: &Path, run: &Path, logs: &Path, extra: &[&str]) -> Run {
-        let _ = std::fs::remove_file(run.join("dashboard.addr"));
-        let child = Command::new(env!("CARGO_BIN_EXE_learner"))
-            .arg("train")
-            .arg("--config")
-            .arg(config)
-            .arg("--run-dir")
-            .arg(run)
-            .args(extra)
-            .env_remove("WAVEBREAK_TOKEN")
-            .env("RUST_LOG", "info")
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(logs.with_extension("stdout")).unwrap())
-            .stderr(std::fs::File::create(logs.with_extension("stderr")).unwrap())
-            .spawn()
-            .unwrap();
-        Run {
-            child,
-            logs: logs.to_owned(),
-            dashboard: None,
-        }
-    }
-
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(self.logs.with_extension("stderr")).unwrap_or_default()
-    }
-
-    fn stdout(&self) -> String {
-        std::fs::read_to_string(self.logs.with_extension("stdout")).unwrap_or_default()
-    }
-
-    /// Waits for `<run>/dashboard.addr` (written before training starts).
-    fn wait_dashboard(&mut self, run: &Path) -> SocketAddr {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Some(a) = std::fs::read_to_string(run.join("dashboard.addr"))
-                .ok()
-                .and_then(|s| s.trim().parse().ok())
-            {
-                self.dashboard = Some(a);
-                return a;
-            }
-            assert!(
-                self.child.try_wait().unwrap().is_none(),
-                "learner exited before serving the dashboard: {}",
-                self.stderr()
-            );
-            assert!(Instant::now() < deadline, "no dashboard.addr within 30 s");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn status(&self, query: &str) -> Option<serde_json::Value> {
-        let (code, body) = http_get(self.dashboard?, &format!("/api/status{query}"))?;
-        (code == 200).then(|| serde_json::from_str(&body).expect("/api/status is JSON"))
-    }
-
-    fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.child.try_wait().unwrap()
-    }
-
-    fn wait_exit(&mut self, limit: Duration) -> std::process::ExitStatus {
-        let deadline = Instant::now() + limit;
-        loop {
-            if let Some(s) = self.exited() {
-                return s;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "learner did not exit within {limit:?}"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// SIGTERM: the distributed path stops cleanly on it.
-    fn terminate(&self) {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
-    }
-
-    fn wait_success(&mut self, limit: Duration) {
-        let status = self.wait_exit(limit);
-        assert!(
-            status.success(),
-            "{status}\n{}\n{}",
-            self.stdout(),
-            self.stderr()
-        );
-    }
+/// Starts `learner train --config <config> --run-dir <run> <extra>` with `RUST_LOG=info`; logs
+/// go to `<logs>.stdout` / `<logs>.stderr`.
+fn start(config: &Path, run: &Path, logs: &Path, extra: &[&str]) -> Run {
+    let _ = std::fs::remove_file(run.join("dashboard.addr"));
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "--config".as_ref(),
+        config.as_os_str(),
+        "--run-dir".as_ref(),
+        run.as_os_str(),
+    ];
+    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    Run::train(&args, &[("RUST_LOG", "info")], logs)
 }
 
 use dashboard::testing::http_get;
@@ -235,7 +141,7 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
     let run_dir = dir.path().join("run");
     let updates = 40u64;
     let budget = (updates * STEPS_PER_UPDATE).to_string();
-    let mut run = Run::start(
+    let mut run = start(
         &config,
         &run_dir,
         &dir.path().join("learner"),
@@ -459,7 +365,7 @@ fn a_resumed_local_run_starts_with_the_first_runs_history() {
 
     // First run: 5 updates, no dashboard (the run log is written all the same).
     let first = 5u64;
-    let mut run = Run::start(
+    let mut run = start(
         &config,
         &run_dir,
         &dir.path().join("first"),
@@ -479,7 +385,7 @@ fn a_resumed_local_run_starts_with_the_first_runs_history() {
 
     // Resumed: the charts' data holds the first run's rows before this run's first update.
     let total = first + 40;
-    let mut run = Run::start(
+    let mut run = start(
         &config,
         &run_dir,
         &dir.path().join("second"),
@@ -568,7 +474,7 @@ fn a_resumed_distributed_run_starts_with_the_first_runs_history() {
         "--no-eval",
     ];
 
-    let mut run = Run::start(
+    let mut run = start(
         &config,
         &run_dir,
         &dir.path().join("first"),
@@ -578,7 +484,7 @@ fn a_resumed_distributed_run_starts_with_the_first_runs_history() {
     let before = csv_rows(&run_dir);
     assert_eq!(before.len(), 3);
 
-    let mut run = Run::start(
+    let mut run = start(
         &config,
         &run_dir,
         &dir.path().join("second"),
@@ -653,14 +559,14 @@ fn a_fresh_run_in_an_old_run_directory_sets_the_old_record_aside() {
             updates,
         ]
     };
-    let mut run = Run::start(&config, &run_dir, &dir.path().join("first"), &args("3"));
+    let mut run = start(&config, &run_dir, &dir.path().join("first"), &args("3"));
     run.wait_success(Duration::from_secs(60));
     assert_eq!(csv_rows(&run_dir).len(), 3);
     let first_events = event_files(&run_dir);
     assert_eq!(first_events.len(), 1);
 
     // No --resume: a new run from version 0, whose record must not be appended to the old one.
-    let mut run = Run::start(&config, &run_dir, &dir.path().join("second"), &args("2"));
+    let mut run = start(&config, &run_dir, &dir.path().join("second"), &args("2"));
     run.wait_success(Duration::from_secs(60));
     let rows = csv_rows(&run_dir);
     assert_eq!(

@@ -79,3 +79,145 @@ pub fn untrained_checkpoint(dir: &Path, sc: &sim::Scenario, init_action_mean: f3
         .save_checkpoint(&store, &CheckpointMeta::new(0, vec![7], 0.0, None, None))
         .unwrap()
 }
+
+/// A `learner train` child process whose stdout and stderr go to `<logs>.stdout` and
+/// `<logs>.stderr`; killed when dropped.
+pub struct LearnerRun {
+    /// The process.
+    pub child: std::process::Child,
+    logs: PathBuf,
+    /// The dashboard's address, once [`LearnerRun::wait_dashboard`] has read it.
+    pub dashboard: Option<std::net::SocketAddr>,
+}
+
+impl Drop for LearnerRun {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl LearnerRun {
+    /// Runs `learner train <args>` with `envs` added to the environment (no token in it, stdin
+    /// closed).
+    pub fn train(args: &[&std::ffi::OsStr], envs: &[(&str, &str)], logs: &Path) -> LearnerRun {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_learner"))
+            .arg("train")
+            .args(args)
+            .envs(envs.iter().copied())
+            .env_remove("WAVEBREAK_TOKEN")
+            .stdin(std::process::Stdio::null())
+            .stdout(std::fs::File::create(logs.with_extension("stdout")).unwrap())
+            .stderr(std::fs::File::create(logs.with_extension("stderr")).unwrap())
+            .spawn()
+            .unwrap();
+        LearnerRun {
+            child,
+            logs: logs.to_owned(),
+            dashboard: None,
+        }
+    }
+
+    /// What the process wrote on stdout so far.
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(self.logs.with_extension("stdout")).unwrap_or_default()
+    }
+
+    /// What the process wrote on stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(self.logs.with_extension("stderr")).unwrap_or_default()
+    }
+
+    /// Waits for `<run_dir>/dashboard.addr` (written before training starts).
+    pub fn wait_dashboard(&mut self, run_dir: &Path) -> std::net::SocketAddr {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        loop {
+            if let Some(a) = std::fs::read_to_string(run_dir.join("dashboard.addr"))
+                .ok()
+                .and_then(|s| s.trim().parse().ok())
+            {
+                self.dashboard = Some(a);
+                return a;
+            }
+            assert!(
+                self.exited().is_none(),
+                "learner exited before serving the dashboard: {}",
+                self.stderr()
+            );
+            assert!(
+                std::time::Instant::now() < deadline,
+                "no dashboard.addr within 30 s"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+
+    /// GET `path` on the dashboard.
+    pub fn get(&self, path: &str) -> Option<(u16, String)> {
+        dashboard::testing::http_get(self.dashboard?, path)
+    }
+
+    /// `/api/status<query>`, when the dashboard answers 200.
+    pub fn status(&self, query: &str) -> Option<serde_json::Value> {
+        let (code, body) = self.get(&format!("/api/status{query}"))?;
+        (code == 200).then(|| serde_json::from_str(&body).expect("/api/status is JSON"))
+    }
+
+    /// Polls `/api/status` until `pred` holds (90 s at most).
+    pub fn wait_status(
+        &self,
+        what: &str,
+        pred: impl Fn(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+        let mut last = None;
+        while std::time::Instant::now() < deadline {
+            if let Some(s) = self.status("") {
+                if pred(&s) {
+                    return s;
+                }
+                last = Some(s);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        panic!("timed out waiting for {what}; last status {last:?}");
+    }
+
+    /// The exit status, if the process has exited.
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().unwrap()
+    }
+
+    /// Waits for the process to exit (`limit` at most).
+    pub fn wait_exit(&mut self, limit: std::time::Duration) -> std::process::ExitStatus {
+        let deadline = std::time::Instant::now() + limit;
+        loop {
+            if let Some(s) = self.exited() {
+                return s;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "learner did not exit within {limit:?}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for a successful exit (`limit` at most), showing the logs otherwise.
+    pub fn wait_success(&mut self, limit: std::time::Duration) {
+        let status = self.wait_exit(limit);
+        assert!(
+            status.success(),
+            "{status}\n{}\n{}",
+            self.stdout(),
+            self.stderr()
+        );
+    }
+
+    /// SIGTERM: the learner stops cleanly on it.
+    pub fn terminate(&self) {
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
