@@ -118,21 +118,7 @@ fn event_file_loads_in_python_tensorboard() {
     assert_eq!(ours.len() as u64, 1 + n + 1);
     assert_eq!(ours[0].file_version.as_deref(), Some(FILE_VERSION));
 
-    let out = Command::new(&py)
-        .arg("-c")
-        .arg(SCRIPT)
-        .arg(&events_path)
-        .arg(&run_dir)
-        .output()
-        .expect("run python3");
-    assert!(
-        out.status.success(),
-        "python tensorboard failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let j: Value = serde_json::from_str(stdout.lines().last().unwrap_or(""))
-        .unwrap_or_else(|e| panic!("python printed no JSON ({e}):\n{stdout}"));
+    let j = run_python(&py, SCRIPT, &[events_path.as_os_str(), run_dir.as_os_str()]);
 
     // All records survived tensorboard's CRC checks.
     assert_eq!(j["events"], 1 + n + 1, "{j}");
@@ -210,20 +196,7 @@ fn a_runs_directory_loads_like_tensorboard_logdir_runs() {
         .count();
     assert_eq!(files_a, 2, "a resumed run has two event files");
 
-    let out = Command::new(&py)
-        .arg("-c")
-        .arg(MULTIPLEXER)
-        .arg(&runs)
-        .output()
-        .expect("run python3");
-    assert!(
-        out.status.success(),
-        "python tensorboard failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let j: Value = serde_json::from_str(stdout.lines().last().unwrap_or(""))
-        .unwrap_or_else(|e| panic!("python printed no JSON ({e}):\n{stdout}"));
+    let j = run_python(&py, MULTIPLEXER, &[runs.as_os_str()]);
 
     let run_names: Vec<&str> = j.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     assert_eq!(run_names, ["run-a", "sweep/run-b"], "{j}");
@@ -274,4 +247,22 @@ fn a_runs_directory_loads_like_tensorboard_logdir_runs() {
             "run-b: {field}"
         );
     }
+}
+
+/// Runs `python -c script args...` and parses the JSON object it prints on its last line.
+fn run_python(py: &str, script: &str, args: &[&std::ffi::OsStr]) -> Value {
+    let out = Command::new(py)
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "python tensorboard failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(stdout.lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("python printed no JSON ({e}):\n{stdout}"))
 }

@@ -278,21 +278,7 @@ impl UpdateFeed {
         log: Option<RunLog>,
         periodic: Option<PeriodicEval>,
     ) -> Self {
-        let (evals_tx, evals_rx) = mpsc::channel();
-        UpdateFeed {
-            dash,
-            service: Some(service),
-            local_envs: 0,
-            updates_here: 0,
-            log,
-            lags: VecDeque::with_capacity(LAG_WINDOW),
-            prev_elapsed: None,
-            periodic,
-            last_eval: None,
-            eval_running: Arc::new(AtomicBool::new(false)),
-            evals_tx,
-            evals_rx,
-        }
+        UpdateFeed::with(dash, Some(service), 0, log, periodic)
     }
 
     /// A feed for `learner train --local` (no service: the worker table is the one
@@ -305,14 +291,24 @@ impl UpdateFeed {
         envs: usize,
         periodic: Option<PeriodicEval>,
     ) -> Self {
+        UpdateFeed::with(dash, None, envs, log, periodic)
+    }
+
+    fn with(
+        dash: dashboard::StatusHandle,
+        service: Option<StatusHandle>,
+        local_envs: usize,
+        log: Option<RunLog>,
+        periodic: Option<PeriodicEval>,
+    ) -> Self {
         let (evals_tx, evals_rx) = mpsc::channel();
         UpdateFeed {
             dash,
-            service: None,
-            local_envs: envs,
+            service,
+            local_envs,
             updates_here: 0,
             log,
-            lags: VecDeque::new(),
+            lags: VecDeque::with_capacity(LAG_WINDOW),
             prev_elapsed: None,
             periodic,
             last_eval: None,

@@ -287,16 +287,14 @@ fn train_in_process(
         }
         // As the distributed path does: the final policy's diagram on the dashboard and eval/*
         // in TensorBoard, then summary.json.
-        match crate::live::evaluate_for_dashboard(
+        final_dashboard_eval(
+            &mut feed,
             scenario,
             &outcome.weights,
             cfg.train.eval_seed,
             outcome.env_steps,
             &args.run_dir,
-        ) {
-            Ok((row, png)) => feed.on_eval(row, Some(png)),
-            Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
-        }
+        );
         write_summary(scenario, args, &outcome.weights, outcome.env_steps)
     });
     let _ = stop_tx.send(true);
@@ -305,6 +303,26 @@ fn train_in_process(
     }
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));
     result
+}
+
+/// The final policy's evaluation episode on the dashboard (its time-space diagram, `eval/*` in
+/// TensorBoard), both training paths. A failure is logged, not fatal: summary.json follows.
+fn final_dashboard_eval(
+    feed: &mut crate::live::UpdateFeed,
+    scenario: &sim::Scenario,
+    weights: &PolicyWeights,
+    seed: u64,
+    env_steps: u64,
+    run_dir: &Path,
+) {
+    match crate::live::evaluate_for_dashboard(scenario, weights, seed, env_steps, run_dir) {
+        Ok((row, png)) => {
+            let version = row.version;
+            feed.on_eval(row, Some(png));
+            tracing::info!(version, "evaluation diagram on the dashboard");
+        }
+        Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
+    }
 }
 
 /// Writes `<run_dir>/config.toml`: the resolved run (write then rename).
@@ -692,21 +710,14 @@ fn finish(
     }
     // One deterministic episode for the dashboard's time-space diagram; the PPO evaluation
     // threads are not needed by anyone else now, so this runs right here.
-    match crate::live::evaluate_for_dashboard(
+    final_dashboard_eval(
+        &mut feed.lock().unwrap_or_else(|p| p.into_inner()),
         scenario,
         &outcome.weights,
         cfg.train.eval_seed,
         outcome.env_steps,
         &args.run_dir,
-    ) {
-        Ok((row, png)) => {
-            feed.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .on_eval(row, Some(png));
-            tracing::info!(version = row.version, "evaluation diagram on the dashboard");
-        }
-        Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
-    }
+    );
     write_summary(scenario, args, &outcome.weights, outcome.env_steps)
 }
 
