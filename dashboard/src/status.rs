@@ -112,7 +112,7 @@ pub struct UpdateRow {
     pub avg_speed: f64,
     /// Mean over those episodes of the speed's total variation (the deviation shown).
     pub speed_tv: f64,
-    /// Clipped-surrogate policy loss (last epoch's mean).
+    /// Clipped-surrogate policy loss (mean over the minibatches of the update).
     pub policy_loss: f64,
     /// Value-function loss.
     pub value_loss: f64,

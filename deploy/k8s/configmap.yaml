@@ -10,15 +10,17 @@ metadata:
   name: wavebreak-train
 data:
   train.toml: |
-    scenario = "shockwave"
-    reward_weights = [1.0, 0.0, 0.0]
+    scenario = "ring-stopgo"
+    reward_weights = [0.0, 0.5, 0.5]
     seed = 1
     n_envs = 16
-    rollout_steps = 128
-    total_env_steps = 4_000_000
+    rollout_steps = 64
+    total_env_steps = 2_000_000
     checkpoint_every = 10
     keep_checkpoints = 3
-    eval_episodes = 4
+    eval_episodes = 8
     [ppo]
-    learning_rate = 1e-3
-    init_log_std = -0.5
+    gamma = 0.95
+    n_minibatches = 16
+    init_action_mean = 0.57
+    init_log_std = -2.0

@@ -1,5 +1,5 @@
 //! End-to-end tests on the real simulator: the collector's rollouts, train_local's checkpoints and
-//! resume, and "it learns" on the shockwave scenario.
+//! resume, and "it learns" on the shockwave scenario (LWR) and on the ARZ ring.
 
 use learner::*;
 use rand::{Rng, SeedableRng};
@@ -230,4 +230,97 @@ fn it_learns_on_the_shockwave_scenario() {
         mean_trained - rnd > 2.0 * spread_r,
         "mean trained {mean_trained:.4} vs random {rnd:.4}: not outside twice the spread {spread_r:.4}"
     );
+}
+
+/// The PPO settings of the ARZ ring runs (server/default-run.toml): 32 environments x 64 steps
+/// per batch (a batch spans 1.6 episodes of 40 decisions), 16 minibatches, gamma 0.95 (a
+/// horizon of about 20 decisions, 10 time units, six laps of the ring), initial command 0.57
+/// V_max with a narrow noise (log-std -2): at the ring's density the AV then starts near the
+/// traffic's mean speed instead of following it.
+fn ring_tuned(seed: u64, env_steps: u64) -> TrainConfig {
+    TrainConfig {
+        scenario: "ring-stopgo".to_string(),
+        reward_weights: Some(RING_WEIGHTS),
+        seed,
+        n_envs: 32,
+        rollout_steps: 64,
+        total_env_steps: env_steps,
+        checkpoint_every: 0,
+        eval_episodes: 0,
+        ppo: PpoConfig {
+            init_action_mean: 0.57,
+            init_log_std: -2.0,
+            gamma: 0.95,
+            n_minibatches: 16,
+            ..PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+/// Speed and smoothness, equally weighted: the default run's objective on `ring-stopgo`. The
+/// paper's minimum-flux term is left out because the low-density zone an AV that cannot be
+/// passed opens ahead of itself, the very mechanism that dissolves the waves, zeroes it.
+const RING_WEIGHTS: [f64; 3] = [0.0, 0.5, 0.5];
+
+/// It learns on the second-order model, where control truly helps: PPO on the ARZ ring with
+/// self-sustained stop-and-go (`ring-stopgo`, one AV that cannot be passed), two seeds trained
+/// in parallel for 163 840 env steps each, evaluated deterministically on 16 held-out seeds
+/// against no control (the AV follows traffic). Asserted per seed: the return beats no control
+/// by more than 2.5 paired standard errors and on at least 14 of the 16 episodes; the
+/// vehicle-weighted speed spread falls by at least a quarter; the AV's mean speed stays within
+/// 5% of no control's.
+#[test]
+fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
+    let sc = sim::Scenario::load("ring-stopgo")
+        .unwrap()
+        .with_reward_weights(RING_WEIGHTS);
+    let eval_seeds: Vec<u64> = (0..16).map(|i| 9_000 + i).collect();
+    let no_control = evaluate(&sc, &mut |_, a: &mut [f32]| a.fill(1.0), &eval_seeds).unwrap();
+    let mean = |e: &[EpisodeSummary], f: fn(&EpisodeSummary) -> f64| {
+        e.iter().map(f).sum::<f64>() / e.len() as f64
+    };
+    let nc_std = mean(&no_control, |e| e.vehicle_speed_std);
+    let nc_speed = mean(&no_control, |e| e.ego_speed);
+    let trained: Vec<Vec<EpisodeSummary>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = [1u64, 2]
+            .into_iter()
+            .map(|seed| {
+                let (sc, eval_seeds) = (&sc, &eval_seeds);
+                scope.spawn(move || {
+                    let out = train_local(&ring_tuned(seed, 163_840), None, &mut |_| {}).unwrap();
+                    let policy = Policy::from_weights(&out.weights).unwrap();
+                    evaluate(sc, &mut deterministic_controller(&policy), eval_seeds).unwrap()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for run in &trained {
+        let d: Vec<f64> = run
+            .iter()
+            .zip(&no_control)
+            .map(|(t, n)| t.episode_return - n.episode_return)
+            .collect();
+        let m = d.iter().sum::<f64>() / d.len() as f64;
+        let se = std_dev(&d) / (d.len() as f64).sqrt();
+        let better = d.iter().filter(|&&x| x > 0.0).count();
+        let std = mean(run, |e| e.vehicle_speed_std);
+        let speed = mean(run, |e| e.ego_speed);
+        println!(
+            "ring-stopgo, w = {RING_WEIGHTS:?}: return {:+.4} over no control (se {se:.4}, better \
+             on {better} of 16); speed std {std:.4} vs {nc_std:.4} ({:+.1}%); AV speed {speed:.4} \
+             vs {nc_speed:.4} ({:+.1}%)",
+            m,
+            100.0 * (std / nc_std - 1.0),
+            100.0 * (speed / nc_speed - 1.0),
+        );
+        assert!(m > 2.5 * se && m > 0.0, "return {m:+.4} (se {se:.4})");
+        assert!(better >= 14, "better than no control on only {better} of 16");
+        assert!(std < 0.75 * nc_std, "speed std {std:.4} vs no control {nc_std:.4}");
+        assert!(
+            (speed / nc_speed - 1.0).abs() < 0.05,
+            "AV speed {speed:.4} vs no control {nc_speed:.4}"
+        );
+    }
 }

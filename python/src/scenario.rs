@@ -155,6 +155,7 @@ pub fn describe<'py>(py: Python<'py>, s: &Scenario) -> PyResult<Bound<'py, pyo3:
     d.set_item("act_dim", s.act_dim())?;
     d.set_item("n_avs", s.n_avs())?;
     d.set_item("sensors", s.sensors())?;
+    d.set_item("frame", s.obs_frame().as_str())?;
     d.set_item("cells", s.cells())?;
     d.set_item("length", s.length())?;
     d.set_item("v_max", s.v_max())?;

@@ -26,9 +26,10 @@
 //!   idea is the paper's mechanism in its simplest form: brake before reaching a jam, so that a
 //!   low-density gap opens ahead of the traffic behind the AV, and let the jam drain into it.
 //!
-//! All three read the observation layout of `sim` (DESIGN section 2): `sensors` density bins
-//! (rho / rho_max, bin k covers cells k n / b .. (k + 1) n / b, i.e. the road's k-th fraction),
-//! then for each AV its position / L and its speed / V_max.
+//! They read the observation layout of `sim` (docs/scenarios.md, "Observation"): `sensors`
+//! density bins (rho / rho_max, bin k covers cells k n / b .. (k + 1) n / b, i.e. the road's k-th
+//! fraction; with `[control] frame = "av"` counted from the first AV's cell, round the ring),
+//! then for each AV its position / L and its speed / V_max ([`ObsLayout`]).
 
 use sim::Scenario;
 
@@ -254,11 +255,10 @@ impl Baseline {
                 Box::new(move |_obs: &[f32], actions: &mut [f32]| actions.fill(v))
             }
             Baseline::Rule(p) => {
-                let sensors = scenario.sensors();
-                let ring = scenario.is_ring();
+                let layout = ObsLayout::of(scenario);
                 Box::new(move |obs: &[f32], actions: &mut [f32]| {
                     for (i, a) in actions.iter_mut().enumerate() {
-                        let ahead = max_density_ahead(obs, sensors, i, p.lookahead, ring);
+                        let ahead = max_density_ahead(obs, &layout, i, p.lookahead);
                         *a = if ahead > p.threshold {
                             p.slow as f32
                         } else {
@@ -289,35 +289,73 @@ pub fn mean_density(obs: &[f32], sensors: usize) -> f64 {
     bins.iter().map(|&b| b as f64).sum::<f64>() / bins.len() as f64
 }
 
+/// The observation's layout as the baselines read it: how many density bins, whether they wrap
+/// (a ring), and the frame they are measured in (`[control] frame`).
+#[derive(Clone, Copy, Debug)]
+pub struct ObsLayout {
+    /// Density bins at the start of the observation.
+    pub sensors: usize,
+    /// The bins wrap round (a ring road).
+    pub ring: bool,
+    /// Where bin 0 starts.
+    pub frame: sim::ObsFrame,
+}
+
+impl ObsLayout {
+    /// The layout of `scenario`'s observation.
+    pub fn of(scenario: &Scenario) -> ObsLayout {
+        ObsLayout {
+            sensors: scenario.sensors(),
+            ring: scenario.is_ring(),
+            frame: scenario.obs_frame(),
+        }
+    }
+
+    /// The bin that holds AV `av` (None when the observation has no such AV). In the road frame
+    /// the bin of its position; in the AV frame (rings) the bins start at the first AV, so its
+    /// bin is that of its distance downstream of the first AV.
+    fn own_bin(&self, obs: &[f32], av: usize) -> Option<usize> {
+        let pos = *obs.get(self.sensors + 2 * av)? as f64;
+        let x = match self.frame {
+            sim::ObsFrame::Road => pos,
+            sim::ObsFrame::Av => (pos - *obs.get(self.sensors)? as f64).rem_euclid(1.0),
+        };
+        Some(((x * self.sensors as f64) as usize).min(self.sensors.saturating_sub(1)))
+    }
+
+    /// The density bins in the `lookahead` fraction of the road downstream of AV `av`, nearest
+    /// first (wrapping on a ring, stopping at the end of an open road); None without that AV.
+    fn ahead<'a>(
+        &self,
+        obs: &'a [f32],
+        av: usize,
+        lookahead: f64,
+    ) -> Option<impl Iterator<Item = f64> + 'a> {
+        let own = self.own_bin(obs, av)?;
+        let n_ahead = ((lookahead * self.sensors as f64).ceil() as usize).max(1);
+        let (sensors, ring) = (self.sensors, self.ring);
+        Some(
+            (1..=n_ahead)
+                .map(move |k| own + k)
+                .map_while(move |bin| match ring {
+                    true => Some(bin % sensors),
+                    false => (bin < sensors).then_some(bin),
+                })
+                .map(move |bin| obs[bin] as f64),
+        )
+    }
+}
+
 /// Mean sensor density in the `lookahead` fraction of the road downstream of AV `av` (the
 /// road's mean when no bin lies ahead).
-pub fn mean_density_ahead(
-    obs: &[f32],
-    sensors: usize,
-    av: usize,
-    lookahead: f64,
-    ring: bool,
-) -> f64 {
-    let Some(&pos) = obs.get(sensors + 2 * av) else {
-        return mean_density(obs, sensors);
-    };
-    let own = ((pos as f64 * sensors as f64) as usize).min(sensors.saturating_sub(1));
-    let n_ahead = ((lookahead * sensors as f64).ceil() as usize).max(1);
+pub fn mean_density_ahead(obs: &[f32], layout: &ObsLayout, av: usize, lookahead: f64) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
-    for k in 1..=n_ahead {
-        let bin = own + k;
-        let bin = if ring {
-            bin % sensors
-        } else if bin < sensors {
-            bin
-        } else {
-            break;
-        };
-        sum += obs[bin] as f64;
+    for d in layout.ahead(obs, av, lookahead).into_iter().flatten() {
+        sum += d;
         n += 1;
     }
     if n == 0 {
-        mean_density(obs, sensors)
+        mean_density(obs, layout.sensors)
     } else {
         sum / n as f64
     }
@@ -327,8 +365,7 @@ pub fn mean_density_ahead(
 /// buffer of its own speeds over the window and the filtered command.
 struct PiController {
     p: PiParams,
-    sensors: usize,
-    ring: bool,
+    layout: ObsLayout,
     /// Control steps in the window (at least 1).
     window: usize,
     /// `[av][window]` the AV's speeds (fractions of V_max), oldest overwritten first.
@@ -347,8 +384,7 @@ impl PiController {
         let window = ((p.window / scenario.control_interval()).round() as usize).max(1);
         PiController {
             p,
-            sensors: scenario.sensors(),
-            ring: scenario.is_ring(),
+            layout: ObsLayout::of(scenario),
             window,
             speeds: vec![0.0; n * window],
             sums: vec![0.0; n],
@@ -359,9 +395,10 @@ impl PiController {
 
     fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
         let slot = self.seen % self.window;
-        let rho_bar = mean_density(obs, self.sensors);
+        let sensors = self.layout.sensors;
+        let rho_bar = mean_density(obs, sensors);
         for (i, a) in actions.iter_mut().enumerate() {
-            let Some(&own) = obs.get(self.sensors + 2 * i + 1) else {
+            let Some(&own) = obs.get(sensors + 2 * i + 1) else {
                 continue;
             };
             let k = i * self.window + slot;
@@ -369,7 +406,7 @@ impl PiController {
             self.speeds[k] = own as f64;
             let count = (self.seen + 1).min(self.window) as f64;
             let mean = self.sums[i] / count;
-            let ahead = mean_density_ahead(obs, self.sensors, i, self.p.lookahead, self.ring);
+            let ahead = mean_density_ahead(obs, &self.layout, i, self.p.lookahead);
             let open = if rho_bar > 0.0 {
                 ((rho_bar - ahead) / rho_bar).clamp(0.0, 1.0)
             } else {
@@ -394,31 +431,12 @@ impl PiController {
 
 /// The largest sensor density in the `lookahead` fraction of the road downstream of AV `av`
 /// (0 when no bin lies ahead, e.g. at the end of an open road).
-pub fn max_density_ahead(
-    obs: &[f32],
-    sensors: usize,
-    av: usize,
-    lookahead: f64,
-    ring: bool,
-) -> f64 {
-    let Some(&pos) = obs.get(sensors + 2 * av) else {
-        return 0.0;
-    };
-    let own = ((pos as f64 * sensors as f64) as usize).min(sensors.saturating_sub(1));
-    let n_ahead = ((lookahead * sensors as f64).ceil() as usize).max(1);
-    let mut best = 0.0f64;
-    for k in 1..=n_ahead {
-        let bin = own + k;
-        let bin = if ring {
-            bin % sensors
-        } else if bin < sensors {
-            bin
-        } else {
-            break;
-        };
-        best = best.max(obs[bin] as f64);
-    }
-    best
+pub fn max_density_ahead(obs: &[f32], layout: &ObsLayout, av: usize, lookahead: f64) -> f64 {
+    layout
+        .ahead(obs, av, lookahead)
+        .into_iter()
+        .flatten()
+        .fold(0.0f64, f64::max)
 }
 
 #[cfg(test)]
@@ -431,20 +449,43 @@ mod tests {
         o
     }
 
+    fn layout(ring: bool, frame: sim::ObsFrame) -> ObsLayout {
+        ObsLayout {
+            sensors: 5,
+            ring,
+            frame,
+        }
+    }
+
     #[test]
     fn looks_only_downstream_and_wraps_on_a_ring() {
         let bins = [0.9, 0.1, 0.2, 0.3, 0.95];
+        let road = |ring| layout(ring, sim::ObsFrame::Road);
         // AV in bin 1; lookahead 0.4 of 5 bins = bins 2 and 3.
         assert_eq!(
-            max_density_ahead(&obs(&bins, 0.3), 5, 0, 0.4, false),
+            max_density_ahead(&obs(&bins, 0.3), &road(false), 0, 0.4),
             0.3f32 as f64
         );
         // AV in the last bin: nothing ahead on an open road, bin 0 on a ring.
-        assert_eq!(max_density_ahead(&obs(&bins, 0.99), 5, 0, 0.2, false), 0.0);
+        assert_eq!(max_density_ahead(&obs(&bins, 0.99), &road(false), 0, 0.2), 0.0);
         assert_eq!(
-            max_density_ahead(&obs(&bins, 0.99), 5, 0, 0.2, true),
+            max_density_ahead(&obs(&bins, 0.99), &road(true), 0, 0.2),
             0.9f32 as f64
         );
+        assert_eq!(
+            mean_density_ahead(&obs(&bins, 0.3), &road(false), 0, 0.4),
+            (0.2f32 as f64 + 0.3f32 as f64) / 2.0
+        );
+        // In the AV frame the first AV is in bin 0 wherever it is: bins 1 and 2 are ahead.
+        let av = layout(true, sim::ObsFrame::Av);
+        assert_eq!(
+            max_density_ahead(&obs(&bins, 0.99), &av, 0, 0.4),
+            0.2f32 as f64
+        );
+        // A second AV 0.6 L downstream of the first reads from bin 3.
+        let mut two = obs(&bins, 0.1);
+        two.extend([0.7, 0.5]);
+        assert_eq!(max_density_ahead(&two, &av, 1, 0.2), 0.95f32 as f64);
     }
 
     #[test]

@@ -262,10 +262,37 @@ mod tests {
     #[test]
     fn the_default_run_file_is_valid_and_says_what_it_trains() {
         let cfg = RunConfig::default_run();
-        assert_eq!(cfg.train.scenario, "shockwave");
-        assert_eq!(cfg.train.reward_weights, Some([1.0, 0.0, 0.0]));
+        assert_eq!(cfg.train.scenario, "ring-stopgo");
+        assert_eq!(cfg.train.reward_weights, Some([0.0, 0.5, 0.5]));
         assert_eq!(cfg.distributed, DistributedConfig::default());
         cfg.train.validate().unwrap();
+    }
+
+    /// The other run files shipped beside the default one load and validate.
+    #[test]
+    fn the_shipped_run_files_are_valid() {
+        let lwr = RunConfig::from_toml_str(
+            include_str!("../lwr-min-flux.toml"),
+            "server/lwr-min-flux.toml",
+        )
+        .unwrap();
+        assert_eq!(lwr.train.scenario, "shockwave");
+        assert_eq!(lwr.train.reward_weights, Some([1.0, 0.0, 0.0]));
+        lwr.train.validate().unwrap();
+        let paper = RunConfig::from_toml_str(
+            include_str!("../paper-ring-stopgo.toml"),
+            "server/paper-ring-stopgo.toml",
+        )
+        .unwrap();
+        // learner paper trains in one process: n_envs x rollout_steps is the whole batch, the
+        // default run's two workers x 16 environments.
+        let default = RunConfig::default_run();
+        assert_eq!(
+            paper.train.n_envs * paper.train.rollout_steps,
+            2 * default.train.n_envs * default.train.rollout_steps
+        );
+        assert_eq!(paper.train.ppo, default.train.ppo);
+        paper.train.validate().unwrap();
     }
 
     #[test]

@@ -29,7 +29,7 @@ pub struct PaperRow {
     pub deviation: f64,
 }
 
-/// The paper's Table 1, as DESIGN section 2 quotes it.
+/// The paper's Table 1 (Wang, Nick Zinat Matin & Delle Monache), as printed there.
 pub const PAPER_TABLE1: [PaperRow; 5] = [
     PaperRow {
         weights: None,
@@ -137,6 +137,65 @@ pub fn metrics_md(title: &str, rows: &[ControllerEval]) -> String {
     s.push('\n');
     for r in rows {
         let _ = writeln!(s, "- `{}`: {}", r.name, r.description);
+    }
+    if let Some(base) = rows.iter().find(|r| r.name == "no-control") {
+        s.push_str(&paired_md(base, rows));
+    }
+    s
+}
+
+/// Mean and standard error of the per-episode differences `m(a) - m(b)` over the episodes both
+/// ran (the same seeds, in order), and how many of them `a` has the larger.
+pub fn paired(a: &ControllerEval, b: &ControllerEval, m: Metric) -> (f64, f64, usize) {
+    let d: Vec<f64> = a
+        .episodes
+        .iter()
+        .zip(&b.episodes)
+        .map(|(x, y)| m.get(x) - m.get(y))
+        .collect();
+    let n = d.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    let (mean, std) = mean_std(&d);
+    let se = if n > 1 { std / (n as f64).sqrt() } else { f64::NAN };
+    (mean, se, d.iter().filter(|&&x| x > 0.0).count())
+}
+
+/// The section of `metrics.md` that compares every controller with `base` episode by episode
+/// (the same seeds): the return's paired difference and its standard error, the episodes won,
+/// and the relative change of the metrics an operator reads.
+fn paired_md(base: &ControllerEval, rows: &[ControllerEval]) -> String {
+    let mut s = format!(
+        "\n## Against `{}`, episode by episode (the same seeds)\n\nReturn: mean paired difference ± its \
+         standard error, and the episodes with a higher return. The other columns: change of the mean.\n\n\
+         | controller | Return diff | Better on | Avg. deviation (std) | Ego speed | Throughput | Travel time | Fuel [L] |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|\n",
+        base.name
+    );
+    for r in rows.iter().filter(|r| r.name != base.name) {
+        let (d, se, better) = paired(r, base, Metric::Return);
+        let _ = write!(
+            s,
+            "| {} | {d:+.4} ± {se:.4} | {better} of {} |",
+            r.name,
+            r.episodes.len().min(base.episodes.len())
+        );
+        for m in [
+            Metric::VehicleSpeedStd,
+            Metric::EgoSpeed,
+            Metric::Throughput,
+            Metric::TravelTime,
+            Metric::Fuel,
+        ] {
+            let b = base.mean(m);
+            let _ = if b != 0.0 {
+                write!(s, " {:+.1}% |", 100.0 * (r.mean(m) / b - 1.0))
+            } else {
+                write!(s, " - |")
+            };
+        }
+        s.push('\n');
     }
     s
 }
@@ -461,5 +520,38 @@ mod tests {
         assert_eq!(paper_row(Some([0.1, 0.0, 0.9])).unwrap().deviation, 0.0317);
         assert!(paper_row(Some([0.3, 0.3, 0.4])).is_none());
         assert_eq!(paper_row(None).unwrap().avg_flux, 0.2055);
+    }
+
+    fn returns(name: &str, r: &[f64]) -> ControllerEval {
+        ControllerEval {
+            name: name.into(),
+            weights: None,
+            description: String::new(),
+            episodes: r
+                .iter()
+                .map(|&x| EpisodeSummary {
+                    episode_return: x,
+                    vehicle_speed_std: x,
+                    ..Default::default()
+                })
+                .collect(),
+        }
+    }
+
+    /// The paired comparison is over the same seeds: the differences 1, 1, -1, 3 have mean 1,
+    /// sample std 1.633, standard error 0.8165, and three of four are wins; metrics.md carries it
+    /// for every controller but no control.
+    #[test]
+    fn paired_differences_and_their_standard_error() {
+        let base = returns("no-control", &[1.0, 2.0, 3.0, 4.0]);
+        let ppo = returns("ppo", &[2.0, 3.0, 2.0, 7.0]);
+        let (m, se, better) = paired(&ppo, &base, Metric::Return);
+        assert!((m - 1.0).abs() < 1e-12, "{m}");
+        assert!((se - (8.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-12, "{se}");
+        assert_eq!(better, 3);
+        let md = metrics_md("t", &[base, ppo]);
+        let row = md.lines().find(|l| l.starts_with("| ppo | +1.0000 ± 0.8165")).expect(&md);
+        assert!(row.contains("| 3 of 4 |") && row.contains("+40.0%"), "{row}");
+        assert!(!md.lines().any(|l| l.starts_with("| no-control | +")), "{md}");
     }
 }

@@ -461,9 +461,6 @@ pub fn server_builder() -> Server {
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
 }
 
-/// A fresh run in a directory that holds an earlier run: its checkpoints, updates.jsonl and
-/// status.json move to `<run_dir>/previous/` (replacing an older one) so that the two runs never
-/// mix and a later `--resume` cannot pick up the wrong run's checkpoint.
 /// A fresh run (no `--resume`) in a directory that holds an earlier one moves the earlier run's
 /// files into `<run_dir>/previous/` (replacing an older `previous/`): checkpoints,
 /// updates.jsonl, status.json, and the dashboard's metrics.csv and TensorBoard event files, so

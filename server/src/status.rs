@@ -1,6 +1,6 @@
 //! What the learner is doing, readable at any time: counters of rejected requests and a
 //! [`StatusSnapshot`] (policy version, env steps, workers, rejects, the last update's PPO
-//! diagnostics). The dashboard of issue 6 serves [`StatusHandle::snapshot`] as `/api/status`;
+//! diagnostics). The dashboard serves [`StatusHandle::snapshot`] as `/api/status`;
 //! `learner train` writes it to `<run-dir>/status.json` after every update.
 
 use std::collections::BTreeMap;

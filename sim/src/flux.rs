@@ -1,6 +1,6 @@
 //! The Greenshields fundamental diagram, its demand/supply split, and the AV's flux constraint.
 //!
-//! Every formula here is DESIGN section 1 (and eq. (1)-(6) of the paper): f(r) = r V_max (1 - r /
+//! Every formula here is the paper's model (its section 2, system (1)): f(r) = r V_max (1 - r /
 //! rho_max), the Godunov flux G(u, w) = min(D(u), S(w)), and the moving-bottleneck quantities
 //! F_alpha(V), rho_check(V), rho_hat(V) of Delle Monache & Goatin (2014).
 //!
@@ -55,7 +55,7 @@ impl Greenshields {
         0.25 * self.v_max * self.rho_max
     }
 
-    /// Demand D(u) = f(min(u, rho_c)) (DESIGN section 1, supply/demand Godunov).
+    /// Demand D(u) = f(min(u, rho_c)) (Lebacque 1996, supply/demand Godunov).
     #[inline]
     pub fn demand(&self, u: f64) -> f64 {
         self.flux(u.min(self.critical()))
@@ -97,7 +97,8 @@ impl Greenshields {
     }
 }
 
-/// The flux constraint of one AV with lane fraction `alpha` and speed `v` (DESIGN section 1).
+/// The flux constraint of one AV with lane fraction `alpha` and speed `v` (the flux
+/// constraint of the paper's system (1); Delle Monache & Goatin 2014).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Constraint {
     /// F_alpha(V) = alpha rho_max (V_max - V)^2 / (4 V_max): the largest flux through the AV in its frame.
@@ -142,7 +143,7 @@ mod tests {
 
     #[test]
     fn design_worked_values() {
-        // DESIGN section 1: V = 0.3, alpha = 0.6 gives F_alpha = 0.0735, rho_check = 0.128641,
+        // Worked by hand from the formulas above: V = 0.3, alpha = 0.6 gives F_alpha = 0.0735, rho_check = 0.128641,
         // rho_hat = 0.571359, and the chord between them has slope V.
         let fd = Greenshields::NORMALIZED;
         let c = Constraint::new(&fd, 0.6, 0.3);

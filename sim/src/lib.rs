@@ -1,6 +1,7 @@
 //! `sim`: the LWR PDE-ODE traffic model with autonomous vehicles (AVs) as moving bottlenecks,
 //! validated against exact Riemann solutions, and the reinforcement-learning environment built
-//! on it (observation, action, reward and metrics of DESIGN section 2).
+//! on it (observation, action, reward and metrics of the paper's MDP, section 3;
+//! docs/scenarios.md, "The environment").
 //!
 //! Human traffic is the LWR conservation law rho_t + f(rho)_x = 0 with the Greenshields flux,
 //! solved by the Godunov (supply/demand) scheme; each AV is an ODE dy/dt = min(V, v(rho(y+)))
@@ -37,7 +38,7 @@ mod vec_env;
 
 pub use env::{ActionError, Env, Simulation, StepOutcome};
 pub use metrics::{
-    Deviation, EpisodeSummary, FuelModel, OBS_RANGE, Physical, RewardSpec, StepMetrics,
+    Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, Physical, RewardSpec, StepMetrics,
 };
 pub use record::{AvSample, EpisodeRecord, run_episode};
 pub use scenario::{

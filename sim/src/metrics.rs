@@ -58,6 +58,35 @@ impl std::str::FromStr for Deviation {
     }
 }
 
+/// Where the observation's density bins are measured from (`[control] frame`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObsFrame {
+    /// Bins in the road's own frame: bin 0 starts at x = 0 (the paper's observation).
+    #[default]
+    Road,
+    /// On a ring, bins in the frame of the first AV: bin 0 starts at the AV's cell and the bins
+    /// run downstream, once round the ring. The same traffic ahead of the AV then reads the same
+    /// wherever the AV is, so a policy need not learn the ring's rotation symmetry.
+    Av,
+}
+
+impl ObsFrame {
+    /// "road" or "av", as written in `[control] frame`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ObsFrame::Road => "road",
+            ObsFrame::Av => "av",
+        }
+    }
+}
+
+impl std::fmt::Display for ObsFrame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Everything the reward depends on: r = w1 Phi + w2 V_ego - w3 Dev - w_delay Delay - w_fuel Fuel
 /// (eq. (7) of the paper for the first three terms; `[control]` keys `reward_weights`,
 /// `deviation`, `delay_weight`, `fuel_weight`).
@@ -559,18 +588,30 @@ pub(crate) fn measure(cfg: &Config, f: &Field<'_>, inp: &StepInputs) -> StepMetr
 
 /// Writes one observation row: `sensors` density bins (mean of rho / rho_max over the bin's
 /// cells), then for each AV its position / L (wrapped on a ring, at most 1 on an open road) and
-/// its speed / V_max. All entries are in [0, 1].
+/// its speed / V_max. All entries are in [0, 1]. With `[control] frame = "av"` (rings only) the
+/// bins are taken over the cells rotated so that bin 0 starts at the first AV's cell.
 pub(crate) fn observe(cfg: &Config, rho: &[f64], av_y: &[f64], av_speed: &[f64], out: &mut [f32]) {
     let n = cfg.cells;
     let b = cfg.sensors;
     let inv_rm = 1.0 / cfg.fd.rho_max;
+    let l = cfg.length;
+    let offset = match (cfg.frame, av_y.first()) {
+        (ObsFrame::Av, Some(&y)) => {
+            let j = (y.rem_euclid(l) / l * n as f64).floor() as usize;
+            j.min(n - 1)
+        }
+        _ => 0,
+    };
     for (k, o) in out[..b].iter_mut().enumerate() {
         let lo = k * n / b;
         let hi = ((k + 1) * n / b).max(lo + 1).min(n);
-        let s: f64 = rho[lo..hi].iter().sum();
+        let s: f64 = if offset == 0 {
+            rho[lo..hi].iter().sum()
+        } else {
+            (lo..hi).map(|j| rho[(j + offset) % n]).sum()
+        };
         *o = ((s / (hi - lo) as f64) * inv_rm).clamp(0.0, 1.0) as f32;
     }
-    let l = cfg.length;
     for (i, (&y, &v)) in av_y.iter().zip(av_speed).enumerate() {
         let p = if cfg.ring {
             y.rem_euclid(l) / l
@@ -760,5 +801,54 @@ interval = 0.25
             "{} vs {litres}",
             s.fuel
         );
+    }
+
+    /// `[control] frame = "av"` rotates the ring so that bin 0 starts at the first AV's cell: the
+    /// same traffic ahead of the AV reads the same wherever the AV is, and the road frame is the
+    /// unrotated one. An open road refuses the AV frame, naming the field.
+    #[test]
+    fn av_frame_rotates_the_ring_to_the_av() {
+        let text = |frame: &str| {
+            format!(
+                r#"
+name = "frame"
+[road]
+cells = 8
+boundary = "ring"
+[initial]
+segments = [ {{ from = 0.0, to = 1.0, rho = 0.5 }} ]
+[[av]]
+position = 0.3
+[time]
+horizon = 1.0
+[control]
+interval = 0.25
+sensors = 4
+frame = "{frame}"
+"#
+            )
+        };
+        let av = Scenario::from_toml_str(&text("av"), "frame").unwrap();
+        let road = Scenario::from_toml_str(&text("road"), "frame").unwrap();
+        assert_eq!(av.config().frame, ObsFrame::Av);
+        let rho: Vec<f64> = (0..8).map(|j| j as f64 / 10.0).collect();
+        let mut out = [0f32; 6];
+        // The AV at x = 0.3 is in cell 2 (dx = 1/8): bins (2,3) (4,5) (6,7) (0,1).
+        observe(av.config(), &rho, &[0.3], &[0.5], &mut out);
+        let want = [0.25f32, 0.45, 0.65, 0.05, 0.3, 0.5];
+        for (o, w) in out.iter().zip(want) {
+            assert!((o - w).abs() < 1e-6, "{out:?}");
+        }
+        // Shift the field and the AV by the same three cells: the same bins.
+        let shifted: Vec<f64> = (0..8).map(|j| rho[(j + 5) % 8]).collect();
+        let mut out2 = [0f32; 6];
+        observe(av.config(), &shifted, &[0.3 + 3.0 / 8.0], &[0.5], &mut out2);
+        assert_eq!(out[..4], out2[..4]);
+        // The road frame does not rotate.
+        observe(road.config(), &rho, &[0.3], &[0.5], &mut out);
+        assert!((out[0] - 0.05).abs() < 1e-6, "{out:?}");
+        let open = text("av").replace("boundary = \"ring\"", "boundary = \"open\"");
+        let err = Scenario::from_toml_str(&open, "frame").unwrap_err().to_string();
+        assert!(err.contains("control.frame"), "{err}");
     }
 }

@@ -1,13 +1,13 @@
 //! Exact Riemann solvers: the classical LWR one and the one constrained by an AV.
 //!
 //! The classical solver is the entropy solution of rho_t + f(rho)_x = 0 with Greenshields f and
-//! data (rl, rr) at x = 0 (DESIGN section 1): a shock of speed V_max (1 - (rl + rr) / rho_max)
+//! data (rl, rr) at x = 0 (Lax-Oleinik; docs/scenarios.md, "Can control help?"): a shock of speed V_max (1 - (rl + rr) / rho_max)
 //! when rl < rr, a rarefaction rho(xi) = (rho_max / 2)(1 - xi / V_max) between f'(rl) and f'(rr)
 //! when rl > rr.
 //!
 //! The constrained solver is the one of Delle Monache & Goatin (2014), "Scalar conservation laws
-//! with moving constraints arising in traffic flow modeling: an existence result", as written in
-//! DESIGN section 1: with the AV at x = 0 and desired speed V,
+//! with moving constraints arising in traffic flow modeling: an existence result" (J. Differential
+//! Equations 257, 2014): with the AV at x = 0 and desired speed V,
 //! - if V >= v(rr) the AV just follows traffic: classical R(rl, rr), AV speed v(rr);
 //! - else, with r* = R(rl, rr)(V), if rho_check < r* < rho_hat the solution is non-classical:
 //!   R(rl, rho_hat) for xi < V, R(rho_check, rr) for xi > V, AV speed V;

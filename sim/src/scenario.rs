@@ -12,7 +12,7 @@ use std::sync::{Arc, OnceLock};
 use serde::{Deserialize, Serialize};
 
 use crate::flux::Greenshields;
-use crate::metrics::{Deviation, Physical, RewardSpec, Units};
+use crate::metrics::{Deviation, ObsFrame, Physical, RewardSpec, Units};
 
 /// Built-in scenarios, embedded from `scenarios/*.toml`; the first is the default.
 const BUILTINS: &[(&str, &str)] = &[
@@ -282,6 +282,8 @@ struct RawControl {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     sensors: Option<i64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    frame: Option<ObsFrame>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     reward_weights: Option<[f64; 3]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     deviation: Option<Deviation>,
@@ -474,6 +476,8 @@ pub(crate) struct Config {
     /// PDE steps simulated at reset before the episode starts (`[time] warmup` / dt).
     pub warmup_steps: usize,
     pub sensors: usize,
+    /// The frame the observation's density bins are measured in (`[control] frame`).
+    pub frame: ObsFrame,
     pub weights: [f64; 3],
     /// The reward's deviation term and its optional delay / fuel terms.
     pub reward: RewardSpec,
@@ -901,6 +905,15 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
         Some(s) if (1..=100_000).contains(&s) => s as usize,
         Some(s) => return Err(c.err("control.sensors", s, "an integer in [1, 100000]")),
     };
+    let frame = ctl.frame.unwrap_or_default();
+    if frame == ObsFrame::Av && !ring {
+        return Err(c.err(
+            "control.frame",
+            "\"av\"",
+            "\"road\" on an open road (\"av\" rotates a ring so that its first AV is at bin 0; \
+             a road without AVs reads in the road's frame)",
+        ));
+    }
     let weights = ctl.reward_weights.unwrap_or(DEFAULT_REWARD_WEIGHTS);
     for (k, w) in weights.iter().enumerate() {
         c.finite(&format!("control.reward_weights[{k}]"), *w)?;
@@ -1081,6 +1094,7 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
         save_every,
         warmup_steps,
         sensors,
+        frame,
         weights,
         reward,
         physical,
@@ -1454,6 +1468,11 @@ impl Scenario {
     /// Number of observation sensor bins.
     pub fn sensors(&self) -> usize {
         self.cfg.sensors
+    }
+
+    /// The frame the observation's density bins are measured in (`[control] frame`).
+    pub fn obs_frame(&self) -> crate::ObsFrame {
+        self.cfg.frame
     }
 
     /// The equilibrium speed of a uniform road at density `rho` (both normalized: rho / rho_max

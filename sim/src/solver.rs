@@ -6,7 +6,7 @@
 //! PDE time step through a borrowed [`EnvMut`] view and allocates nothing.
 //!
 //! Per time step (dt fixed by the validated configuration, V_max dt / dx <= cfl < 1):
-//! 1. face fluxes F_{j-1/2} = min(D_{j-1}(rho_{j-1}), S_j(rho_j)) (Godunov, DESIGN section 1; each
+//! 1. face fluxes F_{j-1/2} = min(D_{j-1}(rho_{j-1}), S_j(rho_j)) (Godunov in supply/demand form, Lebacque 1996; each
 //!    side with its own capacity, the discontinuous-flux Godunov);
 //! 2. boundary faces: periodic on a ring; on an open road min(D_in(t), S(rho_1)) upstream and
 //!    min(D(rho_N), S_out(t)) downstream, with D_in = D(rho_1), S_out = S(rho_N) (ghost cells that
@@ -437,8 +437,9 @@ fn update_capacity(cfg: &Config, s: &mut EnvMut<'_>) {
     }
 }
 
-/// The reconstruction fluxes of one AV cell (Chalons, Delle Monache & Goatin 2017, DESIGN
-/// section 1), given that the local Riemann problem is non-classical.
+/// The reconstruction fluxes of one AV cell (Chalons, Delle Monache & Goatin, "A conservative
+/// scheme for non-classical solutions to a strongly coupled PDE-ODE problem", Interfaces Free
+/// Bound. 19, 2017), given that the local Riemann problem is non-classical.
 ///
 /// - `rho_m` in [rho_check, rho_hat]: the cell is read as rho_hat on its left part of width
 ///   d dx and rho_check on its right part, d = (rho_m - rho_check) / (rho_hat - rho_check) (this

@@ -1,4 +1,5 @@
-//! Convergence of the scheme to exact Riemann solutions (DESIGN section 1), without and with an AV.
+//! Convergence of the scheme to exact Riemann solutions (Lax-Oleinik,
+//! and Delle Monache & Goatin 2014 with an AV), without and with an AV.
 //!
 //! L1 errors are measured against exact cell averages at 200, 400 and 800 cells on [0, 1], with
 //! transparent boundaries and final times chosen so no wave reaches a boundary.
@@ -98,7 +99,7 @@ fn check_av_case(name: &str, c: &Riemann) -> Vec<f64> {
 
 #[test]
 fn non_classical_design_worked_case() {
-    // DESIGN section 1: uniform 0.35, V = 0.3, alpha = 0.6. The exact solution holds rho_hat
+    // Worked by hand (Delle Monache & Goatin 2014): uniform 0.35, V = 0.3, alpha = 0.6. The exact solution holds rho_hat
     // behind the AV and rho_check ahead; the scheme must switch free flow to the congested branch.
     let c = Riemann {
         rl: 0.35,
