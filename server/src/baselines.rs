@@ -482,9 +482,9 @@ mod tests {
             max_density_ahead(&obs(&bins, 0.99), &av, 0, 0.4),
             0.2f32 as f64
         );
-        // A second AV 0.6 L downstream of the first reads from bin 3.
+        // A second AV 0.65 L downstream of the first is in bin 3 and reads bin 4.
         let mut two = obs(&bins, 0.1);
-        two.extend([0.7, 0.5]);
+        two.extend([0.75, 0.5]);
         assert_eq!(max_density_ahead(&two, &av, 1, 0.2), 0.95f32 as f64);
     }
 

@@ -819,8 +819,11 @@ boundary = "ring"
 segments = [ {{ from = 0.0, to = 1.0, rho = 0.5 }} ]
 [[av]]
 position = 0.3
+alpha = 0.5
+speed = 1.0
 [time]
 horizon = 1.0
+cfl = 0.9
 [control]
 interval = 0.25
 sensors = 4

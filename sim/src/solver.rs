@@ -344,6 +344,36 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
     if let (Model::Arz(m), Some(a)) = (&cfg.model, s.arz.as_mut()) {
         crate::arz::road::reset(m, s.rho, s.y, a, seed);
     }
+    start_avs(cfg, s);
+    if cfg.warmup_steps > 0 {
+        // `[time] warmup`: the road evolves, then the episode starts from that state at t = 0
+        // with fresh boundary counters (the entrance queue, part of the state, is kept). On a
+        // ring the AVs ride through the warm-up at their configured speeds. On an open road it
+        // would carry them off the road before the episode began: they wait beyond the exit,
+        // where an AV constrains nothing, and enter at their drawn positions when it ends.
+        if !cfg.ring {
+            s.av_y.fill(cfg.length);
+        }
+        for _ in 0..cfg.warmup_steps {
+            substep(cfg, s);
+        }
+        *s.t = 0.0;
+        *s.mass_in = 0.0;
+        *s.mass_out = 0.0;
+        *s.mass_demand = 0.0;
+        if cfg.ring {
+            s.av_y0.copy_from_slice(s.av_y);
+        } else {
+            s.av_y.copy_from_slice(s.av_y0);
+            start_avs(cfg, s);
+        }
+    }
+    speed_field(cfg, s.rho, s.cap, s.y, s.vel);
+}
+
+/// Each AV's speed at the start of an episode, min(V, v just downstream), and its start
+/// position (from which its distance travelled is counted).
+fn start_avs(cfg: &Config, s: &mut EnvMut<'_>) {
     for i in 0..cfg.avs.len() {
         let v_down = match &cfg.model {
             Model::Lwr => cfg.fd.speed(downstream_density(cfg, s.rho, s.av_y[i])),
@@ -352,20 +382,6 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
         s.av_speed[i] = s.av_v[i].min(v_down).max(0.0);
         s.av_y0[i] = s.av_y[i];
     }
-    if cfg.warmup_steps > 0 {
-        // `[time] warmup`: the road evolves with the AVs at their configured speeds, then the
-        // episode starts from that state at t = 0 with fresh boundary counters (the entrance
-        // queue, part of the state, is kept).
-        for _ in 0..cfg.warmup_steps {
-            substep(cfg, s);
-        }
-        *s.t = 0.0;
-        *s.mass_in = 0.0;
-        *s.mass_out = 0.0;
-        *s.mass_demand = 0.0;
-        s.av_y0.copy_from_slice(s.av_y);
-    }
-    speed_field(cfg, s.rho, s.cap, s.y, s.vel);
 }
 
 /// The speed field / V_max of one environment's state, whatever the model: v_j = V_max (1 -

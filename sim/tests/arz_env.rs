@@ -280,3 +280,28 @@ fn the_arz_time_step_obeys_the_cfl_bound_of_the_model() {
     assert!(p.check_dt(sc.dt(), dx).is_ok());
     assert!(sc.dt() * p.speed_bound() / dx <= 0.9 * (1.0 + 1e-9));
 }
+
+/// On an open road the warm-up does not carry the AVs off the road: they enter at their drawn
+/// positions when it ends (on `highway-stopgo`, in [0.1, 0.3] of a road of length 2, after 5
+/// time units in which free traffic would cross it), and then they act: commanding a crawl
+/// holds traffic back behind them, which following traffic does not.
+#[test]
+fn open_road_avs_enter_when_the_warm_up_ends() {
+    let sc = Scenario::load("highway-stopgo").unwrap();
+    let mut env = Env::new(&sc);
+    let mut slow = Env::new(&sc);
+    for seed in 0..4 {
+        env.reset(seed);
+        slow.reset(seed);
+        let y = env.av_positions()[0];
+        assert!((0.1..=0.3).contains(&y), "seed {seed}: AV at {y} after the warm-up");
+        let (mut fast, mut held) = (0.0, 0.0);
+        for _ in 0..10 {
+            fast += env.step(&[1.0]).unwrap().metrics.avg_speed / 10.0;
+            held += slow.step(&[0.1]).unwrap().metrics.avg_speed / 10.0;
+        }
+        assert!(env.av_positions()[0] < sc.length(), "seed {seed}: left the road in 1 time unit");
+        println!("seed {seed}: traffic's mean speed {held:.4} behind a crawling AV, {fast:.4}");
+        assert!(held < fast - 0.01, "{held} vs {fast}");
+    }
+}
