@@ -20,6 +20,7 @@ data:
     keep_checkpoints = 3
     eval_episodes = 8
     [ppo]
+    learning_rate = 3e-4
     gamma = 0.95
     n_minibatches = 16
     init_action_mean = 0.57

@@ -1,6 +1,6 @@
-//! `sim`: the LWR PDE-ODE traffic model with autonomous vehicles (AVs) as moving bottlenecks,
-//! validated against exact Riemann solutions, and the reinforcement-learning environment built
-//! on it (observation, action, reward and metrics of the paper's MDP, section 3;
+//! `sim`: traffic models with autonomous vehicles (AVs) as moving bottlenecks (the LWR PDE-ODE
+//! model of the paper and the second-order Aw-Rascle-Zhang model), validated against exact
+//! Riemann solutions, and the reinforcement-learning environment built on them (observation, action, reward and metrics of the paper's MDP, section 3;
 //! docs/scenarios.md, "The environment").
 //!
 //! Human traffic is the LWR conservation law rho_t + f(rho)_x = 0 with the Greenshields flux,
@@ -12,22 +12,24 @@
 //! no async, no neural networks, no network. Randomness comes only from explicit seeds.
 //!
 //! # Layout
+//! - [`lwr`]: the first-order model: [`flux`] (the Greenshields diagram, demand/supply, the AV
+//!   constraint), [`riemann`] (exact Riemann solvers, classical and with an AV: the test
+//!   reference) and its PDE step (Godunov + the AV reconstruction). `sim::flux` and
+//!   `sim::riemann` are re-exports of `sim::lwr::flux` and `sim::lwr::riemann`.
 //! - [`arz`]: the second-order Aw-Rascle-Zhang model with relaxation, its exact Riemann solvers
-//!   (classical and with AVs as moving bottlenecks), scheme and persistent noise (not yet wired
-//!   into [`Env`]).
-//! - [`flux`]: the Greenshields diagram, demand/supply, capacity scaling, the AV constraint
-//!   (F_alpha, rho_check, rho_hat).
-//! - [`riemann`]: exact Riemann solvers, classical and constrained by an AV (the test reference).
+//!   (classical and with AVs as moving bottlenecks), scheme and persistent noise; `arz::road`
+//!   is its step as a scenario's road.
 //! - `scenario`: the TOML schema, validation into [`Scenario`], [`ConfigError`], built-ins.
-//! - `solver`: struct-of-arrays state and the PDE step (Godunov + AV reconstruction).
+//! - `solver`: what the models share: the struct-of-arrays state, reset, capacity zones, and the
+//!   PDE step dispatched to the scenario's model (a third model is a new module folder).
 //! - `metrics`: [`StepMetrics`], the reward, the observation, [`EpisodeSummary`].
 //! - `env`: [`Simulation`] (raw PDE access), [`Env`] (Gymnasium-like), [`ActionError`].
 //! - `vec_env`: [`VecEnv`], batched environments with auto-reset and no allocation per step.
 //! - `record`: [`run_episode`] and [`EpisodeRecord`] for `learner simulate`.
 
 pub mod arz;
-pub mod flux;
-pub mod riemann;
+pub mod lwr;
+pub use lwr::{flux, riemann};
 
 mod env;
 mod metrics;

@@ -151,9 +151,13 @@ impl Hostile {
                     Err(end) => panic!("an honest batch was refused: {end:?}"),
                     Ok(true) => break,
                     Ok(false) if self.policy.version() > sent => {
+                        // The barrier of `sent` is over: the batch was used (status.json shows it
+                        // soon) or it went stale and its notice is still queued behind this
+                        // policy. Look for a moment only: this client sends no heartbeats, and
+                        // the learner drops a worker silent for `worker_timeout_secs` (10 s).
                         let (run, name) = (run.to_path_buf(), name.to_string());
                         let used = tokio::task::spawn_blocking(move || {
-                            wait_until(Duration::from_secs(10), || {
+                            wait_until(Duration::from_secs(2), || {
                                 read_status(&run).is_some_and(|s| {
                                     s["workers"].as_array().is_some_and(|ws| {
                                         ws.iter().any(|w| {
@@ -169,6 +173,9 @@ impl Hostile {
                         if used {
                             return;
                         }
+                        // Not used: send a fresh batch of the new version (a stale notice for
+                        // the old one, read later, only costs one more round).
+                        break;
                     }
                     Ok(false) => {}
                 }
