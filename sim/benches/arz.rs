@@ -6,6 +6,10 @@
 //! a raw step loop: a plain streaming update of two arrays of the same length (one read and one
 //! write per cell and variable, the floor an ARZ step cannot beat).
 //!
+//! Then `VecEnv` env-steps/s on `ring-stopgo` (200 cells, one AV, noise on; its decisions of 0.5
+//! and, for comparison, of 0.1), first and second order: auto-resets included, so every 40
+//! decisions (200 at 0.1) an episode's warm-up of 20 time units is simulated too.
+//!
 //! A bench binary (harness = false): it measures and prints, it never passes or fails on a
 //! wall-clock number. Figures are recorded in docs/benchmarks.md.
 
@@ -17,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use sim::arz::ArzParams;
 use sim::arz::noise::{NoiseSpec, PersistentNoise};
 use sim::arz::scheme::{Av, Boundary, Grid, Order, Scratch, step, to_conservative};
+use sim::{Scenario, VecEnv};
 
 /// Runs `f` for `budget` split in 10 rounds and returns the best round as (calls, seconds).
 fn time_for(budget: Duration, mut f: impl FnMut()) -> (u64, f64) {
@@ -160,6 +165,41 @@ fn main() {
         println!(
             "| {cells} | {first:.3e} | {second:.3e} | {:.2}x | {first_av:.3e} | {second_av:.3e} | {first_noise:.3e} | {raw:.3e} |",
             first / second
+        );
+    }
+
+    println!();
+    println!(
+        "| VecEnv, ring-stopgo (200 cells, 1 AV, noise), 16 envs, one core | decision | substeps | env-steps/s | PDE cell updates/s (warm-ups included) |"
+    );
+    println!("|---|---|---|---|---|");
+    let text = Scenario::load("ring-stopgo")
+        .expect("built-in")
+        .to_toml_string();
+    for (order, interval) in [(1, "0.5"), (2, "0.5"), (1, "0.1"), (2, "0.1")] {
+        let t = text
+            .replace("order = 1", &format!("order = {order}"))
+            .replace("interval = 0.5", &format!("interval = {interval}"));
+        let sc = Scenario::from_toml_str(&t, "ring-stopgo variant").expect("valid variant");
+        let n_envs = 16;
+        let mut v = VecEnv::new(&sc, n_envs, 0);
+        let actions = vec![0.57f32; n_envs * sc.act_dim()];
+        // One call is a whole episode of every env, so each call holds exactly one auto-reset
+        // (with its warm-up) per env and the best round cannot leave the warm-ups out.
+        let steps = sc.episode_steps() as u64;
+        let (calls, secs) = time_for(budget, || {
+            for _ in 0..steps {
+                v.step(&actions).expect("valid actions");
+            }
+            black_box(v.rewards());
+        });
+        let env_steps = (calls * steps * n_envs as u64) as f64 / secs;
+        // Per decision: its substeps, plus a share of the episode's warm-up.
+        let warm = sc.warmup_steps() as f64 / sc.episode_steps() as f64;
+        let cell_rate = env_steps * (sc.substeps() as f64 + warm) * sc.cells() as f64;
+        println!(
+            "| order {order} | {interval} | {} (+{warm:.0} of warm-up) | {env_steps:.3e} | {cell_rate:.3e} |",
+            sc.substeps()
         );
     }
 }

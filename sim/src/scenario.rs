@@ -1470,6 +1470,11 @@ impl Scenario {
         self.cfg.sensors
     }
 
+    /// PDE steps simulated at every reset before the episode starts (`[time] warmup` / dt).
+    pub fn warmup_steps(&self) -> usize {
+        self.cfg.warmup_steps
+    }
+
     /// The frame the observation's density bins are measured in (`[control] frame`).
     pub fn obs_frame(&self) -> crate::ObsFrame {
         self.cfg.frame
