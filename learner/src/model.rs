@@ -7,7 +7,8 @@ use crate::config::Activation;
 use crate::weights::PolicyArch;
 use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
 
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+/// ln(2 pi) / 2, the Gaussian log-density's constant.
+pub(crate) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
 
 /// tanh through one `exp` (libm's `tanhf`, which candle calls, is about three times slower and
 /// was 40% of an update); absolute error < 2e-7, relative error < 2e-5 (a cubic Taylor branch near

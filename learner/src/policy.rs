@@ -114,7 +114,8 @@ pub struct Policy {
     obs_scale: Vec<f32>,
 }
 
-const HALF_LN_2PI: f32 = 0.918_938_5;
+/// [`crate::model`]'s ln(2 pi) / 2 in f32 (the same f32 as the literal 0.918_938_5).
+const HALF_LN_2PI: f32 = crate::model::HALF_LN_2PI as f32;
 
 impl Policy {
     /// Builds the policy; fails when the weights' shapes do not match their architecture.

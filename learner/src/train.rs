@@ -177,13 +177,6 @@ pub fn mean_return(episodes: &[EpisodeSummary]) -> f64 {
     episodes.iter().map(|e| e.episode_return).sum::<f64>() / episodes.len() as f64
 }
 
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Trains PPO on `cfg.scenario` in this process. With `run_dir`, resumes from and writes
 /// checkpoints to `<run_dir>/checkpoints`. `on_update` is called after every update.
 pub fn train_local(
@@ -248,9 +241,9 @@ pub fn train_local_with(
     // Env and action-noise seeds depend on the version so that a resumed run does not replay
     // the episodes it has already seen.
     let v0 = learner.version();
-    let mut collector = Collector::new(&scenario, cfg.n_envs, mix(cfg.seed ^ mix(v0)));
+    let mut collector = Collector::new(&scenario, cfg.n_envs, sim::splitmix64(cfg.seed ^ sim::splitmix64(v0)));
     let mut rng =
-        ChaCha8Rng::seed_from_u64(mix(cfg.seed.wrapping_add(1) ^ mix(v0.wrapping_add(7))));
+        ChaCha8Rng::seed_from_u64(sim::splitmix64(cfg.seed.wrapping_add(1) ^ sim::splitmix64(v0.wrapping_add(7))));
     let eval_seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
         .map(|i| cfg.eval_seed + i)
         .collect();

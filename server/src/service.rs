@@ -172,12 +172,10 @@ pub const JOIN_TIMEOUT: Duration = Duration::from_secs(10);
 /// a few slots are plenty.
 const OUTBOUND_CAPACITY: usize = 4;
 
-/// SplitMix64: derives independent seeds from the master seed and a join index.
+/// Derives independent seeds from the master seed and a join index: the SplitMix64 output
+/// function of the seed xor the index's multiple of its gamma (`sim::splitmix64_mix`).
 pub fn derive_seed(seed: u64, stream: u64) -> u64 {
-    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    sim::splitmix64_mix(seed ^ stream.wrapping_mul(sim::SPLITMIX64_GAMMA))
 }
 
 type Outbound = mpsc::Sender<Result<v1::LearnerMessage, Status>>;

@@ -47,4 +47,4 @@ pub use scenario::{
     BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
     MAX_PROFILE_BINS, ModelKind, Scenario, ScenarioResolver, set_scenario_resolver,
 };
-pub use vec_env::{VecEnv, episode_seed};
+pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};

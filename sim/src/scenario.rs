@@ -1261,11 +1261,6 @@ impl Scenario {
         BUILTIN_NAMES
     }
 
-    /// The built-in scenario's TOML text, if `name` is one.
-    pub fn builtin_text(name: &str) -> Option<&'static str> {
-        BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
-    }
-
     /// Serializes the scenario; [`Scenario::from_toml_str`] reads it back to an equal scenario.
     pub fn to_toml_string(&self) -> String {
         toml::to_string(&self.raw).unwrap_or_else(|e| format!("# cannot serialize scenario: {e}\n"))

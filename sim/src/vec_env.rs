@@ -12,13 +12,23 @@ use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
 use crate::scenario::Scenario;
 use crate::solver::{self, Batch};
 
-/// SplitMix64 finaliser (Steele, Lea & Flood 2014): a bijective mix of 64 bits.
+/// The golden-ratio increment of SplitMix64 (Steele, Lea & Flood, "Fast splittable
+/// pseudorandom number generators", OOPSLA 2014).
+pub const SPLITMIX64_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The SplitMix64 output function (Steele, Lea & Flood 2014): a bijective mix of 64 bits.
 #[inline]
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+pub fn splitmix64_mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// One SplitMix64 step from state `z`: the mix of `z + gamma`. Every seed derivation of the
+/// workspace (episode seeds here, the local trainer's, the service's per-worker seeds) uses it.
+#[inline]
+pub fn splitmix64(z: u64) -> u64 {
+    splitmix64_mix(z.wrapping_add(SPLITMIX64_GAMMA))
 }
 
 /// The reset seed of episode `k` of env `e` in a [`VecEnv`] built with `seed`.
@@ -251,5 +261,22 @@ impl VecEnv {
             + self.acc.capacity() * size_of::<EpisodeAcc>()
             + self.steps.capacity() * size_of::<u32>()
             + self.episode.capacity() * size_of::<u64>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reference outputs of SplitMix64 from state 0 (Vigna's splitmix64.c): the state
+    /// advances by gamma and each output is the mix of the state.
+    #[test]
+    fn splitmix64_matches_the_reference_sequence() {
+        assert_eq!(splitmix64(0), 0xE220_A839_7B1D_CDAF);
+        assert_eq!(splitmix64(SPLITMIX64_GAMMA), 0x6E78_9E6A_A1B9_65F4);
+        assert_eq!(
+            splitmix64_mix(SPLITMIX64_GAMMA.wrapping_mul(3)),
+            0x06C4_5D18_8009_454F
+        );
     }
 }
