@@ -794,20 +794,14 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
                 ));
             }
         };
-        if is_arz {
-            // alpha = 0: an AV that cannot be passed (a single-lane road).
-            if !(a.alpha.is_finite() && a.alpha >= 0.0 && a.alpha < 1.0) {
-                return Err(c.err(
-                    format!("{f}.alpha"),
-                    a.alpha,
-                    "a lane fraction in [0, 1) (0: an AV that cannot be passed)",
-                ));
-            }
-        } else if !(a.alpha.is_finite() && a.alpha > 0.0 && a.alpha < 1.0) {
+        // alpha = 0: an AV that cannot be passed (a single-lane road), in both models. For LWR
+        // the constraint's formulas hold at alpha = 0 (F_0 = 0, rho_check = 0: vacuum ahead,
+        // rho_hat = rho_max (1 - V / V_max) behind, Delle Monache & Goatin 2014).
+        if !(a.alpha.is_finite() && a.alpha >= 0.0 && a.alpha < 1.0) {
             return Err(c.err(
                 format!("{f}.alpha"),
                 a.alpha,
-                "a lane fraction in the open interval (0, 1) (alpha = 0, an AV that cannot be passed, needs [model] kind = \"arz\")",
+                "a lane fraction in [0, 1) (0: an AV that cannot be passed)",
             ));
         }
         let speed = c.within(&format!("{f}.speed"), a.speed, 0.0, v_max)?;

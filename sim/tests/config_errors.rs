@@ -67,11 +67,14 @@ fn cells_not_positive() {
 }
 
 #[test]
-fn alpha_outside_open_interval() {
-    for bad in ["0.0", "1.0", "1.5", "-0.2"] {
+fn alpha_outside_its_interval() {
+    for bad in ["1.0", "1.5", "-0.2"] {
         let m = err(&GOOD.replace("alpha = 0.6", &format!("alpha = {bad}")));
-        assert_names(&m, &["av[0].alpha", bad.trim_end_matches(".0"), "(0, 1)"]);
+        assert_names(&m, &["av[0].alpha", bad.trim_end_matches(".0"), "[0, 1)"]);
     }
+    // alpha = 0 (an AV that cannot be passed) is allowed in LWR as in ARZ.
+    sim::Scenario::from_toml_str(&GOOD.replace("alpha = 0.6", "alpha = 0.0"), "t.toml")
+        .expect("alpha = 0 loads");
 }
 
 #[test]

@@ -157,6 +157,49 @@ fn non_classical_at_jam_head() {
 }
 
 #[test]
+fn an_av_that_cannot_be_passed_is_a_moving_wall() {
+    // alpha = 0: F_0 = 0, rho_check = 0, rho_hat = 1 - V. Uniform 0.35 and V = 0.3: the platoon
+    // behind drives at V at rho_hat = 0.7 (a shock upstream), and ahead of the AV a vacuum opens
+    // up to the tail of the traffic, which leaves at v(0.35) = 0.65.
+    let c = Riemann {
+        rl: 0.35,
+        rr: 0.35,
+        x0: 0.3,
+        t_end: 0.8,
+        av: Some((0.0, 0.3)),
+    };
+    let e = check_av_case("alpha = 0", &c);
+    assert!(e[1] < 2e-3, "{e:?}");
+    // Nothing passes: between the AV's cell and the traffic's tail the road stays empty, up to
+    // the exponentially small remnant (~1e-9 vehicles at 200 cells) that the upwind scheme
+    // leaves of the initial data there as it drains; a leak through the AV would carry flux.
+    for n in [200usize, 400] {
+        let r = c.run(n);
+        let y = r.av_position.unwrap();
+        let tail = c.x0 + 0.65 * c.t_end;
+        let dx = 1.0 / n as f64;
+        let (lo, hi) = (((y / dx) as usize) + 2, ((tail / dx) as usize).saturating_sub(4));
+        assert!(lo < hi, "no vacuum zone to check at {n} cells");
+        let leaked: f64 = r.rho[lo..hi].iter().sum::<f64>() * dx;
+        assert!(leaked < 1e-6, "{n} cells: {leaked} vehicles passed an alpha = 0 AV");
+    }
+}
+
+#[test]
+fn an_av_that_cannot_be_passed_in_a_dissolving_jam() {
+    // alpha = 0 in the jam head 0.8 -> 0.1 (the AV's cell above rho_hat = 0.7 at first).
+    let c = Riemann {
+        rl: 0.8,
+        rr: 0.1,
+        x0: 0.3,
+        t_end: 0.6,
+        av: Some((0.0, 0.3)),
+    };
+    let e = check_av_case("alpha = 0, jam head", &c);
+    assert!(e[1] < 3e-3, "{e:?}");
+}
+
+#[test]
 fn av_slowed_by_congestion() {
     // 0.9 -> 0.6 with V = 0.7 > v(0.6) = 0.4: the AV just follows traffic at 0.4.
     let c = Riemann {

@@ -18,6 +18,8 @@ pub struct Riemann {
 /// Result of one numerical run against the exact solution.
 pub struct Run {
     pub l1: f64,
+    /// The numerical densities at t_end.
+    pub rho: Vec<f64>,
     pub av_position: Option<f64>,
     pub exact_av_position: Option<f64>,
     pub dx: f64,
@@ -70,6 +72,7 @@ impl Riemann {
             * dx;
         Run {
             l1,
+            rho: sim.density().to_vec(),
             av_position: self.av.map(|_| sim.av_positions()[0]),
             exact_av_position: self.av.map(|_| self.x0 + exact.av_speed * self.t_end),
             dx,
