@@ -248,7 +248,7 @@ fn bad_arz_parameters_are_refused_naming_field_and_value() {
             "model.tau",
             "(set)",
         ),
-        ("", 0.0, "av[0].alpha", "0"),
+        ("", 1.0, "av[0].alpha", "1"),
     ];
     for (model, alpha, field, value) in cases {
         let err = Scenario::from_toml_str(&base(model, alpha), "bad.toml").unwrap_err();
