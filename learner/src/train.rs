@@ -241,9 +241,14 @@ pub fn train_local_with(
     // Env and action-noise seeds depend on the version so that a resumed run does not replay
     // the episodes it has already seen.
     let v0 = learner.version();
-    let mut collector = Collector::new(&scenario, cfg.n_envs, sim::splitmix64(cfg.seed ^ sim::splitmix64(v0)));
-    let mut rng =
-        ChaCha8Rng::seed_from_u64(sim::splitmix64(cfg.seed.wrapping_add(1) ^ sim::splitmix64(v0.wrapping_add(7))));
+    let mut collector = Collector::new(
+        &scenario,
+        cfg.n_envs,
+        sim::splitmix64(cfg.seed ^ sim::splitmix64(v0)),
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(sim::splitmix64(
+        cfg.seed.wrapping_add(1) ^ sim::splitmix64(v0.wrapping_add(7)),
+    ));
     let eval_seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
         .map(|i| cfg.eval_seed + i)
         .collect();

@@ -316,8 +316,14 @@ fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
             100.0 * (speed / nc_speed - 1.0),
         );
         assert!(m > 2.5 * se && m > 0.0, "return {m:+.4} (se {se:.4})");
-        assert!(better >= 14, "better than no control on only {better} of 16");
-        assert!(std < 0.75 * nc_std, "speed std {std:.4} vs no control {nc_std:.4}");
+        assert!(
+            better >= 14,
+            "better than no control on only {better} of 16"
+        );
+        assert!(
+            std < 0.75 * nc_std,
+            "speed std {std:.4} vs no control {nc_std:.4}"
+        );
         assert!(
             (speed / nc_speed - 1.0).abs() < 0.05,
             "AV speed {speed:.4} vs no control {nc_speed:.4}"

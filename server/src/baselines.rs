@@ -467,7 +467,10 @@ mod tests {
             0.3f32 as f64
         );
         // AV in the last bin: nothing ahead on an open road, bin 0 on a ring.
-        assert_eq!(max_density_ahead(&obs(&bins, 0.99), &road(false), 0, 0.2), 0.0);
+        assert_eq!(
+            max_density_ahead(&obs(&bins, 0.99), &road(false), 0, 0.2),
+            0.0
+        );
         assert_eq!(
             max_density_ahead(&obs(&bins, 0.99), &road(true), 0, 0.2),
             0.9f32 as f64

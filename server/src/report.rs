@@ -158,7 +158,11 @@ pub fn paired(a: &ControllerEval, b: &ControllerEval, m: Metric) -> (f64, f64, u
         return (f64::NAN, f64::NAN, 0);
     }
     let (mean, std) = mean_std(&d);
-    let se = if n > 1 { std / (n as f64).sqrt() } else { f64::NAN };
+    let se = if n > 1 {
+        std / (n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
     (mean, se, d.iter().filter(|&&x| x > 0.0).count())
 }
 
@@ -550,8 +554,17 @@ mod tests {
         assert!((se - (8.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-12, "{se}");
         assert_eq!(better, 3);
         let md = metrics_md("t", &[base, ppo]);
-        let row = md.lines().find(|l| l.starts_with("| ppo | +1.0000 ± 0.8165")).expect(&md);
-        assert!(row.contains("| 3 of 4 |") && row.contains("+40.0%"), "{row}");
-        assert!(!md.lines().any(|l| l.starts_with("| no-control | +")), "{md}");
+        let row = md
+            .lines()
+            .find(|l| l.starts_with("| ppo | +1.0000 ± 0.8165"))
+            .expect(&md);
+        assert!(
+            row.contains("| 3 of 4 |") && row.contains("+40.0%"),
+            "{row}"
+        );
+        assert!(
+            !md.lines().any(|l| l.starts_with("| no-control | +")),
+            "{md}"
+        );
     }
 }

@@ -851,7 +851,9 @@ frame = "{frame}"
         observe(road.config(), &rho, &[0.3], &[0.5], &mut out);
         assert!((out[0] - 0.05).abs() < 1e-6, "{out:?}");
         let open = text("av").replace("boundary = \"ring\"", "boundary = \"open\"");
-        let err = Scenario::from_toml_str(&open, "frame").unwrap_err().to_string();
+        let err = Scenario::from_toml_str(&open, "frame")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("control.frame"), "{err}");
     }
 }

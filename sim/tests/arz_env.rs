@@ -294,13 +294,19 @@ fn open_road_avs_enter_when_the_warm_up_ends() {
         env.reset(seed);
         slow.reset(seed);
         let y = env.av_positions()[0];
-        assert!((0.1..=0.3).contains(&y), "seed {seed}: AV at {y} after the warm-up");
+        assert!(
+            (0.1..=0.3).contains(&y),
+            "seed {seed}: AV at {y} after the warm-up"
+        );
         let (mut fast, mut held) = (0.0, 0.0);
         for _ in 0..10 {
             fast += env.step(&[1.0]).unwrap().metrics.avg_speed / 10.0;
             held += slow.step(&[0.1]).unwrap().metrics.avg_speed / 10.0;
         }
-        assert!(env.av_positions()[0] < sc.length(), "seed {seed}: left the road in 1 time unit");
+        assert!(
+            env.av_positions()[0] < sc.length(),
+            "seed {seed}: left the road in 1 time unit"
+        );
         println!("seed {seed}: traffic's mean speed {held:.4} behind a crawling AV, {fast:.4}");
         assert!(held < fast - 0.01, "{held} vs {fast}");
     }

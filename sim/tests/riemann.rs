@@ -178,10 +178,16 @@ fn an_av_that_cannot_be_passed_is_a_moving_wall() {
         let y = r.av_position.unwrap();
         let tail = c.x0 + 0.65 * c.t_end;
         let dx = 1.0 / n as f64;
-        let (lo, hi) = (((y / dx) as usize) + 2, ((tail / dx) as usize).saturating_sub(4));
+        let (lo, hi) = (
+            ((y / dx) as usize) + 2,
+            ((tail / dx) as usize).saturating_sub(4),
+        );
         assert!(lo < hi, "no vacuum zone to check at {n} cells");
         let leaked: f64 = r.rho[lo..hi].iter().sum::<f64>() * dx;
-        assert!(leaked < 1e-6, "{n} cells: {leaked} vehicles passed an alpha = 0 AV");
+        assert!(
+            leaked < 1e-6,
+            "{n} cells: {leaked} vehicles passed an alpha = 0 AV"
+        );
     }
 }
 
