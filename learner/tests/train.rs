@@ -92,6 +92,19 @@ fn std_dev(x: &[f64]) -> f64 {
     (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() as f64 - 1.0).max(1.0)).sqrt()
 }
 
+/// Episode-by-episode return differences a - b over the same seeds: their mean, its standard
+/// error, and how many episodes `a` won.
+fn paired(a: &[EpisodeSummary], b: &[EpisodeSummary]) -> (f64, f64, usize) {
+    let d: Vec<f64> = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| x.episode_return - y.episode_return)
+        .collect();
+    let m = d.iter().sum::<f64>() / d.len() as f64;
+    let se = std_dev(&d) / (d.len() as f64).sqrt();
+    (m, se, d.iter().filter(|&&x| x > 0.0).count())
+}
+
 /// The PPO settings the learning test and the default `learner train` run use on shockwave:
 /// CleanRL's defaults with a larger learning rate (1e-3) and a wider initial action noise
 /// (log-std -0.5), 32 environments x 128 steps per batch. Sized with
@@ -157,17 +170,6 @@ fn it_learns_on_the_shockwave_scenario() {
         })
         .collect();
     let rnd = random.iter().sum::<f64>() / 3.0;
-    let paired = |a: &[EpisodeSummary], b: &[EpisodeSummary]| {
-        let d: Vec<f64> = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| x.episode_return - y.episode_return)
-            .collect();
-        let m = d.iter().sum::<f64>() / d.len() as f64;
-        let se = std_dev(&d) / (d.len() as f64).sqrt();
-        (m, se, d.iter().filter(|&&x| x > 0.0).count())
-    };
-
     // (initial policy's episodes, trained policy's episodes) per training seed.
     let runs: Vec<(Vec<EpisodeSummary>, Vec<EpisodeSummary>)> = std::thread::scope(|scope| {
         let handles: Vec<_> = [1u64, 2, 3]
@@ -297,14 +299,7 @@ fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
         handles.into_iter().map(|h| h.join().unwrap()).collect()
     });
     for run in &trained {
-        let d: Vec<f64> = run
-            .iter()
-            .zip(&no_control)
-            .map(|(t, n)| t.episode_return - n.episode_return)
-            .collect();
-        let m = d.iter().sum::<f64>() / d.len() as f64;
-        let se = std_dev(&d) / (d.len() as f64).sqrt();
-        let better = d.iter().filter(|&&x| x > 0.0).count();
+        let (m, se, better) = paired(run, &no_control);
         let std = mean(run, |e| e.vehicle_speed_std);
         let speed = mean(run, |e| e.ego_speed);
         println!(

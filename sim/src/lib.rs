@@ -1,7 +1,8 @@
 //! `sim`: traffic models with autonomous vehicles (AVs) as moving bottlenecks (the LWR PDE-ODE
 //! model of the paper and the second-order Aw-Rascle-Zhang model), validated against exact
-//! Riemann solutions, and the reinforcement-learning environment built on them (observation, action, reward and metrics of the paper's MDP, section 3;
-//! docs/scenarios.md, "The environment").
+//! Riemann solutions, and the reinforcement-learning environment built on them (observation,
+//! action, reward and metrics of the paper's MDP, section 3; docs/scenarios.md, "The
+//! environment").
 //!
 //! Human traffic is the LWR conservation law rho_t + f(rho)_x = 0 with the Greenshields flux,
 //! solved by the Godunov (supply/demand) scheme; each AV is an ODE dy/dt = min(V, v(rho(y+)))

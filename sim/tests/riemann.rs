@@ -99,8 +99,9 @@ fn check_av_case(name: &str, c: &Riemann) -> Vec<f64> {
 
 #[test]
 fn non_classical_design_worked_case() {
-    // Worked by hand (Delle Monache & Goatin 2014): uniform 0.35, V = 0.3, alpha = 0.6. The exact solution holds rho_hat
-    // behind the AV and rho_check ahead; the scheme must switch free flow to the congested branch.
+    // Worked by hand (Delle Monache & Goatin 2014): uniform 0.35, V = 0.3, alpha = 0.6. The
+    // exact solution holds rho_hat behind the AV and rho_check ahead; the scheme must switch free
+    // flow to the congested branch.
     let c = Riemann {
         rl: 0.35,
         rr: 0.35,

@@ -143,8 +143,8 @@ mod tests {
 
     #[test]
     fn design_worked_values() {
-        // Worked by hand from the formulas above: V = 0.3, alpha = 0.6 gives F_alpha = 0.0735, rho_check = 0.128641,
-        // rho_hat = 0.571359, and the chord between them has slope V.
+        // Worked by hand from the formulas above: V = 0.3, alpha = 0.6 gives F_alpha = 0.0735,
+        // rho_check = 0.128641, rho_hat = 0.571359, and the chord between them has slope V.
         let fd = Greenshields::NORMALIZED;
         let c = Constraint::new(&fd, 0.6, 0.3);
         assert!((c.f_alpha - 0.0735).abs() < 1e-12);

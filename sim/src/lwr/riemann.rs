@@ -1,7 +1,8 @@
 //! Exact Riemann solvers: the classical LWR one and the one constrained by an AV.
 //!
 //! The classical solver is the entropy solution of rho_t + f(rho)_x = 0 with Greenshields f and
-//! data (rl, rr) at x = 0 (Lax-Oleinik; docs/scenarios.md, "Can control help?"): a shock of speed V_max (1 - (rl + rr) / rho_max)
+//! data (rl, rr) at x = 0 (the Lax-Oleinik entropy solution; LeVeque, "Finite Volume Methods
+//! for Hyperbolic Problems", 2002, ch. 11): a shock of speed V_max (1 - (rl + rr) / rho_max)
 //! when rl < rr, a rarefaction rho(xi) = (rho_max / 2)(1 - xi / V_max) between f'(rl) and f'(rr)
 //! when rl > rr.
 //!

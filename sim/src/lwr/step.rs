@@ -4,8 +4,8 @@
 //! step and allocates nothing.
 //!
 //! Per time step (dt fixed by the validated configuration, V_max dt / dx <= cfl < 1):
-//! 1. face fluxes F_{j-1/2} = min(D_{j-1}(rho_{j-1}), S_j(rho_j)) (Godunov in supply/demand form, Lebacque 1996; each
-//!    side with its own capacity, the discontinuous-flux Godunov);
+//! 1. face fluxes F_{j-1/2} = min(D_{j-1}(rho_{j-1}), S_j(rho_j)) (Godunov in supply/demand
+//!    form, Lebacque 1996; each side with its own capacity, the discontinuous-flux Godunov);
 //! 2. boundary faces: periodic on a ring; on an open road min(D_in(t), S(rho_1)) upstream and
 //!    min(D(rho_N), S_out(t)) downstream, with D_in = D(rho_1), S_out = S(rho_N) (ghost cells that
 //!    copy the edge cells: transparent ends) when no `[inflow]`/`[outflow]` table is given; with
