@@ -32,10 +32,10 @@ if [ -n "$bin_dir" ]; then
         [ -x "$out/$b" ] || { echo "build-image.sh: $out/$b is missing or not executable" >&2; exit 2; }
     done
 elif [ "$profile" = release ]; then
-    cargo build --release -p server -p worker --bins
+    cargo build --release -p learner-cli -p worker --bins
     out=target/release
 else
-    cargo build -p server -p worker --bins
+    cargo build -p learner-cli -p worker --bins
     out=target/debug
 fi
 

@@ -15,6 +15,7 @@ data:
     seed = 1
     n_envs = 16
     rollout_steps = 64
+    batches_per_update = 2
     total_env_steps = 2_000_000
     checkpoint_every = 10
     keep_checkpoints = 3

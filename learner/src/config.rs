@@ -378,6 +378,13 @@ pub struct TrainConfig {
     pub n_envs: usize,
     /// Control steps per environment in one batch.
     pub rollout_steps: usize,
+    /// Batches of `n_envs x rollout_steps` samples in one update. `learner train --local` runs
+    /// this many collectors side by side, seeded as that many workers would be; the learner
+    /// service updates on this many batches no more than `max_policy_lag` behind (async), or on
+    /// one batch of the current version from every worker that was sent it, at least this many
+    /// (sync: the run waits for its fleet; fewer only when the barrier times out). With this
+    /// many workers both paths train alike.
+    pub batches_per_update: usize,
     /// Stop after this many env steps (summed over environments).
     pub total_env_steps: u64,
     /// PPO hyper-parameters.
@@ -403,6 +410,7 @@ impl Default for TrainConfig {
             seed: 1,
             n_envs: 16,
             rollout_steps: 128,
+            batches_per_update: 1,
             total_env_steps: 200_000,
             ppo: PpoConfig::default(),
             checkpoint_every: 10,
@@ -442,6 +450,14 @@ impl TrainConfig {
                 "rollout_steps",
                 self.rollout_steps,
                 "1..=1000000 steps",
+            ));
+        }
+        if self.batches_per_update == 0 || self.batches_per_update > 4096 {
+            return Err(invalid(
+                origin,
+                "batches_per_update",
+                self.batches_per_update,
+                "1..=4096 batches",
             ));
         }
         if self.total_env_steps == 0 {

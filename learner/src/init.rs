@@ -3,6 +3,7 @@
 //! Draw a Gaussian matrix, orthonormalise it (QR with a positive diagonal in R, here by modified
 //! Gram-Schmidt in f64), scale by the gain. For a weight `[out, in]` the rows are orthonormal when
 //! `out <= in` and the columns are when `out >= in`: `W W^T = gain^2 I` or `W^T W = gain^2 I`.
+//! `[out, in]` is also `candle_nn::Linear`'s layout, so the matrix is used as drawn.
 
 use rand::Rng;
 use rand_distr::StandardNormal;

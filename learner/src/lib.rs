@@ -1,6 +1,7 @@
 //! `learner`: PPO actor-critic on candle (CPU) for the wavebreak traffic-control problem: the
-//! policy, the update, the observation normaliser, versioned weights, checkpoints, and a
-//! single-process training loop over `sim::VecEnv`.
+//! policy, the update, the observation normaliser, versioned weights, checkpoints, and the
+//! training loop over a source of batches (in-process collectors, or the learner service's
+//! remote workers).
 //!
 //! It follows CleanRL's `ppo_continuous_action.py`: Gaussian policy with a state-independent
 //! log-std, GAE, clipped surrogate, optional value clipping, entropy bonus, per-minibatch advantage
@@ -8,9 +9,10 @@
 //! annealing, observation and reward normalisation. What candle-nn lacks (orthogonal init,
 //! gradient clipping, an Adam whose moments can be saved) is written here, small and tested.
 //!
-//! This crate knows nothing of the network, gRPC or async: the server broadcasts the bytes of
-//! [`PolicyWeights::to_bytes`] and feeds [`PpoLearner::update`] the [`Rollout`]s its workers
-//! produced with [`Collector`]; everything here is synchronous, seeded and deterministic.
+//! This crate knows nothing of the network, gRPC or async: the server implements
+//! [`BatchSource`] over its workers (it broadcasts the bytes of [`PolicyWeights::to_bytes`] and
+//! hands the loop the [`Rollout`]s they produced with [`Collector`]); everything here is
+//! synchronous, seeded and deterministic.
 //!
 //! # Layout
 //! - [`config`]: [`PpoConfig`], [`TrainConfig`] (serde/TOML, validated), [`ConfigError`].
@@ -26,7 +28,8 @@
 //! - [`ppo`]: [`PpoLearner`] and the update, [`UpdateStats`], [`LearnerError`].
 //! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
 //! - [`collect`]: [`Collector`], `VecEnv` + `Policy` -> `Rollout` with reused buffers.
-//! - [`train`]: [`train_local`] (and [`train_local_with`]), [`evaluate`], [`EpisodeMeans`].
+//! - [`train`]: the training loop, once ([`Trainer::run`] over a [`BatchSource`]); the
+//!   in-process source [`LocalSource`]; [`train_local`], [`evaluate`], [`EpisodeMeans`].
 
 pub mod checkpoint;
 pub mod collect;
@@ -53,7 +56,8 @@ pub use policy::{ActBatch, ActMode, Policy, PolicyError};
 pub use ppo::{LearnerError, PpoLearner, UpdateStats};
 pub use rollout::{Rollout, RolloutError, compute_gae};
 pub use train::{
-    EpisodeMeans, TrainOutcome, UpdateReport, deterministic_controller, evaluate, mean_return,
-    train_local, train_local_with,
+    Batch, BatchRecord, BatchSource, EpisodeMeans, FailedUpdate, Gathered, Limits, LocalSource,
+    Observer, TrainError, TrainOutcome, Trainer, UpdateReport, deterministic_controller, evaluate,
+    mean_return, stream_seeds, train_local, train_local_with,
 };
 pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

@@ -1,11 +1,23 @@
 //! The trainable actor-critic on candle, and the PPO loss as a pure function of tensors.
 //!
-//! Parameters live in `Var`s in the canonical order of [`PolicyArch::param_specs`], so gradients,
-//! Adam moments and the serialised weights all line up by index.
+//! The networks are `candle_nn::Linear` layers whose variables a `candle_nn::VarMap` holds under
+//! the names of the weights file ([`PolicyArch::param_specs`]):
+//!
+//! ```text
+//! actor.0.weight  actor.0.bias  ...  actor.L.weight  actor.L.bias   (L = actor_hidden.len())
+//! actor.log_std
+//! critic.0.weight critic.0.bias ...  critic.L.weight critic.L.bias  (L = critic_hidden.len())
+//! ```
+//!
+//! A weight is `[out, in]`, the layout of both `Linear` (`y = x W^T + b`) and the safetensors
+//! file, so parameters go in and out without a transpose or a renaming. [`ActorCritic::vars`]
+//! lists the same variables in `param_specs` order, the order in which gradients, gradient
+//! clipping, Adam moments and the serialised weights line up by index.
 
 use crate::config::Activation;
 use crate::weights::PolicyArch;
 use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
+use candle_nn::{Init, Linear, Module, VarBuilder, VarMap};
 
 /// ln(2 pi) / 2, the Gaussian log-density's constant.
 pub(crate) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -61,8 +73,16 @@ impl CustomOp1 for FastTanh {
 pub struct ActorCritic {
     /// Shape of the network.
     pub arch: PolicyArch,
-    /// One `Var` per parameter, in [`PolicyArch::param_specs`] order.
-    pub vars: Vec<Var>,
+    /// Every variable, by name (the names of [`PolicyArch::param_specs`]).
+    varmap: VarMap,
+    /// The same variables in [`PolicyArch::param_specs`] order.
+    vars: Vec<Var>,
+    /// Hidden layers then the mean head.
+    actor: Vec<Linear>,
+    /// `[act_dim]`, the value of `actor.log_std`.
+    log_std: Tensor,
+    /// Hidden layers then the value head (one output).
+    critic: Vec<Linear>,
 }
 
 /// What one forward pass of a minibatch gives.
@@ -75,32 +95,97 @@ pub struct Forward {
     pub value: Tensor,
 }
 
+/// The `Linear` layers of an MLP `fan_in -> hidden... -> out`, named `{vb prefix}.{i}.weight`
+/// (`[out_i, in_i]`) and `.bias` (`[out_i]`). `candle_nn::linear` would draw its own (Kaiming)
+/// initial values; these variables start at zero and [`ActorCritic::set`] fills them, because the
+/// initialisation is the orthogonal one of [`crate::init`], done on host buffers.
+fn mlp(vb: &VarBuilder, fan_in: usize, hidden: &[usize], out: usize) -> Result<Vec<Linear>> {
+    let mut fan_in = fan_in;
+    let mut layers = Vec::with_capacity(hidden.len() + 1);
+    for (i, &width) in hidden.iter().chain(std::iter::once(&out)).enumerate() {
+        let vb = vb.pp(i);
+        let w = vb.get_with_hints((width, fan_in), "weight", Init::Const(0.0))?;
+        let b = vb.get_with_hints(width, "bias", Init::Const(0.0))?;
+        layers.push(Linear::new(w, Some(b)));
+        fan_in = width;
+    }
+    Ok(layers)
+}
+
 impl ActorCritic {
-    /// Builds `Var`s holding `params` (same order and element counts as the specs) in `dtype`.
+    /// Builds the layers in `dtype` and sets them to `params` (same order and element counts as
+    /// [`PolicyArch::param_specs`]).
     pub fn new(
         arch: &PolicyArch,
         params: &[Vec<f32>],
         dtype: DType,
         device: &Device,
     ) -> Result<ActorCritic> {
-        let vars = arch
-            .param_specs()
-            .iter()
-            .zip(params)
-            .map(|((_, shape), data)| {
-                Var::from_tensor(
-                    &Tensor::from_slice(data, shape.as_slice(), device)?.to_dtype(dtype)?,
-                )
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(ActorCritic {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, dtype, device);
+        let actor = mlp(
+            &vb.pp("actor"),
+            arch.obs_dim,
+            &arch.actor_hidden,
+            arch.act_dim,
+        )?;
+        let log_std = vb
+            .pp("actor")
+            .get_with_hints(arch.act_dim, "log_std", Init::Const(0.0))?;
+        let critic = mlp(&vb.pp("critic"), arch.obs_dim, &arch.critic_hidden, 1)?;
+        let vars = {
+            let by_name = varmap
+                .data()
+                .lock()
+                .map_err(|_| candle_core::Error::Msg("the VarMap's lock is poisoned".into()))?;
+            let specs = arch.param_specs();
+            if by_name.len() != specs.len() {
+                candle_core::bail!(
+                    "the layers hold {} variables, the architecture {}",
+                    by_name.len(),
+                    specs.len()
+                );
+            }
+            specs
+                .iter()
+                .map(|(name, _)| {
+                    by_name.get(name).cloned().ok_or_else(|| {
+                        candle_core::Error::Msg(format!("no variable named `{name}`"))
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?
+        };
+        let model = ActorCritic {
             arch: arch.clone(),
+            varmap,
             vars,
-        })
+            actor,
+            log_std,
+            critic,
+        };
+        model.set(params)?;
+        Ok(model)
     }
 
-    /// Overwrites every parameter from host buffers.
+    /// The variables in [`PolicyArch::param_specs`] order (gradients are read in this order).
+    pub fn vars(&self) -> &[Var] {
+        &self.vars
+    }
+
+    /// The variables by name.
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// Overwrites every parameter from host buffers ([`PolicyArch::param_specs`] order).
     pub fn set(&self, params: &[Vec<f32>]) -> Result<()> {
+        if params.len() != self.vars.len() {
+            candle_core::bail!(
+                "{} parameter buffers for {} variables",
+                params.len(),
+                self.vars.len()
+            );
+        }
         for (var, data) in self.vars.iter().zip(params) {
             let t = Tensor::from_slice(data, var.shape(), var.device())?.to_dtype(var.dtype())?;
             var.set(&t)?;
@@ -108,13 +193,11 @@ impl ActorCritic {
         Ok(())
     }
 
-    fn mlp(&self, x: &Tensor, first_var: usize, n_layers: usize) -> Result<Tensor> {
+    fn mlp(&self, x: &Tensor, layers: &[Linear]) -> Result<Tensor> {
         let mut h = x.clone();
-        for l in 0..n_layers {
-            let w = self.vars[first_var + 2 * l].as_tensor();
-            let b = self.vars[first_var + 2 * l + 1].as_tensor();
-            h = h.matmul(&w.t()?)?.broadcast_add(b)?;
-            if l + 1 < n_layers {
+        for (l, layer) in layers.iter().enumerate() {
+            h = layer.forward(&h)?;
+            if l + 1 < layers.len() {
                 h = match self.arch.activation {
                     Activation::Tanh => h.apply_op1(FastTanh)?,
                     Activation::Relu => h.relu()?,
@@ -126,15 +209,11 @@ impl ActorCritic {
 
     /// Runs both networks on `obs` (`[B, obs_dim]`, already normalised).
     pub fn forward(&self, obs: &Tensor) -> Result<Forward> {
-        let n_actor = self.arch.actor_hidden.len() + 1;
-        let mean = self.mlp(obs, 0, n_actor)?;
-        let ls = self.arch.log_std_index();
-        let value = self
-            .mlp(obs, ls + 1, self.arch.critic_hidden.len() + 1)?
-            .squeeze(1)?;
+        let mean = self.mlp(obs, &self.actor)?;
+        let value = self.mlp(obs, &self.critic)?.squeeze(1)?;
         Ok(Forward {
             mean,
-            log_std: self.vars[ls].as_tensor().clone(),
+            log_std: self.log_std.clone(),
             value,
         })
     }
@@ -241,6 +320,154 @@ pub fn ppo_loss(c: &LossCoefs, x: &LossInputs<'_>) -> Result<Losses> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::normalize::RunningMeanStd;
+    use crate::policy::{ActBatch, ActMode, Policy};
+    use crate::weights::PolicyWeights;
+    use rand::SeedableRng;
+
+    /// A small network with every parameter set by a formula of its tensor and element index, so
+    /// that a weight read from the wrong tensor, or transposed, changes the outputs.
+    fn known_weights(activation: Activation) -> PolicyWeights {
+        let arch = PolicyArch {
+            obs_dim: 3,
+            act_dim: 2,
+            actor_hidden: vec![4, 5],
+            critic_hidden: vec![4],
+            activation,
+            obs_clip: 10.0,
+        };
+        let params = arch
+            .param_specs()
+            .iter()
+            .enumerate()
+            .map(|(k, (_, shape))| {
+                let n: usize = shape.iter().product();
+                (0..n)
+                    .map(|i| (0.37 * (k * 31 + i) as f32 + 0.11).sin() * 0.8)
+                    .collect()
+            })
+            .collect();
+        PolicyWeights {
+            version: 7,
+            arch,
+            params,
+            obs_rms: RunningMeanStd::new(3),
+        }
+    }
+
+    #[test]
+    fn variable_names_are_the_weights_file_names() {
+        let arch = PolicyArch {
+            obs_dim: 52,
+            act_dim: 1,
+            actor_hidden: vec![64, 64],
+            critic_hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            obs_clip: 10.0,
+        };
+        let want = [
+            ("actor.0.weight", vec![64, 52]),
+            ("actor.0.bias", vec![64]),
+            ("actor.1.weight", vec![64, 64]),
+            ("actor.1.bias", vec![64]),
+            ("actor.2.weight", vec![1, 64]),
+            ("actor.2.bias", vec![1]),
+            ("actor.log_std", vec![1]),
+            ("critic.0.weight", vec![64, 52]),
+            ("critic.0.bias", vec![64]),
+            ("critic.1.weight", vec![64, 64]),
+            ("critic.1.bias", vec![64]),
+            ("critic.2.weight", vec![1, 64]),
+            ("critic.2.bias", vec![1]),
+        ];
+        let specs = arch.param_specs();
+        let params: Vec<Vec<f32>> = specs
+            .iter()
+            .map(|(_, s)| vec![0.5; s.iter().product()])
+            .collect();
+        let model = ActorCritic::new(&arch, &params, DType::F32, &Device::Cpu).unwrap();
+        // The VarMap holds exactly these names and shapes ...
+        let by_name = model.varmap().data().lock().unwrap();
+        let mut names: Vec<&str> = by_name.keys().map(String::as_str).collect();
+        names.sort_unstable();
+        let mut want_names: Vec<&str> = want.iter().map(|(n, _)| *n).collect();
+        want_names.sort_unstable();
+        assert_eq!(names, want_names);
+        for (name, shape) in &want {
+            assert_eq!(by_name[*name].dims(), shape.as_slice(), "{name}");
+        }
+        // ... `vars` lists them in the order of `param_specs`, the order of the weights file,
+        // the gradients and Adam's moments ...
+        assert_eq!(specs.len(), want.len());
+        for (i, ((name, shape), var)) in specs.iter().zip(model.vars()).enumerate() {
+            assert_eq!((name.as_str(), shape), (want[i].0, &want[i].1));
+            assert_eq!(var.id(), by_name[name.as_str()].id(), "{name}");
+        }
+        assert_eq!(specs[arch.log_std_index()].0, "actor.log_std");
+        drop(by_name);
+        // ... and a wrong number of buffers is refused.
+        assert!(ActorCritic::new(&arch, &params[1..], DType::F32, &Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn forward_from_known_weights_matches_the_plain_rust_policy() {
+        for activation in [Activation::Tanh, Activation::Relu] {
+            let w = known_weights(activation);
+            let model = ActorCritic::new(&w.arch, &w.params, DType::F32, &Device::Cpu).unwrap();
+            // The values went in by name, unchanged and untransposed: `[out, in]` as in the file.
+            let by_name = model.varmap().data().lock().unwrap();
+            for ((name, _), p) in w.arch.param_specs().iter().zip(&w.params) {
+                let got = by_name[name.as_str()]
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                assert_eq!(&got, p, "{name}");
+            }
+            drop(by_name);
+
+            let policy = Policy::from_weights(&w).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let n = 9;
+            let raw: Vec<f32> = (0..n * 3).map(|i| (i as f32 * 0.61).cos() * 2.5).collect();
+            let obs_t = |b: &ActBatch| Tensor::from_slice(&b.obs_norm, (n, 3), &Device::Cpu);
+
+            let mut det = ActBatch::new();
+            policy
+                .act(&raw, ActMode::Deterministic, &mut rng, &mut det)
+                .unwrap();
+            let fwd = model.forward(&obs_t(&det).unwrap()).unwrap();
+            let mean = fwd.mean.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let value = fwd.value.to_vec1::<f32>().unwrap();
+            assert_eq!(fwd.mean.dims(), &[n, 2]);
+            for (a, m) in det.actions.iter().zip(&mean) {
+                assert!((a - m).abs() < 1e-5, "{activation:?}: mean {m} vs {a}");
+            }
+            for (v, m) in det.values.iter().zip(&value) {
+                assert!((v - m).abs() < 1e-5, "{activation:?}: value {m} vs {v}");
+            }
+            assert_eq!(
+                fwd.log_std.to_vec1::<f32>().unwrap(),
+                w.params[w.arch.log_std_index()]
+            );
+
+            let mut sto = ActBatch::new();
+            policy
+                .act(&raw, ActMode::Stochastic, &mut rng, &mut sto)
+                .unwrap();
+            let fwd = model.forward(&obs_t(&sto).unwrap()).unwrap();
+            let acts = Tensor::from_slice(&sto.actions, (n, 2), &Device::Cpu).unwrap();
+            let lp = gaussian_log_prob(&acts, &fwd.mean, &fwd.log_std)
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            for (want, got) in sto.logprobs.iter().zip(&lp) {
+                assert!((want - got).abs() < 1e-4, "{activation:?}: {got} vs {want}");
+            }
+            // Non-trivial outputs: the test would not pass with all-zero networks.
+            assert!(mean.iter().any(|m| m.abs() > 0.05) && value.iter().any(|v| v.abs() > 0.05));
+        }
+    }
 
     fn t(v: &[f64]) -> Tensor {
         Tensor::new(v, &Device::Cpu).unwrap()

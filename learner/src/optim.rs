@@ -9,7 +9,9 @@
 //! p <- p - lr * (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)
 //! ```
 //!
-//! exactly PyTorch's `Adam` (eps added after the square root), no weight decay.
+//! exactly PyTorch's `Adam` (eps added after the square root), no weight decay. The buffers are in
+//! [`crate::weights::PolicyArch::param_specs`] order, the order of
+//! [`crate::model::ActorCritic::vars`], in which the update reads the gradients.
 
 /// Adam state: step count and per-parameter first and second moments.
 #[derive(Clone, Debug, PartialEq)]

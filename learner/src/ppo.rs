@@ -84,15 +84,6 @@ pub enum LearnerError {
         /// rayon's message.
         message: String,
     },
-    /// The simulator refused something (train_local and evaluate only).
-    #[error("simulator: {0}")]
-    Sim(String),
-    /// Collection failed (train_local only).
-    #[error(transparent)]
-    Collect(#[from] crate::collect::CollectError),
-    /// Checkpointing failed (train_local only).
-    #[error(transparent)]
-    Checkpoint(#[from] crate::checkpoint::CheckpointError),
 }
 
 /// Diagnostics of one update: means over the minibatches that ran.
@@ -413,7 +404,7 @@ impl PpoLearner {
                     });
                 }
                 let grads = losses.total.backward()?;
-                for (buf, var) in self.grads.iter_mut().zip(&self.model.vars) {
+                for (buf, var) in self.grads.iter_mut().zip(self.model.vars()) {
                     match grads.get(var) {
                         Some(g) => {
                             buf.clear();

@@ -1,56 +1,237 @@
-//! The single-process training path ([`train_local`]) and fixed-seed evaluation ([`evaluate`]).
+//! The training loop, written once: [`Trainer::run`] turns batches from a [`BatchSource`] into
+//! PPO updates, publishes each new version back to the source, checkpoints and scores, and tells
+//! an [`Observer`] what happened.
 //!
-//! `train_local` is the whole algorithm with no network: one [`Collector`] feeds one
-//! [`PpoLearner`]. Tests use it, and it is the baseline the distributed path is measured against.
-//! [`train_local_with`] is the same loop whose callback also sees each update's weights (for
-//! evaluations beside training, as `learner train --local` does for its dashboard).
+//! Where the batches come from is the only thing that differs between the two ways to train:
+//! - [`LocalSource`] collects them in this process: `batches_per_update` collectors of `n_envs`
+//!   environments each, on threads of their own, seeded exactly as the learner service seeds the
+//!   workers that join it ([`stream_seeds`]), so `learner train --local` trains on the batches
+//!   the default distributed run would gather;
+//! - the learner service's source (`server::gather`) waits for the workers' batches (the sync
+//!   barrier or the async lag window) and pushes each version to them over gRPC.
 //!
-//! [`EpisodeMeans`] is the per-update summary of the finished episodes both training paths report
-//! (`train_local` in [`UpdateReport::episode_means`], the server in its own update reports).
+//! One update uses `batches_per_update` batches of `n_envs x rollout_steps` samples on both
+//! paths ([`TrainConfig::batches_per_update`]). The loop, the update, the checkpoint score (the
+//! mean deterministic return on `eval_episodes` fixed seeds, or the recent training episodes'
+//! mean return when `eval_episodes = 0`), the failure policy (a failed update drops its batches,
+//! keeps the version and asks the source for new ones; `max_failed_updates` in a row stop the
+//! run with a checkpoint of the last good version) and the [`UpdateReport`] are the same.
 //!
-//! Resume: with a `run_dir`, `train_local` continues from the newest good checkpoint in
-//! `<run_dir>/checkpoints`. The learner's state (parameters, Adam, normalisers, shuffling RNG,
-//! version, env steps) is restored exactly; the environments are not (a `VecEnv` mid-episode has no
-//! saved state), so they restart with fresh seeds derived from the master seed and the version.
+//! [`train_local`] / [`train_local_with`] are the loop over a [`LocalSource`] with checkpoints in
+//! `<run_dir>/checkpoints`; tests, benchmarks and `learner paper` use them.
+//!
+//! Resume: the learner's state (parameters, Adam, normalisers, shuffling RNG, version, env steps)
+//! is restored exactly from the newest good checkpoint ([`Trainer::new`]); the environments are
+//! not (a `VecEnv` mid-episode has no saved state), so they restart with fresh seeds derived from
+//! the master seed and the version the run resumed at.
 
-use crate::checkpoint::{CheckpointMeta, CheckpointStore};
-use crate::collect::Collector;
+use crate::checkpoint::{CheckpointError, CheckpointMeta, CheckpointStore};
+use crate::collect::{CollectError, Collector};
 use crate::config::TrainConfig;
 use crate::policy::{ActBatch, Policy};
 use crate::ppo::{LearnerError, PpoLearner, UpdateStats};
 use crate::rollout::Rollout;
-use crate::weights::PolicyWeights;
+use crate::weights::{PolicyWeights, WeightsError};
 use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use sim::{EpisodeSummary, Scenario};
 use std::collections::VecDeque;
 use std::path::Path;
-use std::time::Instant;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-/// What [`train_local`] tells its callback after every update.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct UpdateReport {
-    /// Policy version after the update (= updates applied).
-    pub version: u64,
-    /// Env steps so far.
+/// Anything that stops the training loop.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The PPO learner refused its configuration, or an update failed in a way that is not the
+    /// batches' fault.
+    #[error(transparent)]
+    Learner(#[from] LearnerError),
+    /// Saving or loading a checkpoint failed.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// In-process collection failed.
+    #[error(transparent)]
+    Collect(#[from] CollectError),
+    /// The simulator refused something (scenario, evaluation).
+    #[error("simulator: {0}")]
+    Sim(String),
+    /// The checkpoint does not fit the scenario, or the weights cannot be published.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// The batch source failed (its own words).
+    #[error("{0}")]
+    Source(String),
+    /// The observer failed (writing the run directory, say).
+    #[error("{0}")]
+    Observer(String),
+    /// Too many PPO updates in a row failed.
+    #[error(
+        "{failed} PPO updates in a row failed (max_failed_updates = {failed}); the last: {last}. \
+         Their batches passed every check, so the configuration (learning rate, clipping) is the likely cause; \
+         a checkpoint of the last good version was saved"
+    )]
+    UpdatesFailed {
+        /// Failed updates in a row.
+        failed: u32,
+        /// The last failure.
+        last: String,
+    },
+}
+
+/// Where one batch came from (one line of `batches` in updates.jsonl).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BatchRecord {
+    /// The worker that sent it (the collector's index + 1 in this process).
+    pub worker_id: u64,
+    /// The sender's sequence number of the batch.
+    pub sequence: u64,
+    /// The policy version that produced it.
+    pub policy_version: u64,
+    /// Env steps in it.
     pub env_steps: u64,
-    /// The update's diagnostics.
-    pub stats: UpdateStats,
-    /// Mean return of the last (up to) 32 finished training episodes (stochastic policy), a
-    /// running mean across updates; [`UpdateReport::episode_means`] has this update's own.
-    pub mean_episode_return: Option<f64>,
-    /// Episodes finished during this batch.
-    pub episodes: usize,
-    /// Means of the episodes finished during this batch (stochastic policy); `None` when none
-    /// finished. The same definition as the distributed path's per-update episode metrics.
-    pub episode_means: Option<EpisodeMeans>,
-    /// Collection plus update throughput of this iteration.
-    pub env_steps_per_s: f64,
-    /// Seconds since the run started (including time before a resume).
+}
+
+/// One rollout batch and where it came from.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    /// Who sent it.
+    pub record: BatchRecord,
+    /// The samples.
+    pub rollout: Rollout,
+}
+
+/// The batches of one update, as a [`BatchSource`] gathered them.
+#[derive(Clone, Debug, Default)]
+pub struct Gathered {
+    /// In a deterministic order (by worker id, then sequence).
+    pub batches: Vec<Batch>,
+    /// The source stopped waiting before it had `batches_per_update` (a vanished worker).
+    pub timed_out: bool,
+    /// Time spent gathering.
+    pub wait: Duration,
+    /// Sources (workers, collectors) alive when the batches were gathered.
+    pub live_sources: usize,
+}
+
+/// Where the training loop's batches come from.
+///
+/// The loop calls [`publish`](BatchSource::publish) with the learner's weights before the first
+/// [`gather`](BatchSource::gather) and after every successful update, and
+/// [`republish`](BatchSource::republish) after an update failed (its batches were dropped).
+pub trait BatchSource {
+    /// Blocks until the batches of the next update are in (`batches_per_update` of them, or
+    /// fewer when the source stopped waiting, said in [`Gathered::timed_out`]); `version` is the
+    /// learner's current version. `Ok(None)`: stop training (a shutdown).
+    fn gather(&mut self, version: u64) -> Result<Option<Gathered>, TrainError>;
+    /// Makes `weights` the policy the next batches are collected with.
+    fn publish(&mut self, weights: &PolicyWeights) -> Result<(), TrainError>;
+    /// The last update failed and its batches were dropped: collect new ones with the same
+    /// version.
+    fn republish(&mut self) -> Result<(), TrainError> {
+        Ok(())
+    }
+}
+
+/// What the loop reports after every update (one line of updates.jsonl).
+#[derive(Clone, Debug, Serialize)]
+pub struct UpdateReport {
+    /// Version after the update (= updates applied since the run began).
+    pub version: u64,
+    /// Version before the update (the one the batches were gathered for).
+    pub from_version: u64,
+    /// Env steps used so far (including before a resume).
+    pub env_steps: u64,
+    /// Updates done by this process.
+    pub updates: u64,
+    /// Seconds since this process started training.
+    pub elapsed_secs: f64,
+    /// Seconds of the whole run, including time before a resume.
     pub wall_time_s: f64,
-    /// Mean deterministic evaluation return, when this update was checkpointed with evaluation.
+    /// Env steps used by this process per second of `elapsed_secs`.
+    pub env_steps_per_sec: f64,
+    /// Seconds spent gathering this update's batches.
+    pub wait_secs: f64,
+    /// Seconds spent in the PPO update.
+    pub update_secs: f64,
+    /// The source stopped waiting before it had every batch.
+    pub timed_out: bool,
+    /// Sources alive at the time of the update.
+    pub live_workers: usize,
+    /// The batches used.
+    pub batches: Vec<BatchRecord>,
+    /// PPO diagnostics.
+    pub stats: UpdateStats,
+    /// Means of the episodes that finished in these batches (all zero when none did).
+    pub episodes: EpisodeMeans,
+    /// Mean return of the last (up to) 32 finished training episodes (stochastic policy), a
+    /// running mean across updates; `None` before the first episode ends.
+    pub mean_episode_return: Option<f64>,
+    /// The checkpoint score, when this update was checkpointed.
     pub eval_return: Option<f64>,
+    /// The weights this update published (for evaluations beside training; not in updates.jsonl).
+    #[serde(skip)]
+    pub weights: Arc<PolicyWeights>,
+}
+
+impl UpdateReport {
+    /// This update's episode means, `None` when no episode finished in its batches.
+    pub fn finished_episodes(&self) -> Option<&EpisodeMeans> {
+        (self.episodes.episodes > 0).then_some(&self.episodes)
+    }
+}
+
+/// An update that failed (the batches were dropped, the version kept).
+#[derive(Clone, Debug)]
+pub struct FailedUpdate {
+    /// The version that was kept.
+    pub version: u64,
+    /// Why the update failed.
+    pub error: String,
+    /// The dropped batches.
+    pub batches: Vec<BatchRecord>,
+    /// Failed updates in a row, this one included.
+    pub failed_in_a_row: u32,
+    /// The limit that stops the run.
+    pub max_failed_updates: u32,
+}
+
+/// What watches the loop: after every update, after a failed one, after a checkpoint.
+pub trait Observer {
+    /// After every successful update (and its checkpoint, when one was due).
+    fn on_update(&mut self, report: &UpdateReport) -> Result<(), TrainError>;
+    /// After an update failed; the loop then stops or asks for new batches.
+    fn on_failed_update(&mut self, _failure: &FailedUpdate) -> Result<(), TrainError> {
+        Ok(())
+    }
+    /// After a checkpoint was saved.
+    fn on_checkpoint(&mut self, _version: u64, _path: &Path) {}
+}
+
+impl<F: FnMut(&UpdateReport)> Observer for F {
+    fn on_update(&mut self, report: &UpdateReport) -> Result<(), TrainError> {
+        self(report);
+        Ok(())
+    }
+}
+
+/// Limits of a run besides its env-step budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Stop after this many updates by this process (0: no limit).
+    pub max_updates: u64,
+    /// Stop with an error after this many failed updates in a row.
+    pub max_failed_updates: u32,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_updates: 0,
+            max_failed_updates: 5,
+        }
+    }
 }
 
 /// Means of the episodes that finished in one update's batches (all zero for none: see
@@ -131,21 +312,25 @@ impl EpisodeMeans {
     }
 }
 
-/// What [`train_local`] returns.
+/// How a run ended.
 #[derive(Clone, Debug)]
 pub struct TrainOutcome {
     /// Final policy.
     pub weights: PolicyWeights,
-    /// Updates applied (policy version).
+    /// Policy version at the end (updates since the run began).
+    pub version: u64,
+    /// Updates done by this process.
     pub updates: u64,
-    /// Env steps consumed.
+    /// Env steps consumed (including before a resume).
     pub env_steps: u64,
-    /// Seconds of the whole run.
+    /// Seconds of the whole run, including time before a resume.
     pub wall_time_s: f64,
     /// Diagnostics of the last update (default if none ran).
     pub last_stats: UpdateStats,
     /// Deterministic evaluation of the final policy on `eval_episodes` fixed seeds.
     pub final_eval: Vec<EpisodeSummary>,
+    /// The budget was spent (false: the source stopped the run, a shutdown).
+    pub finished: bool,
 }
 
 /// Runs every seed's episode with `controller(obs, actions)` and returns their summaries.
@@ -177,172 +362,412 @@ pub fn mean_return(episodes: &[EpisodeSummary]) -> f64 {
     episodes.iter().map(|e| e.episode_return).sum::<f64>() / episodes.len() as f64
 }
 
-/// Trains PPO on `cfg.scenario` in this process. With `run_dir`, resumes from and writes
-/// checkpoints to `<run_dir>/checkpoints`. `on_update` is called after every update.
+/// The environment and action-noise seeds of collection stream `index` of a run with master
+/// seed `seed` that (re)started at policy version `start_version`: the SplitMix64 output
+/// function of the seed xor a multiple of its gamma (`sim::splitmix64_mix`), streams `2 i` and
+/// `2 i + 1` for stream `i = start_version * 2^32 + index`. The learner service numbers streams
+/// by join order, [`LocalSource`] by collector; a resumed run (a later `start_version`) does not
+/// replay the episodes the run began with.
+pub fn stream_seeds(seed: u64, start_version: u64, index: u64) -> (u64, u64) {
+    let stream = (start_version << 32).wrapping_add(index);
+    let derive =
+        |k: u64| sim::splitmix64_mix(seed ^ k.wrapping_mul(sim::SPLITMIX64_GAMMA));
+    (
+        derive(stream.wrapping_mul(2)),
+        derive(stream.wrapping_mul(2).wrapping_add(1)),
+    )
+}
+
+/// One in-process collector: environments, action noise, a reusable rollout.
+struct Stream {
+    collector: Collector,
+    rng: StdRng,
+    sequence: u64,
+}
+
+/// Batches collected in this process: `batches_per_update` collectors of `n_envs` environments,
+/// each on a thread of its own during a gather (as many workers would run side by side).
+pub struct LocalSource {
+    streams: Vec<Stream>,
+    rollout_steps: usize,
+    policy: Option<Arc<Policy>>,
+}
+
+impl LocalSource {
+    /// The collectors of `cfg` on `scenario` for a run (re)starting at `start_version`.
+    pub fn new(cfg: &TrainConfig, scenario: &Scenario, start_version: u64) -> LocalSource {
+        let streams = (0..cfg.batches_per_update as u64)
+            .map(|i| {
+                let (env_seed, action_seed) = stream_seeds(cfg.seed, start_version, i);
+                Stream {
+                    collector: Collector::new(scenario, cfg.n_envs, env_seed),
+                    rng: StdRng::seed_from_u64(action_seed),
+                    sequence: 0,
+                }
+            })
+            .collect();
+        LocalSource {
+            streams,
+            rollout_steps: cfg.rollout_steps,
+            policy: None,
+        }
+    }
+}
+
+impl BatchSource for LocalSource {
+    fn gather(&mut self, version: u64) -> Result<Option<Gathered>, TrainError> {
+        let began = Instant::now();
+        let policy = self
+            .policy
+            .clone()
+            .ok_or_else(|| TrainError::Source("gather before the first publish".into()))?;
+        let steps = self.rollout_steps;
+        let collect = |s: &mut Stream| -> Result<Rollout, CollectError> {
+            let mut rollout = Rollout::default();
+            s.collector.collect(&policy, steps, &mut s.rng, &mut rollout)?;
+            s.sequence += 1;
+            Ok(rollout)
+        };
+        let rollouts: Vec<Result<Rollout, CollectError>> = match self.streams.as_mut_slice() {
+            [one] => vec![collect(one)],
+            many => std::thread::scope(|scope| {
+                let handles: Vec<_> = many
+                    .iter_mut()
+                    .map(|s| scope.spawn(|| collect(s)))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("a collector thread panicked"))
+                    .collect()
+            }),
+        };
+        let mut batches = Vec::with_capacity(rollouts.len());
+        for (i, (rollout, stream)) in rollouts.into_iter().zip(&self.streams).enumerate() {
+            let rollout = rollout?;
+            batches.push(Batch {
+                record: BatchRecord {
+                    worker_id: i as u64 + 1,
+                    sequence: stream.sequence,
+                    policy_version: version,
+                    env_steps: rollout.samples() as u64,
+                },
+                rollout,
+            });
+        }
+        Ok(Some(Gathered {
+            live_sources: batches.len(),
+            batches,
+            timed_out: false,
+            wait: began.elapsed(),
+        }))
+    }
+
+    fn publish(&mut self, weights: &PolicyWeights) -> Result<(), TrainError> {
+        self.policy = Some(Arc::new(Policy::from_weights(weights)?));
+        Ok(())
+    }
+}
+
+/// The learner of a run, its checkpoints and its evaluation seeds: what [`Trainer::run`] drives.
+pub struct Trainer {
+    cfg: TrainConfig,
+    scenario: Scenario,
+    learner: PpoLearner,
+    store: Option<CheckpointStore>,
+    /// Wall time of the run before this process (from the checkpoint resumed).
+    wall_before: f64,
+    eval_seeds: Vec<u64>,
+}
+
+impl Trainer {
+    /// A fresh learner for `cfg` on `scenario` (with the run's reward applied,
+    /// [`TrainConfig::scenario_for_training`]), or, with `resume` and a store holding
+    /// checkpoints, the newest one that loads. A store of unreadable checkpoints is an error
+    /// naming them, never a silent fresh start; a checkpoint for other dimensions is an error.
+    pub fn new(
+        cfg: &TrainConfig,
+        scenario: Scenario,
+        store: Option<CheckpointStore>,
+        resume: bool,
+    ) -> Result<Trainer, TrainError> {
+        cfg.validate().map_err(LearnerError::from)?;
+        let scenario = cfg.scenario_for_training(scenario);
+        let resumed = match (&store, resume) {
+            (Some(s), true) => PpoLearner::load_resumable(s)?,
+            _ => None,
+        };
+        let (learner, wall_before) = match resumed {
+            Some(r) => {
+                if !r.skipped.is_empty() {
+                    let names: Vec<String> = r
+                        .skipped
+                        .iter()
+                        .map(|(p, _)| p.display().to_string())
+                        .collect();
+                    tracing::warn!(checkpoint = %r.path.display(), unreadable = ?names, "the newest checkpoint does not load; resuming from the newest one that does");
+                }
+                tracing::info!(
+                    version = r.learner.version(),
+                    env_steps = r.learner.env_steps(),
+                    checkpoint = %r.path.display(),
+                    "resumed from checkpoint"
+                );
+                (r.learner, r.meta.wall_time_s)
+            }
+            None => {
+                if resume && let Some(s) = &store {
+                    tracing::warn!(dir = %s.dir().display(), "resume: no checkpoint found, starting fresh");
+                }
+                (
+                    PpoLearner::new(
+                        cfg.resolved_ppo(),
+                        scenario.obs_dim(),
+                        scenario.act_dim(),
+                        cfg.seed,
+                    )?,
+                    0.0,
+                )
+            }
+        };
+        if learner.obs_dim() != scenario.obs_dim() || learner.act_dim() != scenario.act_dim() {
+            return Err(WeightsError::Mismatch(format!(
+                "checkpoint has obs_dim {}, act_dim {}; scenario `{}` has {}, {}",
+                learner.obs_dim(),
+                learner.act_dim(),
+                scenario.name(),
+                scenario.obs_dim(),
+                scenario.act_dim()
+            ))
+            .into());
+        }
+        let eval_seeds = (0..cfg.eval_episodes as u64)
+            .map(|i| cfg.eval_seed + i)
+            .collect();
+        Ok(Trainer {
+            cfg: cfg.clone(),
+            scenario,
+            learner,
+            store,
+            wall_before,
+            eval_seeds,
+        })
+    }
+
+    /// The learner (its version and weights before the run starts).
+    pub fn learner(&self) -> &PpoLearner {
+        &self.learner
+    }
+
+    /// The scenario trained on.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Deterministic evaluation of `weights` on the run's evaluation seeds.
+    fn evaluate(&self, weights: &PolicyWeights) -> Result<Vec<EpisodeSummary>, TrainError> {
+        let policy = Policy::from_weights(weights)?;
+        evaluate(
+            &self.scenario,
+            &mut deterministic_controller(&policy),
+            &self.eval_seeds,
+        )
+        .map_err(|e| TrainError::Sim(e.to_string()))
+    }
+
+    /// Saves a checkpoint scored `score`; `None` without a store.
+    fn checkpoint(
+        &self,
+        score: Option<f64>,
+        wall_time_s: f64,
+        observer: &mut dyn Observer,
+    ) -> Result<(), TrainError> {
+        let Some(store) = &self.store else {
+            return Ok(());
+        };
+        let meta = CheckpointMeta::new(
+            self.learner.env_steps(),
+            vec![self.cfg.seed, self.cfg.eval_seed],
+            wall_time_s,
+            score,
+            Some(self.cfg.to_toml_string()),
+        );
+        let path = self.learner.save_checkpoint(store, &meta)?;
+        tracing::info!(version = self.learner.version(), path = %path.display(), "checkpoint saved");
+        observer.on_checkpoint(self.learner.version(), &path);
+        Ok(())
+    }
+
+    /// Trains until `total_env_steps` (or `limits.max_updates`) is reached or the source stops
+    /// the run; checkpoints every `checkpoint_every` updates and at the end.
+    pub fn run(
+        mut self,
+        source: &mut dyn BatchSource,
+        limits: Limits,
+        observer: &mut dyn Observer,
+    ) -> Result<TrainOutcome, TrainError> {
+        let started = Instant::now();
+        let wall_before = self.wall_before;
+        let wall = move || wall_before + started.elapsed().as_secs_f64();
+        let mut weights = self.learner.weights();
+        source.publish(&weights)?;
+        let mut recent: VecDeque<f64> = VecDeque::with_capacity(32);
+        let mut last_stats = UpdateStats::default();
+        let mut last_saved = None;
+        let mut updates = 0u64;
+        let mut steps_here = 0u64;
+        let mut failed_in_a_row = 0u32;
+        let done = |learner: &PpoLearner, updates: u64| {
+            learner.env_steps() >= self.cfg.total_env_steps
+                || (limits.max_updates > 0 && updates >= limits.max_updates)
+        };
+        let mut finished = true;
+        while !done(&self.learner, updates) {
+            let from_version = self.learner.version();
+            let Some(gathered) = source.gather(from_version)? else {
+                finished = false;
+                break;
+            };
+            let records: Vec<BatchRecord> =
+                gathered.batches.iter().map(|b| b.record.clone()).collect();
+            let episodes =
+                EpisodeMeans::of(gathered.batches.iter().flat_map(|b| b.rollout.episodes.iter()));
+            let rollouts: Vec<Rollout> = gathered.batches.into_iter().map(|b| b.rollout).collect();
+            let t0 = Instant::now();
+            let result = self.learner.update(&rollouts);
+            let update_secs = t0.elapsed().as_secs_f64();
+            let stats = match result {
+                Ok(stats) => stats,
+                Err(e) => {
+                    // PpoLearner::update is transactional: the learner is still `from_version`.
+                    failed_in_a_row += 1;
+                    let failure = FailedUpdate {
+                        version: from_version,
+                        error: e.to_string(),
+                        batches: records,
+                        failed_in_a_row,
+                        max_failed_updates: limits.max_failed_updates,
+                    };
+                    tracing::warn!(version = from_version, error = %e, failed_in_a_row, max_failed_updates = limits.max_failed_updates, "PPO update failed: dropped its batches, keeping the version");
+                    observer.on_failed_update(&failure)?;
+                    if failed_in_a_row >= limits.max_failed_updates {
+                        tracing::error!(
+                            version = from_version,
+                            failed = failed_in_a_row,
+                            "too many PPO updates in a row failed; saving a checkpoint of the last good version and stopping"
+                        );
+                        self.checkpoint(None, wall(), observer)?;
+                        return Err(TrainError::UpdatesFailed {
+                            failed: failed_in_a_row,
+                            last: failure.error,
+                        });
+                    }
+                    source.republish()?;
+                    continue;
+                }
+            };
+            failed_in_a_row = 0;
+            updates += 1;
+            last_stats = stats;
+            steps_here += records.iter().map(|r| r.env_steps).sum::<u64>();
+            weights = self.learner.weights();
+            source.publish(&weights)?;
+            for b in &rollouts {
+                for e in &b.episodes {
+                    if recent.len() == 32 {
+                        recent.pop_front();
+                    }
+                    recent.push_back(e.episode_return);
+                }
+            }
+            let mean_episode_return =
+                (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
+            let version = self.learner.version();
+            let every = self.cfg.checkpoint_every;
+            let mut eval_return = None;
+            if self.store.is_some() && every > 0 && version % every == 0 {
+                let eval = self.evaluate(&weights)?;
+                eval_return = if eval.is_empty() {
+                    mean_episode_return
+                } else {
+                    Some(mean_return(&eval))
+                };
+                self.checkpoint(eval_return, wall(), observer)?;
+                last_saved = Some(version);
+            }
+            let elapsed = started.elapsed().as_secs_f64();
+            let report = UpdateReport {
+                version,
+                from_version,
+                env_steps: self.learner.env_steps(),
+                updates,
+                elapsed_secs: elapsed,
+                wall_time_s: wall(),
+                env_steps_per_sec: steps_here as f64 / elapsed.max(1e-9),
+                wait_secs: gathered.wait.as_secs_f64(),
+                update_secs,
+                timed_out: gathered.timed_out,
+                live_workers: gathered.live_sources,
+                batches: records,
+                stats,
+                episodes,
+                mean_episode_return,
+                eval_return,
+                weights: Arc::new(weights.clone()),
+            };
+            observer.on_update(&report)?;
+        }
+        let final_eval = self.evaluate(&weights)?;
+        if last_saved != Some(self.learner.version()) {
+            let score = if final_eval.is_empty() {
+                (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64)
+            } else {
+                Some(mean_return(&final_eval))
+            };
+            self.checkpoint(score, wall(), observer)?;
+        }
+        Ok(TrainOutcome {
+            weights,
+            version: self.learner.version(),
+            updates,
+            env_steps: self.learner.env_steps(),
+            wall_time_s: wall(),
+            last_stats,
+            final_eval,
+            finished,
+        })
+    }
+}
+
+/// Trains PPO on `cfg.scenario` (a built-in name or a scenario file) in this process. With
+/// `run_dir`, resumes from and writes checkpoints to `<run_dir>/checkpoints`. `on_update` is
+/// called after every update.
 pub fn train_local(
     cfg: &TrainConfig,
     run_dir: Option<&Path>,
     on_update: &mut dyn FnMut(&UpdateReport),
-) -> Result<TrainOutcome, LearnerError> {
-    train_local_with(cfg, run_dir, &mut |r, _| on_update(r))
+) -> Result<TrainOutcome, TrainError> {
+    let scenario = Scenario::load(&cfg.scenario).map_err(|e| TrainError::Sim(e.to_string()))?;
+    train_local_with(cfg, scenario, run_dir, Limits::default(), &mut |r: &UpdateReport| {
+        on_update(r)
+    })
 }
 
-/// [`train_local`] whose callback also gets the weights the update produced (version
-/// `report.version`; the next batch is collected with them). Costs nothing extra: the loop makes
-/// that copy for its next collection anyway.
+/// The loop over a [`LocalSource`] on an already-loaded `scenario` (the caller resolves data
+/// scenarios), with `limits` and any [`Observer`]. With `run_dir`, resumes from the newest good
+/// checkpoint in `<run_dir>/checkpoints` and writes checkpoints there.
 pub fn train_local_with(
     cfg: &TrainConfig,
+    scenario: Scenario,
     run_dir: Option<&Path>,
-    on_update: &mut dyn FnMut(&UpdateReport, &PolicyWeights),
-) -> Result<TrainOutcome, LearnerError> {
-    cfg.validate()?;
-    let started = Instant::now();
-    let scenario = cfg.scenario_for_training(
-        Scenario::load(&cfg.scenario).map_err(|e| LearnerError::Sim(e.to_string()))?,
-    );
+    limits: Limits,
+    observer: &mut dyn Observer,
+) -> Result<TrainOutcome, TrainError> {
     let store = run_dir
         .map(|d| CheckpointStore::new(d.join("checkpoints"), cfg.keep_checkpoints))
         .transpose()?;
-    // A store of unreadable checkpoints is an error (naming them), never a silent fresh start.
-    let resumed = match &store {
-        Some(s) => PpoLearner::load_resumable(s)?.map(|r| (r.learner, r.meta)),
-        None => None,
-    };
-    let (mut learner, wall_before) = match resumed {
-        Some((l, meta)) => {
-            tracing::info!(
-                version = l.version(),
-                env_steps = l.env_steps(),
-                "resuming from checkpoint"
-            );
-            (l, meta.wall_time_s)
-        }
-        None => (
-            PpoLearner::new(
-                cfg.resolved_ppo(),
-                scenario.obs_dim(),
-                scenario.act_dim(),
-                cfg.seed,
-            )?,
-            0.0,
-        ),
-    };
-    if learner.obs_dim() != scenario.obs_dim() || learner.act_dim() != scenario.act_dim() {
-        return Err(crate::weights::WeightsError::Mismatch(format!(
-            "checkpoint has obs_dim {}, act_dim {}; scenario `{}` has {}, {}",
-            learner.obs_dim(),
-            learner.act_dim(),
-            scenario.name(),
-            scenario.obs_dim(),
-            scenario.act_dim()
-        ))
-        .into());
-    }
-    // Env and action-noise seeds depend on the version so that a resumed run does not replay
-    // the episodes it has already seen.
-    let v0 = learner.version();
-    let mut collector = Collector::new(
-        &scenario,
-        cfg.n_envs,
-        sim::splitmix64(cfg.seed ^ sim::splitmix64(v0)),
-    );
-    let mut rng = ChaCha8Rng::seed_from_u64(sim::splitmix64(
-        cfg.seed.wrapping_add(1) ^ sim::splitmix64(v0.wrapping_add(7)),
-    ));
-    let eval_seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
-        .map(|i| cfg.eval_seed + i)
-        .collect();
-    let seeds = vec![cfg.seed, cfg.eval_seed];
-    let cfg_toml = cfg.to_toml_string();
-    let wall = |started: &Instant| wall_before + started.elapsed().as_secs_f64();
-
-    let mut rollout = Rollout::default();
-    let mut recent: VecDeque<f64> = VecDeque::with_capacity(32);
-    let mut last_stats = UpdateStats::default();
-    let evaluate_policy = |weights: &PolicyWeights| -> Result<Vec<EpisodeSummary>, LearnerError> {
-        let policy = Policy::from_weights(weights)?;
-        evaluate(
-            &scenario,
-            &mut deterministic_controller(&policy),
-            &eval_seeds,
-        )
-        .map_err(|e| LearnerError::Sim(e.to_string()))
-    };
-    let mut last_saved = None;
-    let mut weights = learner.weights();
-    while learner.env_steps() < cfg.total_env_steps {
-        let t0 = Instant::now();
-        let policy = Policy::from_weights(&weights)?;
-        collector.collect(&policy, cfg.rollout_steps, &mut rng, &mut rollout)?;
-        let stats = learner.update(std::slice::from_ref(&rollout))?;
-        weights = learner.weights();
-        for e in &rollout.episodes {
-            if recent.len() == 32 {
-                recent.pop_front();
-            }
-            recent.push_back(e.episode_return);
-        }
-        let mean_episode_return =
-            (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
-        let mut report = UpdateReport {
-            version: learner.version(),
-            env_steps: learner.env_steps(),
-            stats,
-            mean_episode_return,
-            episodes: rollout.episodes.len(),
-            episode_means: EpisodeMeans::of_finished(&rollout.episodes),
-            env_steps_per_s: stats.samples as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-            wall_time_s: wall(&started),
-            eval_return: None,
-        };
-        last_stats = stats;
-        let due = cfg.checkpoint_every > 0 && learner.version() % cfg.checkpoint_every == 0;
-        if let (Some(store), true) = (&store, due) {
-            let eval = evaluate_policy(&weights)?;
-            let score = if eval.is_empty() {
-                mean_episode_return
-            } else {
-                Some(mean_return(&eval))
-            };
-            report.eval_return = score;
-            let meta = CheckpointMeta::new(
-                learner.env_steps(),
-                seeds.clone(),
-                wall(&started),
-                score,
-                Some(cfg_toml.clone()),
-            );
-            learner.save_checkpoint(store, &meta)?;
-            last_saved = Some(learner.version());
-        }
-        on_update(&report, &weights);
-    }
-    let final_eval = evaluate_policy(&weights)?;
-    if let Some(store) = &store
-        && last_saved != Some(learner.version())
-    {
-        let score = if final_eval.is_empty() {
-            None
-        } else {
-            Some(mean_return(&final_eval))
-        };
-        let meta = CheckpointMeta::new(
-            learner.env_steps(),
-            seeds,
-            wall(&started),
-            score,
-            Some(cfg_toml),
-        );
-        learner.save_checkpoint(store, &meta)?;
-    }
-    Ok(TrainOutcome {
-        weights,
-        updates: learner.version(),
-        env_steps: learner.env_steps(),
-        wall_time_s: wall(&started),
-        last_stats,
-        final_eval,
-    })
+    let trainer = Trainer::new(cfg, scenario, store, true)?;
+    let mut source = LocalSource::new(cfg, trainer.scenario(), trainer.learner().version());
+    trainer.run(&mut source, limits, observer)
 }
 
 #[cfg(test)]
@@ -384,6 +809,18 @@ mod tests {
         assert_eq!(EpisodeMeans::of(&eps[..1]).episode_return, 1.0);
     }
 
+    #[test]
+    fn stream_seeds_of_a_fresh_run_are_the_join_index_streams() {
+        // Streams 2i and 2i + 1 of the master seed, the values the learner service has always
+        // given the worker that joined i-th.
+        let derive = |k: u64| sim::splitmix64_mix(7 ^ k.wrapping_mul(sim::SPLITMIX64_GAMMA));
+        assert_eq!(stream_seeds(7, 0, 0), (derive(0), derive(1)));
+        assert_eq!(stream_seeds(7, 0, 3), (derive(6), derive(7)));
+        // A resumed run draws other streams.
+        assert_ne!(stream_seeds(7, 5, 0), stream_seeds(7, 0, 0));
+        assert_ne!(stream_seeds(7, 5, 0).0, stream_seeds(7, 0, 0).1);
+    }
+
     /// shockwave episodes last 40 control steps; batches of 30 steps on 2 envs finish none in
     /// the first update and both envs' episodes in the second (step 40) and third (step 80).
     #[test]
@@ -407,21 +844,27 @@ mod tests {
         let [w1, w2, w3] = scenario.reward_weights();
         assert_eq!(scenario.reward().deviation, sim::Deviation::Std);
         let mut reports = Vec::new();
-        train_local_with(&cfg, None, &mut |r, w| {
-            assert_eq!(w.version, r.version, "the update's own weights");
-            reports.push(r.clone());
-        })
+        train_local_with(
+            &cfg,
+            scenario.clone(),
+            None,
+            Limits::default(),
+            &mut |r: &UpdateReport| {
+                assert_eq!(r.weights.version, r.version, "the update's own weights");
+                reports.push(r.clone());
+            },
+        )
         .unwrap();
         assert_eq!(reports.len(), 3);
 
         let r1 = &reports[0];
-        assert_eq!((r1.episodes, &r1.episode_means), (0, &None));
+        assert_eq!((r1.episodes.episodes, r1.finished_episodes()), (0, None));
         assert_eq!(r1.mean_episode_return, None);
 
         let mut per_update = Vec::new();
         for r in &reports[1..] {
-            let m = r.episode_means.as_ref().expect("episodes finished");
-            assert_eq!((m.episodes, r.episodes), (2, 2), "{r:?}");
+            let m = r.finished_episodes().expect("episodes finished");
+            assert_eq!(m.episodes, 2, "{r:?}");
             assert!(m.min_flux > 0.0 && m.min_flux <= f_max, "{m:?}");
             assert!(m.avg_flux >= m.min_flux && m.avg_flux <= f_max, "{m:?}");
             assert!(
@@ -450,5 +893,38 @@ mod tests {
             reports[2].mean_episode_return.unwrap(),
             (per_update[0] + per_update[1]) / 2.0
         ));
+    }
+
+    /// Two collectors: each update holds one batch of each, in collector order, with their own
+    /// sequence numbers, twice the samples of one.
+    #[test]
+    fn a_local_update_uses_batches_per_update_batches() {
+        let cfg = TrainConfig {
+            n_envs: 2,
+            rollout_steps: 10,
+            batches_per_update: 2,
+            total_env_steps: 2 * 2 * 2 * 10,
+            ppo: PpoConfig {
+                actor_hidden: vec![8],
+                critic_hidden: vec![8],
+                n_minibatches: 2,
+                update_epochs: 1,
+                ..PpoConfig::default()
+            },
+            ..TrainConfig::default()
+        };
+        let mut reports = Vec::new();
+        let out = train_local(&cfg, None, &mut |r| reports.push(r.clone())).unwrap();
+        assert_eq!((out.updates, out.env_steps, out.finished), (2, 80, true));
+        for (k, r) in reports.iter().enumerate() {
+            assert_eq!(r.stats.samples, 40);
+            let ids: Vec<(u64, u64, u64)> = r
+                .batches
+                .iter()
+                .map(|b| (b.worker_id, b.sequence, b.policy_version))
+                .collect();
+            let k = k as u64;
+            assert_eq!(ids, vec![(1, k + 1, k), (2, k + 1, k)]);
+        }
     }
 }

@@ -16,6 +16,10 @@
 //! | `critic.{L}.weight` / `.bias`| `[1, h_{L-1}]` / `[1]` | f32 |
 //! | `obs_rms.mean` / `.var`      | `[obs_dim]`      | f64 |
 //! | `obs_rms.count`              | `[1]`            | f64 |
+//!
+//! The f32 tensors are also the names, shapes and layout of the trainable variables of
+//! [`crate::model::ActorCritic`] (a `candle_nn::VarMap` of `candle_nn::Linear` layers, weights
+//! `[out, in]`), so loading and saving need neither a renaming nor a transpose.
 
 use crate::config::{Activation, PpoConfig};
 use crate::init::orthogonal;

@@ -2,7 +2,9 @@
 //!
 //! They only move data (the big vectors are moved, not copied); they never judge it. Whether a
 //! batch is usable (shapes against the assignment, finite numbers, versions) is the learner
-//! service's decision, made on the converted [`learner::Rollout`].
+//! service's decision, made on the converted [`learner::Rollout`]. The control messages (Join,
+//! Assignment, Heartbeat) have plain types of their own in [`crate::control`]; [`ConvertError`]
+//! serves both.
 
 use crate::v1;
 use learner::Rollout;
@@ -20,12 +22,34 @@ pub struct TaggedRollout {
     pub rollout: Rollout,
 }
 
-/// A wire batch that cannot even be turned into a [`Rollout`].
+/// A wire message that cannot be turned into its plain type: a batch that cannot even be a
+/// [`Rollout`], or a control message no peer of this protocol version may send
+/// ([`crate::control`]).
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ConvertError {
     /// A required sub-message is absent.
     #[error("field `{0}` is missing")]
     Missing(&'static str),
+    /// A field holds a value the protocol does not allow.
+    #[error("field `{field}` is {value}, expected {expected}")]
+    Invalid {
+        /// `Message.field`, as in the .proto file.
+        field: &'static str,
+        /// What the peer sent.
+        value: String,
+        /// What the field may hold.
+        expected: String,
+    },
+    /// A Join of another protocol version (`Join.protocol_version` != [`crate::PROTOCOL_VERSION`]).
+    #[error(
+        "incompatible protocol version: field `Join.protocol_version` is {theirs}, expected {ours}, the version this learner speaks"
+    )]
+    ProtocolVersion {
+        /// [`crate::PROTOCOL_VERSION`].
+        ours: u32,
+        /// The peer's.
+        theirs: u32,
+    },
 }
 
 impl From<EpisodeSummary> for v1::EpisodeMetrics {
@@ -163,6 +187,80 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
     }
 }
 
-fn saturate_u32(n: usize) -> u32 {
+impl From<TaggedRollout> for v1::WorkerMessage {
+    fn from(t: TaggedRollout) -> Self {
+        v1::WorkerMessage {
+            kind: Some(v1::worker_message::Kind::Batch(t.into())),
+        }
+    }
+}
+
+/// A count on the wire: `n`, or `u32::MAX` when it does not fit.
+pub(crate) fn saturate_u32(n: usize) -> u32 {
     u32::try_from(n).unwrap_or(u32::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rollout() -> Rollout {
+        Rollout {
+            policy_version: 4,
+            n_steps: 2,
+            n_envs: 1,
+            obs_dim: 1,
+            act_dim: 1,
+            obs: vec![0.25, 0.5],
+            actions: vec![0.1, -0.2],
+            logprobs: vec![-1.0, -1.5],
+            values: vec![0.3, 0.4],
+            rewards: vec![1.0, 0.0],
+            terminated: vec![false, false],
+            truncated: vec![false, true],
+            truncation_values: vec![0.0, 0.7],
+            last_values: vec![0.8],
+            episodes: vec![EpisodeSummary {
+                episode_return: 1.0,
+                length: 2,
+                ..EpisodeSummary::default()
+            }],
+            obs_stats: RunningMeanStd {
+                mean: vec![0.375],
+                var: vec![0.015625],
+                count: 2.0,
+            },
+        }
+    }
+
+    #[test]
+    fn a_batch_round_trips_inside_a_worker_message() {
+        let t = TaggedRollout {
+            worker_id: 9,
+            sequence: 3,
+            rollout: rollout(),
+        };
+        let m = v1::WorkerMessage::from(t);
+        let Some(v1::worker_message::Kind::Batch(b)) = m.kind else {
+            panic!("not a batch: {m:?}");
+        };
+        let back = TaggedRollout::try_from(b).unwrap();
+        assert_eq!((back.worker_id, back.sequence), (9, 3));
+        assert_eq!(back.rollout, rollout());
+    }
+
+    #[test]
+    fn a_batch_without_obs_stats_is_refused() {
+        let b = v1::RolloutBatch {
+            obs_stats: None,
+            ..v1::RolloutBatch::from(TaggedRollout {
+                worker_id: 1,
+                sequence: 0,
+                rollout: rollout(),
+            })
+        };
+        let e = TaggedRollout::try_from(b).unwrap_err();
+        assert_eq!(e, ConvertError::Missing("obs_stats"));
+        assert_eq!(e.to_string(), "field `obs_stats` is missing");
+    }
 }

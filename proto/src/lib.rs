@@ -3,17 +3,25 @@
 //! This is the only crate that knows protobuf: it holds the prost messages and tonic stubs
 //! generated from `proto/wavebreak/v1/*.proto`, the descriptor set for gRPC reflection, the
 //! protocol constants, and the `From`/`TryFrom` conversions between wire messages and the
-//! `learner`/`sim` types, so `server` and `worker` never touch a protobuf field by hand. It knows
-//! nothing of tokio tasks, sockets, validation policy or PPO.
+//! `learner`/`sim` types or the plain control types of [`control`], so `server` and `worker`
+//! never touch a protobuf field by hand. It knows nothing of tokio tasks, sockets, validation
+//! policy or PPO.
 //!
 //! # Layout
 //! - [`v1`]: generated messages, `learner_client::LearnerClient`, `learner_server::LearnerServer`.
-//! - [`convert`]: `Rollout` <-> [`v1::RolloutBatch`], `EpisodeSummary` <-> [`v1::EpisodeMetrics`].
+//! - [`convert`]: `Rollout` <-> [`v1::RolloutBatch`], `EpisodeSummary` <-> [`v1::EpisodeMetrics`],
+//!   and [`convert::ConvertError`], what every conversion from the wire refuses with.
+//! - [`control`]: the plain [`JoinRequest`], [`Assignment`] (with [`CollectMode`]) and
+//!   [`Heartbeat`] <-> [`v1::Join`], [`v1::Assignment`], [`v1::Heartbeat`]; from the wire they
+//!   refuse what no peer may send (another protocol version, an unset mode, zero envs, ...).
 //! - constants: [`PROTOCOL_VERSION`], [`DEFAULT_MAX_MESSAGE_BYTES`], [`FILE_DESCRIPTOR_SET`].
 //!
 //! The protocol is described in docs/protocol.md.
 
+pub mod control;
 pub mod convert;
+
+pub use control::{Assignment, CollectMode, Heartbeat, JoinRequest};
 
 /// Generated protobuf messages and gRPC stubs of `wavebreak.v1`.
 #[allow(missing_docs, clippy::all, clippy::pedantic)]

@@ -35,7 +35,7 @@ def target_dir() -> Path:
 @pytest.fixture(scope="session")
 def learner_bin() -> Path:
     """The `learner` CLI of this workspace: `WAVEBREAK_LEARNER` (`cargo xtask test` sets it to
-    the binary `cargo nextest run --workspace` just built), else `cargo build -p server --bin
+    the binary `cargo nextest run --workspace` just built), else `cargo build -p learner-cli --bin
     learner` (dev profile)."""
     given = os.environ.get("WAVEBREAK_LEARNER")
     if given:
@@ -43,7 +43,7 @@ def learner_bin() -> Path:
         assert exe.is_file(), f"WAVEBREAK_LEARNER={given}: no such file"
         return exe
     subprocess.run(
-        ["cargo", "build", "--quiet", "-p", "server", "--bin", "learner"],
+        ["cargo", "build", "--quiet", "-p", "learner-cli", "--bin", "learner"],
         cwd=REPO,
         check=True,
     )

@@ -48,11 +48,12 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
         train: train_config(updates, workers as u64),
         distributed: DistributedConfig::default(),
     };
-    run.distributed.min_workers = workers;
+    run.train.batches_per_update = workers;
     let dir = tempfile::tempdir().unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let config = ServeConfig {
+        scenario: sim::Scenario::load(&run.train.scenario).unwrap(),
         run: run.clone(),
         run_dir: dir.path().to_path_buf(),
         resume: false,
@@ -126,6 +127,7 @@ async fn ingest(
             obs_dim: batch.obs_dim,
             act_dim: batch.act_dim,
             seed: 1,
+            start_version: 0,
             reward_range,
             episode_steps: u32::MAX,
         },

@@ -26,7 +26,7 @@ pub enum Mode {
     #[default]
     Sync,
     /// Asynchronous: workers collect back to back; the learner updates whenever it holds
-    /// `async_batches` batches no older than `max_policy_lag` versions.
+    /// `batches_per_update` batches no older than `max_policy_lag` versions.
     Async,
 }
 
@@ -39,14 +39,15 @@ pub struct DistributedConfig {
     /// Async mode: a batch collected with version v is used while `current - v <= max_policy_lag`.
     /// Sync mode ignores it (lag 0).
     pub max_policy_lag: u64,
-    /// Async mode: batches per update.
-    pub async_batches: usize,
     /// Sync mode: once the first batch of version k is in, wait at most this long for the other
     /// workers before updating with what arrived; a vanished worker cannot stall training.
     pub sync_timeout_secs: f64,
-    /// Sync mode: an update needs batches from at least this many workers (unless the barrier
-    /// times out), so a run can wait for its fleet before the first update.
-    pub min_workers: usize,
+    /// Replaced by the top-level `batches_per_update` (refused with a message saying so).
+    #[serde(skip_serializing)]
+    pub async_batches: Option<u64>,
+    /// Replaced by the top-level `batches_per_update` (refused with a message saying so).
+    #[serde(skip_serializing)]
+    pub min_workers: Option<u64>,
     /// Interval of worker heartbeats, announced in the assignment.
     pub heartbeat_secs: u32,
     /// A worker silent for this long (no batch, no heartbeat) is dropped from the registry.
@@ -71,9 +72,9 @@ impl Default for DistributedConfig {
         DistributedConfig {
             mode: Mode::Sync,
             max_policy_lag: 2,
-            async_batches: 2,
+            async_batches: None,
             sync_timeout_secs: 30.0,
-            min_workers: 1,
+            min_workers: None,
             heartbeat_secs: 5,
             worker_timeout_secs: 30.0,
             max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
@@ -145,8 +146,21 @@ impl DistributedConfig {
                 "at least 65536",
             ));
         }
-        if self.async_batches == 0 {
-            return Err(bad("async_batches", "0".into(), "at least 1"));
+        for (field, value) in [
+            ("async_batches", self.async_batches),
+            ("min_workers", self.min_workers),
+        ] {
+            if let Some(v) = value {
+                return Err(bad(
+                    field,
+                    v.to_string(),
+                    &format!(
+                        "no such setting any more: the batches of one update are the top-level \
+                         `batches_per_update` (both modes, and --local); write batches_per_update = {v} \
+                         above the [distributed] table"
+                    ),
+                ));
+            }
         }
         if self.max_workers == 0 {
             return Err(bad("max_workers", "0".into(), "at least 1"));
@@ -284,13 +298,11 @@ mod tests {
             "server/paper-ring-stopgo.toml",
         )
         .unwrap();
-        // learner paper trains in one process: n_envs x rollout_steps is the whole batch, the
-        // default run's two workers x 16 environments.
+        // The same samples per update as the default run (batches x n_envs x rollout_steps).
         let default = RunConfig::default_run();
-        assert_eq!(
-            paper.train.n_envs * paper.train.rollout_steps,
-            2 * default.train.n_envs * default.train.rollout_steps
-        );
+        let batch = |t: &TrainConfig| t.batches_per_update * t.n_envs * t.rollout_steps;
+        assert_eq!(default.train.batches_per_update, 2);
+        assert_eq!(batch(&paper.train), batch(&default.train));
         assert_eq!(paper.train.ppo, default.train.ppo);
         paper.train.validate().unwrap();
     }

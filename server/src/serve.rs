@@ -3,35 +3,40 @@
 //! same thing.
 //!
 //! Two halves run concurrently: the tonic server (one [`crate::service`] session task per
-//! worker) and the trainer loop below. The trainer gathers accepted batches (the sync barrier or
-//! the async lag window), runs the PPO update on a blocking thread so the streams keep flowing,
-//! publishes the new weights through a watch channel, and checkpoints. When training is over it
-//! publishes `finished`, gives the sessions a moment to say so, and stops the server; on the
-//! shutdown signal it saves a checkpoint and stops the same way (workers then reconnect to the
-//! next learner by themselves).
+//! worker) and the training loop (`learner::Trainer::run`, on a blocking thread so the streams
+//! keep flowing) over a [`RemoteSource`] ([`crate::gather`]): the sync barrier or the async lag
+//! window over the accepted batches, each new version published through a watch channel. The
+//! loop's observer here ([`ServiceObserver`]) keeps the status, writes status.json and
+//! updates.jsonl, and calls the caller's hook. When training is over `serve` publishes
+//! `finished`, gives the sessions a moment to say so, and stops the server; on the shutdown
+//! signal the loop returns at its next gather with a checkpoint and the server stops the same
+//! way (workers then reconnect to the next learner by themselves).
 
-use std::collections::BTreeMap;
 use std::future::Future;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use learner::{CheckpointMeta, CheckpointStore, Policy, PolicyWeights, PpoLearner, UpdateStats};
+use learner::{
+    CheckpointStore, FailedUpdate, Limits, Observer, PolicyWeights, TrainError, Trainer,
+};
 use prost::bytes::Bytes;
-use serde::Serialize;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 
+pub use learner::{BatchRecord, UpdateReport};
+
 use crate::auth::TokenCheck;
-use crate::config::{Mode, RunConfig};
+use crate::config::RunConfig;
+use crate::gather::{RemoteSource, publishable};
 use crate::registry::Registry;
+use crate::rundir::{self, RunDirError};
 use crate::service::{
     Accepted, AssignmentTemplate, LearnerService, PolicyHistory, Published, Shared,
 };
-use crate::status::{Counters, EpisodeMeans, StatusHandle, StatusSnapshot};
+use crate::status::{Counters, StatusHandle, StatusSnapshot};
 use crate::validate::RejectReason;
 
 /// A PEM certificate chain and private key for TLS.
@@ -48,6 +53,9 @@ pub struct TlsIdentity {
 pub struct ServeConfig {
     /// Training run and distributed settings.
     pub run: RunConfig,
+    /// The run's scenario, already loaded (`run.train.scenario` resolved by the caller: a
+    /// built-in, a file, or a data scenario). The run's reward is applied to it here.
+    pub scenario: sim::Scenario,
     /// Where checkpoints, config.toml, updates.jsonl and status.json go.
     pub run_dir: PathBuf,
     /// Continue from the newest good checkpoint in `run_dir/checkpoints` if there is one.
@@ -61,31 +69,23 @@ pub struct ServeConfig {
 /// Errors that stop the service.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
-    /// The scenario does not load.
-    #[error("scenario: {0}")]
-    Scenario(#[from] sim::ConfigError),
     /// The configuration is inconsistent.
     #[error("configuration: {0}")]
     Config(String),
-    /// The PPO learner failed.
+    /// The training loop stopped with an error (the learner, a checkpoint, the source).
     #[error("learner: {0}")]
-    Learner(#[from] learner::LearnerError),
+    Train(#[from] TrainError),
     /// Saving or loading a checkpoint failed.
     #[error("checkpoint: {0}")]
     Checkpoint(#[from] learner::CheckpointError),
     /// Writing the run directory failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or directory.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
     /// The gRPC server failed (TLS identity, accept loop).
     #[error("gRPC server: {0}")]
     Transport(#[from] tonic::transport::Error),
-    /// The update thread died.
-    #[error("the PPO update thread panicked")]
+    /// The training thread died.
+    #[error("the training thread panicked")]
     UpdatePanicked,
     /// Too many PPO updates in a row failed.
     #[error(
@@ -101,54 +101,7 @@ pub enum ServeError {
     },
 }
 
-/// One batch used by an update.
-#[derive(Clone, Debug, Serialize)]
-pub struct BatchRecord {
-    /// Sender.
-    pub worker_id: u64,
-    /// Sender's sequence number.
-    pub sequence: u64,
-    /// The version that produced the batch.
-    pub policy_version: u64,
-    /// Env steps in it.
-    pub env_steps: u64,
-}
-
-/// What happened in one update (one line of updates.jsonl).
-#[derive(Clone, Debug, Serialize)]
-pub struct UpdateReport {
-    /// Version after the update.
-    pub version: u64,
-    /// Version the batches were collected with (sync) or the learner's before the update.
-    pub from_version: u64,
-    /// Env steps used so far (including before a resume).
-    pub env_steps: u64,
-    /// Updates done by this process.
-    pub updates: u64,
-    /// Seconds since serve started.
-    pub elapsed_secs: f64,
-    /// Env steps per second used by this process.
-    pub env_steps_per_sec: f64,
-    /// Seconds spent waiting for batches.
-    pub wait_secs: f64,
-    /// Seconds spent in the PPO update.
-    pub update_secs: f64,
-    /// The sync barrier timed out (some worker did not deliver).
-    pub timed_out: bool,
-    /// Live workers at the time of the update.
-    pub live_workers: usize,
-    /// The batches used.
-    pub batches: Vec<BatchRecord>,
-    /// PPO diagnostics.
-    pub stats: UpdateStats,
-    /// Episodes finished in these batches.
-    pub episodes: EpisodeMeans,
-    /// The weights this update published (for evaluations beside training; not in updates.jsonl).
-    #[serde(skip)]
-    pub weights: Arc<PolicyWeights>,
-}
-
-/// A progress callback, called after every update.
+/// A progress callback, called after every update (on the training thread).
 pub type OnUpdate = Box<dyn FnMut(&UpdateReport) + Send>;
 
 /// Ways to watch a running service.
@@ -189,13 +142,11 @@ pub async fn serve_with(
     listener: TcpListener,
     config: ServeConfig,
     shutdown: impl Future<Output = ()> + Send,
-    mut hooks: Hooks,
+    hooks: Hooks,
 ) -> Result<ServeOutcome, ServeError> {
     let started = Instant::now();
-    let train = &config.run.train;
+    let train = config.run.train.clone();
     let dist = config.run.distributed.clone();
-    let scenario = train.scenario_for_training(crate::ngsim_scenario::load(&train.scenario)?);
-    let (obs_dim, act_dim) = (scenario.obs_dim(), scenario.act_dim());
     let needed = 2 * train.ppo.n_minibatches;
     if train.n_envs * train.rollout_steps < needed {
         return Err(ServeError::Config(format!(
@@ -203,76 +154,34 @@ pub async fn serve_with(
             train.n_envs * train.rollout_steps
         )));
     }
-    std::fs::create_dir_all(&config.run_dir).map_err(io(&config.run_dir))?;
+    std::fs::create_dir_all(&config.run_dir).map_err(rundir::io(&config.run_dir))?;
     if !config.resume {
-        set_aside_previous_run(&config.run_dir)?;
+        rundir::set_aside_previous_run(&config.run_dir)?;
     }
-    write_file(
+    rundir::write_atomic(
         &config.run_dir.join("config.toml"),
         config.run.to_toml_string().as_bytes(),
     )?;
     let store = CheckpointStore::new(config.run_dir.join("checkpoints"), train.keep_checkpoints)?;
-
-    let resumed = if config.resume {
-        // Unreadable checkpoints only: an error naming them (`check_resumable` handles --fresh).
-        match tokio::task::spawn_blocking({
-            let store = store.clone();
-            move || PpoLearner::load_resumable(&store)
-        })
-        .await
-        .map_err(|_| ServeError::UpdatePanicked)??
-        {
-            Some(learner::Resumable {
-                learner: l,
-                meta,
-                path,
-                skipped,
-            }) => {
-                if !skipped.is_empty() {
-                    let names: Vec<String> = skipped
-                        .iter()
-                        .map(|(p, _)| p.display().to_string())
-                        .collect();
-                    tracing::warn!(checkpoint = %path.display(), unreadable = ?names, "--resume: the newest checkpoint does not load; resuming from the newest one that does");
-                }
-                if l.obs_dim() != obs_dim || l.act_dim() != act_dim {
-                    return Err(ServeError::Config(format!(
-                        "checkpoint has obs_dim {} act_dim {}, the scenario {obs_dim} {act_dim}",
-                        l.obs_dim(),
-                        l.act_dim()
-                    )));
-                }
-                tracing::info!(
-                    version = l.version(),
-                    env_steps = meta.env_steps,
-                    checkpoint = %path.display(),
-                    "resumed from checkpoint"
-                );
-                Some((l, meta.env_steps))
-            }
-            None => {
-                tracing::warn!(dir = %store.dir().display(), "--resume: no checkpoint found, starting fresh");
-                None
-            }
-        }
-    } else {
-        None
-    };
-    let (ppo, env_steps) = match resumed {
-        Some(r) => r,
-        None => (
-            PpoLearner::new(train.resolved_ppo(), obs_dim, act_dim, train.seed)?,
-            0,
-        ),
-    };
+    // Unreadable checkpoints only: an error naming them (`check_resumable` handles --fresh).
+    let trainer = tokio::task::spawn_blocking({
+        let (train, scenario, resume) = (train.clone(), config.scenario.clone(), config.resume);
+        move || Trainer::new(&train, scenario, Some(store), resume)
+    })
+    .await
+    .map_err(|_| ServeError::UpdatePanicked)??;
+    let scenario = trainer.scenario().clone();
+    let (obs_dim, act_dim) = (scenario.obs_dim(), scenario.act_dim());
+    let start_version = trainer.learner().version();
+    let env_steps = trainer.learner().env_steps();
 
     let counters = Arc::new(Counters::default());
-    let weights = ppo.weights();
+    let weights = trainer.learner().weights();
     let bytes = Bytes::from(weights.to_bytes());
     let mut policies = PolicyHistory::new(dist.effective_max_lag() as usize + 1);
-    policies.insert(ppo.version(), Arc::new(publishable(&bytes)?));
+    policies.insert(start_version, Arc::new(publishable(&bytes)?));
     let (published_tx, _) = watch::channel(Published {
-        version: ppo.version(),
+        version: start_version,
         weights: bytes,
         finished: false,
     });
@@ -289,6 +198,7 @@ pub async fn serve_with(
             obs_dim,
             act_dim,
             seed: train.seed,
+            start_version,
             reward_range: scenario.reward_range(),
             episode_steps: scenario.episode_steps(),
         },
@@ -347,59 +257,66 @@ pub async fn serve_with(
             loop {
                 tokio::select! {
                     _ = tick.tick() => refresh_status(&shared, &status, started),
-                    _ = stopped(&mut stop) => break,
+                    _ = stop.wait_for(|s| *s) => break,
                 }
             }
         })
     };
 
-    let mut trainer = Trainer {
-        shared: shared.clone(),
-        rx: batch_rx,
-        ppo: Some(ppo),
-        store,
-        config: config.clone(),
-        env_steps,
-        updates: 0,
-        failed_in_a_row: 0,
-        started,
-        status: hooks.status.clone(),
-    };
     hooks.status.update(|s| {
-        s.policy_version = trainer.version();
+        s.policy_version = start_version;
         s.env_steps = env_steps;
         s.mode = Some(dist.mode);
     });
-    tracing::info!(version = trainer.version(), env_steps, mode = ?dist.mode, "learner ready");
+    tracing::info!(version = start_version, env_steps, mode = ?dist.mode, batches_per_update = train.batches_per_update, "learner ready");
 
+    // The loop runs on a blocking thread; its source blocks on this runtime for batches. It is
+    // never dropped mid-update (that would lose the learner): on the signal the stop flag is
+    // raised and the loop returns at its next gather, after a checkpoint.
+    let status = hooks.status.clone();
+    let mut observer = ServiceObserver {
+        shared: shared.clone(),
+        status: hooks.status.clone(),
+        run_dir: config.run_dir.clone(),
+        started,
+        on_update: hooks.on_update,
+    };
+    let mut source = RemoteSource::new(
+        shared.clone(),
+        batch_rx,
+        stop_rx.clone(),
+        tokio::runtime::Handle::current(),
+        train.batches_per_update,
+    );
+    let limits = Limits {
+        max_updates: dist.max_updates,
+        max_failed_updates: dist.max_failed_updates,
+    };
+    let run = tokio::task::spawn_blocking(move || trainer.run(&mut source, limits, &mut observer));
     let mut shutdown = std::pin::pin!(shutdown);
-    let result = {
-        // The trainer is never dropped mid-update (that would lose the learner): on the signal
-        // the stop flag is raised and the trainer returns at its next gather.
-        let run = trainer.run(&mut hooks);
-        let mut run = std::pin::pin!(run);
-        tokio::select! {
-            r = &mut run => r,
-            _ = &mut shutdown => {
-                tracing::info!("shutdown signal: stopping");
-                let _ = stop_tx.send(true);
-                run.await
-            }
+    let mut run = std::pin::pin!(run);
+    let result = tokio::select! {
+        r = &mut run => r,
+        _ = &mut shutdown => {
+            tracing::info!("shutdown signal: stopping");
+            let _ = stop_tx.send(true);
+            run.await
         }
     };
-    let finished = match result {
-        Ok(f) => f,
+    let outcome = match result.map_err(|_| ServeError::UpdatePanicked)? {
+        Ok(outcome) => outcome,
         Err(e) => {
             let _ = stop_tx.send(true);
             let _ = server.await;
-            return Err(e);
+            return Err(match e {
+                TrainError::UpdatesFailed { failed, last } => {
+                    ServeError::UpdatesFailed { failed, last }
+                }
+                other => other.into(),
+            });
         }
     };
-    if let Some(ppo) = trainer.ppo.take() {
-        let ppo = trainer.checkpoint(ppo).await?;
-        trainer.ppo = Some(ppo);
-    }
-    if finished {
+    if outcome.finished {
         // Sessions forward `finished` as a Finished message and close their streams.
         let current = shared.published.borrow().clone();
         shared.published.send_replace(Published {
@@ -421,18 +338,85 @@ pub async fn serve_with(
         Err(_) => tracing::warn!("gRPC server did not drain within 5 s"),
     }
     let _ = refresher.await;
-    refresh_status(&shared, &hooks.status, started);
-    hooks.status.update(|s| s.finished = finished);
-    let status = hooks.status.snapshot();
-    write_json(&config.run_dir.join("status.json"), &status)?;
-    let ppo = trainer.ppo.take().ok_or(ServeError::UpdatePanicked)?;
+    refresh_status(&shared, &status, started);
+    status.update(|s| s.finished = outcome.finished);
+    let snapshot = status.snapshot();
+    rundir::write_json(&config.run_dir.join("status.json"), &snapshot)?;
     Ok(ServeOutcome {
-        weights: ppo.weights(),
-        env_steps: trainer.env_steps,
-        updates: trainer.updates,
-        finished,
-        status,
+        weights: outcome.weights,
+        env_steps: outcome.env_steps,
+        updates: outcome.updates,
+        finished: outcome.finished,
+        status: snapshot,
     })
+}
+
+/// The training loop's observer on the distributed path: the status (what the dashboard and
+/// status.json show), updates.jsonl, and the caller's hook.
+struct ServiceObserver {
+    shared: Arc<Shared>,
+    status: StatusHandle,
+    run_dir: PathBuf,
+    started: Instant,
+    on_update: Option<OnUpdate>,
+}
+
+impl ServiceObserver {
+    fn write_status(&self) -> Result<(), TrainError> {
+        refresh_status(&self.shared, &self.status, self.started);
+        rundir::write_json(&self.run_dir.join("status.json"), &self.status.snapshot())
+            .map_err(|e| TrainError::Observer(e.to_string()))
+    }
+}
+
+impl Observer for ServiceObserver {
+    fn on_update(&mut self, r: &UpdateReport) -> Result<(), TrainError> {
+        let steps_here: u64 = r.batches.iter().map(|b| b.env_steps).sum();
+        let elapsed = self.started.elapsed().as_secs_f64();
+        self.status.update(|s| {
+            s.policy_version = r.version;
+            s.env_steps = r.env_steps;
+            s.updates = r.updates;
+            s.batches_used += r.batches.len() as u64;
+            s.steps_this_process += steps_here;
+            s.env_steps_per_sec = if elapsed > 0.0 {
+                s.steps_this_process as f64 / elapsed
+            } else {
+                0.0
+            };
+            s.last_update = Some(r.stats);
+            if let Some(m) = r.finished_episodes() {
+                s.last_episodes = Some(m.clone());
+            }
+        });
+        self.write_status()?;
+        rundir::append_jsonl(&self.run_dir.join("updates.jsonl"), r)
+            .map_err(|e| TrainError::Observer(e.to_string()))?;
+        if let Some(f) = self.on_update.as_mut() {
+            f(r);
+        }
+        Ok(())
+    }
+
+    fn on_failed_update(&mut self, failure: &FailedUpdate) -> Result<(), TrainError> {
+        self.shared.counters.count(RejectReason::UpdateFailed);
+        let involved: Vec<String> = {
+            let reg = self.shared.registry();
+            failure
+                .batches
+                .iter()
+                .map(|r| {
+                    let name = reg.get(r.worker_id).map_or("?", |w| w.name.as_str());
+                    format!(
+                        "worker {} `{name}` sequence {} version {}",
+                        r.worker_id, r.sequence, r.policy_version
+                    )
+                })
+                .collect()
+        };
+        tracing::warn!(version = failure.version, batches = ?involved, "the failed update's batches");
+        self.write_status()
+    }
 }
 
 /// HTTP/2 flow-control windows. A batch is ~0.5 MB; with h2's 64 KiB default stream window
@@ -461,74 +445,6 @@ pub fn server_builder() -> Server {
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
 }
 
-/// A fresh run (no `--resume`) in a directory that holds an earlier one moves the earlier run's
-/// files into `<run_dir>/previous/` (replacing an older `previous/`): checkpoints,
-/// updates.jsonl, status.json, and the dashboard's metrics.csv and TensorBoard event files, so
-/// the new run neither resumes nor appends to them. Only the first three mark an earlier run:
-/// `learner train` calls this before it opens its run log, and [`serve`] calls it again, when a
-/// metrics.csv of this run may already exist and must stay.
-pub fn set_aside_previous_run(run_dir: &Path) -> Result<(), ServeError> {
-    let marks = ["checkpoints", "updates.jsonl", "status.json"];
-    if !marks.iter().any(|n| run_dir.join(n).exists()) {
-        return Ok(());
-    }
-    let previous = run_dir.join("previous");
-    if previous.exists() {
-        std::fs::remove_dir_all(&previous).map_err(io(&previous))?;
-    }
-    std::fs::create_dir_all(&previous).map_err(io(&previous))?;
-    let mut names: Vec<String> = marks.iter().map(|n| n.to_string()).collect();
-    names.push(dashboard::METRICS_CSV.to_string());
-    for entry in std::fs::read_dir(run_dir).map_err(io(run_dir))?.flatten() {
-        if let Some(n) = entry.file_name().to_str()
-            && n.starts_with("events.out.tfevents.")
-        {
-            names.push(n.to_string());
-        }
-    }
-    for n in names {
-        let from = run_dir.join(&n);
-        if from.exists() {
-            std::fs::rename(&from, previous.join(&n)).map_err(io(&from))?;
-        }
-    }
-    tracing::warn!(dir = %previous.display(), "the run directory held an earlier run (no --resume): moved it aside");
-    Ok(())
-}
-
-/// The checks a worker runs on a `PolicyUpdate` ([`Policy::from_bytes`]), on the bytes about to
-/// be published; the policy is kept to re-score this version's batches.
-fn publishable(bytes: &[u8]) -> Result<Policy, ServeError> {
-    Policy::from_bytes(bytes).map_err(|e| {
-        ServeError::Config(format!(
-            "the weights about to be published would be refused by the workers: {e}"
-        ))
-    })
-}
-
-/// What `learner train --resume` checks before it starts anything: if `<run_dir>/checkpoints`
-/// holds checkpoints and none of them loads, an error naming each one and why; with `fresh`,
-/// the unreadable run is moved to `<run_dir>/previous/` instead (said at WARN) and the run
-/// starts over. A readable checkpoint (or none at all) passes.
-pub fn check_resumable(run_dir: &Path, keep: usize, fresh: bool) -> Result<(), ServeError> {
-    let dir = run_dir.join("checkpoints");
-    if !dir.exists() {
-        return Ok(());
-    }
-    let store = CheckpointStore::new(dir, keep)?;
-    match PpoLearner::load_resumable(&store) {
-        Ok(_) => Ok(()),
-        Err(learner::CheckpointError::NoneReadable { failures, .. }) if fresh => {
-            let names: Vec<String> = failures
-                .iter()
-                .map(|(p, e)| format!("{}: {e}", p.display()))
-                .collect();
-            tracing::warn!(unreadable = ?names, "--fresh: no checkpoint loads; moving the run aside and starting over");
-            set_aside_previous_run(run_dir)
-        }
-        Err(e) => Err(e.into()),
-    }
-}
 
 fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
     let now = Instant::now();
@@ -546,351 +462,6 @@ fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
         s.rejects = rejects;
         s.elapsed_secs = started.elapsed().as_secs_f64();
     });
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ServeError + '_ {
-    move |source| ServeError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ServeError> {
-    // Write then rename, so a reader (or a kill) never sees half a file.
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
-}
-
-fn write_json(path: &Path, value: &impl Serialize) -> Result<(), ServeError> {
-    let text = serde_json::to_vec_pretty(value).map_err(|e| ServeError::Config(e.to_string()))?;
-    write_file(path, &text)
-}
-
-/// Resolves when the stop flag is set (or its sender is gone).
-async fn stopped(rx: &mut watch::Receiver<bool>) {
-    let _ = rx.wait_for(|s| *s).await;
-}
-
-/// Batches gathered for one update.
-struct Gathered {
-    batches: Vec<Accepted>,
-    timed_out: bool,
-    from_version: u64,
-    wait: Duration,
-}
-
-/// The update loop; owns the PPO learner.
-struct Trainer {
-    shared: Arc<Shared>,
-    rx: mpsc::Receiver<Accepted>,
-    /// `None` only while an update runs on the blocking thread.
-    ppo: Option<PpoLearner>,
-    store: CheckpointStore,
-    config: ServeConfig,
-    env_steps: u64,
-    updates: u64,
-    /// PPO updates that failed since the last one that did not.
-    failed_in_a_row: u32,
-    started: Instant,
-    status: StatusHandle,
-}
-
-impl Trainer {
-    fn version(&self) -> u64 {
-        self.shared.published.borrow().version
-    }
-
-    fn done(&self) -> bool {
-        let max_updates = self.config.run.distributed.max_updates;
-        self.env_steps >= self.config.run.train.total_env_steps
-            || (max_updates > 0 && self.updates >= max_updates)
-    }
-
-    /// Trains until the budget is spent; returns true then.
-    async fn run(&mut self, hooks: &mut Hooks) -> Result<bool, ServeError> {
-        let mut stop = self.shared.shutdown.clone();
-        while !self.done() {
-            let gathered = match self.config.run.distributed.mode {
-                Mode::Sync => self.gather_sync(&mut stop).await,
-                Mode::Async => self.gather_async(&mut stop).await,
-            };
-            let Some(gathered) = gathered else {
-                return Ok(false);
-            };
-            let Some(report) = self.update(gathered).await? else {
-                continue;
-            };
-            append_jsonl(&self.config.run_dir.join("updates.jsonl"), &report)?;
-            if let Some(f) = hooks.on_update.as_mut() {
-                f(&report);
-            }
-            let every = self.config.run.train.checkpoint_every;
-            if every > 0
-                && report.version % every == 0
-                && let Some(ppo) = self.ppo.take()
-            {
-                self.ppo = Some(self.checkpoint(ppo).await?);
-            }
-        }
-        Ok(true)
-    }
-
-    /// Sync barrier: one batch of the current version from every worker that was sent it, or,
-    /// once the first batch is in, whatever arrived within `sync_timeout`.
-    async fn gather_sync(&mut self, stop: &mut watch::Receiver<bool>) -> Option<Gathered> {
-        let k = self.version();
-        let timeout = self.config.run.distributed.sync_timeout();
-        let began = Instant::now();
-        let mut got: BTreeMap<u64, Accepted> = BTreeMap::new();
-        let mut first_at: Option<Instant> = None;
-        let mut tick = tokio::time::interval(Duration::from_millis(100));
-        loop {
-            let expected = self.shared.registry().expected_for(k);
-            let min_workers = self.config.run.distributed.min_workers.max(1);
-            if got.len() >= min_workers && expected.iter().all(|id| got.contains_key(id)) {
-                return Some(Gathered {
-                    batches: got.into_values().collect(),
-                    timed_out: false,
-                    from_version: k,
-                    wait: began.elapsed(),
-                });
-            }
-            if let Some(t) = first_at
-                && t.elapsed() >= timeout
-            {
-                let missing: Vec<u64> = expected
-                    .iter()
-                    .filter(|id| !got.contains_key(id))
-                    .copied()
-                    .collect();
-                tracing::warn!(
-                    version = k,
-                    ?missing,
-                    "sync barrier timed out; updating with the batches that arrived"
-                );
-                return Some(Gathered {
-                    batches: got.into_values().collect(),
-                    timed_out: true,
-                    from_version: k,
-                    wait: began.elapsed(),
-                });
-            }
-            tokio::select! {
-                _ = stopped(stop) => return None,
-                a = self.rx.recv() => {
-                    let a = a?;
-                    if a.rollout.policy_version != k {
-                        self.shared.counters.count(RejectReason::StaleVersion);
-                        tracing::debug!(worker_id = a.worker_id, version = a.rollout.policy_version, current = k, "dropping a late batch");
-                    } else if let std::collections::btree_map::Entry::Vacant(slot) = got.entry(a.worker_id) {
-                        first_at.get_or_insert_with(Instant::now);
-                        slot.insert(a);
-                    } else {
-                        self.shared.counters.count(RejectReason::Duplicate);
-                    }
-                }
-                _ = tick.tick() => {}
-            }
-        }
-    }
-
-    /// Async window: the first `async_batches` batches no more than `max_policy_lag` behind.
-    async fn gather_async(&mut self, stop: &mut watch::Receiver<bool>) -> Option<Gathered> {
-        let k = self.version();
-        let want = self.config.run.distributed.async_batches;
-        let max_lag = self.config.run.distributed.max_policy_lag;
-        let began = Instant::now();
-        let mut got: Vec<Accepted> = Vec::with_capacity(want);
-        while got.len() < want {
-            tokio::select! {
-                _ = stopped(stop) => return None,
-                a = self.rx.recv() => {
-                    let a = a?;
-                    if k.saturating_sub(a.rollout.policy_version) > max_lag {
-                        self.shared.counters.count(RejectReason::StaleVersion);
-                    } else {
-                        got.push(a);
-                    }
-                }
-            }
-        }
-        // Deterministic order whatever the arrival order.
-        got.sort_by_key(|a| (a.worker_id, a.sequence));
-        Some(Gathered {
-            batches: got,
-            timed_out: false,
-            from_version: k,
-            wait: began.elapsed(),
-        })
-    }
-
-    /// One PPO update on the gathered batches and its publication; `None` when the update
-    /// failed and was dropped (counted, the version kept and sent again).
-    async fn update(&mut self, g: Gathered) -> Result<Option<UpdateReport>, ServeError> {
-        let mut ppo = self.ppo.take().ok_or(ServeError::UpdatePanicked)?;
-        let records: Vec<BatchRecord> = g
-            .batches
-            .iter()
-            .map(|a| BatchRecord {
-                worker_id: a.worker_id,
-                sequence: a.sequence,
-                policy_version: a.rollout.policy_version,
-                env_steps: a.rollout.samples() as u64,
-            })
-            .collect();
-        let episodes = EpisodeMeans::of(g.batches.iter().flat_map(|a| a.rollout.episodes.iter()));
-        let rollouts: Vec<learner::Rollout> = g.batches.into_iter().map(|a| a.rollout).collect();
-        let t0 = Instant::now();
-        let (ppo, result) = tokio::task::spawn_blocking(move || {
-            let r = ppo.update(&rollouts);
-            (ppo, r)
-        })
-        .await
-        .map_err(|_| ServeError::UpdatePanicked)?;
-        let update_time = t0.elapsed();
-        let weights = ppo.weights();
-        let version = ppo.version();
-        self.ppo = Some(ppo);
-        let stats = match result {
-            Ok(stats) => stats,
-            Err(e) => {
-                // The update diverged (a non-finite loss or gradient) or its result would not
-                // be published. PpoLearner::update is transactional, so the learner is still the
-                // last published version: drop the batches and go on.
-                self.shared.counters.count(RejectReason::UpdateFailed);
-                self.failed_in_a_row += 1;
-                let involved: Vec<String> = {
-                    let reg = self.shared.registry();
-                    records
-                        .iter()
-                        .map(|r| {
-                            let name = reg.get(r.worker_id).map_or("?", |w| w.name.as_str());
-                            format!(
-                                "worker {} `{name}` sequence {} version {}",
-                                r.worker_id, r.sequence, r.policy_version
-                            )
-                        })
-                        .collect()
-                };
-                let max = self.config.run.distributed.max_failed_updates;
-                tracing::warn!(version, error = %e, batches = ?involved, failed_in_a_row = self.failed_in_a_row, max_failed_updates = max, "PPO update failed: dropped its batches, keeping the version");
-                refresh_status(&self.shared, &self.status, self.started);
-                write_json(
-                    &self.config.run_dir.join("status.json"),
-                    &self.status.snapshot(),
-                )?;
-                if self.failed_in_a_row >= max {
-                    tracing::error!(
-                        version,
-                        failed = self.failed_in_a_row,
-                        "too many PPO updates in a row failed; saving a checkpoint of the last good version and stopping"
-                    );
-                    if let Some(ppo) = self.ppo.take() {
-                        self.ppo = Some(self.checkpoint(ppo).await?);
-                    }
-                    return Err(ServeError::UpdatesFailed {
-                        failed: self.failed_in_a_row,
-                        last: e.to_string(),
-                    });
-                }
-                // Sync workers collect once per PolicyUpdate: send the same version again.
-                let current = self.shared.published.borrow().clone();
-                self.shared.published.send_replace(current);
-                return Ok(None);
-            }
-        };
-        self.failed_in_a_row = 0;
-        let bytes = Bytes::from(weights.to_bytes());
-        let policy = Arc::new(publishable(&bytes)?);
-        self.shared.policies().insert(version, policy);
-        self.updates += 1;
-        self.env_steps += records.iter().map(|r| r.env_steps).sum::<u64>();
-        self.shared.published.send_replace(Published {
-            version,
-            weights: bytes,
-            finished: false,
-        });
-        let elapsed = self.started.elapsed().as_secs_f64();
-        let live_workers = self.shared.registry().live().count();
-        let report = UpdateReport {
-            version,
-            from_version: g.from_version,
-            env_steps: self.env_steps,
-            updates: self.updates,
-            elapsed_secs: elapsed,
-            env_steps_per_sec: 0.0,
-            wait_secs: g.wait.as_secs_f64(),
-            update_secs: update_time.as_secs_f64(),
-            timed_out: g.timed_out,
-            live_workers,
-            batches: records,
-            stats,
-            episodes: episodes.clone(),
-            weights: Arc::new(weights),
-        };
-        let steps_here: u64 = report.batches.iter().map(|b| b.env_steps).sum();
-        self.status.update(|s| {
-            s.policy_version = version;
-            s.env_steps = report.env_steps;
-            s.updates = report.updates;
-            s.batches_used += report.batches.len() as u64;
-            s.steps_this_process += steps_here;
-            s.env_steps_per_sec = if elapsed > 0.0 {
-                s.steps_this_process as f64 / elapsed
-            } else {
-                0.0
-            };
-            s.last_update = Some(stats);
-            if episodes.episodes > 0 {
-                s.last_episodes = Some(episodes);
-            }
-        });
-        refresh_status(&self.shared, &self.status, self.started);
-        let snapshot = self.status.snapshot();
-        write_json(&self.config.run_dir.join("status.json"), &snapshot)?;
-        Ok(Some(UpdateReport {
-            env_steps_per_sec: snapshot.env_steps_per_sec,
-            ..report
-        }))
-    }
-
-    /// Saves a checkpoint of `ppo` (on a blocking thread) and hands it back.
-    async fn checkpoint(&self, ppo: PpoLearner) -> Result<PpoLearner, ServeError> {
-        let store = self.store.clone();
-        let ret = self
-            .status
-            .snapshot()
-            .last_episodes
-            .map(|e| e.episode_return);
-        let meta = CheckpointMeta::new(
-            self.env_steps,
-            vec![self.config.run.train.seed],
-            self.started.elapsed().as_secs_f64(),
-            ret,
-            Some(self.config.run.train.to_toml_string()),
-        );
-        let (ppo, result) = tokio::task::spawn_blocking(move || {
-            let r = ppo.save_checkpoint(&store, &meta);
-            (ppo, r)
-        })
-        .await
-        .map_err(|_| ServeError::UpdatePanicked)?;
-        let path = result?;
-        tracing::info!(version = ppo.version(), path = %path.display(), "checkpoint saved");
-        Ok(ppo)
-    }
-}
-
-fn append_jsonl(path: &Path, value: &impl Serialize) -> Result<(), ServeError> {
-    let mut line = serde_json::to_vec(value).map_err(|e| ServeError::Config(e.to_string()))?;
-    line.push(b'\n');
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(io(path))?;
-    f.write_all(&line).map_err(io(path))
 }
 
 #[cfg(test)]

@@ -23,8 +23,9 @@ use std::collections::VecDeque;
 use learner::trust::{self, Distrust};
 use learner::{ActBatch, Policy, Rollout};
 use prost::bytes::Bytes;
-use proto::convert::TaggedRollout;
+use proto::convert::{ConvertError, TaggedRollout};
 use proto::v1::{self, learner_message, worker_message};
+use proto::{Assignment, CollectMode, JoinRequest};
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
@@ -71,8 +72,11 @@ pub struct AssignmentTemplate {
     pub obs_dim: usize,
     /// The scenario's action length.
     pub act_dim: usize,
-    /// Master seed; worker seeds derive from it and the join index.
+    /// Master seed; worker seeds derive from it, `start_version` and the join index
+    /// (`learner::stream_seeds`, as `learner train --local` seeds its collectors).
     pub seed: u64,
+    /// The learner's version when this process started (0, or the version resumed at).
+    pub start_version: u64,
     /// Bounds of one step's reward in the scenario (`sim::Scenario::reward_range`).
     pub reward_range: (f64, f64),
     /// The scenario's episode length in control steps.
@@ -172,10 +176,14 @@ pub const JOIN_TIMEOUT: Duration = Duration::from_secs(10);
 /// a few slots are plenty.
 const OUTBOUND_CAPACITY: usize = 4;
 
-/// Derives independent seeds from the master seed and a join index: the SplitMix64 output
-/// function of the seed xor the index's multiple of its gamma (`sim::splitmix64_mix`).
-pub fn derive_seed(seed: u64, stream: u64) -> u64 {
-    sim::splitmix64_mix(seed ^ stream.wrapping_mul(sim::SPLITMIX64_GAMMA))
+/// The run's collection mode as the assignment announces it.
+impl From<Mode> for CollectMode {
+    fn from(m: Mode) -> Self {
+        match m {
+            Mode::Sync => CollectMode::Sync,
+            Mode::Async => CollectMode::Async,
+        }
+    }
 }
 
 type Outbound = mpsc::Sender<Result<v1::LearnerMessage, Status>>;
@@ -221,26 +229,18 @@ impl v1::learner_server::Learner for LearnerService {
                 "the first message must be a Join",
             ));
         };
-        if join.protocol_version != proto::PROTOCOL_VERSION {
-            return Err(reject(
-                shared,
-                RejectReason::ProtocolVersion,
-                &format!(
-                    "incompatible protocol version: the learner speaks {}, the worker {}",
-                    proto::PROTOCOL_VERSION,
-                    join.protocol_version
-                ),
-            ));
-        }
-        if join.max_envs == 0 {
-            return Err(reject(
-                shared,
-                RejectReason::Protocol,
-                "Join.max_envs must be at least 1",
-            ));
-        }
+        let join = match JoinRequest::try_from(join) {
+            Ok(join) => join,
+            Err(e) => {
+                let reason = match e {
+                    ConvertError::ProtocolVersion { .. } => RejectReason::ProtocolVersion,
+                    _ => RejectReason::Protocol,
+                };
+                return Err(reject(shared, reason, &e.to_string()));
+            }
+        };
         let t = &shared.template;
-        if (join.max_envs as usize) < t.min_envs {
+        if join.max_envs < t.min_envs {
             return Err(reject(
                 shared,
                 RejectReason::Protocol,
@@ -250,7 +250,7 @@ impl v1::learner_server::Learner for LearnerService {
                 ),
             ));
         }
-        let n_envs = t.n_envs.min(join.max_envs as usize);
+        let n_envs = t.n_envs.min(join.max_envs);
         let name: String = join.name.chars().take(64).collect();
         let quarantined = shared.registry().quarantined(&name, Instant::now());
         if let Some(left) = quarantined {
@@ -277,24 +277,22 @@ impl v1::learner_server::Learner for LearnerService {
                 }
             }
         };
-        let assignment = v1::Assignment {
+        let (env_seed, action_seed) = learner::stream_seeds(t.seed, t.start_version, join_index);
+        let assignment = Assignment {
             worker_id,
             scenario_toml: t.scenario_toml.clone(),
-            n_envs: n_envs as u32,
-            rollout_steps: t.rollout_steps as u32,
-            env_seed: derive_seed(t.seed, 2 * join_index),
-            action_seed: derive_seed(t.seed, 2 * join_index + 1),
-            mode: match shared.dist.mode {
-                Mode::Sync => v1::CollectMode::Sync,
-                Mode::Async => v1::CollectMode::Async,
-            } as i32,
+            n_envs,
+            rollout_steps: t.rollout_steps,
+            env_seed,
+            action_seed,
+            mode: shared.dist.mode.into(),
             heartbeat_secs: shared.dist.heartbeat_secs,
-            max_message_bytes: shared.dist.max_message_bytes as u64,
+            max_message_bytes: shared.dist.max_message_bytes,
         };
         tracing::info!(worker_id, name = %name, addr = ?addr, n_envs, "worker joined");
         let (tx, rx) = mpsc::channel(OUTBOUND_CAPACITY);
         // The channel is empty and has room for both, so these cannot fail.
-        let _ = tx.try_send(Ok(message(learner_message::Kind::Assignment(assignment))));
+        let _ = tx.try_send(Ok(v1::LearnerMessage::from(assignment)));
         let session = Session {
             shared: self.shared.clone(),
             worker_id,

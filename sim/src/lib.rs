@@ -46,6 +46,6 @@ pub use metrics::{
 pub use record::{AvSample, EpisodeRecord, run_episode};
 pub use scenario::{
     BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
-    MAX_PROFILE_BINS, ModelKind, Scenario, ScenarioResolver, set_scenario_resolver,
+    MAX_PROFILE_BINS, ModelKind, Scenario,
 };
 pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};

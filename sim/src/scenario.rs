@@ -7,7 +7,7 @@
 //! is documented field by field in `docs/scenarios.md`.
 
 use std::fmt;
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -625,21 +625,6 @@ fn profile_segments(
     Ok(Some(out))
 }
 
-/// Resolves scenario names or files that `sim` cannot build by itself, such as data-driven
-/// scenarios (a `[data]` table naming measured fields: this crate reads no data files). It
-/// returns `None` to let [`Scenario::load`] handle the name as usual. The `learner` tool
-/// installs one (`server::ngsim_scenario`), so every place that loads a scenario by name or path
-/// (simulate, train, eval, paper, `learner::train_local`) accepts those scenarios.
-pub type ScenarioResolver = fn(&str) -> Option<Result<Scenario, ConfigError>>;
-
-static RESOLVER: OnceLock<ScenarioResolver> = OnceLock::new();
-
-/// Installs the process-wide [`ScenarioResolver`] consulted first by [`Scenario::load`]. Only
-/// the first call installs; returns whether this call did.
-pub fn set_scenario_resolver(resolver: ScenarioResolver) -> bool {
-    RESOLVER.set(resolver).is_ok()
-}
-
 fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
     let c = Check { origin };
     if raw.name.trim().is_empty() {
@@ -1208,11 +1193,6 @@ impl Scenario {
 
     /// Loads a built-in scenario by name, or a scenario file by path.
     pub fn load(name_or_path: &str) -> Result<Scenario, ConfigError> {
-        if let Some(resolver) = RESOLVER.get()
-            && let Some(resolved) = resolver(name_or_path)
-        {
-            return resolved;
-        }
         if let Some((name, text)) = BUILTINS.iter().find(|(n, _)| *n == name_or_path) {
             return Scenario::from_toml_str(text, &format!("scenarios/{name}.toml (built-in)"));
         }

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 /// Path of the workspace binary `name` (`learner` or `worker`) in this test's target directory.
 ///
 /// Cargo builds a package's binaries only for that package's own integration tests, so these
-/// exist when the test run included `-p server -p worker` (or `--workspace`).
+/// exist when the test run included `-p learner-cli -p worker` (or `--workspace`).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");
     // target/<profile>/deps/e2e-<hash> -> target/<profile>/<name>
@@ -33,7 +33,7 @@ pub fn bin(name: &str) -> PathBuf {
     let path = profile_dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     assert!(
         path.is_file(),
-        "{} not found: build the binaries first, e.g. `cargo test -p server -p worker -p tests` or `cargo build --bins`",
+        "{} not found: build the binaries first, e.g. `cargo test -p learner-cli -p worker -p tests` or `cargo build --bins`",
         path.display()
     );
     path

@@ -42,8 +42,11 @@ fn learner_restart_resumes_and_workers_reconnect() {
     assert!(resume_version >= 2);
 
     // The workers are now retrying on their own; bring the learner back on the same port.
-    // min_workers = 2: the resumed run waits until both workers have rejoined.
-    let cfg2 = cfg.replace("max_updates = 0", "max_updates = 3\nmin_workers = 2");
+    // batches_per_update = 2: the resumed run waits until both workers have rejoined.
+    let cfg2 = cfg.replace("max_updates = 0", "max_updates = 3").replace(
+        "rollout_steps = 16\n",
+        "rollout_steps = 16\nbatches_per_update = 2\n",
+    );
     let mut second = start_learner(&run, &cfg2, Some(addr), &["--resume"]);
     let status = second.proc.wait_timeout(Duration::from_secs(90));
     assert!(

@@ -10,7 +10,7 @@ use tests::*;
 fn two_workers_train_five_versions() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut learner = start_learner(&run, &tiny_config(6, "", "min_workers = 2\n"), None, &[]);
+    let mut learner = start_learner(&run, &tiny_config(6, "batches_per_update = 2", ""), None, &[]);
     let mut a = start_worker(dir.path(), &learner.url(), "wa", &[]);
     let mut b = start_worker(dir.path(), &learner.url(), "wb", &[]);
     let status = learner.proc.wait_timeout(Duration::from_secs(90));
@@ -40,7 +40,7 @@ fn two_workers_train_five_versions() {
         2,
         "both workers contributed: {workers_used:?}"
     );
-    // min_workers = 2: every update waits for both.
+    // batches_per_update = 2: every update waits for both.
     assert!(
         updates
             .iter()
@@ -210,8 +210,8 @@ fn async_mode_bounds_the_policy_lag() {
     let run = dir.path().join("run");
     let cfg = tiny_config(
         8,
-        "",
-        "mode = \"async\"\nmax_policy_lag = 1\nasync_batches = 2\n",
+        "batches_per_update = 2",
+        "mode = \"async\"\nmax_policy_lag = 1\n",
     );
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let _a = start_worker(dir.path(), &learner.url(), "wa", &[]);

@@ -16,7 +16,8 @@ use std::time::{Duration, Instant};
 
 use learner::{Collector, Policy, Rollout};
 use proto::convert::TaggedRollout;
-use proto::v1::{self, learner_client::LearnerClient, learner_message, worker_message};
+use proto::v1::{self, learner_client::LearnerClient, learner_message};
+use proto::{Assignment, CollectMode, Heartbeat, JoinRequest};
 use rand::{SeedableRng, rngs::StdRng};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -148,13 +149,10 @@ pub async fn run_session(
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
     let (tx, rx) = mpsc::channel::<v1::WorkerMessage>(4);
-    let join = v1::WorkerMessage {
-        kind: Some(worker_message::Kind::Join(v1::Join {
-            name: config.name.clone(),
-            max_envs: u32::try_from(config.envs).unwrap_or(u32::MAX),
-            protocol_version: proto::PROTOCOL_VERSION,
-        })),
-    };
+    let join = v1::WorkerMessage::from(JoinRequest {
+        name: config.name.clone(),
+        max_envs: config.envs,
+    });
     // Room for it: the channel is new.
     let _ = tx.try_send(join);
     let response = tokio::select! {
@@ -169,7 +167,8 @@ pub async fn run_session(
         _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
     };
     let assignment = match first.and_then(|m| m.kind) {
-        Some(learner_message::Kind::Assignment(a)) => a,
+        Some(learner_message::Kind::Assignment(a)) => Assignment::try_from(a)
+            .map_err(|e| SessionError::Fatal(WorkerError::Assignment(e.to_string())))?,
         Some(other) => {
             return Err(retry(
                 format!("expected an Assignment first, got {other:?}"),
@@ -186,23 +185,9 @@ pub async fn run_session(
     let worker_id = assignment.worker_id;
     let scenario = sim::Scenario::from_toml_str(&assignment.scenario_toml, "assignment")
         .map_err(|e| SessionError::Fatal(WorkerError::Assignment(e.to_string())))?;
-    let n_envs = assignment.n_envs as usize;
-    let n_steps = assignment.rollout_steps as usize;
-    let sync = match v1::CollectMode::try_from(assignment.mode) {
-        Ok(v1::CollectMode::Sync) => true,
-        Ok(v1::CollectMode::Async) => false,
-        _ => {
-            return Err(SessionError::Fatal(WorkerError::Assignment(format!(
-                "unknown collect mode {}",
-                assignment.mode
-            ))));
-        }
-    };
-    if n_envs == 0 || n_steps == 0 {
-        return Err(SessionError::Fatal(WorkerError::Assignment(
-            "zero envs or zero rollout steps".into(),
-        )));
-    }
+    let n_envs = assignment.n_envs;
+    let n_steps = assignment.rollout_steps;
+    let sync = assignment.mode == CollectMode::Sync;
     tracing::info!(
         worker_id,
         scenario = scenario.name(),
@@ -299,8 +284,7 @@ pub async fn run_session(
                 let steps = rollout.samples() as u64;
                 let version = rollout.policy_version;
                 sim = Some(state);
-                let batch = v1::RolloutBatch::from(TaggedRollout { worker_id, sequence, rollout });
-                let msg = v1::WorkerMessage { kind: Some(worker_message::Kind::Batch(batch)) };
+                let msg = v1::WorkerMessage::from(TaggedRollout { worker_id, sequence, rollout });
                 tokio::select! {
                     sent = tx.send(msg) => if sent.is_err() {
                         return Err(retry("the learner is gone (send failed)", true));
@@ -317,7 +301,7 @@ pub async fn run_session(
             }
             _ = beat.tick() => {
                 let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0);
-                let hb = v1::WorkerMessage { kind: Some(worker_message::Kind::Heartbeat(v1::Heartbeat { unix_millis: now })) };
+                let hb = v1::WorkerMessage::from(Heartbeat { unix_millis: now });
                 // A full queue already tells the learner we are alive (a batch is on its way).
                 if let Err(mpsc::error::TrySendError::Closed(_)) = tx.try_send(hb) {
                     return Err(retry("the learner is gone (heartbeat failed)", true));

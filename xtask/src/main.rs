@@ -194,6 +194,7 @@ fn setup(root: &Path) -> Result<TestEnv> {
         "sim",
         "learner",
         "server",
+        "cli",
         "proto",
         "worker",
         "dashboard",
@@ -263,7 +264,7 @@ fn test(root: &Path, env: &TestEnv, nextest_args: &[String]) -> Result<bool> {
         .map_err(|e| format!("cannot run cargo nextest: {e}"))?
         .success();
     step("Python tests: pytest python/tests");
-    // The CLI the Python tests compare with: the binary nextest just built (server's integration
+    // The CLI the Python tests compare with: the binary nextest just built (the CLI crate's integration
     // tests need it), so pytest does not build it again with another feature set.
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use server::ngsim_scenario;
+use learner_cli::ngsim_scenario;
 use sim::Simulation;
 
 fn learner() -> Command {
@@ -310,13 +310,12 @@ fn a_resolved_data_scenario_keeps_mass_balance_against_its_boundary_fluxes() {
 
 #[test]
 fn data_scenarios_load_by_name_in_simulate_and_train() {
-    // `sim::Scenario::load` resolves them once the resolver is installed (what `learner` does).
+    // The tools load them through `ngsim_scenario::load`, once, at the edge; the simulator's
+    // own loader does not know them.
     let sc = ngsim_scenario::load("ngsim-us101").unwrap();
     assert_eq!(sc.name(), "ngsim-us101");
-    assert_eq!(
-        sim::Scenario::load("ngsim-i80").unwrap().name(),
-        "ngsim-i80"
-    );
+    assert_eq!(ngsim_scenario::load("ngsim-i80").unwrap().name(), "ngsim-i80");
+    assert!(sim::Scenario::load("ngsim-i80").is_err());
 
     let dir = tempfile::tempdir().unwrap();
     let out = learner()

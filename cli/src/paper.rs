@@ -4,7 +4,7 @@
 //!    Table 1's reward weights on the benchmark (`--seeds` training seeds each, seeds 1..=N), and
 //!    one policy (seed 1, the scenario's own weights) on each of the other scenarios.
 //! 2. Evaluates every final policy deterministically on the held-out seeds of [`crate::eval`],
-//!    beside the baselines of [`crate::baselines`].
+//!    beside the baselines of [`crate::eval::baselines`].
 //! 3. Writes the report folder:
 //!
 //! ```text
@@ -38,7 +38,7 @@ use crate::UsageError;
 use crate::eval::{self, BaselineArgs, ControllerEval, Metric};
 use crate::plot::{self, Line};
 use crate::progress::Progress;
-use crate::report::{self, TableEntry};
+use crate::eval::report::{self, TableEntry};
 
 /// Table 1's reward weights [w1, w2, w3], in the paper's order.
 pub const TABLE1_WEIGHTS: [[f64; 3]; 4] = [
@@ -240,7 +240,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         let scenario = benchmark.with_reward_weights(*w);
         let nc_w = eval::evaluate_baselines_with_progress(
             &scenario,
-            &[crate::baselines::Baseline::NoControl],
+            &[crate::eval::baselines::Baseline::NoControl],
             &seeds,
             &eval_progress,
         )?
@@ -350,7 +350,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     let fig_started = Instant::now();
     let mut figure_notes = Vec::new();
     let first_seed = seeds[0];
-    let nc = crate::baselines::Baseline::NoControl;
+    let nc = crate::eval::baselines::Baseline::NoControl;
     diagram(
         &out,
         &benchmark,
@@ -360,7 +360,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     )?;
     if let Some(rule) = list
         .iter()
-        .find(|b| matches!(b, crate::baselines::Baseline::Rule(_)))
+        .find(|b| matches!(b, crate::eval::baselines::Baseline::Rule(_)))
     {
         diagram(
             &out,
@@ -631,7 +631,14 @@ fn train_one(
             write_error.get_or_insert(e);
         }
     };
-    let outcome = learner::train_local(&cfg, Some(&dir), &mut on_update)
+    let scenario = crate::ngsim_scenario::load(&cfg.scenario)?;
+    let outcome = learner::train_local_with(
+        &cfg,
+        scenario,
+        Some(&dir),
+        learner::Limits::default(),
+        &mut on_update,
+    )
         .with_context(|| format!("training {}", dir.display()))?;
     progress.inc(expected.saturating_sub(counted));
     if let Some(e) = write_error {
@@ -890,7 +897,7 @@ struct ReadmeInputs<'a> {
     specs: &'a [RunSpec],
     results: &'a [RunResult],
     seeds: &'a [u64],
-    baselines: &'a [crate::baselines::Baseline],
+    baselines: &'a [crate::eval::baselines::Baseline],
     table_md: &'a str,
     other_md: &'a str,
     notes: &'a [String],

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use learner::{PpoConfig, PpoLearner};
-use server::baselines::Baseline;
-use server::eval::{self, Metric};
+use learner_cli::eval::baselines::Baseline;
+use learner_cli::eval::{self, Metric};
 
 mod common;
 use common::TINY_TRAIN;
@@ -294,7 +294,7 @@ fn paper_writes_a_report_whose_table_parses() {
             ]
         })
         .collect();
-    assert_eq!(weights, server::paper::TABLE1_WEIGHTS);
+    assert_eq!(weights, learner_cli::paper::TABLE1_WEIGHTS);
     for r in &ppo {
         assert_eq!(
             r[4], "std",

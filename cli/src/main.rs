@@ -16,55 +16,53 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run one episode of a scenario and write density.csv, av.csv, metrics.json, time_space.png.
-    Simulate(server::simulate::SimulateArgs),
+    Simulate(learner_cli::simulate::SimulateArgs),
     /// Train a policy: the learner service with local or remote workers (or --local, in-process).
-    Train(server::train::TrainArgs),
+    Train(learner_cli::train::TrainArgs),
     /// Evaluate a checkpoint against the baselines on held-out seeds (metrics.csv, metrics.md).
-    Eval(server::eval::EvalArgs),
+    Eval(learner_cli::eval::EvalArgs),
     /// Reproduce the paper: train Table 1's configurations, evaluate, write a report folder.
-    Paper(server::paper::PaperArgs),
+    Paper(learner_cli::paper::PaperArgs),
     /// Probe a gRPC health service (exit 0 when SERVING): the container healthcheck.
-    Health(server::health::HealthArgs),
+    Health(learner_cli::health::HealthArgs),
     /// Fit a Greenshields fundamental diagram to measured NGSIM data; print it, draw it (PNG).
-    FitFd(server::fit_fd::FitFdArgs),
+    FitFd(learner_cli::fit_fd::FitFdArgs),
     /// Run the model without control against a measured field (data scenario): errors vs persistence.
-    Replay(server::replay::ReplayArgs),
+    Replay(learner_cli::replay::ReplayArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    // Data-driven scenarios (`[data]`, e.g. ngsim-us101) resolve wherever a scenario is loaded.
-    server::ngsim_scenario::install();
     // With `train --log-format json` every stderr line is JSON, the fatal error too.
     let json_errors = matches!(
         &cli.command,
-        Command::Train(a) if a.log_format == server::logging::LogFormat::Json
+        Command::Train(a) if a.log_format == learner_cli::logging::LogFormat::Json
     );
     let result = match cli.command {
         Command::Simulate(args) => {
-            server::logging::init_cli();
-            server::simulate::run(&args)
+            learner_cli::logging::init_cli();
+            learner_cli::simulate::run(&args)
         }
-        Command::Train(args) => server::train::run_cli(args),
+        Command::Train(args) => learner_cli::train::run_cli(args),
         Command::Eval(args) => {
-            server::logging::init_cli();
-            server::eval::run(&args)
+            learner_cli::logging::init_cli();
+            learner_cli::eval::run(&args)
         }
         Command::Paper(args) => {
-            server::logging::init_cli();
-            server::paper::run(&args)
+            learner_cli::logging::init_cli();
+            learner_cli::paper::run(&args)
         }
-        Command::Health(args) => server::health::run(&args),
-        Command::FitFd(args) => server::fit_fd::run(&args),
+        Command::Health(args) => learner_cli::health::run(&args),
+        Command::FitFd(args) => learner_cli::fit_fd::run(&args),
         Command::Replay(args) => {
-            server::logging::init_cli();
-            server::replay::run(&args)
+            learner_cli::logging::init_cli();
+            learner_cli::replay::run(&args)
         }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            let code = server::exit_code(&err);
+            let code = learner_cli::exit_code(&err);
             if json_errors {
                 // The JSON subscriber is installed by `train` before anything can fail.
                 tracing::error!(error = %format!("{err:#}"), exit_code = code, "fatal error");

@@ -107,7 +107,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let (controller_name, mut driver): (String, crate::baselines::Controller<'_>) =
+    let (controller_name, mut driver): (String, crate::eval::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
             (_, Some(l)) => {
                 let mode = if args.stochastic {
@@ -185,8 +185,8 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
 }
 
 /// Parses `--policy` values other than `checkpoint:DIR`.
-fn parse_baseline(p: &str) -> Result<crate::baselines::Baseline, UsageError> {
-    use crate::baselines::{Baseline, PiParams, RuleParams};
+fn parse_baseline(p: &str) -> Result<crate::eval::baselines::Baseline, UsageError> {
+    use crate::eval::baselines::{Baseline, PiParams, RuleParams};
     let bad = || {
         UsageError(format!(
             "--policy {p}: expected checkpoint:DIR, no-control, constant:V (V in [0, 1]), rule, follower-stopper or pi"
@@ -203,7 +203,7 @@ fn parse_baseline(p: &str) -> Result<crate::baselines::Baseline, UsageError> {
                 .ok_or_else(bad)?
                 .parse()
                 .map_err(|_| bad())?;
-            crate::baselines::validate_constant(v).map_err(|_| bad())?;
+            crate::eval::baselines::validate_constant(v).map_err(|_| bad())?;
             Ok(Baseline::Constant(v))
         }
     }
@@ -380,5 +380,5 @@ fn field_csv(times: &[f64], rows: &[Vec<f64>], extra: Option<(&str, &[f64])>) ->
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+    Ok(server::rundir::write_atomic(path, bytes)?)
 }

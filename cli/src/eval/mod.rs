@@ -28,10 +28,12 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use sim::{EpisodeSummary, Scenario};
 
+pub mod baselines;
+pub mod report;
+
 use crate::UsageError;
-use crate::baselines::{self, Baseline, PiParams, RuleParams};
 use crate::progress::Progress;
-use crate::report;
+use baselines::{Baseline, PiParams, RuleParams};
 
 /// First held-out evaluation seed (see the module documentation).
 pub const HELD_OUT_SEED_BASE: u64 = 7_000_000_000;

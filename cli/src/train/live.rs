@@ -4,11 +4,9 @@
 //! rejects refreshed about once a second from the service's [`StatusHandle`], and the newest
 //! evaluation's time-space diagram.
 //!
-//! `learner train --local` uses the same feed without a service: [`UpdateFeed::in_process`] and
-//! [`UpdateFeed::on_local_update`] turn each [`learner::UpdateReport`] of
-//! `learner::train_local_with` into the same row ([`local_update_row`]: the same per-update
-//! episode means), show one worker row, `in-process`, and run the same periodic evaluations from
-//! the weights each update reports.
+//! Both paths report the same `learner::UpdateReport` (the training loop is written once) and
+//! feed it to the same [`UpdateFeed::on_update`]; `learner train --local` has no service, so its
+//! feed ([`UpdateFeed::in_process`]) shows one worker row, `in-process`, for the collectors.
 //!
 //! A resumed run starts its charts from the run directory's metrics.csv ([`restore_history`]).
 //!
@@ -24,9 +22,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use dashboard::{EvalRow, LagStats, RunLog, Status, UpdateRow, WorkerRow};
 
-use crate::config::{Mode, RunConfig};
-use crate::serve::UpdateReport;
-use crate::status::{StatusHandle, StatusSnapshot, WorkerState};
+use learner::UpdateReport;
+use server::config::{Mode, RunConfig};
+use server::status::{StatusHandle, StatusSnapshot, WorkerState};
 
 /// Batches over which the mean and max batch lag are taken.
 const LAG_WINDOW: usize = 256;
@@ -59,12 +57,17 @@ pub fn initial_status(run_dir: &Path, cfg: &RunConfig) -> Status {
 pub const IN_PROCESS_WORKER: &str = "in-process";
 
 /// The dashboard's initial status for `learner train --local`: mode `local` and the one worker
-/// row, the process itself, not yet collecting.
+/// row, the process's collectors (`batches_per_update x n_envs` environments), not yet collecting.
 pub fn initial_local_status(run_dir: &Path, cfg: &RunConfig) -> Status {
     let mut s = initial_status(run_dir, cfg);
     s.mode = "local".to_string();
-    s.workers = vec![in_process_worker(cfg.train.n_envs, 0, 0.0, "idle")];
+    s.workers = vec![in_process_worker(local_envs(cfg), 0, 0.0, "idle")];
     s
+}
+
+/// Environments of the in-process collectors of `--local`.
+pub fn local_envs(cfg: &RunConfig) -> usize {
+    cfg.train.n_envs * cfg.train.batches_per_update
 }
 
 fn in_process_worker(envs: usize, batches: u64, steps_per_sec: f64, state: &str) -> WorkerRow {
@@ -121,23 +124,6 @@ pub fn push_row(s: &mut Status, row: UpdateRow) {
         s.updates.retain(|u| u.version < row.version);
     }
     s.push_update(row);
-}
-
-/// The dashboard row of one update of `learner::train_local` (the adapter from
-/// [`learner::UpdateReport`] to what [`RunLog`] and [`Status`] take).
-///
-/// `mean_return`, `min_flux`, `avg_speed` and `speed_tv` are the means over the episodes that
-/// finished in this update's batch (`NaN` when none did), as on the distributed path (not
-/// train_local's running `mean_episode_return`); `mean_lag` is 0 (one process collects with the
-/// current policy).
-pub fn local_update_row(r: &learner::UpdateReport) -> UpdateRow {
-    update_row(
-        (r.version, r.env_steps, r.wall_time_s),
-        r.episode_means.as_ref(),
-        &r.stats,
-        r.env_steps_per_s,
-        0.0,
-    )
 }
 
 /// One dashboard row, the same mapping on both paths: `(version, env_steps, wall_seconds)`, the
@@ -270,7 +256,7 @@ pub struct UpdateFeed {
     service: Option<StatusHandle>,
     /// Environments of the in-process worker row (`--local`).
     local_envs: usize,
-    /// Updates this feed has recorded (the in-process worker's batches).
+    /// Batches this feed has recorded (the in-process worker's).
     updates_here: u64,
     log: Option<RunLog>,
     lags: VecDeque<u64>,
@@ -297,9 +283,7 @@ impl UpdateFeed {
     }
 
     /// A feed for `learner train --local` (no service: the worker table is the one
-    /// `in-process` row with `envs` environments). `periodic` evaluates the weights
-    /// [`UpdateFeed::on_local_update`] is given, as on the distributed path; the final
-    /// evaluation goes through [`UpdateFeed::on_eval`].
+    /// `in-process` row with `envs` environments).
     pub fn in_process(
         dash: dashboard::StatusHandle,
         log: Option<RunLog>,
@@ -331,35 +315,6 @@ impl UpdateFeed {
             evals_tx,
             evals_rx,
         }
-    }
-
-    /// Records one update of `learner::train_local_with`: a metrics.csv row, TensorBoard scalars,
-    /// a point on every chart, the counters and the in-process worker row; starts a periodic
-    /// evaluation of `weights` (the update's) when one is due.
-    pub fn on_local_update(&mut self, r: &learner::UpdateReport, weights: &learner::PolicyWeights) {
-        let row = local_update_row(r);
-        self.append_to_log(&row);
-        self.updates_here += 1;
-        let worker = in_process_worker(
-            self.local_envs,
-            self.updates_here,
-            r.env_steps_per_s,
-            "active",
-        );
-        self.dash.send_modify(|s| {
-            let s = Arc::make_mut(s);
-            s.snapshot_unix = unix_now();
-            s.policy_version = r.version;
-            s.env_steps = r.env_steps;
-            s.env_steps_per_sec = r.env_steps_per_s;
-            // One rollout batch per update, always of the current policy: no lag.
-            s.batches_accepted += 1;
-            s.batch_lag = LagStats::default();
-            s.workers = vec![worker];
-            push_row(s, row);
-        });
-        self.record_finished_evals();
-        self.maybe_evaluate(r.env_steps, || Arc::new(weights.clone()));
     }
 
     /// Marks the in-process worker row `gone` (the training loop has returned).
@@ -476,10 +431,9 @@ impl UpdateFeed {
             }
             self.lags.push_back(l);
         }
-        let finished = (r.episodes.episodes > 0).then_some(&r.episodes);
         let row = update_row(
-            (r.version, r.env_steps, r.elapsed_secs),
-            finished,
+            (r.version, r.env_steps, r.wall_time_s),
+            r.finished_episodes(),
             &r.stats,
             rate,
             mean_lag,
@@ -495,10 +449,22 @@ impl UpdateFeed {
             max: self.lags.iter().copied().max().unwrap_or(0),
         };
         let snapshot = self.service.as_ref().map(StatusHandle::snapshot);
+        self.updates_here += r.batches.len() as u64;
+        let local_worker = in_process_worker(
+            self.local_envs,
+            self.updates_here,
+            r.env_steps_per_sec,
+            "active",
+        );
         self.dash.send_modify(|s| {
             let s = Arc::make_mut(s);
-            if let Some(snapshot) = &snapshot {
-                apply_snapshot(s, snapshot);
+            match &snapshot {
+                Some(snapshot) => apply_snapshot(s, snapshot),
+                None => {
+                    s.snapshot_unix = unix_now();
+                    s.batches_accepted += r.batches.len() as u64;
+                    s.workers = vec![local_worker];
+                }
             }
             s.policy_version = r.version;
             s.env_steps = r.env_steps;
@@ -588,39 +554,60 @@ mod tests {
         assert_eq!(versions, [1, 2, 3, 4]);
     }
 
+    fn report(version: u64, env_steps: u64) -> UpdateReport {
+        UpdateReport {
+            version,
+            from_version: version - 1,
+            env_steps,
+            updates: version,
+            elapsed_secs: 2.0,
+            wall_time_s: 2.0,
+            env_steps_per_sec: 1.0,
+            wait_secs: 0.5,
+            update_secs: 0.5,
+            timed_out: false,
+            live_workers: 1,
+            batches: Vec::new(),
+            stats: learner::UpdateStats::default(),
+            episodes: learner::EpisodeMeans::default(),
+            mean_episode_return: Some(-3.0),
+            eval_return: None,
+            weights: Arc::new(
+                learner::PpoLearner::new(learner::PpoConfig::default(), 2, 1, 0)
+                    .unwrap()
+                    .weights(),
+            ),
+        }
+    }
+
     #[test]
     fn a_local_row_has_the_updates_own_episode_means_or_nan() {
-        let mut r = learner::UpdateReport {
-            version: 7,
-            env_steps: 700,
-            stats: learner::UpdateStats::default(),
-            mean_episode_return: Some(-3.0),
-            episodes: 0,
-            episode_means: None,
-            env_steps_per_s: 1.0,
-            wall_time_s: 2.0,
-            eval_return: None,
-        };
-        let row = local_update_row(&r);
+        let (dash, rx) = dashboard::channel(Status::default());
+        let mut feed = UpdateFeed::in_process(dash, None, 4, None);
+        let mut r = report(7, 700);
+        feed.on_update(&r);
+        let row = *rx.borrow().last_update().unwrap();
         assert_eq!((row.version, row.env_steps, row.mean_lag), (7, 700, 0.0));
         for x in [row.mean_return, row.min_flux, row.avg_speed, row.speed_tv] {
             assert!(x.is_nan(), "{row:?}");
         }
-        r.episodes = 2;
-        r.episode_means = Some(learner::EpisodeMeans {
+        r.version = 8;
+        r.episodes = learner::EpisodeMeans {
             episodes: 2,
             episode_return: -12.5,
             min_flux: 0.13,
             avg_speed: 0.33,
             speed_tv: 0.85,
             ..Default::default()
-        });
-        let row = local_update_row(&r);
+        };
+        feed.on_update(&r);
+        let row = *rx.borrow().last_update().unwrap();
         assert_eq!(
             (row.mean_return, row.min_flux, row.avg_speed, row.speed_tv),
             (-12.5, 0.13, 0.33, 0.85),
             "the update's means, not the running mean_episode_return"
         );
+        assert_eq!(rx.borrow().workers[0].name, IN_PROCESS_WORKER);
     }
 
     #[test]

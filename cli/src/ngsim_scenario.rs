@@ -61,21 +61,16 @@ pub fn repo_root() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
-/// Installs [`resolve_name`] as sim's scenario resolver, so that every `Scenario::load` in this
-/// process (simulate, train, eval, paper, `learner::train_local`) accepts data scenarios.
-/// Idempotent.
-pub fn install() {
-    let _ = sim::set_scenario_resolver(resolve_name);
-}
-
-/// The one entry point the `learner` tools load scenarios through: a built-in or file name,
-/// data-driven scenarios included.
+/// The one entry point the `learner` tools load scenarios through, once, before anything
+/// starts: a data scenario (a built-in such as `ngsim-us101`, or a file with a `[data]` table)
+/// is resolved here into a plain sim scenario; any other name or path is `sim::Scenario::load`'s.
+/// Everything downstream (the training loop, the service, the workers) takes the loaded
+/// scenario.
 pub fn load(name_or_path: &str) -> Result<Scenario, ConfigError> {
-    install();
-    Scenario::load(name_or_path)
+    resolve_name(name_or_path).unwrap_or_else(|| Scenario::load(name_or_path))
 }
 
-/// sim's resolver: `None` unless `name_or_path` is a data scenario.
+/// A data scenario resolved: `None` unless `name_or_path` is one.
 pub fn resolve_name(name_or_path: &str) -> Option<Result<Scenario, ConfigError>> {
     let source = data_source(name_or_path)?;
     Some(source.and_then(|(text, origin)| resolve_str(&text, &origin).map(|r| r.scenario)))

@@ -5,12 +5,12 @@
 //! per update (an INFO event of target `wavebreak::progress` on stderr: a readable line in text
 //! mode, the fields in JSON; see [`crate::logging`]), then a deterministic evaluation of "no
 //! control" (every AV drives at V_max, action 1.0) against the trained policy on fixed seeds,
-//! printed and written to `<run-dir>/summary.json`. `--local` trains with
-//! `learner::train_local_with` in this process, no network (the baseline the distributed path is
-//! measured against), with the same progress events, config.toml, dashboard (episode metrics,
-//! periodic evaluations) and run log (`live::UpdateFeed::in_process`). Both paths serve the
-//! dashboard through `start_dashboard`, and a resumed run starts its charts from metrics.csv
-//! (`live::restore_history`).
+//! printed and written to `<run-dir>/summary.json`. `--local` runs the same training loop
+//! (`learner::Trainer::run`) over `batches_per_update` collectors in this process, no network,
+//! with the same reports feeding the same progress events, config.toml, updates.jsonl, dashboard
+//! (episode metrics, periodic evaluations) and run log (`live::UpdateFeed::in_process`). Both
+//! paths serve the dashboard through `start_dashboard`, and a resumed run starts its charts from
+//! metrics.csv (`live::restore_history`).
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -21,11 +21,14 @@ use anyhow::Context;
 use learner::{Policy, PolicyWeights};
 use serde::Serialize;
 
+pub mod live;
+
 use crate::UsageError;
-use crate::config::{Mode, RunConfig};
+use server::config::{Mode, RunConfig};
 use crate::logging::LogFormat;
-use crate::serve::{Hooks, ServeConfig, TlsIdentity, UpdateReport, serve_with};
-use crate::status::StatusHandle;
+use learner::UpdateReport;
+use server::serve::{Hooks, ServeConfig, TlsIdentity, serve_with};
+use server::status::StatusHandle;
 
 /// Flags of `learner train`.
 #[derive(clap::Args, Debug)]
@@ -226,7 +229,7 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     cfg.train.pin_reward(&scenario.reward());
     // Before anything starts: a resume that cannot resume stops here, naming the files.
     if args.resume || (args.local && args.run_dir.join("checkpoints").exists()) {
-        crate::serve::check_resumable(&args.run_dir, cfg.train.keep_checkpoints, args.fresh)?;
+        server::rundir::check_resumable(&args.run_dir, cfg.train.keep_checkpoints, args.fresh)?;
     }
     if args.local {
         return train_in_process(&cfg, &scenario, &args);
@@ -255,8 +258,9 @@ fn write_summary(
     Ok(())
 }
 
-/// `--local`: `learner::train_local` on this thread, with the dashboard (on a small runtime of
-/// its own) and the run log fed from its reports.
+/// `--local`: the training loop over in-process collectors (`learner::train_local_with`) on
+/// this thread, with the dashboard (on a small runtime of its own) and the run log fed from its
+/// reports.
 ///
 /// No signal handler is installed: Ctrl-C ends the process at once, as it always has for
 /// `--local` (train_local cannot be interrupted; every metrics.csv row is already flushed and
@@ -286,9 +290,9 @@ fn train_in_process(
     std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
     // The resolved run (file, flags and defaults), as the distributed path writes it.
     write_config(&args.run_dir, cfg)?;
-    let mut initial = crate::live::initial_local_status(&args.run_dir, cfg);
+    let mut initial = crate::train::live::initial_local_status(&args.run_dir, cfg);
     if resuming {
-        crate::live::restore_history(&mut initial, &args.run_dir);
+        crate::train::live::restore_history(&mut initial, &args.run_dir);
     }
     let run_name = initial.run_name.clone();
     let (dash_tx, dash_rx) = dashboard::channel(initial);
@@ -302,18 +306,33 @@ fn train_in_process(
     };
     let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
         .with_context(|| format!("run log in {}", args.run_dir.display()))?;
-    let mut feed = crate::live::UpdateFeed::in_process(
+    let mut feed = crate::train::live::UpdateFeed::in_process(
         dash_tx,
         Some(run_log),
-        cfg.train.n_envs,
+        crate::train::live::local_envs(cfg),
         periodic_eval(args, cfg, scenario),
     );
-
-    let mut on_update = |r: &learner::UpdateReport, weights: &PolicyWeights| {
-        Progress::local(r).log();
-        feed.on_local_update(r, weights);
+    // The same loop as the service's, over collectors in this process, with the same report
+    // feeding the same progress line, dashboard and updates.jsonl.
+    let updates_jsonl = args.run_dir.join("updates.jsonl");
+    let mut on_update = |r: &UpdateReport| {
+        log_progress(r, false);
+        feed.on_update(r);
+        if let Err(e) = server::rundir::append_jsonl(&updates_jsonl, r) {
+            tracing::warn!(error = %e, "cannot append to updates.jsonl");
+        }
     };
-    let trained = learner::train_local_with(&cfg.train, Some(&args.run_dir), &mut on_update);
+    let limits = learner::Limits {
+        max_updates: cfg.distributed.max_updates,
+        max_failed_updates: cfg.distributed.max_failed_updates,
+    };
+    let trained = learner::train_local_with(
+        &cfg.train,
+        scenario.clone(),
+        Some(&args.run_dir),
+        limits,
+        &mut on_update,
+    );
     feed.local_finished();
     // The last periodic evaluation writes eval/ too: let it finish first.
     feed.wait_for_evaluations(std::time::Duration::from_secs(30));
@@ -351,14 +370,14 @@ fn train_in_process(
 /// The final policy's evaluation episode on the dashboard (its time-space diagram, `eval/*` in
 /// TensorBoard), both training paths. A failure is logged, not fatal: summary.json follows.
 fn final_dashboard_eval(
-    feed: &mut crate::live::UpdateFeed,
+    feed: &mut crate::train::live::UpdateFeed,
     scenario: &sim::Scenario,
     weights: &PolicyWeights,
     seed: u64,
     env_steps: u64,
     run_dir: &Path,
 ) {
-    match crate::live::evaluate_for_dashboard(scenario, weights, seed, env_steps, run_dir) {
+    match crate::train::live::evaluate_for_dashboard(scenario, weights, seed, env_steps, run_dir) {
         Ok((row, png)) => {
             let version = row.version;
             feed.on_eval(row, Some(png));
@@ -370,10 +389,10 @@ fn final_dashboard_eval(
 
 /// Writes `<run_dir>/config.toml`: the resolved run (write then rename).
 fn write_config(run_dir: &Path, cfg: &RunConfig) -> anyhow::Result<()> {
-    let path = run_dir.join("config.toml");
-    let tmp = path.with_extension("toml.tmp");
-    std::fs::write(&tmp, cfg.to_toml_string()).with_context(|| tmp.display().to_string())?;
-    std::fs::rename(&tmp, &path).with_context(|| path.display().to_string())
+    Ok(server::rundir::write_atomic(
+        &run_dir.join("config.toml"),
+        cfg.to_toml_string().as_bytes(),
+    )?)
 }
 
 /// The dashboard's evaluations during training (`--eval-every-secs`; none without a dashboard).
@@ -381,9 +400,9 @@ fn periodic_eval(
     args: &TrainArgs,
     cfg: &RunConfig,
     scenario: &sim::Scenario,
-) -> Option<crate::live::PeriodicEval> {
+) -> Option<crate::train::live::PeriodicEval> {
     (args.eval_every_secs.is_finite() && args.eval_every_secs > 0.0 && !args.no_dashboard).then(
-        || crate::live::PeriodicEval {
+        || crate::train::live::PeriodicEval {
             scenario: scenario.clone(),
             seed: cfg.train.eval_seed,
             run_dir: args.run_dir.clone(),
@@ -426,105 +445,66 @@ async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
     }
 }
 
-/// One update as the progress line tells it, for both paths.
-#[derive(Clone, Debug, Default)]
-struct Progress {
-    version: u64,
-    env_steps: u64,
-    /// Batches (one per worker) in the update; `None` for `--local`.
-    workers: Option<usize>,
-    /// Episodes finished in the update's batches; the means below are over them.
-    episodes: usize,
-    means: Option<learner::EpisodeMeans>,
-    stats: learner::UpdateStats,
-    steps_per_sec: f64,
-    timed_out: bool,
+/// The progress line of one update (both paths); `workers` shows how many batches (one per
+/// worker) the update used, left out for `--local`.
+fn progress_line(r: &UpdateReport, workers: bool) -> String {
+    let or_dash =
+        |x: Option<f64>, digits: usize| x.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"));
+    let m = r.finished_episodes();
+    format!(
+        "update {:>4}  env steps {:>9}  {}return {:>8}  min flux {:>6}  speed {:>6}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
+        r.version,
+        r.env_steps,
+        if workers {
+            format!("workers {}  ", r.batches.len())
+        } else {
+            String::new()
+        },
+        or_dash(m.map(|m| m.episode_return), 3),
+        or_dash(m.map(|m| m.min_flux), 4),
+        or_dash(m.map(|m| m.avg_speed), 4),
+        r.stats.approx_kl,
+        r.stats.clip_frac,
+        r.stats.explained_variance,
+        r.env_steps_per_sec,
+        if r.timed_out {
+            "  (barrier timed out)"
+        } else {
+            ""
+        }
+    )
 }
 
-impl Progress {
-    fn distributed(r: &UpdateReport) -> Progress {
-        Progress {
-            version: r.version,
-            env_steps: r.env_steps,
-            workers: Some(r.batches.len()),
-            episodes: r.episodes.episodes,
-            means: (r.episodes.episodes > 0).then(|| r.episodes.clone()),
-            stats: r.stats,
-            steps_per_sec: r.env_steps_per_sec,
-            timed_out: r.timed_out,
-        }
+/// The progress event ([`crate::logging::PROGRESS_TARGET`], INFO): the line as its message, the
+/// numbers as fields (episode means absent when no episode finished; `workers` absent for
+/// `--local`).
+fn log_progress(r: &UpdateReport, workers: bool) {
+    if !tracing::enabled!(target: crate::logging::PROGRESS_TARGET, tracing::Level::INFO) {
+        return;
     }
-
-    fn local(r: &learner::UpdateReport) -> Progress {
-        Progress {
-            version: r.version,
-            env_steps: r.env_steps,
-            workers: None,
-            episodes: r.episodes,
-            means: r.episode_means.clone(),
-            stats: r.stats,
-            steps_per_sec: r.env_steps_per_s,
-            timed_out: false,
-        }
-    }
-
-    /// The readable line: `update    3  env steps      96  return  -1.234  min flux 0.1234  ...`.
-    fn line(&self) -> String {
-        let or_dash = |x: Option<f64>, digits: usize| {
-            x.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
-        };
-        let m = self.means.as_ref();
-        format!(
-            "update {:>4}  env steps {:>9}  {}return {:>8}  min flux {:>6}  speed {:>6}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
-            self.version,
-            self.env_steps,
-            self.workers
-                .map_or_else(String::new, |w| format!("workers {w}  ")),
-            or_dash(m.map(|m| m.episode_return), 3),
-            or_dash(m.map(|m| m.min_flux), 4),
-            or_dash(m.map(|m| m.avg_speed), 4),
-            self.stats.approx_kl,
-            self.stats.clip_frac,
-            self.stats.explained_variance,
-            self.steps_per_sec,
-            if self.timed_out {
-                "  (barrier timed out)"
-            } else {
-                ""
-            }
-        )
-    }
-
-    /// The progress event ([`crate::logging::PROGRESS_TARGET`], INFO): the line as its message,
-    /// the numbers as fields (episode means absent when no episode finished).
-    fn log(&self) {
-        if !tracing::enabled!(target: crate::logging::PROGRESS_TARGET, tracing::Level::INFO) {
-            return;
-        }
-        let m = self.means.as_ref();
-        let s = &self.stats;
-        tracing::info!(
-            target: crate::logging::PROGRESS_TARGET,
-            version = self.version,
-            env_steps = self.env_steps,
-            workers = self.workers.map(|w| w as u64),
-            episodes = self.episodes as u64,
-            mean_return = m.map(|m| m.episode_return),
-            min_flux = m.map(|m| m.min_flux),
-            avg_speed = m.map(|m| m.avg_speed),
-            speed_tv = m.map(|m| m.speed_tv),
-            approx_kl = s.approx_kl,
-            clip_frac = s.clip_frac,
-            explained_variance = s.explained_variance,
-            entropy = s.entropy,
-            value_loss = s.value_loss,
-            policy_loss = s.policy_loss,
-            steps_per_sec = self.steps_per_sec,
-            timed_out = self.timed_out,
-            "{}",
-            self.line()
-        );
-    }
+    let m = r.finished_episodes();
+    let s = &r.stats;
+    tracing::info!(
+        target: crate::logging::PROGRESS_TARGET,
+        version = r.version,
+        env_steps = r.env_steps,
+        workers = workers.then_some(r.batches.len() as u64),
+        episodes = r.episodes.episodes as u64,
+        mean_return = m.map(|m| m.episode_return),
+        min_flux = m.map(|m| m.min_flux),
+        avg_speed = m.map(|m| m.avg_speed),
+        speed_tv = m.map(|m| m.speed_tv),
+        approx_kl = s.approx_kl,
+        clip_frac = s.clip_frac,
+        explained_variance = s.explained_variance,
+        entropy = s.entropy,
+        value_loss = s.value_loss,
+        policy_loss = s.policy_loss,
+        steps_per_sec = r.env_steps_per_sec,
+        timed_out = r.timed_out,
+        "{}",
+        progress_line(r, workers)
+    );
 }
 
 async fn shutdown_signal() {
@@ -620,12 +600,12 @@ async fn train_distributed(
     // A fresh run moves an earlier run's files (metrics.csv and event files included) aside
     // before the run log opens them; serve's own call then finds nothing more to move.
     if !args.resume {
-        crate::serve::set_aside_previous_run(&args.run_dir)?;
+        server::rundir::set_aside_previous_run(&args.run_dir)?;
     }
     // The dashboard, on its own listener; a resumed run starts with its charts' history.
-    let mut initial = crate::live::initial_status(&args.run_dir, &cfg);
+    let mut initial = crate::train::live::initial_status(&args.run_dir, &cfg);
     if args.resume {
-        crate::live::restore_history(&mut initial, &args.run_dir);
+        crate::train::live::restore_history(&mut initial, &args.run_dir);
     }
     let run_name = initial.run_name.clone();
     let (dash_tx, dash_rx) = dashboard::channel(initial);
@@ -664,6 +644,7 @@ async fn train_distributed(
     }
 
     let config = ServeConfig {
+        scenario: scenario.clone(),
         run: cfg.clone(),
         run_dir: args.run_dir.clone(),
         resume: args.resume,
@@ -672,14 +653,14 @@ async fn train_distributed(
     };
     let service_status = StatusHandle::new();
     let periodic = periodic_eval(args, &cfg, &scenario);
-    let feed = Arc::new(Mutex::new(crate::live::UpdateFeed::new(
+    let feed = Arc::new(Mutex::new(crate::train::live::UpdateFeed::new(
         dash_tx.clone(),
         service_status.clone(),
         Some(run_log),
         periodic,
     )));
     let (refresh_stop, refresh_stop_rx) = tokio::sync::watch::channel(false);
-    let refresher = tokio::spawn(crate::live::refresh_loop(
+    let refresher = tokio::spawn(crate::train::live::refresh_loop(
         service_status.clone(),
         dash_tx.clone(),
         refresh_stop_rx,
@@ -689,7 +670,7 @@ async fn train_distributed(
         on_update: Some(Box::new({
             let feed = feed.clone();
             move |r: &UpdateReport| {
-                Progress::distributed(r).log();
+                log_progress(r, true);
                 feed.lock().unwrap_or_else(|p| p.into_inner()).on_update(r);
             }
         })),
@@ -708,7 +689,7 @@ async fn train_distributed(
     let result = match outcome {
         Ok(outcome) => {
             dash_tx.send_modify(|s| {
-                crate::live::apply_snapshot(Arc::make_mut(s), &outcome.status);
+                crate::train::live::apply_snapshot(Arc::make_mut(s), &outcome.status);
             });
             finish(&scenario, &cfg, args, outcome, &feed)
         }
@@ -728,8 +709,8 @@ fn finish(
     scenario: &sim::Scenario,
     cfg: &RunConfig,
     args: &TrainArgs,
-    outcome: crate::serve::ServeOutcome,
-    feed: &Mutex<crate::live::UpdateFeed>,
+    outcome: server::serve::ServeOutcome,
+    feed: &Mutex<crate::train::live::UpdateFeed>,
 ) -> anyhow::Result<()> {
     let rejects: u64 = outcome.status.rejects.values().sum();
     println!(
