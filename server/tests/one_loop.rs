@@ -1,0 +1,102 @@
+//! The training loop is written once: the learner service with two workers (real gRPC over
+//! loopback, the `worker` library) and `learner::train_local_with` with two in-process
+//! collectors train the same run file to the same weights, bit for bit.
+
+use learner::{Limits, TrainConfig, UpdateReport};
+use server::config::{DistributedConfig, RunConfig};
+use server::serve::{ServeConfig, serve};
+
+fn run_file() -> TrainConfig {
+    TrainConfig {
+        scenario: "shockwave".into(),
+        seed: 11,
+        n_envs: 3,
+        rollout_steps: 16,
+        batches_per_update: 2,
+        total_env_steps: 4 * 2 * 3 * 16,
+        checkpoint_every: 2,
+        eval_episodes: 1,
+        ppo: learner::PpoConfig {
+            actor_hidden: vec![8],
+            critic_hidden: vec![8],
+            n_minibatches: 4,
+            update_epochs: 2,
+            ..learner::PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
+    let dir = tempfile::tempdir().unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let config = ServeConfig {
+        scenario: sim::Scenario::load(&cfg.scenario).unwrap(),
+        run: RunConfig {
+            train: cfg.clone(),
+            distributed: DistributedConfig::default(),
+        },
+        run_dir: dir.path().to_path_buf(),
+        resume: false,
+        token: None,
+        tls: None,
+    };
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let mut workers = Vec::new();
+    for i in 0..cfg.batches_per_update {
+        let mut wc = worker::WorkerConfig::new(format!("http://{addr}"));
+        wc.envs = cfg.n_envs;
+        wc.name = format!("w{i}");
+        let mut rx = stop_rx.clone();
+        workers.push(tokio::spawn(worker::run(wc, async move {
+            let _ = rx.wait_for(|s| *s).await;
+        })));
+    }
+    let out = serve(listener, config, std::future::pending::<()>())
+        .await
+        .expect("serve");
+    let _ = stop_tx.send(true);
+    for w in workers {
+        let _ = w.await;
+    }
+    assert!(out.finished);
+    assert_eq!(out.status.rejects.values().sum::<u64>(), 0, "{:?}", out.status.rejects);
+    // Every update used one batch of each worker (updates.jsonl, the loop's own report).
+    let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
+    for line in lines.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(v["batches"].as_array().unwrap().len(), 2, "{line}");
+    }
+    out.weights
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn local_and_distributed_training_give_the_same_weights() {
+    let cfg = run_file();
+    let remote = distributed(&cfg).await;
+    let local_cfg = cfg.clone();
+    let (local, reports) = tokio::task::spawn_blocking(move || {
+        let dir = tempfile::tempdir().unwrap();
+        let mut reports: Vec<UpdateReport> = Vec::new();
+        let out = learner::train_local_with(
+            &local_cfg,
+            sim::Scenario::load(&local_cfg.scenario).unwrap(),
+            Some(dir.path()),
+            Limits::default(),
+            &mut |r: &UpdateReport| reports.push(r.clone()),
+        )
+        .unwrap();
+        (out, reports)
+    })
+    .await
+    .unwrap();
+    assert_eq!(reports.len(), 4);
+    assert!(reports.iter().all(|r| r.batches.len() == 2 && r.stats.samples == 96));
+    assert_eq!((local.version, remote.version), (4, 4));
+    assert_eq!(
+        local.weights.to_bytes(),
+        remote.to_bytes(),
+        "the same run file trains the same policy on both paths"
+    );
+}
