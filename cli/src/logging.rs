@@ -7,28 +7,19 @@
 //! e.g. `RUST_LOG=info,wavebreak::progress=off` silences it.
 
 use std::fmt;
-use std::io::IsTerminal;
 
 use tracing::{Event, Level, Subscriber};
-use tracing_subscriber::EnvFilter;
 use tracing_subscriber::field::Visit;
 use tracing_subscriber::fmt::format::{Format, Writer};
 use tracing_subscriber::fmt::time::{FormatTime, SystemTime};
 use tracing_subscriber::fmt::{FmtContext, FormatEvent, FormatFields};
 use tracing_subscriber::registry::LookupSpan;
 
+/// Log format on standard error (`--log-format`), the worker's.
+pub use worker::logging::LogFormat;
+
 /// Target of `learner train`'s per-update progress events.
 pub const PROGRESS_TARGET: &str = "wavebreak::progress";
-
-/// Log format on standard error.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
-pub enum LogFormat {
-    /// One readable line per event.
-    #[default]
-    Text,
-    /// One JSON object per line.
-    Json,
-}
 
 /// Installs a subscriber for the tools: `RUST_LOG` filters (default `info`), readable text on stderr.
 pub fn init_cli() {
@@ -37,20 +28,15 @@ pub fn init_cli() {
 
 /// Installs a global subscriber with the given format; `RUST_LOG` filters, default `info`.
 /// Calling it twice is harmless (the second call is ignored). Text has colours only on a
-/// terminal (and not with `NO_COLOR` set).
+/// terminal (and not with `NO_COLOR` set). The set-up is the worker's
+/// ([`worker::logging::install`]) with this module's text format.
 pub fn init(format: LogFormat) {
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    let _ = match format {
-        LogFormat::Text => {
-            let ansi = std::io::stderr().is_terminal()
-                && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty());
-            builder.with_ansi(ansi).event_format(TextFormat).try_init()
-        }
-        LogFormat::Json => builder.json().try_init(),
-    };
+    worker::logging::install(
+        format,
+        std::io::stderr,
+        worker::logging::stderr_ansi(),
+        TextFormat,
+    );
 }
 
 /// The text format: tracing-subscriber's default (without targets), except that progress events

@@ -11,8 +11,7 @@ use axum::routing::get;
 use tokio::net::TcpListener;
 
 use crate::prometheus::{self, prometheus_text};
-use crate::status::{StatusReceiver, UpdateRow};
-use crate::tensorboard::unix_now;
+use crate::status::{StatusReceiver, UpdateRow, unix_now};
 
 /// The page at `/`: one self-contained HTML file (inline CSS and JavaScript, no CDN).
 pub const PAGE: &str = include_str!("page.html");

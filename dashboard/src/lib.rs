@@ -3,7 +3,7 @@
 //!
 //! This crate renders and records a [`Status`] it is given. It knows nothing of gRPC, PPO, the
 //! simulator or the training loop: the training service (crate `server`) fills a `Status`, publishes
-//! it on a [`StatusHandle`] (a `tokio::sync::watch` sender of `Arc<Status>`) and appends one
+//! it on a [`StatusSender`] (a `tokio::sync::watch` sender of `Arc<Status>`) and appends one
 //! [`UpdateRow`] per PPO update to a [`RunLog`]. The HTTP side only ever reads the newest snapshot,
 //! so a slow browser never holds up training.
 //!
@@ -32,7 +32,8 @@
 //!
 //! # Layout
 //! - [`status`]: [`Status`], [`UpdateRow`], [`WorkerRow`], [`LagStats`], [`EvalRow`]; the
-//!   channel types [`StatusHandle`] / [`StatusReceiver`] and [`channel`].
+//!   channel types [`StatusSender`] / [`StatusReceiver`] and [`channel`]; [`unix_now`], the
+//!   clock of its `*_unix` fields.
 //! - [`http`]: [`serve`] and [`router`]: `/` (the page, `src/page.html`: inline CSS and JavaScript
 //!   that polls `/api/status` every 1.5 s and draws SVG charts), `/api/status`, `/metrics`,
 //!   `/healthz`, `/eval.png`. The JSON shape is documented in `docs/dashboard.md`.
@@ -41,19 +42,22 @@
 //!   [`read_metrics`] reads the rows back (a resumed run's chart history).
 //! - [`tensorboard`]: TFRecord framing with masked CRC32C, a hand-written `Event` protobuf encoder
 //!   and decoder, [`tensorboard::EventWriter`] and [`tensorboard::read_events`].
-//! - [`testing`]: test support, a strict Prometheus text-format checker (panics on violations).
+//! - `testing` (cargo feature `testing`, off by default; the tests of this crate and of
+//!   `learner-cli` enable it as a dev-dependency): test support, a strict Prometheus text-format
+//!   checker (panics on violations), an HTTP GET and the headless-Chromium helpers.
 
 pub mod http;
 pub mod prometheus;
 pub mod runlog;
 pub mod status;
 pub mod tensorboard;
+#[cfg(feature = "testing")]
 pub mod testing;
 
 pub use http::{router, serve};
 pub use prometheus::prometheus_text;
 pub use runlog::{METRICS_CSV, MetricsHistory, RunLog, RunLogError, read_metrics};
 pub use status::{
-    EvalRow, LagStats, QuarantineRow, Status, StatusHandle, StatusReceiver, UpdateRow, WorkerRow,
-    channel,
+    EvalRow, LagStats, QuarantineRow, Status, StatusReceiver, StatusSender, UpdateRow, WorkerRow,
+    channel, unix_now,
 };

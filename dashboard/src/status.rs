@@ -2,20 +2,29 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Serialize, Serializer};
 use tokio::sync::watch;
 
 /// The publishing end: the training service owns it and sends a new `Arc<Status>` whenever
 /// something worth showing changed (every update, and about once a second for the workers table).
-pub type StatusHandle = watch::Sender<Arc<Status>>;
+pub type StatusSender = watch::Sender<Arc<Status>>;
 
 /// The reading end handed to [`crate::serve`]; cloning it is cheap.
 pub type StatusReceiver = watch::Receiver<Arc<Status>>;
 
 /// A new status channel holding `initial` (usually `Status::default()` with the run name filled in).
-pub fn channel(initial: Status) -> (StatusHandle, StatusReceiver) {
+pub fn channel(initial: Status) -> (StatusSender, StatusReceiver) {
     watch::channel(Arc::new(initial))
+}
+
+/// Seconds since the Unix epoch (0 if the clock is before it): the clock of the `*_unix` fields
+/// of [`Status`] (and of the TensorBoard events' wall times).
+pub fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Everything the dashboard shows about one training run, as of one moment.

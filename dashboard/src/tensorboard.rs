@@ -20,7 +20,8 @@
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::time::{SystemTime, UNIX_EPOCH};
+
+use crate::status::unix_now;
 
 /// The `file_version` TensorBoard expects in the first event of a file.
 pub const FILE_VERSION: &str = "brain.Event:2";
@@ -451,14 +452,6 @@ impl EventWriter {
             source,
         })
     }
-}
-
-/// Seconds since the Unix epoch (0 if the clock is before it).
-pub(crate) fn unix_now() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
 }
 
 /// The host name for event-file names, restricted to `[A-Za-z0-9._-]`.

@@ -1,9 +1,12 @@
 //! Test support: a strict checker of the Prometheus text exposition format, shared by this crate's
-//! tests and the server's live-dashboard tests.
-//! Also the small HTTP GET ([`http_get`]) the server's dashboard tests read pages with.
+//! tests and `learner-cli`'s live-dashboard tests.
+//! Also the small HTTP GET ([`http_get`]) those tests read pages with, and the headless-Chromium
+//! helpers.
 //!
 //! It is meant for tests: on the first violation it panics with a message naming the line, so a
-//! failing assertion points at what is wrong. Nothing in the dashboard itself calls it.
+//! failing assertion points at what is wrong. Nothing in the dashboard itself calls it, and it is
+//! compiled only with the cargo feature `testing` (off by default; the tests' dev-dependencies
+//! turn it on).
 
 use std::collections::BTreeMap;
 

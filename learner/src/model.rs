@@ -12,7 +12,10 @@
 //! A weight is `[out, in]`, the layout of both `Linear` (`y = x W^T + b`) and the safetensors
 //! file, so parameters go in and out without a transpose or a renaming. [`ActorCritic::vars`]
 //! lists the same variables in `param_specs` order, the order in which gradients, gradient
-//! clipping, Adam moments and the serialised weights line up by index.
+//! clipping, Adam moments and the serialised weights line up by index. On a `[B, in]` input
+//! `Linear::forward` is one `matmul` with `W^T` and one `broadcast_add` of `b`, the same two
+//! candle ops as a layer written by hand, so the layers cost nothing in numbers or in time
+//! (docs/benchmarks.md, "candle-nn actor-critic").
 
 use crate::config::Activation;
 use crate::weights::PolicyArch;
@@ -99,7 +102,7 @@ pub struct Forward {
 /// (`[out_i, in_i]`) and `.bias` (`[out_i]`). `candle_nn::linear` would draw its own (Kaiming)
 /// initial values; these variables start at zero and [`ActorCritic::set`] fills them, because the
 /// initialisation is the orthogonal one of [`crate::init`], done on host buffers.
-fn mlp(vb: &VarBuilder, fan_in: usize, hidden: &[usize], out: usize) -> Result<Vec<Linear>> {
+fn mlp_layers(vb: &VarBuilder, fan_in: usize, hidden: &[usize], out: usize) -> Result<Vec<Linear>> {
     let mut fan_in = fan_in;
     let mut layers = Vec::with_capacity(hidden.len() + 1);
     for (i, &width) in hidden.iter().chain(std::iter::once(&out)).enumerate() {
@@ -123,7 +126,7 @@ impl ActorCritic {
     ) -> Result<ActorCritic> {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, dtype, device);
-        let actor = mlp(
+        let actor = mlp_layers(
             &vb.pp("actor"),
             arch.obs_dim,
             &arch.actor_hidden,
@@ -132,7 +135,7 @@ impl ActorCritic {
         let log_std = vb
             .pp("actor")
             .get_with_hints(arch.act_dim, "log_std", Init::Const(0.0))?;
-        let critic = mlp(&vb.pp("critic"), arch.obs_dim, &arch.critic_hidden, 1)?;
+        let critic = mlp_layers(&vb.pp("critic"), arch.obs_dim, &arch.critic_hidden, 1)?;
         let vars = {
             let by_name = varmap
                 .data()

@@ -317,10 +317,10 @@ impl EpisodeMeans {
 pub struct TrainOutcome {
     /// Final policy.
     pub weights: PolicyWeights,
-    /// Policy version at the end (updates since the run began).
-    pub version: u64,
-    /// Updates done by this process.
+    /// Updates applied since the run began (the policy version at the end).
     pub updates: u64,
+    /// Updates done by this process (fewer after a resume).
+    pub updates_here: u64,
     /// Env steps consumed (including before a resume).
     pub env_steps: u64,
     /// Seconds of the whole run, including time before a resume.
@@ -727,8 +727,8 @@ impl Trainer {
         }
         Ok(TrainOutcome {
             weights,
-            version: self.learner.version(),
-            updates,
+            updates: self.learner.version(),
+            updates_here: updates,
             env_steps: self.learner.env_steps(),
             wall_time_s: wall(),
             last_stats,

@@ -1,15 +1,22 @@
 //! The control messages of a session as plain Rust types: the worker's [`JoinRequest`] and
-//! [`Heartbeat`], the learner's [`Assignment`] and its [`CollectMode`].
+//! [`Heartbeat`], the learner's [`Assignment`] (with its [`CollectMode`]), [`PolicyUpdate`],
+//! [`BatchRejected`] and [`Finished`]. Every message of a session other than a rollout batch
+//! ([`crate::convert`]) converts here.
 //!
 //! Going to the wire never fails (counts above `u32::MAX` saturate, as in [`crate::convert`]).
 //! Coming from the wire, unlike the rollout conversions, these refuse what no peer of this
 //! protocol version may send: a Join of another protocol version or offering no environments, an
 //! Assignment with an unset or unknown collection mode, no environments, no steps, or a number
-//! this machine cannot hold. The [`ConvertError`] names the field, the value and what was
-//! expected. What a run asks of a worker on top of that (enough environments for its minibatches,
-//! a name that is not quarantined) is the learner service's decision, made on the converted type.
+//! this machine cannot hold, a BatchRejected whose code is OK or no gRPC code at all. The
+//! [`ConvertError`] names the field, the value and what was expected. A PolicyUpdate, a Finished
+//! and a Heartbeat hold nothing a peer could get wrong at this level, so they convert with
+//! `From`: whether the weights load is the worker's question (`learner::Policy::from_bytes`).
+//! What a run asks of a worker on top of that (enough environments for its minibatches, a name
+//! that is not quarantined) is the learner service's decision, made on the converted type.
 
 use std::fmt::Display;
+
+use prost::bytes::Bytes;
 
 use crate::convert::{ConvertError, saturate_u32};
 use crate::{PROTOCOL_VERSION, v1};
@@ -60,6 +67,36 @@ pub struct Assignment {
 pub struct Heartbeat {
     /// The worker's clock, milliseconds since the Unix epoch (for logs only).
     pub unix_millis: u64,
+}
+
+/// Policy weights to act with from now on ([`v1::PolicyUpdate`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PolicyUpdate {
+    /// 0 for the initial weights, +1 at every PPO update.
+    pub version: u64,
+    /// `learner::PolicyWeights::to_bytes`; moved to and from the wire, never copied (the
+    /// learner shares one buffer among all its streams).
+    pub weights: Bytes,
+}
+
+/// A batch the learner did not use while the stream goes on ([`v1::BatchRejected`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BatchRejected {
+    /// `RolloutBatch.sequence` of the rejected batch.
+    pub sequence: u64,
+    /// The gRPC status code that fits (never [`tonic::Code::Ok`]).
+    pub code: tonic::Code,
+    /// Short machine-readable reason, e.g. `stale_version`.
+    pub reason: String,
+    /// Human-readable explanation.
+    pub message: String,
+}
+
+/// Training is over ([`v1::Finished`]): the worker closes its stream and exits successfully.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Finished {
+    /// The final policy version.
+    pub version: u64,
 }
 
 impl From<CollectMode> for v1::CollectMode {
@@ -153,6 +190,60 @@ impl From<v1::Heartbeat> for Heartbeat {
     }
 }
 
+impl From<PolicyUpdate> for v1::PolicyUpdate {
+    fn from(p: PolicyUpdate) -> Self {
+        v1::PolicyUpdate {
+            version: p.version,
+            weights: p.weights,
+        }
+    }
+}
+
+impl From<v1::PolicyUpdate> for PolicyUpdate {
+    fn from(p: v1::PolicyUpdate) -> Self {
+        PolicyUpdate {
+            version: p.version,
+            weights: p.weights,
+        }
+    }
+}
+
+impl From<BatchRejected> for v1::BatchRejected {
+    fn from(r: BatchRejected) -> Self {
+        v1::BatchRejected {
+            sequence: r.sequence,
+            code: r.code as i32,
+            reason: r.reason,
+            message: r.message,
+        }
+    }
+}
+
+impl TryFrom<v1::BatchRejected> for BatchRejected {
+    type Error = ConvertError;
+
+    fn try_from(r: v1::BatchRejected) -> Result<Self, Self::Error> {
+        Ok(BatchRejected {
+            code: reject_code("BatchRejected.code", r.code)?,
+            sequence: r.sequence,
+            reason: r.reason,
+            message: r.message,
+        })
+    }
+}
+
+impl From<Finished> for v1::Finished {
+    fn from(f: Finished) -> Self {
+        v1::Finished { version: f.version }
+    }
+}
+
+impl From<v1::Finished> for Finished {
+    fn from(f: v1::Finished) -> Self {
+        Finished { version: f.version }
+    }
+}
+
 impl From<JoinRequest> for v1::WorkerMessage {
     fn from(j: JoinRequest) -> Self {
         v1::WorkerMessage {
@@ -177,6 +268,30 @@ impl From<Assignment> for v1::LearnerMessage {
     }
 }
 
+impl From<PolicyUpdate> for v1::LearnerMessage {
+    fn from(p: PolicyUpdate) -> Self {
+        v1::LearnerMessage {
+            kind: Some(v1::learner_message::Kind::Policy(p.into())),
+        }
+    }
+}
+
+impl From<BatchRejected> for v1::LearnerMessage {
+    fn from(r: BatchRejected) -> Self {
+        v1::LearnerMessage {
+            kind: Some(v1::learner_message::Kind::Rejected(r.into())),
+        }
+    }
+}
+
+impl From<Finished> for v1::LearnerMessage {
+    fn from(f: Finished) -> Self {
+        v1::LearnerMessage {
+            kind: Some(v1::learner_message::Kind::Finished(f.into())),
+        }
+    }
+}
+
 /// The wire number of a [`v1::CollectMode`], refusing the unset value and unknown numbers.
 fn collect_mode(field: &'static str, raw: i32) -> Result<CollectMode, ConvertError> {
     let value = match v1::CollectMode::try_from(raw) {
@@ -194,6 +309,31 @@ fn collect_mode(field: &'static str, raw: i32) -> Result<CollectMode, ConvertErr
             v1::CollectMode::Sync.as_str_name(),
             v1::CollectMode::Async as i32,
             v1::CollectMode::Async.as_str_name()
+        ),
+    })
+}
+
+/// The code of a refusal: a google.rpc.Code number other than 0 (OK, which refuses nothing).
+fn reject_code(field: &'static str, raw: i32) -> Result<tonic::Code, ConvertError> {
+    // tonic maps every unknown number to UNKNOWN; a number that does not come back is unknown.
+    let code = tonic::Code::from_i32(raw);
+    if code != tonic::Code::Ok && code as i32 == raw {
+        return Ok(code);
+    }
+    let value = if code == tonic::Code::Ok {
+        format!("{raw} (OK)")
+    } else {
+        format!("{raw} (no such gRPC code)")
+    };
+    Err(ConvertError::Invalid {
+        field,
+        value,
+        expected: format!(
+            "a gRPC code other than OK, {} ({:?}) to {} ({:?})",
+            tonic::Code::Cancelled as i32,
+            tonic::Code::Cancelled,
+            tonic::Code::Unauthenticated as i32,
+            tonic::Code::Unauthenticated
         ),
     })
 }
@@ -501,5 +641,144 @@ mod tests {
             panic!("not a heartbeat: {m:?}");
         };
         assert_eq!(w.unix_millis, 1_700_000_000_123);
+    }
+
+    fn rejected() -> BatchRejected {
+        BatchRejected {
+            sequence: 41,
+            code: tonic::Code::FailedPrecondition,
+            reason: "stale_version".into(),
+            message: "policy version 2 is no longer accepted".into(),
+        }
+    }
+
+    #[test]
+    fn policy_update_round_trips_without_copying_the_weights() {
+        let weights = Bytes::from(vec![1u8, 2, 3, 250]);
+        let p = PolicyUpdate {
+            version: 12,
+            weights: weights.clone(),
+        };
+        let w = v1::PolicyUpdate::from(p.clone());
+        assert_eq!(w.version, 12);
+        // The same buffer, not a copy of it, in both directions.
+        assert_eq!(w.weights.as_ptr(), weights.as_ptr());
+        let back = PolicyUpdate::from(w);
+        assert_eq!(back.weights.as_ptr(), weights.as_ptr());
+        assert_eq!(back, p);
+    }
+
+    #[test]
+    fn policy_update_goes_out_as_a_learner_message() {
+        let p = PolicyUpdate {
+            version: 0,
+            weights: Bytes::from_static(b"safetensors"),
+        };
+        let m = v1::LearnerMessage::from(p.clone());
+        let Some(v1::learner_message::Kind::Policy(w)) = m.kind else {
+            panic!("not a policy update: {m:?}");
+        };
+        assert_eq!(PolicyUpdate::from(w), p);
+    }
+
+    #[test]
+    fn policy_update_with_empty_weights_converts() {
+        // Whether the bytes are weights is the worker's question (it names the version).
+        let w = v1::PolicyUpdate {
+            version: 3,
+            weights: Bytes::new(),
+        };
+        assert_eq!(
+            PolicyUpdate::from(w),
+            PolicyUpdate {
+                version: 3,
+                weights: Bytes::new()
+            }
+        );
+    }
+
+    #[test]
+    fn finished_round_trips_and_goes_out_as_a_learner_message() {
+        let f = Finished { version: u64::MAX };
+        assert_eq!(Finished::from(v1::Finished::from(f)), f);
+        let m = v1::LearnerMessage::from(Finished { version: 9 });
+        let Some(v1::learner_message::Kind::Finished(w)) = m.kind else {
+            panic!("not a finished: {m:?}");
+        };
+        assert_eq!(w.version, 9);
+        assert_eq!(Finished::from(w), Finished { version: 9 });
+    }
+
+    #[test]
+    fn batch_rejected_round_trips() {
+        let r = rejected();
+        let w = v1::BatchRejected::from(r.clone());
+        // google.rpc.Code numbering on the wire.
+        assert_eq!(w.code, 9);
+        assert_eq!((w.sequence, w.reason.as_str()), (41, "stale_version"));
+        assert_eq!(w.message, r.message);
+        assert_eq!(BatchRejected::try_from(w), Ok(r));
+    }
+
+    #[test]
+    fn batch_rejected_round_trips_every_code_but_ok() {
+        for raw in 1..=16 {
+            let r = BatchRejected {
+                code: tonic::Code::from_i32(raw),
+                ..rejected()
+            };
+            let w = v1::BatchRejected::from(r.clone());
+            assert_eq!(w.code, raw);
+            assert_eq!(BatchRejected::try_from(w), Ok(r));
+        }
+    }
+
+    #[test]
+    fn batch_rejected_goes_out_as_a_learner_message() {
+        let m = v1::LearnerMessage::from(rejected());
+        let Some(v1::learner_message::Kind::Rejected(w)) = m.kind else {
+            panic!("not a rejection: {m:?}");
+        };
+        assert_eq!(BatchRejected::try_from(w), Ok(rejected()));
+    }
+
+    #[test]
+    fn batch_rejected_refuses_code_ok() {
+        let w = v1::BatchRejected {
+            code: 0,
+            ..rejected().into()
+        };
+        let e = BatchRejected::try_from(w).unwrap_err();
+        assert_eq!(
+            e,
+            invalid(
+                "BatchRejected.code",
+                "0 (OK)",
+                "a gRPC code other than OK, 1 (Cancelled) to 16 (Unauthenticated)"
+            )
+        );
+        assert_eq!(
+            e.to_string(),
+            "field `BatchRejected.code` is 0 (OK), expected a gRPC code other than OK, 1 \
+             (Cancelled) to 16 (Unauthenticated)"
+        );
+    }
+
+    #[test]
+    fn batch_rejected_refuses_an_unknown_code() {
+        for raw in [17, -1, i32::MIN, i32::MAX] {
+            let w = v1::BatchRejected {
+                code: raw,
+                ..rejected().into()
+            };
+            assert_eq!(
+                BatchRejected::try_from(w),
+                Err(invalid(
+                    "BatchRejected.code",
+                    &format!("{raw} (no such gRPC code)"),
+                    "a gRPC code other than OK, 1 (Cancelled) to 16 (Unauthenticated)"
+                ))
+            );
+        }
     }
 }

@@ -3,8 +3,8 @@
 //! They only move data (the big vectors are moved, not copied); they never judge it. Whether a
 //! batch is usable (shapes against the assignment, finite numbers, versions) is the learner
 //! service's decision, made on the converted [`learner::Rollout`]. The control messages (Join,
-//! Assignment, Heartbeat) have plain types of their own in [`crate::control`]; [`ConvertError`]
-//! serves both.
+//! Assignment, Heartbeat, PolicyUpdate, BatchRejected, Finished) have plain types of their own in
+//! [`crate::control`]; [`ConvertError`] serves both.
 
 use crate::v1;
 use learner::Rollout;

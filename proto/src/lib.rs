@@ -11,9 +11,12 @@
 //! - [`v1`]: generated messages, `learner_client::LearnerClient`, `learner_server::LearnerServer`.
 //! - [`convert`]: `Rollout` <-> [`v1::RolloutBatch`], `EpisodeSummary` <-> [`v1::EpisodeMetrics`],
 //!   and [`convert::ConvertError`], what every conversion from the wire refuses with.
-//! - [`control`]: the plain [`JoinRequest`], [`Assignment`] (with [`CollectMode`]) and
-//!   [`Heartbeat`] <-> [`v1::Join`], [`v1::Assignment`], [`v1::Heartbeat`]; from the wire they
-//!   refuse what no peer may send (another protocol version, an unset mode, zero envs, ...).
+//! - [`control`]: every other message of a session as a plain type: [`JoinRequest`],
+//!   [`Assignment`] (with [`CollectMode`]), [`Heartbeat`], [`PolicyUpdate`], [`BatchRejected`]
+//!   and [`Finished`] <-> [`v1::Join`], [`v1::Assignment`], [`v1::Heartbeat`],
+//!   [`v1::PolicyUpdate`], [`v1::BatchRejected`], [`v1::Finished`], and into their envelopes
+//!   [`v1::WorkerMessage`] / [`v1::LearnerMessage`]; from the wire they refuse what no peer may
+//!   send (another protocol version, an unset mode, zero envs, a rejection with code OK, ...).
 //! - constants: [`PROTOCOL_VERSION`], [`DEFAULT_MAX_MESSAGE_BYTES`], [`FILE_DESCRIPTOR_SET`].
 //!
 //! The protocol is described in docs/protocol.md.
@@ -21,7 +24,9 @@
 pub mod control;
 pub mod convert;
 
-pub use control::{Assignment, CollectMode, Heartbeat, JoinRequest};
+pub use control::{
+    Assignment, BatchRejected, CollectMode, Finished, Heartbeat, JoinRequest, PolicyUpdate,
+};
 
 /// Generated protobuf messages and gRPC stubs of `wavebreak.v1`.
 #[allow(missing_docs, clippy::all, clippy::pedantic)]

@@ -345,7 +345,7 @@ pub async fn serve_with(
     Ok(ServeOutcome {
         weights: outcome.weights,
         env_steps: outcome.env_steps,
-        updates: outcome.updates,
+        updates: outcome.updates_here,
         finished: outcome.finished,
         status: snapshot,
     })

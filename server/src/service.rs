@@ -24,8 +24,8 @@ use learner::trust::{self, Distrust};
 use learner::{ActBatch, Policy, Rollout};
 use prost::bytes::Bytes;
 use proto::convert::{ConvertError, TaggedRollout};
-use proto::v1::{self, learner_message, worker_message};
-use proto::{Assignment, CollectMode, JoinRequest};
+use proto::v1::{self, worker_message};
+use proto::{Assignment, BatchRejected, CollectMode, Finished, JoinRequest, PolicyUpdate};
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
@@ -306,10 +306,6 @@ impl v1::learner_server::Learner for LearnerService {
     }
 }
 
-fn message(kind: learner_message::Kind) -> v1::LearnerMessage {
-    v1::LearnerMessage { kind: Some(kind) }
-}
-
 fn reject(shared: &Shared, reason: RejectReason, detail: &str) -> Status {
     shared.counters.count(reason);
     tracing::warn!(%reason, detail, "refused a stream");
@@ -428,8 +424,8 @@ impl Session {
         tracing::info!(worker_id = self.worker_id, addr = ?self.addr, "worker left");
     }
 
-    async fn send(&self, kind: learner_message::Kind) -> Result<(), End> {
-        if self.tx.send(Ok(message(kind))).await.is_err() {
+    async fn send(&self, msg: impl Into<v1::LearnerMessage>) -> Result<(), End> {
+        if self.tx.send(Ok(msg.into())).await.is_err() {
             tracing::info!(worker_id = self.worker_id, "worker gone (send failed)");
             return Err(End::Quiet);
         }
@@ -438,16 +434,13 @@ impl Session {
 
     async fn send_published(&self, p: &Published) -> Result<(), End> {
         if p.finished {
-            self.send(learner_message::Kind::Finished(v1::Finished {
-                version: p.version,
-            }))
-            .await?;
+            self.send(Finished { version: p.version }).await?;
             return Err(End::Quiet);
         }
-        self.send(learner_message::Kind::Policy(v1::PolicyUpdate {
+        self.send(PolicyUpdate {
             version: p.version,
             weights: p.weights.clone(),
-        }))
+        })
         .await?;
         self.shared.registry().sent(self.worker_id, p.version);
         Ok(())
@@ -544,12 +537,12 @@ impl Session {
                 self.shared.counters.count(reject.reason);
                 tracing::warn!(worker_id = self.worker_id, name = %self.name, %reject, "batch not used");
                 return self
-                    .send(learner_message::Kind::Rejected(v1::BatchRejected {
+                    .send(BatchRejected {
                         sequence,
-                        code: reject.reason.code() as i32,
+                        code: reject.reason.code(),
                         reason: reject.reason.as_str().to_string(),
                         message: reject.detail,
-                    }))
+                    })
                     .await;
             }
         }
@@ -561,12 +554,12 @@ impl Session {
             self.shared.counters.count(RejectReason::StaleVersion);
             tracing::warn!(worker_id = self.worker_id, name = %self.name, version, "batch not used: its version is no longer accepted");
             return self
-                .send(learner_message::Kind::Rejected(v1::BatchRejected {
+                .send(BatchRejected {
                     sequence,
-                    code: RejectReason::StaleVersion.code() as i32,
+                    code: RejectReason::StaleVersion.code(),
                     reason: RejectReason::StaleVersion.as_str().to_string(),
                     message: format!("policy version {version} is no longer accepted"),
-                }))
+                })
                 .await;
         };
         let mut rollout = tagged.rollout;

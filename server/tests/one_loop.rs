@@ -93,7 +93,7 @@ async fn local_and_distributed_training_give_the_same_weights() {
     .unwrap();
     assert_eq!(reports.len(), 4);
     assert!(reports.iter().all(|r| r.batches.len() == 2 && r.stats.samples == 96));
-    assert_eq!((local.version, remote.version), (4, 4));
+    assert_eq!((local.updates, remote.version), (4, 4));
     assert_eq!(
         local.weights.to_bytes(),
         remote.to_bytes(),

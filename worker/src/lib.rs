@@ -14,7 +14,8 @@
 //!   heartbeats.
 //! - [`backoff`]: exponential backoff with full jitter.
 //! - [`health`]: the gRPC health service of `--health-listen` (SERVING once joined).
-//! - [`logging`]: the tracing subscriber of `--log-format` (text, or one JSON object per line).
+//! - [`logging`]: the tracing subscriber of `--log-format` (text, or one JSON object per line),
+//!   also the `learner` binary's ([`logging::LogFormat`], [`logging::install`]).
 //! - [`WorkerConfig`], [`WorkerError`], [`Outcome`].
 
 use std::future::Future;

@@ -17,7 +17,9 @@ use std::time::{Duration, Instant};
 use learner::{Collector, Policy, Rollout};
 use proto::convert::TaggedRollout;
 use proto::v1::{self, learner_client::LearnerClient, learner_message};
-use proto::{Assignment, CollectMode, Heartbeat, JoinRequest};
+use proto::{
+    Assignment, BatchRejected, CollectMode, Finished, Heartbeat, JoinRequest, PolicyUpdate,
+};
 use rand::{SeedableRng, rngs::StdRng};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -257,6 +259,7 @@ pub async fn run_session(
                 Ok(None) => return Err(retry("the learner closed the stream", true)),
                 Ok(Some(m)) => match m.kind {
                     Some(learner_message::Kind::Policy(update)) => {
+                        let update = PolicyUpdate::from(update);
                         // The learner runs this same check before it publishes.
                         let policy = Policy::from_bytes(&update.weights)
                             .map_err(|e| SessionError::Fatal(WorkerError::Assignment(format!("policy version {}: {e}", update.version))))?;
@@ -265,12 +268,19 @@ pub async fn run_session(
                         fresh = true;
                     }
                     Some(learner_message::Kind::Finished(f)) => {
+                        let f = Finished::from(f);
                         tracing::info!(worker_id, version = f.version, batches = totals.batches, "the learner finished training");
                         return Ok(End::Outcome(Outcome::Finished(f.version)));
                     }
-                    Some(learner_message::Kind::Rejected(r)) => {
-                        tracing::info!(worker_id, sequence = r.sequence, reason = %r.reason, message = %r.message, "batch not used by the learner");
-                    }
+                    Some(learner_message::Kind::Rejected(r)) => match BatchRejected::try_from(r) {
+                        Ok(r) => {
+                            tracing::info!(worker_id, sequence = r.sequence, reason = %r.reason, message = %r.message, "batch not used by the learner");
+                        }
+                        // Still a batch the learner did not use: nothing to do but say so.
+                        Err(e) => {
+                            tracing::warn!(worker_id, error = %e, "batch not used by the learner (malformed BatchRejected)");
+                        }
+                    },
                     Some(learner_message::Kind::Assignment(_)) | None => {
                         return Err(retry("unexpected message from the learner", true));
                     }

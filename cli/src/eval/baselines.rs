@@ -14,10 +14,11 @@
 //!   `window` time units (the integral action), adds a saturated catch-up term when the road just
 //!   ahead of it is lighter than the road's mean (the macroscopic counterpart of a large gap to
 //!   the car ahead: space headway is 1 / rho), v_target = U + catch_up * clamp((rho_bar -
-//!   rho_ahead) / rho_bar, 0, 1), and low-pass filters its command, v_cmd <- v_cmd + gain (v_target
-//!   - v_cmd), saturated to [0, V_max]. Stern's third term, which blends towards the leader's
-//!   speed when the gap is small, is built into the model: an AV never drives faster than the
-//!   traffic just downstream of it (dy/dt = min(V_cmd, v(rho(y+)))). Stateful per episode.
+//!   rho_ahead) / rho_bar, 0, 1), and low-pass filters its command,
+//!   v_cmd <- v_cmd + gain (v_target - v_cmd), saturated to [0, V_max]. Stern's third term,
+//!   which blends towards the leader's speed when the gap is small, is built into the model: an
+//!   AV never drives faster than the traffic just downstream of it (dy/dt = min(V_cmd,
+//!   v(rho(y+)))). Stateful per episode.
 //! - **Density rule**: a hand-written feedback law read off the observation. Each AV looks at the
 //!   sensor bins of the `lookahead` fraction of the road directly downstream of it (the bins
 //!   after the one it is in; on a ring they wrap around, on an open road they stop at the end) and

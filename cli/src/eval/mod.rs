@@ -389,23 +389,24 @@ pub fn check_compatible(
     Ok(())
 }
 
-/// A controller driven by `policy`: the Gaussian's mean (deterministic) or a sample from it
-/// (stochastic, noise drawn from a `StdRng` seeded with `seed`). An observation the policy
-/// refuses leaves the pre-filled default speeds, as `learner::deterministic_controller` does.
+/// A controller driven by `policy`: the Gaussian's mean (deterministic:
+/// `learner::deterministic_controller`) or a sample from it (stochastic, noise drawn from a
+/// `StdRng` seeded with `seed`). An observation the policy refuses leaves the pre-filled default
+/// speeds in both modes.
 pub fn policy_controller(
     policy: &Policy,
     mode: ActMode,
     seed: u64,
 ) -> impl FnMut(&[f32], &mut [f32]) + '_ {
+    let mut deterministic = learner::deterministic_controller(policy);
     let mut buf = ActBatch::new();
     let mut rng = StdRng::seed_from_u64(seed);
-    move |obs, actions| {
-        let ok = match mode {
-            ActMode::Deterministic => policy.mean_actions(obs, &mut buf).is_ok(),
-            ActMode::Stochastic => policy.act(obs, mode, &mut rng, &mut buf).is_ok(),
-        };
-        if ok {
-            actions.copy_from_slice(&buf.env_actions);
+    move |obs, actions| match mode {
+        ActMode::Deterministic => deterministic(obs, actions),
+        ActMode::Stochastic => {
+            if policy.act(obs, mode, &mut rng, &mut buf).is_ok() {
+                actions.copy_from_slice(&buf.env_actions);
+            }
         }
     }
 }

@@ -18,9 +18,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
-use dashboard::{EvalRow, LagStats, RunLog, Status, UpdateRow, WorkerRow};
+use dashboard::{EvalRow, LagStats, RunLog, Status, UpdateRow, WorkerRow, unix_now};
 
 use learner::UpdateReport;
 use server::config::{Mode, RunConfig};
@@ -28,13 +28,6 @@ use server::status::{StatusHandle, StatusSnapshot, WorkerState};
 
 /// Batches over which the mean and max batch lag are taken.
 const LAG_WINDOW: usize = 256;
-
-/// Seconds since the Unix epoch.
-pub fn unix_now() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
 
 /// The dashboard's initial status for a run.
 pub fn initial_status(run_dir: &Path, cfg: &RunConfig) -> Status {
@@ -221,7 +214,7 @@ pub fn apply_snapshot(s: &mut Status, snapshot: &StatusSnapshot) {
 /// Refreshes the dashboard from the service status once a second until `stop` is set.
 pub async fn refresh_loop(
     service: StatusHandle,
-    dash: dashboard::StatusHandle,
+    dash: dashboard::StatusSender,
     mut stop: tokio::sync::watch::Receiver<bool>,
 ) {
     let mut tick = tokio::time::interval(Duration::from_secs(1));
@@ -251,7 +244,7 @@ pub struct PeriodicEval {
 
 /// The per-update half of the feed: owns the run log and the lag window.
 pub struct UpdateFeed {
-    dash: dashboard::StatusHandle,
+    dash: dashboard::StatusSender,
     /// The service's status (workers, rejects); `None` for `--local`.
     service: Option<StatusHandle>,
     /// Environments of the in-process worker row (`--local`).
@@ -274,7 +267,7 @@ pub struct UpdateFeed {
 impl UpdateFeed {
     /// A feed into `dash`; `log` records every row (metrics.csv, TensorBoard).
     pub fn new(
-        dash: dashboard::StatusHandle,
+        dash: dashboard::StatusSender,
         service: StatusHandle,
         log: Option<RunLog>,
         periodic: Option<PeriodicEval>,
@@ -285,7 +278,7 @@ impl UpdateFeed {
     /// A feed for `learner train --local` (no service: the worker table is the one
     /// `in-process` row with `envs` environments).
     pub fn in_process(
-        dash: dashboard::StatusHandle,
+        dash: dashboard::StatusSender,
         log: Option<RunLog>,
         envs: usize,
         periodic: Option<PeriodicEval>,
@@ -294,7 +287,7 @@ impl UpdateFeed {
     }
 
     fn with(
-        dash: dashboard::StatusHandle,
+        dash: dashboard::StatusSender,
         service: Option<StatusHandle>,
         local_envs: usize,
         log: Option<RunLog>,

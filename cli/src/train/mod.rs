@@ -33,7 +33,7 @@ use server::status::StatusHandle;
 /// Flags of `learner train`.
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
-    /// Run file: TrainConfig TOML, optionally with a [distributed] table (docs/protocol.md).
+    /// Run file: TrainConfig TOML, optionally with a `[distributed]` table (docs/protocol.md).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Address of the gRPC service (port 0: any free port; the bound one is printed).

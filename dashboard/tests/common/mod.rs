@@ -8,7 +8,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use dashboard::{EvalRow, LagStats, QuarantineRow, Status, StatusHandle, UpdateRow, WorkerRow};
+use dashboard::{EvalRow, LagStats, QuarantineRow, Status, StatusSender, UpdateRow, WorkerRow};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::oneshot;
@@ -17,7 +17,7 @@ use tokio::task::JoinHandle;
 /// A running dashboard fed by a fake training loop.
 pub struct Fixture {
     pub addr: SocketAddr,
-    pub handle: StatusHandle,
+    pub handle: StatusSender,
     stop: Option<oneshot::Sender<()>>,
     server: Option<JoinHandle<std::io::Result<()>>>,
     trainer: Option<JoinHandle<()>>,
