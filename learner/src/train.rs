@@ -33,7 +33,7 @@ use crate::ppo::{LearnerError, PpoLearner, UpdateStats};
 use crate::rollout::Rollout;
 use crate::weights::{PolicyWeights, WeightsError};
 use rand::SeedableRng;
-use rand::rngs::StdRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sim::{EpisodeSummary, Scenario};
 use std::collections::VecDeque;
@@ -363,25 +363,27 @@ pub fn mean_return(episodes: &[EpisodeSummary]) -> f64 {
 }
 
 /// The environment and action-noise seeds of collection stream `index` of a run with master
-/// seed `seed` that (re)started at policy version `start_version`: the SplitMix64 output
-/// function of the seed xor a multiple of its gamma (`sim::splitmix64_mix`), streams `2 i` and
-/// `2 i + 1` for stream `i = start_version * 2^32 + index`. The learner service numbers streams
-/// by join order, [`LocalSource`] by collector; a resumed run (a later `start_version`) does not
-/// replay the episodes the run began with.
+/// seed `seed` that (re)started at policy version `start_version`. Stream 0 is the run's base
+/// stream, `(splitmix64(seed ^ splitmix64(v)), splitmix64((seed + 1) ^ splitmix64(v + 7)))`
+/// (the seeds single-process training has always used, so its results reproduce); stream
+/// `i > 0` is the SplitMix64 output function of each base seed xor `i` times the generator's
+/// gamma (`sim::splitmix64_mix`). The learner service gives the worker that joined i-th stream
+/// i, [`LocalSource`] its i-th collector; a resumed run (a later `start_version`) does not
+/// replay the episodes the run began with. Action noise is a `ChaCha8Rng` on both paths.
 pub fn stream_seeds(seed: u64, start_version: u64, index: u64) -> (u64, u64) {
-    let stream = (start_version << 32).wrapping_add(index);
-    let derive =
-        |k: u64| sim::splitmix64_mix(seed ^ k.wrapping_mul(sim::SPLITMIX64_GAMMA));
-    (
-        derive(stream.wrapping_mul(2)),
-        derive(stream.wrapping_mul(2).wrapping_add(1)),
-    )
+    let env = sim::splitmix64(seed ^ sim::splitmix64(start_version));
+    let action = sim::splitmix64(seed.wrapping_add(1) ^ sim::splitmix64(start_version.wrapping_add(7)));
+    if index == 0 {
+        return (env, action);
+    }
+    let offspring = |base: u64| sim::splitmix64_mix(base ^ index.wrapping_mul(sim::SPLITMIX64_GAMMA));
+    (offspring(env), offspring(action))
 }
 
 /// One in-process collector: environments, action noise, a reusable rollout.
 struct Stream {
     collector: Collector,
-    rng: StdRng,
+    rng: ChaCha8Rng,
     sequence: u64,
 }
 
@@ -401,7 +403,7 @@ impl LocalSource {
                 let (env_seed, action_seed) = stream_seeds(cfg.seed, start_version, i);
                 Stream {
                     collector: Collector::new(scenario, cfg.n_envs, env_seed),
-                    rng: StdRng::seed_from_u64(action_seed),
+                    rng: ChaCha8Rng::seed_from_u64(action_seed),
                     sequence: 0,
                 }
             })
@@ -810,15 +812,17 @@ mod tests {
     }
 
     #[test]
-    fn stream_seeds_of_a_fresh_run_are_the_join_index_streams() {
-        // Streams 2i and 2i + 1 of the master seed, the values the learner service has always
-        // given the worker that joined i-th.
-        let derive = |k: u64| sim::splitmix64_mix(7 ^ k.wrapping_mul(sim::SPLITMIX64_GAMMA));
-        assert_eq!(stream_seeds(7, 0, 0), (derive(0), derive(1)));
-        assert_eq!(stream_seeds(7, 0, 3), (derive(6), derive(7)));
-        // A resumed run draws other streams.
-        assert_ne!(stream_seeds(7, 5, 0), stream_seeds(7, 0, 0));
-        assert_ne!(stream_seeds(7, 5, 0).0, stream_seeds(7, 0, 0).1);
+    fn stream_zero_is_the_single_process_seeds_and_the_others_differ() {
+        use sim::splitmix64 as sm;
+        assert_eq!(stream_seeds(7, 0, 0), (sm(7 ^ sm(0)), sm(8 ^ sm(7))));
+        assert_eq!(stream_seeds(7, 5, 0), (sm(7 ^ sm(5)), sm(8 ^ sm(12))));
+        let mut all = std::collections::HashSet::new();
+        for v in [0, 5] {
+            for i in 0..4 {
+                let (e, a) = stream_seeds(7, v, i);
+                assert!(all.insert(e) && all.insert(a), "stream {i} at version {v} repeats a seed");
+            }
+        }
     }
 
     /// shockwave episodes last 40 control steps; batches of 30 steps on 2 envs finish none in

@@ -20,7 +20,8 @@ use proto::v1::{self, learner_client::LearnerClient, learner_message};
 use proto::{
     Assignment, BatchRejected, CollectMode, Finished, Heartbeat, JoinRequest, PolicyUpdate,
 };
-use rand::{SeedableRng, rngs::StdRng};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::AsciiMetadataValue;
@@ -90,7 +91,7 @@ pub struct Totals {
 /// What the blocking collection thread owns between batches.
 struct SimState {
     collector: Collector,
-    rng: StdRng,
+    rng: ChaCha8Rng,
     out: Rollout,
 }
 
@@ -204,7 +205,7 @@ pub async fn run_session(
     let heartbeat = Duration::from_secs(u64::from(assignment.heartbeat_secs.max(1)));
     let mut sim = Some(SimState {
         collector: Collector::new(&scenario, n_envs, assignment.env_seed),
-        rng: StdRng::seed_from_u64(assignment.action_seed),
+        rng: ChaCha8Rng::seed_from_u64(assignment.action_seed),
         out: Rollout::default(),
     });
 
