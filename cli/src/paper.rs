@@ -35,10 +35,10 @@ use learner::{ActMode, Policy, PolicyWeights, TrainConfig, UpdateReport};
 use sim::{EpisodeRecord, Scenario};
 
 use crate::UsageError;
+use crate::eval::report::{self, TableEntry};
 use crate::eval::{self, BaselineArgs, ControllerEval, Metric};
 use crate::plot::{self, Line};
 use crate::progress::Progress;
-use crate::eval::report::{self, TableEntry};
 
 /// Table 1's reward weights [w1, w2, w3], in the paper's order.
 pub const TABLE1_WEIGHTS: [[f64; 3]; 4] = [
@@ -639,7 +639,7 @@ fn train_one(
         learner::Limits::default(),
         &mut on_update,
     )
-        .with_context(|| format!("training {}", dir.display()))?;
+    .with_context(|| format!("training {}", dir.display()))?;
     progress.inc(expected.saturating_sub(counted));
     if let Some(e) = write_error {
         return Err(anyhow::Error::new(e).context(format!("writing {}", curve_path.display())));

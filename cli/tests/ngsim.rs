@@ -314,7 +314,10 @@ fn data_scenarios_load_by_name_in_simulate_and_train() {
     // own loader does not know them.
     let sc = ngsim_scenario::load("ngsim-us101").unwrap();
     assert_eq!(sc.name(), "ngsim-us101");
-    assert_eq!(ngsim_scenario::load("ngsim-i80").unwrap().name(), "ngsim-i80");
+    assert_eq!(
+        ngsim_scenario::load("ngsim-i80").unwrap().name(),
+        "ngsim-i80"
+    );
     assert!(sim::Scenario::load("ngsim-i80").is_err());
 
     let dir = tempfile::tempdir().unwrap();

@@ -372,11 +372,13 @@ pub fn mean_return(episodes: &[EpisodeSummary]) -> f64 {
 /// replay the episodes the run began with. Action noise is a `ChaCha8Rng` on both paths.
 pub fn stream_seeds(seed: u64, start_version: u64, index: u64) -> (u64, u64) {
     let env = sim::splitmix64(seed ^ sim::splitmix64(start_version));
-    let action = sim::splitmix64(seed.wrapping_add(1) ^ sim::splitmix64(start_version.wrapping_add(7)));
+    let action =
+        sim::splitmix64(seed.wrapping_add(1) ^ sim::splitmix64(start_version.wrapping_add(7)));
     if index == 0 {
         return (env, action);
     }
-    let offspring = |base: u64| sim::splitmix64_mix(base ^ index.wrapping_mul(sim::SPLITMIX64_GAMMA));
+    let offspring =
+        |base: u64| sim::splitmix64_mix(base ^ index.wrapping_mul(sim::SPLITMIX64_GAMMA));
     (offspring(env), offspring(action))
 }
 
@@ -426,7 +428,8 @@ impl BatchSource for LocalSource {
         let steps = self.rollout_steps;
         let collect = |s: &mut Stream| -> Result<Rollout, CollectError> {
             let mut rollout = Rollout::default();
-            s.collector.collect(&policy, steps, &mut s.rng, &mut rollout)?;
+            s.collector
+                .collect(&policy, steps, &mut s.rng, &mut rollout)?;
             s.sequence += 1;
             Ok(rollout)
         };
@@ -631,8 +634,12 @@ impl Trainer {
             };
             let records: Vec<BatchRecord> =
                 gathered.batches.iter().map(|b| b.record.clone()).collect();
-            let episodes =
-                EpisodeMeans::of(gathered.batches.iter().flat_map(|b| b.rollout.episodes.iter()));
+            let episodes = EpisodeMeans::of(
+                gathered
+                    .batches
+                    .iter()
+                    .flat_map(|b| b.rollout.episodes.iter()),
+            );
             let rollouts: Vec<Rollout> = gathered.batches.into_iter().map(|b| b.rollout).collect();
             let t0 = Instant::now();
             let result = self.learner.update(&rollouts);
@@ -749,9 +756,13 @@ pub fn train_local(
     on_update: &mut dyn FnMut(&UpdateReport),
 ) -> Result<TrainOutcome, TrainError> {
     let scenario = Scenario::load(&cfg.scenario).map_err(|e| TrainError::Sim(e.to_string()))?;
-    train_local_with(cfg, scenario, run_dir, Limits::default(), &mut |r: &UpdateReport| {
-        on_update(r)
-    })
+    train_local_with(
+        cfg,
+        scenario,
+        run_dir,
+        Limits::default(),
+        &mut |r: &UpdateReport| on_update(r),
+    )
 }
 
 /// The loop over a [`LocalSource`] on an already-loaded `scenario` (the caller resolves data
@@ -820,7 +831,10 @@ mod tests {
         for v in [0, 5] {
             for i in 0..4 {
                 let (e, a) = stream_seeds(7, v, i);
-                assert!(all.insert(e) && all.insert(a), "stream {i} at version {v} repeats a seed");
+                assert!(
+                    all.insert(e) && all.insert(a),
+                    "stream {i} at version {v} repeats a seed"
+                );
             }
         }
     }

@@ -104,7 +104,11 @@ pub fn builtin_scenarios() -> Vec<String> {
     Scenario::builtin_names()
         .iter()
         .copied()
-        .chain(learner_cli::ngsim_scenario::BUILTINS.iter().map(|(n, _)| *n))
+        .chain(
+            learner_cli::ngsim_scenario::BUILTINS
+                .iter()
+                .map(|(n, _)| *n),
+        )
         .map(str::to_string)
         .collect()
 }

@@ -445,7 +445,6 @@ pub fn server_builder() -> Server {
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
 }
 
-
 fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
     let now = Instant::now();
     let workers = shared.registry().statuses(now);

@@ -61,7 +61,12 @@ async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
         let _ = w.await;
     }
     assert!(out.finished);
-    assert_eq!(out.status.rejects.values().sum::<u64>(), 0, "{:?}", out.status.rejects);
+    assert_eq!(
+        out.status.rejects.values().sum::<u64>(),
+        0,
+        "{:?}",
+        out.status.rejects
+    );
     // Every update used one batch of each worker (updates.jsonl, the loop's own report).
     let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
     for line in lines.lines() {
@@ -92,7 +97,11 @@ async fn local_and_distributed_training_give_the_same_weights() {
     .await
     .unwrap();
     assert_eq!(reports.len(), 4);
-    assert!(reports.iter().all(|r| r.batches.len() == 2 && r.stats.samples == 96));
+    assert!(
+        reports
+            .iter()
+            .all(|r| r.batches.len() == 2 && r.stats.samples == 96)
+    );
     assert_eq!((local.updates, remote.version), (4, 4));
     assert_eq!(
         local.weights.to_bytes(),

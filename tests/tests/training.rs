@@ -10,7 +10,12 @@ use tests::*;
 fn two_workers_train_five_versions() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut learner = start_learner(&run, &tiny_config(6, "batches_per_update = 2", ""), None, &[]);
+    let mut learner = start_learner(
+        &run,
+        &tiny_config(6, "batches_per_update = 2", ""),
+        None,
+        &[],
+    );
     let mut a = start_worker(dir.path(), &learner.url(), "wa", &[]);
     let mut b = start_worker(dir.path(), &learner.url(), "wb", &[]);
     let status = learner.proc.wait_timeout(Duration::from_secs(90));

@@ -24,9 +24,9 @@ use serde::Serialize;
 pub mod live;
 
 use crate::UsageError;
-use server::config::{Mode, RunConfig};
 use crate::logging::LogFormat;
 use learner::UpdateReport;
+use server::config::{Mode, RunConfig};
 use server::serve::{Hooks, ServeConfig, TlsIdentity, serve_with};
 use server::status::StatusHandle;
 
@@ -448,8 +448,9 @@ async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
 /// The progress line of one update (both paths); `workers` shows how many batches (one per
 /// worker) the update used, left out for `--local`.
 fn progress_line(r: &UpdateReport, workers: bool) -> String {
-    let or_dash =
-        |x: Option<f64>, digits: usize| x.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"));
+    let or_dash = |x: Option<f64>, digits: usize| {
+        x.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+    };
     let m = r.finished_episodes();
     format!(
         "update {:>4}  env steps {:>9}  {}return {:>8}  min flux {:>6}  speed {:>6}  kl {:.4}  clip {:.3}  ev {:.3}  {:>7.0} steps/s{}",
