@@ -7,9 +7,10 @@
 //! - **sync**: one batch of the current version from every worker that was sent it, and at
 //!   least `batches_per_update` of them (so a run waits for its fleet; with exactly that many
 //!   workers an update is what `learner train --local` does, a larger fleet makes a larger
-//!   batch); once the first is in, at most `sync_timeout_secs` for the rest (a vanished worker
+//!   batch, a smaller one is sent the version again and collects more batches of it); once a
+//!   round's first batch is in, at most `sync_timeout_secs` for the rest (a vanished worker
 //!   cannot stall training: the update uses what arrived and says `timed_out`). A batch of any
-//!   other version is stale, a second one from the same worker a duplicate (both counted).
+//!   other version is stale, one more than the worker was asked for a duplicate (both counted).
 //! - **async**: the first `batches_per_update` batches no more than `max_policy_lag` versions
 //!   behind, in (worker, sequence) order whatever the arrival order.
 //!
@@ -35,6 +36,9 @@ pub struct RemoteSource {
     stop: watch::Receiver<bool>,
     runtime: tokio::runtime::Handle,
     batches_per_update: usize,
+    /// Sync mode: the version being gathered and how many of its batches each worker has
+    /// delivered (across gathers: an update that failed asks for the same version again).
+    delivered: (u64, BTreeMap<u64, u32>),
 }
 
 impl RemoteSource {
@@ -53,31 +57,64 @@ impl RemoteSource {
             stop,
             runtime,
             batches_per_update: batches_per_update.max(1),
+            delivered: (u64::MAX, BTreeMap::new()),
         }
     }
 
-    /// Sync barrier: a batch of version `k` from every worker that was sent it, at least
-    /// `batches_per_update`, or, once the first batch is in, whatever arrived within
-    /// `sync_timeout`.
+    /// Sync barrier: one batch of version `k` per time it was sent to each live worker, and
+    /// at least `batches_per_update` of them. When every worker has answered and there are
+    /// still fewer (a fleet smaller than the run's batch, say after a worker died), the version
+    /// goes out again and each live worker collects another batch of it: the update is as large
+    /// as the run file says, however few workers are left. Once a round's first batch is in (or
+    /// it was asked for), at most `sync_timeout` for the rest.
     async fn gather_sync(&mut self, k: u64) -> Option<Gathered> {
         let want = self.batches_per_update;
         let timeout = self.shared.dist.sync_timeout();
         let began = Instant::now();
-        let mut got: BTreeMap<u64, Accepted> = BTreeMap::new();
-        let mut first_at: Option<Instant> = None;
+        if self.delivered.0 != k {
+            self.delivered = (k, BTreeMap::new());
+        }
+        let mut got: Vec<Accepted> = Vec::new();
+        // When the current round's clock started: its first batch, or the request for it.
+        let mut round_at: Option<Instant> = None;
+        // After asking again: the workers asked and how often each had been sent `k` before,
+        // until the sessions have sent it (no new round is started before).
+        let mut asked: BTreeMap<u64, u32> = BTreeMap::new();
         let mut tick = tokio::time::interval(Duration::from_millis(100));
         loop {
             let expected = self.shared.registry().expected_for(k);
-            if got.len() >= want && expected.iter().all(|id| got.contains_key(id)) {
-                return Some(self.gathered(got.into_values().collect(), false, began));
+            asked.retain(|id, before| {
+                expected
+                    .iter()
+                    .any(|(e, times)| e == id && *times <= *before)
+            });
+            let delivered = &self.delivered.1;
+            let answered = expected
+                .iter()
+                .all(|(id, times)| delivered.get(id).copied().unwrap_or(0) >= *times);
+            if answered && asked.is_empty() && got.len() >= want {
+                return Some(self.gathered(got, false, began));
             }
-            if let Some(t) = first_at
+            if answered && asked.is_empty() && !got.is_empty() && !expected.is_empty() {
+                tracing::info!(
+                    version = k,
+                    got = got.len(),
+                    batches_per_update = want,
+                    workers = expected.len(),
+                    "fewer workers than batches_per_update: asking each for another batch"
+                );
+                asked = expected.iter().copied().collect();
+                self.resend();
+                round_at = Some(Instant::now());
+                continue;
+            }
+            if let Some(t) = round_at
                 && t.elapsed() >= timeout
             {
                 let missing: Vec<u64> = expected
                     .iter()
-                    .filter(|id| !got.contains_key(id))
-                    .copied()
+                    .filter(|(id, times)| delivered.get(id).copied().unwrap_or(0) < *times)
+                    .map(|(id, _)| *id)
                     .collect();
                 tracing::warn!(
                     version = k,
@@ -86,20 +123,29 @@ impl RemoteSource {
                     ?missing,
                     "sync barrier timed out; updating with the batches that arrived"
                 );
-                return Some(self.gathered(got.into_values().collect(), true, began));
+                return Some(self.gathered(got, true, began));
             }
             tokio::select! {
                 _ = self.stop.wait_for(|s| *s) => return None,
                 a = self.rx.recv() => {
                     let a = a?;
+                    // Read now, not from `expected`: the batch may answer a send made since.
+                    let times = self
+                        .shared
+                        .registry()
+                        .get(a.worker_id)
+                        .filter(|w| w.sent_version == Some(k))
+                        .map_or(1, |w| w.sent_times);
+                    let n = self.delivered.1.entry(a.worker_id).or_insert(0);
                     if a.rollout.policy_version != k {
                         self.shared.counters.count(RejectReason::StaleVersion);
                         tracing::debug!(worker_id = a.worker_id, version = a.rollout.policy_version, current = k, "dropping a late batch");
-                    } else if let std::collections::btree_map::Entry::Vacant(slot) = got.entry(a.worker_id) {
-                        first_at.get_or_insert_with(Instant::now);
-                        slot.insert(a);
-                    } else {
+                    } else if *n >= times {
                         self.shared.counters.count(RejectReason::Duplicate);
+                    } else {
+                        *n += 1;
+                        round_at.get_or_insert_with(Instant::now);
+                        got.push(a);
                     }
                 }
                 _ = tick.tick() => {}
@@ -127,12 +173,18 @@ impl RemoteSource {
                 }
             }
         }
-        // Deterministic order whatever the arrival order.
-        got.sort_by_key(|a| (a.worker_id, a.sequence));
         Some(self.gathered(got, false, began))
     }
 
-    fn gathered(&self, accepted: Vec<Accepted>, timed_out: bool, began: Instant) -> Gathered {
+    /// Sends the published version again (sync workers collect once per `PolicyUpdate`).
+    fn resend(&self) {
+        let current = self.shared.published.borrow().clone();
+        self.shared.published.send_replace(current);
+    }
+
+    fn gathered(&self, mut accepted: Vec<Accepted>, timed_out: bool, began: Instant) -> Gathered {
+        // Deterministic order whatever the arrival order.
+        accepted.sort_by_key(|a| (a.worker_id, a.sequence));
         let batches = accepted
             .into_iter()
             .map(|a| Batch {
@@ -185,8 +237,7 @@ impl BatchSource for RemoteSource {
 
     /// Sync workers collect once per `PolicyUpdate`: send the same version again.
     fn republish(&mut self) -> Result<(), TrainError> {
-        let current = self.shared.published.borrow().clone();
-        self.shared.published.send_replace(current);
+        self.resend();
         Ok(())
     }
 }

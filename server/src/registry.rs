@@ -31,6 +31,9 @@ pub struct WorkerEntry {
     pub env_steps: u64,
     /// Newest policy version sent down the stream.
     pub sent_version: Option<u64>,
+    /// How many times `sent_version` was sent: a sync worker collects one batch per
+    /// `PolicyUpdate`, and the learner sends a version again to ask for another batch of it.
+    pub sent_times: u32,
     /// Policy version of the newest accepted batch.
     pub delivered_version: Option<u64>,
     /// Sequence number of the newest judged batch (accepted or not).
@@ -162,6 +165,7 @@ impl Registry {
             batches: 0,
             env_steps: 0,
             sent_version: None,
+            sent_times: 0,
             delivered_version: None,
             last_sequence: None,
             gone_at: None,
@@ -191,10 +195,15 @@ impl Registry {
         }
     }
 
-    /// Notes that `version` was sent to `id`.
+    /// Notes that `version` was sent to `id` (once more, if it was the version sent last).
     pub fn sent(&mut self, id: u64, version: u64) {
         if let Some(w) = self.workers.get_mut(&id) {
-            w.sent_version = Some(version);
+            if w.sent_version == Some(version) {
+                w.sent_times += 1;
+            } else {
+                w.sent_version = Some(version);
+                w.sent_times = 1;
+            }
         }
     }
 
@@ -222,11 +231,12 @@ impl Registry {
         }
     }
 
-    /// Live workers that were sent `version` (the sync barrier waits for exactly these).
-    pub fn expected_for(&self, version: u64) -> Vec<u64> {
+    /// Live workers that were sent `version`, each with how many times it was sent (the sync
+    /// barrier waits for one batch per send).
+    pub fn expected_for(&self, version: u64) -> Vec<(u64, u32)> {
         self.live()
             .filter(|(_, w)| w.sent_version == Some(version))
-            .map(|(id, _)| id)
+            .map(|(id, w)| (id, w.sent_times))
             .collect()
     }
 
@@ -291,9 +301,14 @@ mod tests {
         );
         reg.sent(a, 0);
         reg.sent(b, 0);
-        assert_eq!(reg.expected_for(0), vec![1, 2]);
+        assert_eq!(reg.expected_for(0), vec![(1, 1), (2, 1)]);
+        reg.sent(a, 0);
+        assert_eq!(reg.expected_for(0), vec![(1, 2), (2, 1)]);
         reg.leave(b, now);
-        assert_eq!(reg.expected_for(0), vec![1]);
+        assert_eq!(reg.expected_for(0), vec![(1, 2)]);
+        reg.sent(a, 1);
+        assert_eq!((reg.expected_for(0), reg.expected_for(1)), (vec![], vec![(1, 1)]));
+        reg.sent(a, 0);
         let (c, entry) = reg.join("c".into(), None, 4, now).unwrap();
         assert_eq!((c, entry.join_index), (3, 2));
         reg.accepted(a, 0, 100);

@@ -27,7 +27,9 @@ fn run_file() -> TrainConfig {
     }
 }
 
-async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
+/// Trains `cfg` with the service and `n_workers` workers; every update must have used exactly
+/// `batches_per_update` batches without a barrier time-out.
+async fn distributed(cfg: &TrainConfig, n_workers: usize) -> learner::PolicyWeights {
     let dir = tempfile::tempdir().unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
@@ -44,7 +46,7 @@ async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut workers = Vec::new();
-    for i in 0..cfg.batches_per_update {
+    for i in 0..n_workers {
         let mut wc = worker::WorkerConfig::new(format!("http://{addr}"));
         wc.envs = cfg.n_envs;
         wc.name = format!("w{i}");
@@ -67,11 +69,20 @@ async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
         "{:?}",
         out.status.rejects
     );
-    // Every update used one batch of each worker (updates.jsonl, the loop's own report).
+    // Every update used the run's batch (updates.jsonl, the loop's own report).
     let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 4, "{lines}");
     for line in lines.lines() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
-        assert_eq!(v["batches"].as_array().unwrap().len(), 2, "{line}");
+        let batches = v["batches"].as_array().unwrap();
+        assert_eq!(batches.len(), cfg.batches_per_update, "{line}");
+        assert_eq!(v["timed_out"], false, "{line}");
+        let mut workers: Vec<u64> = batches
+            .iter()
+            .map(|b| b["worker_id"].as_u64().unwrap())
+            .collect();
+        workers.dedup();
+        assert_eq!(workers.len(), n_workers.min(cfg.batches_per_update), "{line}");
     }
     out.weights
 }
@@ -79,7 +90,7 @@ async fn distributed(cfg: &TrainConfig) -> learner::PolicyWeights {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn local_and_distributed_training_give_the_same_weights() {
     let cfg = run_file();
-    let remote = distributed(&cfg).await;
+    let remote = distributed(&cfg, 2).await;
     let local_cfg = cfg.clone();
     let (local, reports) = tokio::task::spawn_blocking(move || {
         let dir = tempfile::tempdir().unwrap();
@@ -108,4 +119,14 @@ async fn local_and_distributed_training_give_the_same_weights() {
         remote.to_bytes(),
         "the same run file trains the same policy on both paths"
     );
+}
+
+/// A fleet smaller than the run's batch (one worker, `batches_per_update = 2`, as after a worker
+/// of the default run died) is sent each version again: every update still has two batches, and
+/// none waits out the barrier's time-out.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lone_worker_collects_the_whole_batch() {
+    let cfg = run_file();
+    let weights = distributed(&cfg, 1).await;
+    assert_eq!(weights.version, 4);
 }

@@ -532,7 +532,7 @@ fn compose_cluster_trains_survives_faults_and_tears_down() {
         env_steps(&first)
     );
     assert_eq!(
-        log_events(&logs, "--resume: no checkpoint found, starting fresh").len(),
+        log_events(&logs, "resume: no checkpoint found, starting fresh").len(),
         1,
         "only the first start should find no checkpoint:\n{logs}"
     );

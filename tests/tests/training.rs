@@ -101,11 +101,17 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
         learner.proc.log_tail(30)
     );
     let after_kill = read_updates(&run);
-    // The update right after the kill waited at most the barrier timeout (plus slack).
+    // The update right after the kill waited at most the barrier timeout on top of what an
+    // update waits for its batches anyway (the collection, slower on a loaded machine; the first
+    // update also waits for the joins), plus slack.
+    let usual = after_kill[1..killed_at]
+        .iter()
+        .map(|u| u["wait_secs"].as_f64().unwrap())
+        .fold(0.0, f64::max);
     for u in &after_kill[killed_at..] {
         assert!(
-            u["wait_secs"].as_f64().unwrap() < 3.0 + 2.0,
-            "waited too long: {u}"
+            u["wait_secs"].as_f64().unwrap() < usual + 3.0 + 2.0,
+            "waited too long (an update before the kill waited {usual:.2} s): {u}"
         );
     }
     let c = start_worker(dir.path(), &learner.url(), "newcomer", &[]);
