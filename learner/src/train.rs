@@ -267,6 +267,18 @@ pub struct EpisodeMeans {
     /// Mean of fuel (litres).
     #[serde(default)]
     pub fuel: f64,
+    /// Mean of speed_std (the spatial, unweighted standard deviation of speed).
+    #[serde(default)]
+    pub speed_std: f64,
+    /// Mean of throughput (the flux through the exit).
+    #[serde(default)]
+    pub throughput: f64,
+    /// Mean of queue_end (the entrance queue at the end of the episode).
+    #[serde(default)]
+    pub queue_end: f64,
+    /// Mean of fuel_per_100km (litres per 100 vehicle-km).
+    #[serde(default)]
+    pub fuel_per_100km: f64,
 }
 
 impl EpisodeMeans {
@@ -286,6 +298,10 @@ impl EpisodeMeans {
             m.delay += e.delay;
             m.vehicles_served += e.vehicles_served;
             m.fuel += e.fuel;
+            m.speed_std += e.speed_std;
+            m.throughput += e.throughput;
+            m.queue_end += e.queue_end;
+            m.fuel_per_100km += e.fuel_per_100km;
         }
         if m.episodes > 0 {
             let n = m.episodes as f64;
@@ -300,6 +316,10 @@ impl EpisodeMeans {
             m.delay /= n;
             m.vehicles_served /= n;
             m.fuel /= n;
+            m.speed_std /= n;
+            m.throughput /= n;
+            m.queue_end /= n;
+            m.fuel_per_100km /= n;
         }
         m
     }

@@ -39,6 +39,9 @@ pub struct RemoteSource {
     /// Sync mode: the version being gathered and how many of its batches each worker has
     /// delivered (across gathers: an update that failed asks for the same version again).
     delivered: (u64, BTreeMap<u64, u32>),
+    /// Whether an update has been gathered: from then on a fleet smaller than the batch is
+    /// asked for more at once (before, the workers may still be joining).
+    assembled: bool,
 }
 
 impl RemoteSource {
@@ -58,6 +61,7 @@ impl RemoteSource {
             runtime,
             batches_per_update: batches_per_update.max(1),
             delivered: (u64::MAX, BTreeMap::new()),
+            assembled: false,
         }
     }
 
@@ -65,8 +69,9 @@ impl RemoteSource {
     /// at least `batches_per_update` of them. When every worker has answered and there are
     /// still fewer (a fleet smaller than the run's batch, say after a worker died), the version
     /// goes out again and each live worker collects another batch of it: the update is as large
-    /// as the run file says, however few workers are left. Once a round's first batch is in (or
-    /// it was asked for), at most `sync_timeout` for the rest.
+    /// as the run file says, however few workers are left. Before the first update that happens
+    /// only after `sync_timeout` (the fleet may still be joining). Once a round's first batch
+    /// is in (or it was asked for), at most `sync_timeout` for the rest.
     async fn gather_sync(&mut self, k: u64) -> Option<Gathered> {
         let want = self.batches_per_update;
         let timeout = self.shared.dist.sync_timeout();
@@ -93,9 +98,14 @@ impl RemoteSource {
                 .iter()
                 .all(|(id, times)| delivered.get(id).copied().unwrap_or(0) >= *times);
             if answered && asked.is_empty() && got.len() >= want {
+                self.assembled = true;
                 return Some(self.gathered(got, false, began));
             }
-            if answered && asked.is_empty() && !got.is_empty() && !expected.is_empty() {
+            let short = answered && asked.is_empty() && !got.is_empty() && !expected.is_empty();
+            let out_of_time = round_at.is_some_and(|t| t.elapsed() >= timeout);
+            // Before the first update the fleet may still be joining: wait for it (up to the
+            // time-out) rather than ask the first workers for more.
+            if short && (self.assembled || out_of_time) {
                 tracing::info!(
                     version = k,
                     got = got.len(),
@@ -104,13 +114,12 @@ impl RemoteSource {
                     "fewer workers than batches_per_update: asking each for another batch"
                 );
                 asked = expected.iter().copied().collect();
+                self.assembled = true;
                 self.resend();
                 round_at = Some(Instant::now());
                 continue;
             }
-            if let Some(t) = round_at
-                && t.elapsed() >= timeout
-            {
+            if out_of_time {
                 let missing: Vec<u64> = expected
                     .iter()
                     .filter(|(id, times)| delivered.get(id).copied().unwrap_or(0) < *times)
@@ -123,6 +132,7 @@ impl RemoteSource {
                     ?missing,
                     "sync barrier timed out; updating with the batches that arrived"
                 );
+                self.assembled = true;
                 return Some(self.gathered(got, true, began));
             }
             tokio::select! {

@@ -27,9 +27,13 @@ fn run_file() -> TrainConfig {
     }
 }
 
+/// The sync barrier's time-out of these runs.
+const SYNC_TIMEOUT_SECS: f64 = 2.0;
+
 /// Trains `cfg` with the service and `n_workers` workers; every update must have used exactly
-/// `batches_per_update` batches without a barrier time-out.
-async fn distributed(cfg: &TrainConfig, n_workers: usize) -> learner::PolicyWeights {
+/// `batches_per_update` batches without a barrier time-out. Returns the weights and the
+/// updates' `wait_secs`.
+async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWeights, Vec<f64>) {
     let dir = tempfile::tempdir().unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
@@ -37,7 +41,10 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> learner::PolicyWeig
         scenario: sim::Scenario::load(&cfg.scenario).unwrap(),
         run: RunConfig {
             train: cfg.clone(),
-            distributed: DistributedConfig::default(),
+            distributed: DistributedConfig {
+                sync_timeout_secs: SYNC_TIMEOUT_SECS,
+                ..DistributedConfig::default()
+            },
         },
         run_dir: dir.path().to_path_buf(),
         resume: false,
@@ -72,6 +79,7 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> learner::PolicyWeig
     // Every update used the run's batch (updates.jsonl, the loop's own report).
     let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 4, "{lines}");
+    let mut waits = Vec::new();
     for line in lines.lines() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
         let batches = v["batches"].as_array().unwrap();
@@ -83,14 +91,15 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> learner::PolicyWeig
             .collect();
         workers.dedup();
         assert_eq!(workers.len(), n_workers.min(cfg.batches_per_update), "{line}");
+        waits.push(v["wait_secs"].as_f64().unwrap());
     }
-    out.weights
+    (out.weights, waits)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn local_and_distributed_training_give_the_same_weights() {
     let cfg = run_file();
-    let remote = distributed(&cfg, 2).await;
+    let (remote, _) = distributed(&cfg, 2).await;
     let local_cfg = cfg.clone();
     let (local, reports) = tokio::task::spawn_blocking(move || {
         let dir = tempfile::tempdir().unwrap();
@@ -122,11 +131,17 @@ async fn local_and_distributed_training_give_the_same_weights() {
 }
 
 /// A fleet smaller than the run's batch (one worker, `batches_per_update = 2`, as after a worker
-/// of the default run died) is sent each version again: every update still has two batches, and
-/// none waits out the barrier's time-out.
+/// of the default run died) is sent each version again: every update still has two batches.
+/// Only the first update waits out the barrier's time-out (for workers that may still join);
+/// the later ones ask the lone worker again at once.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lone_worker_collects_the_whole_batch() {
     let cfg = run_file();
-    let weights = distributed(&cfg, 1).await;
+    let (weights, waits) = distributed(&cfg, 1).await;
     assert_eq!(weights.version, 4);
+    assert!(waits[0] >= SYNC_TIMEOUT_SECS, "{waits:?}");
+    assert!(
+        waits[1..].iter().all(|&w| w < SYNC_TIMEOUT_SECS),
+        "{waits:?}"
+    );
 }

@@ -218,7 +218,7 @@ pub fn start_learner(
     .arg(run_dir)
     .args(extra)
     .env_remove("WAVEBREAK_TOKEN")
-    .env("RUST_LOG", "info");
+    .env("RUST_LOG", std::env::var("WB_TEST_LEARNER_LOG").unwrap_or_else(|_| "info".into()));
     let log = run_dir.with_extension("learner.log");
     let mut proc = Proc::spawn("learner", cmd, log);
     let deadline = Instant::now() + Duration::from_secs(30);

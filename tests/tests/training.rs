@@ -70,7 +70,12 @@ fn two_workers_train_five_versions() {
         .values()
         .map(|v| v.as_u64().unwrap())
         .sum();
-    assert_eq!(rejected, 0, "honest workers are never rejected: {status}");
+    assert_eq!(
+        rejected,
+        0,
+        "honest workers are never rejected: {status}\n{}",
+        learner.proc.log_tail(80)
+    );
 }
 
 /// (2) A worker killed with SIGKILL mid-run: the learner notes the loss and the iteration

@@ -97,17 +97,6 @@ impl Default for PiParams {
 impl PiParams {
     /// Checks every field's range; the error names the flag.
     pub fn validate(&self) -> Result<(), BaselineError> {
-        let check = |flag, value: f64, ok: bool, expected| {
-            if value.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(BaselineError {
-                    flag,
-                    value,
-                    expected,
-                })
-            }
-        };
         check(
             "--pi-window",
             self.window,
@@ -147,20 +136,27 @@ pub struct BaselineError {
     pub expected: &'static str,
 }
 
+/// `Ok` when `value` is finite and `ok`; else the error naming `flag`, `value` and `expected`.
+fn check(
+    flag: &'static str,
+    value: f64,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), BaselineError> {
+    if value.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(BaselineError {
+            flag,
+            value,
+            expected,
+        })
+    }
+}
+
 impl RuleParams {
     /// Checks every field's range; the error names the flag.
     pub fn validate(&self) -> Result<(), BaselineError> {
-        let check = |flag, value: f64, ok: bool, expected| {
-            if value.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(BaselineError {
-                    flag,
-                    value,
-                    expected,
-                })
-            }
-        };
         check(
             "--rule-lookahead",
             self.lookahead,

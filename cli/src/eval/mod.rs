@@ -26,14 +26,16 @@ use learner::{
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use sim::{EpisodeSummary, Scenario};
+use sim::Scenario;
 
 pub mod baselines;
+pub mod metrics;
 pub mod report;
 
 use crate::UsageError;
 use crate::progress::Progress;
 use baselines::{Baseline, PiParams, RuleParams};
+pub use metrics::{ControllerEval, METRICS, Metric, mean_std};
 
 /// First held-out evaluation seed (see the module documentation).
 pub const HELD_OUT_SEED_BASE: u64 = 7_000_000_000;
@@ -44,162 +46,6 @@ pub const DEFAULT_EPISODES: usize = 32;
 /// The held-out seeds `base, base + 1, ..., base + n - 1`.
 pub fn held_out_seeds(base: u64, n: usize) -> Vec<u64> {
     (0..n as u64).map(|i| base.wrapping_add(i)).collect()
-}
-
-/// One metric of [`EpisodeSummary`], in the order tables show them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Metric {
-    /// Mean over steps of the spatial mean flux (Table 1's "Avg. flux").
-    AvgFlux,
-    /// Mean over steps of min_x f (the reward's Phi).
-    MinFlux,
-    /// Mean AV speed (Table 1's "Ego speed").
-    EgoSpeed,
-    /// Speed of all vehicles, sum rho v / sum rho (Table 1's "Avg. speed").
-    AvgSpeed,
-    /// Vehicle-weighted standard deviation of speed (Table 1's "Avg. deviation", std reading).
-    VehicleSpeedStd,
-    /// Total variation of speed.
-    SpeedTv,
-    /// Spatial (unweighted) standard deviation of speed.
-    SpeedStd,
-    /// Downstream (detector) flux.
-    Throughput,
-    /// Total travel time, road and entrance queue (vehicles x time, scenario units).
-    TravelTime,
-    /// Delay against free flow (vehicles x time, scenario units).
-    Delay,
-    /// Vehicles through the downstream end (scenario units).
-    VehiclesServed,
-    /// Entrance queue at the end of the episode (vehicles, scenario units).
-    QueueEnd,
-    /// Fuel burnt on the road (litres).
-    Fuel,
-    /// Fuel per distance (litres per 100 vehicle-km).
-    FuelPer100km,
-    /// Episode return under the reward the table states.
-    Return,
-}
-
-/// Every metric, Table 1's first.
-pub const METRICS: [Metric; 15] = [
-    Metric::AvgFlux,
-    Metric::MinFlux,
-    Metric::EgoSpeed,
-    Metric::AvgSpeed,
-    Metric::VehicleSpeedStd,
-    Metric::SpeedTv,
-    Metric::SpeedStd,
-    Metric::Throughput,
-    Metric::TravelTime,
-    Metric::Delay,
-    Metric::VehiclesServed,
-    Metric::QueueEnd,
-    Metric::Fuel,
-    Metric::FuelPer100km,
-    Metric::Return,
-];
-
-impl Metric {
-    /// Column name in CSV files.
-    pub fn key(self) -> &'static str {
-        match self {
-            Metric::AvgFlux => "avg_flux",
-            Metric::MinFlux => "min_flux",
-            Metric::EgoSpeed => "ego_speed",
-            Metric::AvgSpeed => "avg_speed",
-            Metric::VehicleSpeedStd => "vehicle_speed_std",
-            Metric::SpeedTv => "speed_tv",
-            Metric::SpeedStd => "speed_std",
-            Metric::Throughput => "throughput",
-            Metric::TravelTime => "travel_time",
-            Metric::Delay => "delay",
-            Metric::VehiclesServed => "vehicles_served",
-            Metric::QueueEnd => "queue_end",
-            Metric::Fuel => "fuel",
-            Metric::FuelPer100km => "fuel_per_100km",
-            Metric::Return => "return",
-        }
-    }
-
-    /// Column title in Markdown tables.
-    pub fn label(self) -> &'static str {
-        match self {
-            Metric::AvgFlux => "Avg. flux",
-            Metric::MinFlux => "Min flux",
-            Metric::EgoSpeed => "Ego speed",
-            Metric::AvgSpeed => "Avg. speed",
-            Metric::VehicleSpeedStd => "Avg. deviation (std)",
-            Metric::SpeedTv => "Speed TV",
-            Metric::SpeedStd => "Speed std (cells)",
-            Metric::Throughput => "Throughput",
-            Metric::TravelTime => "Travel time",
-            Metric::Delay => "Delay",
-            Metric::VehiclesServed => "Served",
-            Metric::QueueEnd => "Queue (end)",
-            Metric::Fuel => "Fuel [L]",
-            Metric::FuelPer100km => "Fuel [L/100 km]",
-            Metric::Return => "Return",
-        }
-    }
-
-    /// The metric's value in one episode summary.
-    pub fn get(self, s: &EpisodeSummary) -> f64 {
-        match self {
-            Metric::AvgFlux => s.avg_flux,
-            Metric::MinFlux => s.min_flux,
-            Metric::EgoSpeed => s.ego_speed,
-            Metric::AvgSpeed => s.avg_speed,
-            Metric::VehicleSpeedStd => s.vehicle_speed_std,
-            Metric::SpeedTv => s.speed_tv,
-            Metric::SpeedStd => s.speed_std,
-            Metric::Throughput => s.throughput,
-            Metric::TravelTime => s.travel_time,
-            Metric::Delay => s.delay,
-            Metric::VehiclesServed => s.vehicles_served,
-            Metric::QueueEnd => s.queue_end,
-            Metric::Fuel => s.fuel,
-            Metric::FuelPer100km => s.fuel_per_100km,
-            Metric::Return => s.episode_return,
-        }
-    }
-}
-
-/// Mean and sample standard deviation (0 for fewer than two values; NaN mean when empty).
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    if xs.len() < 2 {
-        return (mean, 0.0);
-    }
-    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0);
-    (mean, var.sqrt())
-}
-
-/// One controller's episodes on the held-out seeds.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ControllerEval {
-    /// Row name: `no-control`, `constant-0.4`, `rule`, `ppo`, ...
-    pub name: String,
-    /// The reward weights it was trained with (None for baselines).
-    pub weights: Option<[f64; 3]>,
-    /// A one-line description.
-    pub description: String,
-    /// One summary per held-out episode, in seed order.
-    pub episodes: Vec<EpisodeSummary>,
-}
-
-impl ControllerEval {
-    /// Mean and standard deviation of `m` over the episodes.
-    pub fn stats(&self, m: Metric) -> (f64, f64) {
-        let xs: Vec<f64> = self.episodes.iter().map(|e| m.get(e)).collect();
-        mean_std(&xs)
-    }
-
-    /// Mean of `m` over the episodes.
-    pub fn mean(&self, m: Metric) -> f64 {
-        self.stats(m).0
-    }
 }
 
 /// Why an evaluation could not run.

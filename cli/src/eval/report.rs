@@ -8,7 +8,7 @@ use std::path::Path;
 
 use anyhow::Context as _;
 
-use crate::eval::{ControllerEval, METRICS, Metric, mean_std};
+use super::metrics::{ControllerEval, METRICS, Metric, mean_std};
 
 /// Header of `table.csv` (Table 1's layout), exactly.
 pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,vehicle_speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel";

@@ -106,66 +106,6 @@ pub struct TrainArgs {
     pub eval_every_secs: f64,
 }
 
-/// The metrics compared in summary.json (means over the evaluation episodes).
-#[derive(Clone, Debug, Default, Serialize, PartialEq)]
-pub struct EvalMetrics {
-    /// Mean flux over the road.
-    pub avg_flux: f64,
-    /// Mean over steps of the minimum flux.
-    pub min_flux: f64,
-    /// Mean speed of the AVs.
-    pub ego_speed: f64,
-    /// Density-weighted mean speed.
-    pub avg_speed: f64,
-    /// Total variation of speed.
-    pub speed_tv: f64,
-    /// Vehicle-weighted standard deviation of speed (the paper's "Avg. deviation" reading).
-    pub vehicle_speed_std: f64,
-    /// Spatial (unweighted) standard deviation of speed.
-    pub speed_std: f64,
-    /// Flux through the exit.
-    pub throughput: f64,
-    /// Total travel time, road and entrance queue (vehicles x time, scenario units).
-    pub travel_time: f64,
-    /// Delay against free flow (vehicles x time, scenario units).
-    pub delay: f64,
-    /// Vehicles through the exit (scenario units).
-    pub vehicles_served: f64,
-    /// Entrance queue at the end of the episode (vehicles, scenario units).
-    pub queue_end: f64,
-    /// Fuel burnt on the road (litres).
-    pub fuel: f64,
-    /// Fuel per distance (litres per 100 vehicle-km).
-    pub fuel_per_100km: f64,
-    /// Mean episode return (under the summary's `reward`).
-    pub episode_return: f64,
-}
-
-impl EvalMetrics {
-    /// Means over episodes.
-    pub fn of(episodes: &[sim::EpisodeSummary]) -> EvalMetrics {
-        let n = episodes.len().max(1) as f64;
-        let mean = |f: fn(&sim::EpisodeSummary) -> f64| episodes.iter().map(f).sum::<f64>() / n;
-        EvalMetrics {
-            avg_flux: mean(|e| e.avg_flux),
-            min_flux: mean(|e| e.min_flux),
-            ego_speed: mean(|e| e.ego_speed),
-            avg_speed: mean(|e| e.avg_speed),
-            speed_tv: mean(|e| e.speed_tv),
-            vehicle_speed_std: mean(|e| e.vehicle_speed_std),
-            speed_std: mean(|e| e.speed_std),
-            throughput: mean(|e| e.throughput),
-            travel_time: mean(|e| e.travel_time),
-            delay: mean(|e| e.delay),
-            vehicles_served: mean(|e| e.vehicles_served),
-            queue_end: mean(|e| e.queue_end),
-            fuel: mean(|e| e.fuel),
-            fuel_per_100km: mean(|e| e.fuel_per_100km),
-            episode_return: mean(|e| e.episode_return),
-        }
-    }
-}
-
 /// summary.json.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -182,10 +122,10 @@ pub struct Summary {
     pub policy_version: u64,
     /// Env steps trained.
     pub env_steps: u64,
-    /// Every AV at V_max (action 1.0).
-    pub no_control: EvalMetrics,
-    /// The trained policy, deterministic.
-    pub trained: EvalMetrics,
+    /// Every AV at V_max (action 1.0): the means over the evaluation episodes.
+    pub no_control: learner::EpisodeMeans,
+    /// The trained policy, deterministic: the means over the evaluation episodes.
+    pub trained: learner::EpisodeMeans,
 }
 
 fn usage(msg: impl Into<String>) -> anyhow::Error {
@@ -594,9 +534,6 @@ async fn train_distributed(
             let _ = stop_tx.send(true);
         })
     };
-    let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|s| *s).await;
-    };
 
     // A fresh run moves an earlier run's files (metrics.csv and event files included) aside
     // before the run log opens them; serve's own call then finds nothing more to move.
@@ -676,7 +613,11 @@ async fn train_distributed(
             }
         })),
     };
-    let outcome = serve_with(listener, config, stopped(stop_rx.clone()), hooks).await;
+    let mut stop = stop_rx.clone();
+    let stopped = async move {
+        let _ = stop.wait_for(|s| *s).await;
+    };
+    let outcome = serve_with(listener, config, stopped, hooks).await;
     let _ = stop_workers.send(true);
     for w in workers {
         match w.await {
@@ -769,8 +710,8 @@ pub fn compare(
         reward: scenario.reward(),
         policy_version: weights.version,
         env_steps,
-        no_control: EvalMetrics::of(&baseline),
-        trained: EvalMetrics::of(&trained),
+        no_control: learner::EpisodeMeans::of(&baseline),
+        trained: learner::EpisodeMeans::of(&trained),
     })
 }
 

@@ -492,3 +492,117 @@ fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], scr: &Scratch) {
         avs[i].speed = (avs[i].position - y0) / dt;
     }
 }
+
+#[cfg(test)]
+mod tmp_bits {
+    use super::*;
+    use crate::arz::ArzSpec;
+    use crate::arz::noise::{NoiseSpec, PersistentNoise};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn mix(h: &mut u64, x: f64) {
+        *h ^= x.to_bits();
+        *h = h.wrapping_mul(0x100000001b3).rotate_left(17);
+    }
+
+    #[test]
+    fn tmp_fingerprint() {
+        let relaxed = ArzParams::default();
+        let free = ArzSpec { tau: f64::INFINITY, ..ArzSpec::default() }.validate().unwrap();
+        let stiff = ArzSpec { tau: 0.01, beta: 2.0, ..ArzSpec::default() }.validate().unwrap();
+        let mut out = String::new();
+        for (pi, p) in [relaxed, free, stiff].iter().enumerate() {
+            for order in [Order::First, Order::Second] {
+                for bi in 0..4 {
+                    for navs in [0usize, 1, 2] {
+                        for noisy in [false, true] {
+                            for &n in &[200usize, 37] {
+                                let boundary = match bi {
+                                    0 => Boundary::Ring,
+                                    1 => Boundary::Open { left: Ghost::Copy, right: Ghost::Copy },
+                                    2 => Boundary::Open {
+                                        left: Ghost::State(Prim { rho: 0.3, v: 0.5 }),
+                                        right: Ghost::Copy,
+                                    },
+                                    _ => Boundary::Open {
+                                        left: Ghost::State(Prim { rho: 0.0, v: 1.0 }),
+                                        right: Ghost::State(Prim { rho: 0.9, v: 0.0 }),
+                                    },
+                                };
+                                let dx = 1.0 / n as f64;
+                                let grid = Grid { dx, boundary, order };
+                                let mut rho: Vec<f64> = (0..n)
+                                    .map(|j| {
+                                        if j % 23 < 2 { 0.0 } else {
+                                            0.45 * (1.0 + 0.3 * (6.28 * (j as f64 + 0.5) * dx).sin())
+                                        }
+                                    })
+                                    .collect();
+                                let mut y: Vec<f64> = rho
+                                    .iter()
+                                    .enumerate()
+                                    .map(|(j, &r)| to_conservative(p, r, p.v_eq(r) * (0.8 + 0.01 * (j % 7) as f64)))
+                                    .collect();
+                                let mut avs: Vec<Av> = [(0.2, 0.3, 0.0), (0.6, 0.5, 0.5)]
+                                    .iter()
+                                    .take(navs)
+                                    .map(|&(position, command, alpha)| Av { position, command, alpha, speed: 0.0 })
+                                    .collect();
+                                let mut scr = Scratch::new(n, navs);
+                                let mut rng = ChaCha8Rng::seed_from_u64(3);
+                                let spec = NoiseSpec { amplitude: 0.05, modes: 4, corr_time: 1.0 };
+                                let mut noise = PersistentNoise::new(spec, n, 1.0, &mut rng);
+                                let dt = p.fixed_dt(dx);
+                                let mut h = 0xcbf29ce484222325u64;
+                                for k in 0..600 {
+                                    if k == 300 {
+                                        // The caller changes the state between steps.
+                                        rho[5] *= 0.5;
+                                        y[5] *= 0.5;
+                                    }
+                                    let forcing = if noisy {
+                                        noise.advance(dt, &mut rng);
+                                        Some(noise.field())
+                                    } else { None };
+                                    let f = step(p, &grid, dt, &mut rho, &mut y, &mut avs, forcing, &mut scr);
+                                    mix(&mut h, f.rho_in); mix(&mut h, f.rho_out); mix(&mut h, f.y_in); mix(&mut h, f.y_out);
+                                    for a in &avs { mix(&mut h, a.position); mix(&mut h, a.speed); }
+                                }
+                                for &r in &rho { mix(&mut h, r); }
+                                for &r in &y { mix(&mut h, r); }
+                                out += &format!("{pi} {order:?} {bi} {navs} {noisy} {n} {h:016x}\n");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Two roads (and two parameter sets) sharing one scratch, as the VecEnv does.
+        {
+            let n = 200;
+            let dx = 1.0 / n as f64;
+            let grid = Grid { dx, boundary: Boundary::Ring, order: Order::Second };
+            let mut roads: Vec<(Vec<f64>, Vec<f64>)> = (0..3)
+                .map(|e| {
+                    let rho: Vec<f64> = (0..n).map(|j| 0.3 + 0.1 * e as f64 + 0.05 * ((j * (e + 1)) as f64 * dx * 6.28).sin()).collect();
+                    let y = rho.iter().map(|&r| to_conservative(&relaxed, r, relaxed.v_eq(r))).collect();
+                    (rho, y)
+                })
+                .collect();
+            let mut scr = Scratch::new(n, 0);
+            let mut h = 0u64;
+            for k in 0..300 {
+                for (e, (rho, y)) in roads.iter_mut().enumerate() {
+                    let p = if e == 2 { &stiff } else { &relaxed };
+                    for _ in 0..(1 + (k + e) % 3) {
+                        step(p, &grid, p.fixed_dt(dx), rho, y, &mut [], None, &mut scr);
+                    }
+                }
+            }
+            for (rho, y) in &roads { for &r in rho.iter().chain(y.iter()) { mix(&mut h, r); } }
+            out += &format!("shared {h:016x}\n");
+        }
+        std::fs::write(std::env::var("BITS_OUT").unwrap(), out).unwrap();
+    }
+}
