@@ -307,7 +307,10 @@ mod tests {
         reg.leave(b, now);
         assert_eq!(reg.expected_for(0), vec![(1, 2)]);
         reg.sent(a, 1);
-        assert_eq!((reg.expected_for(0), reg.expected_for(1)), (vec![], vec![(1, 1)]));
+        assert_eq!(
+            (reg.expected_for(0), reg.expected_for(1)),
+            (vec![], vec![(1, 1)])
+        );
         reg.sent(a, 0);
         let (c, entry) = reg.join("c".into(), None, 4, now).unwrap();
         assert_eq!((c, entry.join_index), (3, 2));

@@ -90,7 +90,11 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWei
             .map(|b| b["worker_id"].as_u64().unwrap())
             .collect();
         workers.dedup();
-        assert_eq!(workers.len(), n_workers.min(cfg.batches_per_update), "{line}");
+        assert_eq!(
+            workers.len(),
+            n_workers.min(cfg.batches_per_update),
+            "{line}"
+        );
         waits.push(v["wait_secs"].as_f64().unwrap());
     }
     (out.weights, waits)

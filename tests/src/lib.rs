@@ -218,7 +218,12 @@ pub fn start_learner(
     .arg(run_dir)
     .args(extra)
     .env_remove("WAVEBREAK_TOKEN")
-    .env("RUST_LOG", std::env::var("WB_TEST_LEARNER_LOG").unwrap_or_else(|_| "info".into()));
+    // WB_TEST_LEARNER_LOG (say `server=debug,info`) raises the learner's log level when a
+    // test is being debugged; its log tail is in the failure messages.
+    .env(
+        "RUST_LOG",
+        std::env::var("WB_TEST_LEARNER_LOG").unwrap_or_else(|_| "info".into()),
+    );
     let log = run_dir.with_extension("learner.log");
     let mut proc = Proc::spawn("learner", cmd, log);
     let deadline = Instant::now() + Duration::from_secs(30);
