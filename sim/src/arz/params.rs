@@ -245,6 +245,22 @@ impl ArzParams {
         (self.v_max * v).max(0.0)
     }
 
+    /// The bits of every parameter [`ArzParams::v_eq`] reads: equal keys give bit-identical
+    /// V_eq (the scheme's cache of V_eq relies on it; keep it in step with `v_eq`).
+    pub(crate) fn v_eq_key(&self) -> [u64; 8] {
+        [
+            self.inv_rho_max,
+            self.lambda,
+            self.c,
+            self.g1,
+            self.g0,
+            self.b,
+            self.inv_lambda,
+            self.v_max,
+        ]
+        .map(f64::to_bits)
+    }
+
     /// Q'(rho).
     pub fn q_eq_prime(&self, rho: f64) -> f64 {
         let s = rho / self.rho_max;
@@ -543,5 +559,39 @@ mod tests {
         .validate()
         .unwrap();
         assert_eq!(free.relax_factor(1.0), 1.0);
+    }
+
+    /// Every field whose change changes V_eq changes [`ArzParams::v_eq_key`] (the scheme's
+    /// cache of V_eq relies on it).
+    #[test]
+    fn the_v_eq_key_covers_every_field_v_eq_reads() {
+        let base = ArzParams::default();
+        type Nudge = fn(&mut ArzParams);
+        let nudges: [(&str, Nudge); 13] = [
+            ("beta", |q| q.beta *= 1.1),
+            ("tau", |q| q.tau *= 1.1),
+            ("b", |q| q.b *= 1.1),
+            ("lambda", |q| q.lambda *= 1.1),
+            ("rho_max", |q| q.rho_max *= 1.1),
+            ("v_max", |q| q.v_max *= 1.1),
+            ("cfl", |q| q.cfl *= 0.9),
+            ("c", |q| q.c *= 1.1),
+            ("g0", |q| q.g0 *= 1.1),
+            ("g1", |q| q.g1 *= 1.1),
+            ("kp", |q| q.kp *= 1.1),
+            ("inv_rho_max", |q| q.inv_rho_max *= 1.1),
+            ("inv_lambda", |q| q.inv_lambda *= 1.1),
+        ];
+        for (field, nudge) in nudges {
+            let mut q = base;
+            nudge(&mut q);
+            let changes = (0..=20).any(|k| {
+                let r = k as f64 * 0.05 * base.rho_max;
+                q.v_eq(r).to_bits() != base.v_eq(r).to_bits()
+            });
+            if changes {
+                assert_ne!(q.v_eq_key(), base.v_eq_key(), "{field} changes V_eq");
+            }
+        }
     }
 }

@@ -77,7 +77,7 @@ impl ArzBatch {
     /// Heap bytes held (for the memory benchmark).
     pub fn heap_bytes(&self, cells: usize) -> usize {
         let f = std::mem::size_of::<f64>();
-        // Scratch: 8 cell buffers and 2 face buffers; the noise: basis, field, coefficients.
+        // The noise: basis, field, coefficients.
         let noise: usize = self
             .noise
             .iter()
@@ -85,7 +85,7 @@ impl ArzBatch {
             .sum();
         noise
             + self.rng.capacity() * std::mem::size_of::<ChaCha8Rng>()
-            + 10 * (cells + 1) * f
+            + self.scratch.heap_bytes()
             + self.avs.capacity() * std::mem::size_of::<Av>()
     }
 

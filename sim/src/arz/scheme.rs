@@ -27,10 +27,46 @@
 //!
 //! Conservation: every face has one flux, so sum rho dx and sum y dx change only by the
 //! boundary fluxes (returned in [`BoundaryFlux`]) and, for y, by the relaxation source.
+//!
+//! Implementation. Every pass over the cells is a loop over slices without a branch (data
+//! dependent choices are selects on the bits, `select`), which LLVM vectorises on the baseline
+//! x86-64 build (SSE2, two f64 lanes). A second-order step makes seven passes: the leading
+//! half relaxation with the primitives (1 / rho, w, v) of its result; the reconstruction, then
+//! the face fluxes, of stage 1; U1 = U0 + dt L(U0) with the primitives of U1; the
+//! reconstruction and the faces of stage 2; the Heun average with the trailing half
+//! relaxation. The trailing half relaxation keeps V_eq(rho) per cell, and the next step's
+//! leading one reuses it when rho is bit-identical (relaxation does not change rho; see
+//! `VeqCache`). The results are those of the plain one-operation-per-pass form bit for bit on
+//! every finite state, at both orders (tested against it: `scheme_reference.rs`); the
+//! limiters' `min_num` is `f64::min` except on NaN, so only a state that already holds a NaN
+//! or an infinity can step differently (in where its NaN spreads).
 
 use super::bottleneck::{AvCell, av_faces};
 use super::params::ArzParams;
 use super::riemann::{Prim, VACUUM, marker, speed};
+
+/// `each_cell!(n, forcing, |j, eta| body)`: runs the body for every cell j < n with eta the
+/// forcing of cell j (`Option<f64>`), the match on the forcing outside the loop, so that each
+/// of the two loops vectorizes (a closure called from two loops is not inlined).
+macro_rules! each_cell {
+    ($n:expr, $forcing:expr, |$j:ident, $eta:ident| $body:block) => {
+        match $forcing {
+            None => {
+                for $j in 0..$n {
+                    let $eta: Option<f64> = None;
+                    $body
+                }
+            }
+            Some(f) => {
+                let f = &f[..$n];
+                for $j in 0..$n {
+                    let $eta = Some(f[$j]);
+                    $body
+                }
+            }
+        }
+    };
+}
 
 /// Spatial order of the scheme.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -105,6 +141,18 @@ pub struct BoundaryFlux {
 /// Reusable buffers of [`step`].
 #[derive(Clone, Debug)]
 pub struct Scratch {
+    /// The buffers of one stage of the hyperbolic part.
+    work: Work,
+    /// U1 = (rho, y) after the first Heun stage (second order).
+    rho1: Vec<f64>,
+    y1: Vec<f64>,
+    /// V_eq of the density of the last relaxation (second order).
+    veq: VeqCache,
+}
+
+/// The buffers of one forward Euler stage: primitives, face states, face fluxes, AV faces.
+#[derive(Clone, Debug)]
+struct Work {
     w: Vec<f64>,
     v: Vec<f64>,
     inv: Vec<f64>,
@@ -114,30 +162,125 @@ pub struct Scratch {
     vmn: Vec<f64>,
     q: Vec<f64>,
     fy: Vec<f64>,
-    rho0: Vec<f64>,
-    y0: Vec<f64>,
     overrides: Vec<(usize, f64, f64)>,
     av_vr: Vec<f64>,
+}
+
+/// V_eq(rho_j) per cell, with the densities and the parameters it was computed for.
+///
+/// At second order the trailing half relaxation of one step and the leading half relaxation of
+/// the next see the same density (relaxation does not change rho), so the second reuses the
+/// square root and the division of the first. A value is reused only when the density of its
+/// cell and the bits of every parameter V_eq reads are bit-identical to those it was computed
+/// for ([`ArzParams::v_eq_key`]), so the cache cannot go stale (a caller that changes rho,
+/// another road or other parameters sharing the scratch: V_eq is computed anew) and the result
+/// is bit-identical to computing V_eq every time.
+#[derive(Clone, Debug)]
+struct VeqCache {
+    /// The parameter bits of the values; `None`: nothing cached.
+    key: Option<[u64; 8]>,
+    /// Cells cached.
+    len: usize,
+    /// rho_j of each value.
+    rho: Vec<f64>,
+    /// V_eq(rho_j).
+    v: Vec<f64>,
+}
+
+impl VeqCache {
+    /// V_eq(rho_j) for every cell: the cached values when every rho_j and the parameter bits
+    /// match those they were computed for, else computed anew and kept.
+    fn get(&mut self, p: &ArzParams, rho: &[f64]) -> &[f64] {
+        let n = rho.len();
+        let key = p.v_eq_key();
+        if !(self.key == Some(key) && self.len == n && same_bits(&self.rho[..n], rho)) {
+            self.fill(p, rho, key);
+        }
+        &self.v[..n]
+    }
+
+    /// The slots (rho_j, V_eq(rho_j)) of n cells, for the caller to fill, marked valid for
+    /// the parameters `p`.
+    fn slots(&mut self, p: &ArzParams, n: usize) -> (&mut [f64], &mut [f64]) {
+        self.key = Some(p.v_eq_key());
+        self.len = n;
+        (&mut self.rho[..n], &mut self.v[..n])
+    }
+
+    /// Computes V_eq(rho_j) for every cell and keeps it.
+    fn fill(&mut self, p: &ArzParams, rho: &[f64], key: [u64; 8]) {
+        let n = rho.len();
+        for ((c, v), &r) in self.rho[..n].iter_mut().zip(&mut self.v[..n]).zip(rho) {
+            *c = r;
+            *v = p.v_eq(r);
+        }
+        self.key = Some(key);
+        self.len = n;
+    }
+}
+
+/// Whether two slices hold the same bits (so 0.0 and -0.0 differ, and a NaN equals itself).
+#[inline]
+fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .fold(0u64, |d, (x, y)| d | (x.to_bits() ^ y.to_bits()))
+            == 0
 }
 
 impl Scratch {
     /// Buffers for `cells` cells and up to `avs` AVs.
     pub fn new(cells: usize, avs: usize) -> Scratch {
         Scratch {
-            w: vec![0.0; cells],
-            v: vec![0.0; cells],
-            inv: vec![0.0; cells],
-            rp: vec![0.0; cells],
-            wp: vec![0.0; cells],
-            rmn: vec![0.0; cells],
-            vmn: vec![0.0; cells],
-            q: vec![0.0; cells + 1],
-            fy: vec![0.0; cells + 1],
-            rho0: vec![0.0; cells],
-            y0: vec![0.0; cells],
-            overrides: Vec::with_capacity(2 * avs + 2),
-            av_vr: vec![0.0; avs],
+            work: Work {
+                w: vec![0.0; cells],
+                v: vec![0.0; cells],
+                inv: vec![0.0; cells],
+                rp: vec![0.0; cells],
+                wp: vec![0.0; cells],
+                rmn: vec![0.0; cells],
+                vmn: vec![0.0; cells],
+                q: vec![0.0; cells + 1],
+                fy: vec![0.0; cells + 1],
+                overrides: Vec::with_capacity(2 * avs + 2),
+                av_vr: vec![0.0; avs],
+            },
+            rho1: vec![0.0; cells],
+            y1: vec![0.0; cells],
+            veq: VeqCache {
+                key: None,
+                len: 0,
+                rho: vec![0.0; cells],
+                v: vec![0.0; cells],
+            },
         }
+    }
+
+    /// Heap bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        let k = &self.work;
+        let f = std::mem::size_of::<f64>();
+        let floats = [
+            &k.w,
+            &k.v,
+            &k.inv,
+            &k.rp,
+            &k.wp,
+            &k.rmn,
+            &k.vmn,
+            &k.q,
+            &k.fy,
+            &k.av_vr,
+            &self.rho1,
+            &self.y1,
+            &self.veq.rho,
+            &self.veq.v,
+        ]
+        .iter()
+        .map(|b| b.capacity())
+        .sum::<usize>();
+        floats * f + k.overrides.capacity() * std::mem::size_of::<(usize, f64, f64)>()
     }
 }
 
@@ -169,18 +312,39 @@ pub fn cell_of(grid: &Grid, n: usize, x: f64) -> usize {
 }
 
 /// MC limiter: minmod(2a, 2b, (a + b) / 2), branch-free: the sign factor
-/// (sign a + sign b) / 2 is 0 when the signs differ.
-#[inline]
+/// (sign a + sign b) / 2 is 0 when the signs differ, and min(2 |a|, 2 |b|) = 2 min(|a|, |b|)
+/// exactly.
+#[inline(always)]
 fn mc(a: f64, b: f64) -> f64 {
     let s = 0.5f64.copysign(a) + 0.5f64.copysign(b);
-    s * (2.0 * a.abs()).min(2.0 * b.abs()).min(0.5 * (a + b).abs())
+    s * min_num(2.0 * min_num(a.abs(), b.abs()), 0.5 * (a + b).abs())
 }
 
 /// minmod(a, b), branch-free.
-#[inline]
+#[inline(always)]
 fn minmod(a: f64, b: f64) -> f64 {
     let s = 0.5f64.copysign(a) + 0.5f64.copysign(b);
-    s * a.abs().min(b.abs())
+    s * min_num(a.abs(), b.abs())
+}
+
+/// min(a, b) as a compare and a select (one `minpd` per two lanes). For numbers that are not
+/// NaN it is `f64::min` bit for bit (the limiters take it of absolute values, never -0.0), but
+/// without the NaN handling `f64::min` promises, four more vector instructions per call in the
+/// reconstruction's hot loop. The limiters' arguments are differences of a finite state, so
+/// only a state that already holds a NaN or an infinity sees a difference (where its NaN
+/// spreads to).
+#[inline(always)]
+fn min_num(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
+}
+
+/// `if c { a } else { b }`, computed on the bits: the same value, but LLVM's cost model
+/// vectorizes a loop of these on SSE2 (two f64 lanes), which it refuses for the branch or the
+/// float select (it counts a float blend as expensive there).
+#[inline(always)]
+fn select(c: bool, a: f64, b: f64) -> f64 {
+    let m = (c as u64).wrapping_neg();
+    f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
 }
 
 /// Advances (rho, y) by dt: hyperbolic part with the AVs' constraints, relaxation (towards
@@ -198,20 +362,85 @@ pub fn step(
     scr: &mut Scratch,
 ) -> BoundaryFlux {
     debug_assert!(rho.len() >= 3 && y.len() == rho.len());
+    let n = rho.len();
+    let lam = dt / grid.dx;
+    let relaxing = p.tau.is_finite();
+    let Scratch {
+        work: wk,
+        rho1,
+        y1,
+        veq: cache,
+    } = scr;
     let flux = match grid.order {
         Order::First => {
-            let f = euler(p, grid, dt, rho, y, avs, scr, false, true);
-            relax(p, dt, rho, y, forcing);
-            f
+            primitives(p, rho, y, wk);
+            fluxes(p, grid, dt, rho, y, avs, wk, false, true);
+            let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
+            for j in 0..n {
+                rho[j] -= lam * (q[j + 1] - q[j]);
+                y[j] -= lam * (fy[j + 1] - fy[j]);
+            }
+            if relaxing {
+                relax(p, p.relax_factor(dt), rho, y, forcing);
+            }
+            boundary_flux(dt, q, fy)
         }
         Order::Second => {
-            relax(p, 0.5 * dt, rho, y, forcing);
-            scr.rho0.copy_from_slice(rho);
-            scr.y0.copy_from_slice(y);
-            let f1 = euler(p, grid, dt, rho, y, avs, scr, true, true);
+            let (rho1, y1) = (&mut rho1[..n], &mut y1[..n]);
+            let (kp, vac, v_max, wmax) = (p.kp, VACUUM * p.rho_max, p.v_max, p.w_max());
+            // Both half relaxations use e = exp(-dt / (2 tau)).
+            let e = p.relax_factor(0.5 * dt);
+            if relaxing {
+                // The leading half relaxation, fused with the primitives of its result U0;
+                // V_eq(rho) comes from the cache when the previous step's trailing half
+                // relaxation left it there (relaxation does not change rho).
+                let veq = cache.get(p, rho);
+                let (inv, w, v) = (&mut wk.inv[..n], &mut wk.w[..n], &mut wk.v[..n]);
+                each_cell!(n, forcing, |j, eta| {
+                    let r = rho[j];
+                    let yy = relaxed(e, kp, wmax, r, y[j], veq[j], eta);
+                    y[j] = yy;
+                    (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, r, yy);
+                });
+            } else {
+                primitives(p, rho, y, wk);
+            }
+            fluxes(p, grid, dt, rho, y, avs, wk, true, true);
+            // U1 = U0 + dt L(U0), fused with the primitives of U1.
+            {
+                let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
+                let (inv, w, v) = (&mut wk.inv[..n], &mut wk.w[..n], &mut wk.v[..n]);
+                for j in 0..n {
+                    let r1 = rho[j] - lam * (q[j + 1] - q[j]);
+                    let yy1 = y[j] - lam * (fy[j + 1] - fy[j]);
+                    rho1[j] = r1;
+                    y1[j] = yy1;
+                    (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, r1, yy1);
+                }
+            }
+            let f1 = boundary_flux(dt, &wk.q[..n + 1], &wk.fy[..n + 1]);
             // Heun: U = (U0 + U1 + dt L(U1)) / 2, the average fused into the second stage.
-            let f2 = euler(p, grid, dt, rho, y, avs, scr, true, false);
-            relax(p, 0.5 * dt, rho, y, forcing);
+            fluxes(p, grid, dt, rho1, y1, avs, wk, true, false);
+            let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
+            if relaxing {
+                // The average fused with the trailing half relaxation; V_eq(rho) is kept for
+                // the next step's leading half relaxation.
+                let (c_rho, c_v) = cache.slots(p, n);
+                each_cell!(n, forcing, |j, eta| {
+                    let r = 0.5 * (rho[j] + rho1[j] - lam * (q[j + 1] - q[j]));
+                    let yy = 0.5 * (y[j] + y1[j] - lam * (fy[j + 1] - fy[j]));
+                    let ve = p.v_eq(r);
+                    (c_rho[j], c_v[j]) = (r, ve);
+                    rho[j] = r;
+                    y[j] = relaxed(e, kp, wmax, r, yy, ve, eta);
+                });
+            } else {
+                for j in 0..n {
+                    rho[j] = 0.5 * (rho[j] + rho1[j] - lam * (q[j + 1] - q[j]));
+                    y[j] = 0.5 * (y[j] + y1[j] - lam * (fy[j + 1] - fy[j]));
+                }
+            }
+            let f2 = boundary_flux(dt, q, fy);
             BoundaryFlux {
                 rho_in: 0.5 * (f1.rho_in + f2.rho_in),
                 rho_out: 0.5 * (f1.rho_out + f2.rho_out),
@@ -220,31 +449,67 @@ pub fn step(
             }
         }
     };
-    move_avs(grid, rho.len(), dt, avs, scr);
+    move_avs(grid, n, dt, avs, &wk.av_vr);
     flux
 }
 
-/// The exact relaxation over `dt` (module docs).
-fn relax(p: &ArzParams, dt: f64, rho: &[f64], y: &mut [f64], forcing: Option<&[f64]>) {
-    if !p.tau.is_finite() {
-        return;
+/// The fluxes through the road's ends over dt of one stage.
+#[inline]
+fn boundary_flux(dt: f64, q: &[f64], fy: &[f64]) -> BoundaryFlux {
+    let n = q.len() - 1;
+    BoundaryFlux {
+        rho_in: dt * q[0],
+        rho_out: dt * q[n],
+        y_in: dt * fy[0],
+        y_out: dt * fy[n],
     }
-    let e = p.relax_factor(dt);
-    let kp = p.kp;
-    let wmax = p.w_max();
-    match forcing {
+}
+
+/// The exact relaxation with factor e = exp(-t / tau) over a time t (module docs).
+fn relax(p: &ArzParams, e: f64, rho: &[f64], y: &mut [f64], forcing: Option<&[f64]>) {
+    let n = rho.len();
+    let (kp, wmax) = (p.kp, p.w_max());
+    let y = &mut y[..n];
+    each_cell!(n, forcing, |j, eta| {
+        y[j] = relaxed(e, kp, wmax, rho[j], y[j], p.v_eq(rho[j]), eta);
+    });
+}
+
+/// The primitives (1 / rho, w = y / rho, v = w - p(rho)) of one cell; (0, v_max, v_max) on
+/// vacuum. The division is computed on vacuum too and selected away, so a loop of these has no
+/// branch.
+#[inline(always)]
+fn primitive(kp: f64, vac: f64, v_max: f64, r: f64, y: f64) -> (f64, f64, f64) {
+    let live = r > vac;
+    let d = 1.0 / r;
+    let w = select(live, y * d, v_max);
+    (select(live, d, 0.0), w, select(live, w - kp * r, v_max))
+}
+
+/// The primitives of every cell into `wk.inv`, `wk.w`, `wk.v`.
+fn primitives(p: &ArzParams, rho: &[f64], y: &[f64], wk: &mut Work) {
+    let n = rho.len();
+    let (kp, vac, v_max) = (p.kp, VACUUM * p.rho_max, p.v_max);
+    let (inv, w, v, y) = (&mut wk.inv[..n], &mut wk.w[..n], &mut wk.v[..n], &y[..n]);
+    for j in 0..n {
+        (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, rho[j], y[j]);
+    }
+}
+
+/// y of one cell after the exact relaxation with factor e towards the target speed V = V_eq
+/// (`veq`), or V = V_eq (1 + eta) clamped to [0, p(rho_max) - p(rho)] with a forcing eta:
+/// y <- e y + (1 - e) rho (V + p(rho)) (module docs).
+#[inline(always)]
+fn relaxed(e: f64, kp: f64, wmax: f64, r: f64, y: f64, veq: f64, eta: Option<f64>) -> f64 {
+    match eta {
         None => {
-            for (yy, &r) in y.iter_mut().zip(rho) {
-                let target = p.v_eq(r) + kp * r;
-                *yy = e * *yy + (1.0 - e) * r * target;
-            }
+            let target = veq + kp * r;
+            e * y + (1.0 - e) * r * target
         }
         Some(eta) => {
-            for ((yy, &r), &n) in y.iter_mut().zip(rho).zip(eta) {
-                let pr = kp * r;
-                let v = (p.v_eq(r) * (1.0 + n)).clamp(0.0, (wmax - pr).max(0.0));
-                *yy = e * *yy + (1.0 - e) * r * (v + pr);
-            }
+            let pr = kp * r;
+            let v = (veq * (1.0 + eta)).clamp(0.0, (wmax - pr).max(0.0));
+            e * y + (1.0 - e) * r * (v + pr)
         }
     }
 }
@@ -258,35 +523,78 @@ fn ghost(p: &ArzParams, g: Ghost, rho: f64, y: f64) -> (f64, f64, f64) {
     }
 }
 
-/// One forward Euler step of the hyperbolic part with the AV faces. `record_av` stores the
-/// downstream speed each AV sees (the first stage of a step).
+/// The Godunov flux (q, w_l q) of one face from its left state (rho, w) and right state
+/// (rho, v) ([`super::riemann::godunov_q`], with 1 / kp precomputed), branch-free.
+#[inline(always)]
+fn face(kp: f64, inv_kp: f64, vac: f64, rl: f64, wl: f64, rr: f64, vr: f64) -> (f64, f64) {
+    let rc = 0.5 * wl * inv_kp;
+    let m = (wl - vr) * inv_kp;
+    let rm = select((rr > vac) & (m > 0.0), m, 0.0);
+    let rd = if rl < rc { rl } else { rc };
+    let rs = if rm > rc { rm } else { rc };
+    let d = rd * (wl - kp * rd);
+    let s = rs * (wl - kp * rs);
+    let qq = if d < s { d } else { s };
+    let qq = if qq > 0.0 { qq } else { 0.0 };
+    (qq, wl * qq)
+}
+
+/// The MUSCL face states of one cell from its own and its neighbours' (rho, w): returns
+/// (rho+, w+, rho-, v-), the states on its right and left sides. rho is limited with MC, w
+/// with minmod, and w is split mass-weighted, w+ = w + (s_w / 2) rho- / rho,
+/// w- = w - (s_w / 2) rho+ / rho, so that (rho+ w+ + rho- w-) / 2 = y: the cell average is the
+/// mean of its two face states in conservative variables (the convex-combination form of the
+/// scheme that keeps the invariant domain). A cell next to vacuum, or whose face states would
+/// have v < 0, falls back to first order (its average on both sides).
 #[allow(clippy::too_many_arguments)]
-fn euler(
+#[inline(always)]
+fn reconstruct(
+    kp: f64,
+    vac: f64,
+    (rm, r, rp): (f64, f64, f64),
+    (wm, w, wp): (f64, f64, f64),
+    inv: f64,
+    v: f64,
+) -> (f64, f64, f64, f64) {
+    let flat = (rm <= vac) | (r <= vac) | (rp <= vac);
+    let sr = mc(r - rm, rp - r);
+    let sw = minmod(w - wm, wp - w);
+    let (ra, rb) = (r + 0.5 * sr, r - 0.5 * sr);
+    let h = 0.5 * sw * inv;
+    let (wa, wb) = (w + h * rb, w - h * ra);
+    let (va, vb) = (wa - kp * ra, wb - kp * rb);
+    // Selects rather than branches: the test is data dependent.
+    let ok = !flat & (va >= 0.0) & (vb >= 0.0);
+    (
+        select(ok, ra, r),
+        select(ok, wa, w),
+        select(ok, rb, r),
+        select(ok, vb, v),
+    )
+}
+
+/// The face fluxes of one forward Euler stage of the hyperbolic part from the state (rho, y)
+/// and its primitives (in `wk`, [`primitives`]), into `wk.q`, `wk.fy` (face k between cells
+/// k - 1 and k), with the AV faces. `second`: from the MUSCL face states, else from the cell
+/// averages. `record_av` stores the downstream speed each AV sees (the first stage of a step).
+#[allow(clippy::too_many_arguments)]
+fn fluxes(
     p: &ArzParams,
     grid: &Grid,
     dt: f64,
-    rho: &mut [f64],
-    y: &mut [f64],
+    rho: &[f64],
+    y: &[f64],
     avs: &[Av],
-    scr: &mut Scratch,
+    wk: &mut Work,
     second: bool,
     record_av: bool,
-) -> BoundaryFlux {
+) {
     let n = rho.len();
+    let y = &y[..n];
     let kp = p.kp;
     let inv_kp = 1.0 / kp;
     let vac = VACUUM * p.rho_max;
-    let lam = dt / grid.dx;
-    let (w, v) = (&mut scr.w[..n], &mut scr.v[..n]);
-    let inv = &mut scr.inv[..n];
-    for j in 0..n {
-        let r = rho[j];
-        let ir = if r > vac { 1.0 / r } else { 0.0 };
-        let wj = if r > vac { y[j] * ir } else { p.v_max };
-        inv[j] = ir;
-        w[j] = wj;
-        v[j] = if r > vac { wj - kp * r } else { p.v_max };
-    }
+    let (w, v) = (&wk.w[..n], &wk.v[..n]);
     let ring = matches!(grid.boundary, Boundary::Ring);
     let (gl, gr) = match grid.boundary {
         Boundary::Ring => ((rho[n - 1], w[n - 1], v[n - 1]), (rho[0], w[0], v[0])),
@@ -295,91 +603,85 @@ fn euler(
             ghost(p, right, rho[n - 1], y[n - 1]),
         ),
     };
-    let (q, fy) = (&mut scr.q[..n + 1], &mut scr.fy[..n + 1]);
-    // The flux of one face from its left state (rho, w) and right state (rho, v).
-    let face = |rl: f64, wl: f64, rr: f64, vr: f64| -> (f64, f64) {
-        let rc = 0.5 * wl * inv_kp;
-        let rm = if rr > vac {
-            let m = (wl - vr) * inv_kp;
-            if m > 0.0 { m } else { 0.0 }
-        } else {
-            0.0
-        };
-        let rd = if rl < rc { rl } else { rc };
-        let rs = if rm > rc { rm } else { rc };
-        let d = rd * (wl - kp * rd);
-        let s = rs * (wl - kp * rs);
-        let qq = if d < s { d } else { s };
-        let qq = if qq > 0.0 { qq } else { 0.0 };
-        (qq, wl * qq)
-    };
+    let (q, fy) = (&mut wk.q[..n + 1], &mut wk.fy[..n + 1]);
     if !second {
-        for k in 1..n {
-            let (a, b) = face(rho[k - 1], w[k - 1], rho[k], v[k]);
-            q[k] = a;
-            fy[k] = b;
+        for ((((qk, fk), (&rl, &wl)), &rr), &vr) in q[1..n]
+            .iter_mut()
+            .zip(&mut fy[1..n])
+            .zip(rho[..n - 1].iter().zip(&w[..n - 1]))
+            .zip(&rho[1..])
+            .zip(&v[1..])
+        {
+            (*qk, *fk) = face(kp, inv_kp, vac, rl, wl, rr, vr);
         }
     } else {
-        // Per cell: the face values (rho, w) on its right ("+") and left ("-") sides. rho is
-        // limited with MC, w with minmod, and w is split mass-weighted,
-        // w+ = w + (s_w / 2) rho- / rho, w- = w - (s_w / 2) rho+ / rho, so that
-        // (rho+ w+ + rho- w-) / 2 = y: the cell average is the mean of its two face states in
-        // conservative variables (the convex-combination form of the scheme that keeps the
-        // invariant domain). A cell whose face states would have v < 0 falls back to first order.
-        let (rp, wp) = (&mut scr.rp[..n], &mut scr.wp[..n]);
-        let (rmn, vmn) = (&mut scr.rmn[..n], &mut scr.vmn[..n]);
-        let mut cell = |j: usize, jm: usize, jp: usize, edge: bool| {
-            let r = rho[j];
-            let flat = edge | (rho[jm] <= vac) | (r <= vac) | (rho[jp] <= vac);
-            let sr = mc(r - rho[jm], rho[jp] - r);
-            let sw = minmod(w[j] - w[jm], w[jp] - w[j]);
-            let (ra, rb) = (r + 0.5 * sr, r - 0.5 * sr);
-            let h = 0.5 * sw * inv[j];
-            let (wa, wb) = (w[j] + h * rb, w[j] - h * ra);
-            let (va, vb) = (wa - kp * ra, wb - kp * rb);
-            // Selects rather than branches: the test is data dependent.
-            let ok = !flat & (va >= 0.0) & (vb >= 0.0);
-            rp[j] = if ok { ra } else { r };
-            wp[j] = if ok { wa } else { w[j] };
-            rmn[j] = if ok { rb } else { r };
-            vmn[j] = if ok { vb } else { v[j] };
-        };
-        for j in 1..n - 1 {
-            cell(j, j - 1, j + 1, false);
+        // Per cell: the face values (rho, w) on its right ("+") and left ("-") sides
+        // ([`reconstruct`]); the edge cells of an open road stay first order.
+        let inv = &wk.inv[..n];
+        let (rp, wp) = (&mut wk.rp[..n], &mut wk.wp[..n]);
+        let (rmn, vmn) = (&mut wk.rmn[..n], &mut wk.vmn[..n]);
+        // The interior cells, over slices of one length (so that the loop vectorizes).
+        let m = n - 2;
+        let (r0, r1, r2) = (&rho[..m], &rho[1..m + 1], &rho[2..]);
+        let (w0, w1, w2) = (&w[..m], &w[1..m + 1], &w[2..]);
+        let (i1, v1) = (&inv[1..m + 1], &v[1..m + 1]);
+        let (rp1, wp1) = (&mut rp[1..m + 1], &mut wp[1..m + 1]);
+        let (rmn1, vmn1) = (&mut rmn[1..m + 1], &mut vmn[1..m + 1]);
+        for j in 0..m {
+            (rp1[j], wp1[j], rmn1[j], vmn1[j]) = reconstruct(
+                kp,
+                vac,
+                (r0[j], r1[j], r2[j]),
+                (w0[j], w1[j], w2[j]),
+                i1[j],
+                v1[j],
+            );
         }
         if ring {
-            cell(0, n - 1, 1, false);
-            cell(n - 1, n - 2, 0, false);
+            let (a, b) = (n - 1, n - 2);
+            (rp[0], wp[0], rmn[0], vmn[0]) = reconstruct(
+                kp,
+                vac,
+                (rho[a], rho[0], rho[1]),
+                (w[a], w[0], w[1]),
+                inv[0],
+                v[0],
+            );
+            (rp[a], wp[a], rmn[a], vmn[a]) = reconstruct(
+                kp,
+                vac,
+                (rho[b], rho[a], rho[0]),
+                (w[b], w[a], w[0]),
+                inv[a],
+                v[a],
+            );
         } else {
-            cell(0, 0, 0, true);
-            cell(n - 1, n - 1, n - 1, true);
+            for j in [0, n - 1] {
+                (rp[j], wp[j], rmn[j], vmn[j]) = (rho[j], w[j], rho[j], v[j]);
+            }
         }
-        let (rp, wp) = (&scr.rp[..n], &scr.wp[..n]);
-        let (rmn, vmn) = (&scr.rmn[..n], &scr.vmn[..n]);
-        for k in 1..n {
-            let (a, b) = face(rp[k - 1], wp[k - 1], rmn[k], vmn[k]);
-            q[k] = a;
-            fy[k] = b;
+        for ((((qk, fk), (&ra, &wa)), &rb), &vb) in q[1..n]
+            .iter_mut()
+            .zip(&mut fy[1..n])
+            .zip(rp[..n - 1].iter().zip(&wp[..n - 1]))
+            .zip(&rmn[1..])
+            .zip(&vmn[1..])
+        {
+            (*qk, *fk) = face(kp, inv_kp, vac, ra, wa, rb, vb);
         }
         if ring {
-            let (a, b) = face(rp[n - 1], wp[n - 1], rmn[0], vmn[0]);
-            q[0] = a;
-            fy[0] = b;
-            q[n] = a;
-            fy[n] = b;
+            let f = face(kp, inv_kp, vac, rp[n - 1], wp[n - 1], rmn[0], vmn[0]);
+            (q[0], fy[0]) = f;
+            (q[n], fy[n]) = f;
         }
     }
     if !(ring && second) {
-        let (a, b) = face(gl.0, gl.1, rho[0], v[0]);
-        q[0] = a;
-        fy[0] = b;
-        let (a, b) = face(rho[n - 1], w[n - 1], gr.0, gr.2);
-        q[n] = a;
-        fy[n] = b;
+        (q[0], fy[0]) = face(kp, inv_kp, vac, gl.0, gl.1, rho[0], v[0]);
+        (q[n], fy[n]) = face(kp, inv_kp, vac, rho[n - 1], w[n - 1], gr.0, gr.2);
     }
 
     // AV faces (from the cell averages).
-    scr.overrides.clear();
+    wk.overrides.clear();
     let na = avs.len();
     let length = grid.dx * n as f64;
     for i in 0..na {
@@ -391,7 +693,7 @@ fn euler(
             (gr.0, gr.2)
         };
         if record_av {
-            scr.av_vr[i] = if rr > vac { vr } else { p.v_max };
+            wk.av_vr[i] = if rr > vac { vr } else { p.v_max };
         }
         if !ring && (av.position >= length || av.position < 0.0) {
             continue;
@@ -423,40 +725,20 @@ fn euler(
         };
         if let Some(f) = av_faces(p, &cell, av.alpha, av.command, dt) {
             if let Some(ql) = f.left {
-                push_override(&mut scr.overrides, m, ql, wl * ql);
+                push_override(&mut wk.overrides, m, ql, wl * ql);
             }
             if !f.right_is_cap || f.right < q[m + 1] {
-                push_override(&mut scr.overrides, m + 1, f.right, w[m] * f.right);
+                push_override(&mut wk.overrides, m + 1, f.right, w[m] * f.right);
             }
         }
     }
-    for &(k, qq, ff) in scr.overrides.iter() {
+    for &(k, qq, ff) in wk.overrides.iter() {
         q[k] = qq;
         fy[k] = ff;
         if ring && (k == 0 || k == n) {
             q[n - k] = qq;
             fy[n - k] = ff;
         }
-    }
-
-    if second && !record_av {
-        // The second Heun stage: average with the state at the start of the step.
-        let (r0, y0) = (&scr.rho0[..n], &scr.y0[..n]);
-        for j in 0..n {
-            rho[j] = 0.5 * (r0[j] + rho[j] - lam * (q[j + 1] - q[j]));
-            y[j] = 0.5 * (y0[j] + y[j] - lam * (fy[j + 1] - fy[j]));
-        }
-    } else {
-        for j in 0..n {
-            rho[j] -= lam * (q[j + 1] - q[j]);
-            y[j] -= lam * (fy[j + 1] - fy[j]);
-        }
-    }
-    BoundaryFlux {
-        rho_in: dt * q[0],
-        rho_out: dt * q[n],
-        y_in: dt * fy[0],
-        y_out: dt * fy[n],
     }
 }
 
@@ -475,14 +757,15 @@ fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, q: f64, fy: f64) {
     ov.push((k, q, fy));
 }
 
-/// dy/dt = min(V_cmd, v_{m+1}) from the front AV backwards, never beyond the AV ahead.
-fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], scr: &Scratch) {
+/// dy/dt = min(V_cmd, v_{m+1}) from the front AV backwards, never beyond the AV ahead
+/// (`av_vr`: v_{m+1} of each AV at the start of the step).
+fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], av_vr: &[f64]) {
     let na = avs.len();
     let ring = matches!(grid.boundary, Boundary::Ring);
     let length = grid.dx * n as f64;
     for i in (0..na).rev() {
         let y0 = avs[i].position;
-        let mut y1 = y0 + dt * avs[i].command.min(scr.av_vr[i]).max(0.0);
+        let mut y1 = y0 + dt * avs[i].command.min(av_vr[i]).max(0.0);
         if i + 1 < na {
             y1 = y1.min(avs[i + 1].position);
         } else if ring && na > 1 {
@@ -494,115 +777,242 @@ fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], scr: &Scratch) {
 }
 
 #[cfg(test)]
-mod tmp_bits {
+#[path = "scheme_reference.rs"]
+mod reference;
+
+#[cfg(test)]
+mod tests {
     use super::*;
     use crate::arz::ArzSpec;
     use crate::arz::noise::{NoiseSpec, PersistentNoise};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    fn mix(h: &mut u64, x: f64) {
-        *h ^= x.to_bits();
-        *h = h.wrapping_mul(0x100000001b3).rotate_left(17);
+    /// A jamiton-like state with vacuum patches (so the reconstruction's vacuum and v >= 0
+    /// fallbacks and the vacuum primitives are exercised), speeds below equilibrium.
+    fn state(p: &ArzParams, n: usize) -> (Vec<f64>, Vec<f64>) {
+        let dx = 1.0 / n as f64;
+        let rho: Vec<f64> = (0..n)
+            .map(|j| {
+                if j % 23 < 2 {
+                    0.0
+                } else {
+                    0.45 * (1.0 + 0.3 * (std::f64::consts::TAU * (j as f64 + 0.5) * dx).sin())
+                }
+            })
+            .collect();
+        let y = rho
+            .iter()
+            .enumerate()
+            .map(|(j, &r)| to_conservative(p, r, p.v_eq(r) * (0.8 + 0.01 * (j % 7) as f64)))
+            .collect();
+        (rho, y)
     }
 
+    fn avs(k: usize) -> Vec<Av> {
+        [(0.2, 0.3, 0.0), (0.6, 0.5, 0.5), (0.63, 0.4, 0.2)]
+            .iter()
+            .take(k)
+            .map(|&(position, command, alpha)| Av {
+                position,
+                command,
+                alpha,
+                speed: 0.0,
+            })
+            .collect()
+    }
+
+    fn bits(x: &[f64]) -> Vec<u64> {
+        x.iter().map(|v| v.to_bits()).collect()
+    }
+
+    fn flux_bits(f: BoundaryFlux) -> [u64; 4] {
+        [f.rho_in, f.rho_out, f.y_in, f.y_out].map(f64::to_bits)
+    }
+
+    fn av_bits(a: &[Av]) -> Vec<[u64; 2]> {
+        a.iter()
+            .map(|a| [a.position.to_bits(), a.speed.to_bits()])
+            .collect()
+    }
+
+    /// Both orders against the reference (the scheme as written before its loops were
+    /// vectorised and fused), bit for bit at every step: rings and open roads (copy and state
+    /// ghosts, vacuum ghosts), 0 to 3 AVs (two in one cell), with and without the noise, with
+    /// and without relaxation, odd and even sizes, and a caller that changes rho between steps.
     #[test]
-    fn tmp_fingerprint() {
+    fn both_orders_match_the_reference_bit_for_bit() {
         let relaxed = ArzParams::default();
-        let free = ArzSpec { tau: f64::INFINITY, ..ArzSpec::default() }.validate().unwrap();
-        let stiff = ArzSpec { tau: 0.01, beta: 2.0, ..ArzSpec::default() }.validate().unwrap();
-        let mut out = String::new();
-        for (pi, p) in [relaxed, free, stiff].iter().enumerate() {
+        let free = ArzSpec {
+            tau: f64::INFINITY,
+            ..ArzSpec::default()
+        }
+        .validate()
+        .unwrap();
+        let stiff = ArzSpec {
+            tau: 0.01,
+            beta: 2.0,
+            ..ArzSpec::default()
+        }
+        .validate()
+        .unwrap();
+        let boundaries = [
+            Boundary::Ring,
+            Boundary::Open {
+                left: Ghost::Copy,
+                right: Ghost::Copy,
+            },
+            Boundary::Open {
+                left: Ghost::State(Prim { rho: 0.3, v: 0.5 }),
+                right: Ghost::Copy,
+            },
+            Boundary::Open {
+                left: Ghost::State(Prim { rho: 0.0, v: 1.0 }),
+                right: Ghost::State(Prim { rho: 0.9, v: 0.0 }),
+            },
+        ];
+        for p in [relaxed, free, stiff] {
             for order in [Order::First, Order::Second] {
-                for bi in 0..4 {
-                    for navs in [0usize, 1, 2] {
+                for boundary in boundaries {
+                    for n_avs in [0, 1, 3] {
                         for noisy in [false, true] {
-                            for &n in &[200usize, 37] {
-                                let boundary = match bi {
-                                    0 => Boundary::Ring,
-                                    1 => Boundary::Open { left: Ghost::Copy, right: Ghost::Copy },
-                                    2 => Boundary::Open {
-                                        left: Ghost::State(Prim { rho: 0.3, v: 0.5 }),
-                                        right: Ghost::Copy,
-                                    },
-                                    _ => Boundary::Open {
-                                        left: Ghost::State(Prim { rho: 0.0, v: 1.0 }),
-                                        right: Ghost::State(Prim { rho: 0.9, v: 0.0 }),
-                                    },
+                            for n in [64, 37] {
+                                let grid = Grid {
+                                    dx: 1.0 / n as f64,
+                                    boundary,
+                                    order,
                                 };
-                                let dx = 1.0 / n as f64;
-                                let grid = Grid { dx, boundary, order };
-                                let mut rho: Vec<f64> = (0..n)
-                                    .map(|j| {
-                                        if j % 23 < 2 { 0.0 } else {
-                                            0.45 * (1.0 + 0.3 * (6.28 * (j as f64 + 0.5) * dx).sin())
-                                        }
-                                    })
-                                    .collect();
-                                let mut y: Vec<f64> = rho
-                                    .iter()
-                                    .enumerate()
-                                    .map(|(j, &r)| to_conservative(p, r, p.v_eq(r) * (0.8 + 0.01 * (j % 7) as f64)))
-                                    .collect();
-                                let mut avs: Vec<Av> = [(0.2, 0.3, 0.0), (0.6, 0.5, 0.5)]
-                                    .iter()
-                                    .take(navs)
-                                    .map(|&(position, command, alpha)| Av { position, command, alpha, speed: 0.0 })
-                                    .collect();
-                                let mut scr = Scratch::new(n, navs);
+                                let dt = p.fixed_dt(grid.dx);
+                                let (mut rho, mut y) = state(&p, n);
+                                let (mut rho_r, mut y_r) = (rho.clone(), y.clone());
+                                let (mut a, mut a_r) = (avs(n_avs), avs(n_avs));
+                                let mut scr = Scratch::new(n, n_avs);
+                                let mut scr_r = reference::Scratch::new(n, n_avs);
                                 let mut rng = ChaCha8Rng::seed_from_u64(3);
-                                let spec = NoiseSpec { amplitude: 0.05, modes: 4, corr_time: 1.0 };
+                                let spec = NoiseSpec {
+                                    amplitude: 0.05,
+                                    modes: 4,
+                                    corr_time: 1.0,
+                                };
                                 let mut noise = PersistentNoise::new(spec, n, 1.0, &mut rng);
-                                let dt = p.fixed_dt(dx);
-                                let mut h = 0xcbf29ce484222325u64;
-                                for k in 0..600 {
-                                    if k == 300 {
-                                        // The caller changes the state between steps.
-                                        rho[5] *= 0.5;
-                                        y[5] *= 0.5;
+                                for k in 0..150 {
+                                    if k == 70 {
+                                        // The caller changes the state between two steps.
+                                        for r in [&mut rho, &mut rho_r] {
+                                            r[5] *= 0.5;
+                                        }
                                     }
-                                    let forcing = if noisy {
+                                    if noisy {
                                         noise.advance(dt, &mut rng);
-                                        Some(noise.field())
-                                    } else { None };
-                                    let f = step(p, &grid, dt, &mut rho, &mut y, &mut avs, forcing, &mut scr);
-                                    mix(&mut h, f.rho_in); mix(&mut h, f.rho_out); mix(&mut h, f.y_in); mix(&mut h, f.y_out);
-                                    for a in &avs { mix(&mut h, a.position); mix(&mut h, a.speed); }
+                                    }
+                                    let forcing = noisy.then(|| noise.field());
+                                    let f = step(
+                                        &p, &grid, dt, &mut rho, &mut y, &mut a, forcing, &mut scr,
+                                    );
+                                    let f_r = reference::step(
+                                        &p, &grid, dt, &mut rho_r, &mut y_r, &mut a_r, forcing,
+                                        &mut scr_r,
+                                    );
+                                    let case = format!(
+                                        "{order:?} {boundary:?} tau {} avs {n_avs} noise \
+                                         {noisy} n {n} step {k}",
+                                        p.tau
+                                    );
+                                    assert_eq!(bits(&rho), bits(&rho_r), "rho, {case}");
+                                    assert_eq!(bits(&y), bits(&y_r), "y, {case}");
+                                    assert_eq!(flux_bits(f), flux_bits(f_r), "flux, {case}");
+                                    assert_eq!(av_bits(&a), av_bits(&a_r), "AVs, {case}");
                                 }
-                                for &r in &rho { mix(&mut h, r); }
-                                for &r in &y { mix(&mut h, r); }
-                                out += &format!("{pi} {order:?} {bi} {navs} {noisy} {n} {h:016x}\n");
                             }
                         }
                     }
                 }
             }
         }
-        // Two roads (and two parameter sets) sharing one scratch, as the VecEnv does.
-        {
-            let n = 200;
-            let dx = 1.0 / n as f64;
-            let grid = Grid { dx, boundary: Boundary::Ring, order: Order::Second };
-            let mut roads: Vec<(Vec<f64>, Vec<f64>)> = (0..3)
-                .map(|e| {
-                    let rho: Vec<f64> = (0..n).map(|j| 0.3 + 0.1 * e as f64 + 0.05 * ((j * (e + 1)) as f64 * dx * 6.28).sin()).collect();
-                    let y = rho.iter().map(|&r| to_conservative(&relaxed, r, relaxed.v_eq(r))).collect();
-                    (rho, y)
-                })
-                .collect();
-            let mut scr = Scratch::new(n, 0);
-            let mut h = 0u64;
-            for k in 0..300 {
-                for (e, (rho, y)) in roads.iter_mut().enumerate() {
-                    let p = if e == 2 { &stiff } else { &relaxed };
-                    for _ in 0..(1 + (k + e) % 3) {
-                        step(p, &grid, p.fixed_dt(dx), rho, y, &mut [], None, &mut scr);
+    }
+
+    /// The V_eq cache of the second order cannot go stale: one scratch shared by two roads (of
+    /// two sizes), two parameter sets, first-order steps in between, a forcing that comes and
+    /// goes, a caller that changes rho by one ulp or changes y only, gives bit for bit what a
+    /// fresh scratch (nothing cached) gives at every step, and the cache is hit at all.
+    #[test]
+    fn the_veq_cache_cannot_go_stale() {
+        let p1 = ArzParams::default();
+        let p2 = ArzSpec {
+            lambda: 0.2,
+            ..ArzSpec::default()
+        }
+        .validate()
+        .unwrap();
+        assert_ne!(p1.v_eq_key(), p2.v_eq_key());
+        let cells = 64;
+        let mut shared = Scratch::new(cells, 1);
+        let mut roads: Vec<(Vec<f64>, Vec<f64>, Vec<Av>)> = [cells, 41]
+            .iter()
+            .map(|&n| {
+                let (rho, y) = state(&p1, n);
+                (rho, y, avs(1))
+            })
+            .collect();
+        let mut refs = roads.clone();
+        let eta: Vec<f64> = (0..cells).map(|j| 0.05 * (j as f64 * 0.3).sin()).collect();
+        let eta2: Vec<f64> = eta.iter().map(|e| -e).collect();
+        let mut hits = 0;
+        for k in 0..240 {
+            let e = if k % 17 == 3 { 1 } else { 0 };
+            let p = if k % 13 == 5 { &p2 } else { &p1 };
+            let order = if k % 11 == 7 {
+                Order::First
+            } else {
+                Order::Second
+            };
+            let (rho, y, a) = &mut roads[e];
+            let (rho_r, y_r, a_r) = &mut refs[e];
+            let n = rho.len();
+            match k % 10 {
+                // One ulp on one cell's rho: an approximate check would miss it.
+                2 => {
+                    for r in [&mut *rho, &mut *rho_r] {
+                        r[9] = f64::from_bits(r[9].to_bits() + 1);
                     }
                 }
+                // y only: V_eq stays valid.
+                4 => {
+                    for yy in [&mut *y, &mut *y_r] {
+                        yy[9] *= 0.99;
+                    }
+                }
+                // A vacuum cell's 0.0 becomes -0.0 (equal as numbers, not as bits).
+                6 => {
+                    for r in [&mut *rho, &mut *rho_r] {
+                        r[0] = -r[0];
+                    }
+                }
+                _ => {}
             }
-            for (rho, y) in &roads { for &r in rho.iter().chain(y.iter()) { mix(&mut h, r); } }
-            out += &format!("shared {h:016x}\n");
+            let forcing = match k % 3 {
+                0 => None,
+                1 => Some(&eta[..n]),
+                _ => Some(&eta2[..n]),
+            };
+            let grid = Grid {
+                dx: 1.0 / n as f64,
+                boundary: Boundary::Ring,
+                order,
+            };
+            let dt = p.fixed_dt(grid.dx);
+            let c = &shared.veq;
+            if c.key == Some(p.v_eq_key()) && c.len == n && same_bits(&c.rho[..n], rho) {
+                hits += 1;
+            }
+            let f = step(p, &grid, dt, rho, y, a, forcing, &mut shared);
+            let mut fresh = Scratch::new(n, 1);
+            let f_r = step(p, &grid, dt, rho_r, y_r, a_r, forcing, &mut fresh);
+            assert_eq!(bits(rho), bits(rho_r), "rho, step {k}");
+            assert_eq!(bits(y), bits(y_r), "y, step {k}");
+            assert_eq!(flux_bits(f), flux_bits(f_r), "flux, step {k}");
+            assert_eq!(av_bits(a), av_bits(a_r), "AVs, step {k}");
         }
-        std::fs::write(std::env::var("BITS_OUT").unwrap(), out).unwrap();
+        assert!(hits > 100, "the cache was hit {hits} times");
     }
 }
