@@ -240,7 +240,9 @@ fn assert_trains_on(
 async fn extreme_but_valid_batches_are_refused_and_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let cfg = tiny_config(0, "", "sync_timeout_secs = 1.0\nquarantine_after = 3\n");
+    // The barrier waits up to 3 s for a joined client's batch: on a loaded machine the test's
+    // clients collect theirs slowly (within 1 s, `another` once missed five barriers in a row).
+    let cfg = tiny_config(0, "", "sync_timeout_secs = 3.0\nquarantine_after = 3\n");
     let mut learner = start_learner(&run, &cfg, None, &[]);
     let url = learner.url();
     let mut honest = start_worker(dir.path(), &url, "honest", &[]);
