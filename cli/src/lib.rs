@@ -43,7 +43,10 @@ pub struct UsageError(pub String);
 /// Maps an error to the process exit code: 2 for bad input (configuration, scenario, flags), 1 otherwise.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
     let bad_input = err.chain().any(|cause| {
-        cause.is::<UsageError>() || cause.is::<sim::ConfigError>() || cause.is::<ngsim::DataError>()
+        cause.is::<UsageError>()
+            || cause.is::<sim::ConfigError>()
+            || cause.is::<ngsim::DataError>()
+            || cause.is::<sim::simd::SimdError>()
     });
     if bad_input { 2 } else { 1 }
 }

@@ -38,25 +38,32 @@ fn main() -> std::process::ExitCode {
         &cli.command,
         Command::Train(a) if a.log_format == learner_cli::logging::LogFormat::Json
     );
+    // `WAVEBREAK_SIMD` (sim::simd) is checked before any simulation runs; `train` checks it
+    // after installing its logger, so that with JSON logs its refusal is a JSON line too.
+    let simd = || {
+        sim::simd::check_env()
+            .map(|_| ())
+            .map_err(anyhow::Error::from)
+    };
     let result = match cli.command {
         Command::Simulate(args) => {
             learner_cli::logging::init_cli();
-            learner_cli::simulate::run(&args)
+            simd().and_then(|()| learner_cli::simulate::run(&args))
         }
         Command::Train(args) => learner_cli::train::run_cli(args),
         Command::Eval(args) => {
             learner_cli::logging::init_cli();
-            learner_cli::eval::run(&args)
+            simd().and_then(|()| learner_cli::eval::run(&args))
         }
         Command::Paper(args) => {
             learner_cli::logging::init_cli();
-            learner_cli::paper::run(&args)
+            simd().and_then(|()| learner_cli::paper::run(&args))
         }
         Command::Health(args) => learner_cli::health::run(&args),
-        Command::FitFd(args) => learner_cli::fit_fd::run(&args),
+        Command::FitFd(args) => simd().and_then(|()| learner_cli::fit_fd::run(&args)),
         Command::Replay(args) => {
             learner_cli::logging::init_cli();
-            learner_cli::replay::run(&args)
+            simd().and_then(|()| learner_cli::replay::run(&args))
         }
     };
     match result {

@@ -361,3 +361,53 @@ fn a_stopped_av_fills_the_counted_entrance_queue_and_metrics_json_has_the_operat
     assert_eq!(m["reward"]["weights"], serde_json::json!([0.2, 0.3, 0.5]));
     assert_eq!(m["reward"]["deviation"], "std");
 }
+
+/// `WAVEBREAK_SIMD` caps the instruction set of the PDE loops (`sim::simd`): under every set
+/// this CPU has, `learner simulate` writes the same files bit for bit, for LWR (shockwave) and
+/// ARZ (ring-stopgo, speed.csv too); a value that is not a set, or one this CPU lacks, is
+/// refused naming the variable and its value, and nothing is written.
+#[test]
+fn every_instruction_set_writes_the_same_files_and_a_bad_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |scenario: &str, isa: &str, name: &str| -> Output {
+        learner()
+            .env("WAVEBREAK_SIMD", isa)
+            .args(["simulate", "--scenario", scenario, "--seed", "3", "--out"])
+            .arg(dir.path().join(name))
+            .output()
+            .unwrap()
+    };
+    let read = |name: &str, file: &str| std::fs::read(dir.path().join(name).join(file)).unwrap();
+    for scenario in ["shockwave", "ring-stopgo"] {
+        ok(run(scenario, "baseline", &format!("{scenario}-baseline")));
+        for isa in sim::simd::Isa::available() {
+            let name = format!("{scenario}-{isa}");
+            ok(run(scenario, isa.name(), &name));
+            for file in ["density.csv", "av.csv"] {
+                assert!(
+                    read(&name, file) == read(&format!("{scenario}-baseline"), file),
+                    "{scenario}: {file} under {isa} differs from baseline"
+                );
+            }
+            if scenario == "ring-stopgo" {
+                assert!(read(&name, "speed.csv") == read("ring-stopgo-baseline", "speed.csv"));
+            }
+        }
+    }
+    let o = run("shockwave", "avx1024", "bad");
+    fails(
+        &o,
+        &["WAVEBREAK_SIMD=\"avx1024\"", "auto, avx512, avx2, baseline"],
+    );
+    assert!(!dir.path().join("bad").exists(), "nothing written");
+    if let Some(missing) = sim::simd::Isa::ALL.into_iter().find(|i| !i.is_available()) {
+        let o = run("shockwave", missing.name(), "missing");
+        fails(
+            &o,
+            &[
+                &format!("WAVEBREAK_SIMD={missing}"),
+                "this CPU does not have",
+            ],
+        );
+    }
+}

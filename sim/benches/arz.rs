@@ -14,8 +14,12 @@
 //! of one VecEnv decision) are timed round by round in turn, so that a disturbance of a shared
 //! machine reaches them alike and their ratios hold even when the absolute rates do not.
 //!
+//! Every table is printed for each instruction set this CPU has (`sim::simd`: baseline
+//! x86-64, AVX2, AVX-512; the same results bit for bit), the variants of one row timed in turn.
+//!
 //! `ARZ_BENCH_PROFILE=first|second[,cells]` times only that order's plain step (200 cells by
-//! default) and prints its rate: a target for a profiler (`perf record`).
+//! default) and prints its rate: a target for a profiler (`perf record`), with the instruction
+//! set `WAVEBREAK_SIMD` chooses (the widest by default).
 //!
 //! A bench binary (harness = false): it measures and prints, it never passes or fails on a
 //! wall-clock number. Figures are recorded in docs/benchmarks.md.
@@ -28,6 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use sim::arz::ArzParams;
 use sim::arz::noise::{NoiseSpec, PersistentNoise};
 use sim::arz::scheme::{Av, Boundary, Grid, Order, Scratch, step, to_conservative};
+use sim::simd::{Isa, with_isa};
 use sim::{Scenario, VecEnv};
 
 /// Runs `f` for `budget` split in 10 rounds and returns the best round as (calls, seconds).
@@ -159,144 +164,154 @@ fn main() {
     );
     println!();
     println!(
-        "| cells | 1st order | 2nd order | 2nd / 1st cost | 1st, 1 AV | 2nd, 1 AV | 2nd / 1st, 1 AV | 1st, noise | 2nd, noise | 2nd / 1st, noise | raw step loop |"
+        "| cells | instruction set | 1st order | 2nd order | 2nd / 1st cost | 1st, 1 AV | 2nd, 1 AV | 2nd / 1st, 1 AV | 1st, noise | 2nd, noise | 2nd / 1st, noise | raw step loop |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for cells in [200usize, 1_000] {
-        let inner = (200_000 / cells).max(1);
-        // The six step variants (order, AV, noise), timed round by round in turn.
-        let variants = [
-            (Order::First, false, false),
-            (Order::Second, false, false),
-            (Order::First, true, false),
-            (Order::Second, true, false),
-            (Order::First, false, true),
-            (Order::Second, false, true),
-        ];
-        let mut roads: Vec<(Road, ChaCha8Rng, PersistentNoise, bool)> = variants
-            .iter()
-            .map(|&(order, av, noisy)| {
-                let mut rng = ChaCha8Rng::seed_from_u64(1);
-                let spec = NoiseSpec {
-                    amplitude: 0.01,
-                    modes: 4,
-                    corr_time: 5.0,
-                };
-                let noise = PersistentNoise::new(spec, cells, 1.0, &mut rng);
-                (road(&p, cells, order, av), rng, noise, noisy)
-            })
-            .collect();
-        let mut fs: Vec<Box<dyn FnMut() + '_>> = roads
-            .iter_mut()
-            .map(|(r, rng, noise, noisy)| {
-                let noisy = *noisy;
-                Box::new(move || {
-                    for _ in 0..inner {
-                        let forcing = if noisy {
-                            noise.advance(r.dt, rng);
-                            Some(noise.field())
-                        } else {
-                            None
-                        };
-                        step(
-                            &p, &r.grid, r.dt, &mut r.rho, &mut r.y, &mut r.avs, forcing,
-                            &mut r.scr,
-                        );
+        for isa in Isa::available() {
+            let inner = (200_000 / cells).max(1);
+            // The six step variants (order, AV, noise), timed round by round in turn.
+            let variants = [
+                (Order::First, false, false),
+                (Order::Second, false, false),
+                (Order::First, true, false),
+                (Order::Second, true, false),
+                (Order::First, false, true),
+                (Order::Second, false, true),
+            ];
+            let mut roads: Vec<(Road, ChaCha8Rng, PersistentNoise, bool)> = variants
+                .iter()
+                .map(|&(order, av, noisy)| {
+                    let mut rng = ChaCha8Rng::seed_from_u64(1);
+                    let spec = NoiseSpec {
+                        amplitude: 0.01,
+                        modes: 4,
+                        corr_time: 5.0,
+                    };
+                    let noise = PersistentNoise::new(spec, cells, 1.0, &mut rng);
+                    (road(&p, cells, order, av), rng, noise, noisy)
+                })
+                .collect();
+            let mut fs: Vec<Box<dyn FnMut() + '_>> = roads
+                .iter_mut()
+                .map(|(r, rng, noise, noisy)| {
+                    let noisy = *noisy;
+                    Box::new(move || {
+                        with_isa(isa, || {
+                            for _ in 0..inner {
+                                let forcing = if noisy {
+                                    noise.advance(r.dt, rng);
+                                    Some(noise.field())
+                                } else {
+                                    None
+                                };
+                                step(
+                                    &p, &r.grid, r.dt, &mut r.rho, &mut r.y, &mut r.avs, forcing,
+                                    &mut r.scr,
+                                );
+                            }
+                        })
+                        .expect("an available instruction set");
+                        black_box(&r.rho);
+                    }) as Box<dyn FnMut() + '_>
+                })
+                .collect();
+            let rates: Vec<f64> = time_interleaved(budget, &mut fs)
+                .into_iter()
+                .map(|(calls, secs)| (calls * inner as u64 * cells as u64) as f64 / secs)
+                .collect();
+            drop(fs);
+            let [
+                first,
+                second,
+                first_av,
+                second_av,
+                first_noise,
+                second_noise,
+            ] = rates[..]
+            else {
+                unreachable!("six variants")
+            };
+            // The raw step loop: one read-modify-write of rho and y per cell.
+            let mut a = vec![0.45f64; cells];
+            let mut b = vec![0.9f64; cells];
+            let (calls, secs) = time_for(budget, || {
+                for _ in 0..inner {
+                    for (x, z) in a.iter_mut().zip(b.iter_mut()) {
+                        *x = *x * 0.999_999 + 1e-7;
+                        *z = *z * 0.999_999 + 1e-7;
                     }
-                    black_box(&r.rho);
-                }) as Box<dyn FnMut() + '_>
-            })
-            .collect();
-        let rates: Vec<f64> = time_interleaved(budget, &mut fs)
-            .into_iter()
-            .map(|(calls, secs)| (calls * inner as u64 * cells as u64) as f64 / secs)
-            .collect();
-        drop(fs);
-        let [
-            first,
-            second,
-            first_av,
-            second_av,
-            first_noise,
-            second_noise,
-        ] = rates[..]
-        else {
-            unreachable!("six variants")
-        };
-        // The raw step loop: one read-modify-write of rho and y per cell.
-        let mut a = vec![0.45f64; cells];
-        let mut b = vec![0.9f64; cells];
-        let (calls, secs) = time_for(budget, || {
-            for _ in 0..inner {
-                for (x, z) in a.iter_mut().zip(b.iter_mut()) {
-                    *x = *x * 0.999_999 + 1e-7;
-                    *z = *z * 0.999_999 + 1e-7;
+                    black_box(&mut a);
+                    black_box(&mut b);
                 }
-                black_box(&mut a);
-                black_box(&mut b);
-            }
-        });
-        let raw = (calls * inner as u64 * cells as u64) as f64 / secs;
-        println!(
-            "| {cells} | {first:.3e} | {second:.3e} | {:.2}x | {first_av:.3e} | {second_av:.3e} | {:.2}x | {first_noise:.3e} | {second_noise:.3e} | {:.2}x | {raw:.3e} |",
-            first / second,
-            first_av / second_av,
-            first_noise / second_noise,
-        );
+            });
+            let raw = (calls * inner as u64 * cells as u64) as f64 / secs;
+            println!(
+                "| {cells} | {isa} | {first:.3e} | {second:.3e} | {:.2}x | {first_av:.3e} | {second_av:.3e} | {:.2}x | {first_noise:.3e} | {second_noise:.3e} | {:.2}x | {raw:.3e} |",
+                first / second,
+                first_av / second_av,
+                first_noise / second_noise,
+            );
+        }
     }
 
     println!();
     println!(
-        "| VecEnv, ring-stopgo (200 cells, 1 AV, noise), 16 envs, one core | decision | substeps | env-steps/s | PDE cell updates/s (warm-ups included) |"
+        "| VecEnv, ring-stopgo (200 cells, 1 AV, noise), 16 envs, one core | instruction set | decision | substeps | env-steps/s | PDE cell updates/s (warm-ups included) |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|");
     let text = Scenario::load("ring-stopgo")
         .expect("built-in")
         .to_toml_string();
     for interval in ["0.5", "0.1"] {
-        // Both orders, timed round by round in turn.
-        let n_envs = 16;
-        let scenarios: Vec<Scenario> = [1, 2]
-            .iter()
-            .map(|order| {
-                let t = text
-                    .replace("order = 1", &format!("order = {order}"))
-                    .replace("interval = 0.5", &format!("interval = {interval}"));
-                Scenario::from_toml_str(&t, "ring-stopgo variant").expect("valid variant")
-            })
-            .collect();
-        let mut envs: Vec<VecEnv> = scenarios
-            .iter()
-            .map(|sc| VecEnv::new(sc, n_envs, 0))
-            .collect();
-        let actions = vec![0.57f32; n_envs * scenarios[0].act_dim()];
-        // One call is a whole episode of every env, so each call holds exactly one auto-reset
-        // (with its warm-up) per env and the best round cannot leave the warm-ups out.
-        let steps = scenarios[0].episode_steps() as u64;
-        let mut fs: Vec<Box<dyn FnMut() + '_>> = envs
-            .iter_mut()
-            .map(|v| {
-                let actions = &actions;
-                Box::new(move || {
-                    for _ in 0..steps {
-                        v.step(actions).expect("valid actions");
-                    }
-                    black_box(v.rewards());
-                }) as Box<dyn FnMut() + '_>
-            })
-            .collect();
-        let timed = time_interleaved(budget, &mut fs);
-        drop(fs);
-        for (k, (sc, (calls, secs))) in scenarios.iter().zip(timed).enumerate() {
-            let env_steps = (calls * steps * n_envs as u64) as f64 / secs;
-            // Per decision: its substeps, plus a share of the episode's warm-up.
-            let warm = sc.warmup_steps() as f64 / sc.episode_steps() as f64;
-            let cell_rate = env_steps * (sc.substeps() as f64 + warm) * sc.cells() as f64;
-            println!(
-                "| order {} | {interval} | {} (+{warm:.0} of warm-up) | {env_steps:.3e} | {cell_rate:.3e} |",
-                k + 1,
-                sc.substeps()
-            );
+        for isa in Isa::available() {
+            // Both orders, timed round by round in turn.
+            let n_envs = 16;
+            let scenarios: Vec<Scenario> = [1, 2]
+                .iter()
+                .map(|order| {
+                    let t = text
+                        .replace("order = 1", &format!("order = {order}"))
+                        .replace("interval = 0.5", &format!("interval = {interval}"));
+                    Scenario::from_toml_str(&t, "ring-stopgo variant").expect("valid variant")
+                })
+                .collect();
+            let mut envs: Vec<VecEnv> = scenarios
+                .iter()
+                .map(|sc| VecEnv::new(sc, n_envs, 0))
+                .collect();
+            let actions = vec![0.57f32; n_envs * scenarios[0].act_dim()];
+            // One call is a whole episode of every env, so each call holds exactly one auto-reset
+            // (with its warm-up) per env and the best round cannot leave the warm-ups out.
+            let steps = scenarios[0].episode_steps() as u64;
+            let mut fs: Vec<Box<dyn FnMut() + '_>> = envs
+                .iter_mut()
+                .map(|v| {
+                    let actions = &actions;
+                    Box::new(move || {
+                        with_isa(isa, || {
+                            for _ in 0..steps {
+                                v.step(actions).expect("valid actions");
+                            }
+                        })
+                        .expect("an available instruction set");
+                        black_box(v.rewards());
+                    }) as Box<dyn FnMut() + '_>
+                })
+                .collect();
+            let timed = time_interleaved(budget, &mut fs);
+            drop(fs);
+            for (k, (sc, (calls, secs))) in scenarios.iter().zip(timed).enumerate() {
+                let env_steps = (calls * steps * n_envs as u64) as f64 / secs;
+                // Per decision: its substeps, plus a share of the episode's warm-up.
+                let warm = sc.warmup_steps() as f64 / sc.episode_steps() as f64;
+                let cell_rate = env_steps * (sc.substeps() as f64 + warm) * sc.cells() as f64;
+                println!(
+                    "| order {} | {isa} | {interval} | {} (+{warm:.0} of warm-up) | {env_steps:.3e} | {cell_rate:.3e} |",
+                    k + 1,
+                    sc.substeps()
+                );
+            }
         }
     }
 }

@@ -27,9 +27,12 @@
 //! - `env`: [`Simulation`] (raw PDE access), [`Env`] (Gymnasium-like), [`ActionError`].
 //! - `vec_env`: [`VecEnv`], batched environments with auto-reset and no allocation per step.
 //! - `record`: [`run_episode`] and [`EpisodeRecord`] for `learner simulate`.
+//! - [`simd`]: the PDE steps' hot loops compiled for baseline x86-64, AVX2 and AVX-512 and
+//!   dispatched at run time on what the CPU has, with bit-identical results.
 
 pub mod arz;
 pub mod lwr;
+pub mod simd;
 pub use lwr::{flux, riemann};
 
 mod env;

@@ -92,6 +92,10 @@ fn main() -> ExitCode {
     let args = Args::parse();
     worker::logging::init(args.log_format);
     let json = args.log_format == LogFormat::Json;
+    match sim::simd::check_env() {
+        Ok(isa) => tracing::debug!(simd = %isa, "PDE loops compiled for {isa}"),
+        Err(e) => return fatal(json, &e.to_string(), 2),
+    }
     let mut config = worker::WorkerConfig::new(args.connect);
     config.envs = args.envs;
     config.progress_every = args.progress_every;

@@ -1,5 +1,5 @@
 //! The `worker` binary's exit codes (bad flags exit 2, SIGTERM while reconnecting exits 0), the
-//! `--progress-every` check, and `--log-format json`: every stderr line one JSON object.
+//! `--progress-every` and `WAVEBREAK_SIMD` checks, and `--log-format json`: every stderr line one JSON object.
 
 mod common;
 
@@ -18,6 +18,19 @@ fn worker() -> Command {
 fn missing_connect_flag_exits_2() {
     let out = worker().output().unwrap();
     assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn a_bad_wavebreak_simd_exits_2_naming_it() {
+    let out = worker()
+        .env("WAVEBREAK_SIMD", "avx1024")
+        .args(["--connect", "http://127.0.0.1:9"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("WAVEBREAK_SIMD=\"avx1024\""), "{stderr}");
+    assert!(stderr.contains("auto, avx512, avx2, baseline"), "{stderr}");
 }
 
 #[test]

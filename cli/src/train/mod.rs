@@ -160,6 +160,8 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
 /// Runs `learner train`.
 pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     crate::logging::init(args.log_format);
+    let isa = sim::simd::check_env()?;
+    tracing::debug!(simd = %isa, "PDE loops compiled for {isa}");
     let mut cfg = run_config(&args)?;
     let scenario = cfg
         .train

@@ -100,13 +100,24 @@ impl PersistentNoise {
     }
 
     fn refill(&mut self) {
-        let n = self.eta.len();
-        self.eta.fill(0.0);
-        for (k, &c) in self.coef.iter().enumerate() {
-            let b = &self.basis[k * n..(k + 1) * n];
-            for (e, &bj) in self.eta.iter_mut().zip(b) {
-                *e += c * bj;
-            }
+        refill(&mut self.eta, &self.coef, &self.basis);
+    }
+}
+
+crate::simd::multiversion! {
+    /// eta_j = sum_k coef_k basis_k(x_j), summed in the order of k (so every instruction set
+    /// gives the same bits, [`crate::simd`]).
+    fn refill(eta: &mut [f64], coef: &[f64], basis: &[f64]) => refill_body;
+}
+
+#[inline(always)]
+fn refill_body(eta: &mut [f64], coef: &[f64], basis: &[f64]) {
+    let n = eta.len();
+    eta.fill(0.0);
+    for (k, &c) in coef.iter().enumerate() {
+        let b = &basis[k * n..(k + 1) * n];
+        for (e, &bj) in eta.iter_mut().zip(b) {
+            *e += c * bj;
         }
     }
 }

@@ -223,7 +223,7 @@ impl ArzParams {
     }
 
     /// g(s) = sqrt(1 + ((s - b) / lambda)^2).
-    #[inline]
+    #[inline(always)]
     fn g(&self, s: f64) -> f64 {
         let u = (s - self.b) * self.inv_lambda;
         (1.0 + u * u).sqrt()
@@ -237,7 +237,7 @@ impl ArzParams {
 
     /// Equilibrium speed V_eq(rho) = Q(rho) / rho (no cancellation; V_eq(0) = v_max), clamped
     /// at 0 beyond rho_max.
-    #[inline]
+    #[inline(always)]
     pub fn v_eq(&self, rho: f64) -> f64 {
         let s = rho * self.inv_rho_max;
         let l2 = self.lambda * self.lambda;

@@ -190,6 +190,7 @@ struct VeqCache {
 impl VeqCache {
     /// V_eq(rho_j) for every cell: the cached values when every rho_j and the parameter bits
     /// match those they were computed for, else computed anew and kept.
+    #[inline(always)]
     fn get(&mut self, p: &ArzParams, rho: &[f64]) -> &[f64] {
         let n = rho.len();
         let key = p.v_eq_key();
@@ -201,6 +202,7 @@ impl VeqCache {
 
     /// The slots (rho_j, V_eq(rho_j)) of n cells, for the caller to fill, marked valid for
     /// the parameters `p`.
+    #[inline(always)]
     fn slots(&mut self, p: &ArzParams, n: usize) -> (&mut [f64], &mut [f64]) {
         self.key = Some(p.v_eq_key());
         self.len = n;
@@ -208,6 +210,7 @@ impl VeqCache {
     }
 
     /// Computes V_eq(rho_j) for every cell and keeps it.
+    #[inline(always)]
     fn fill(&mut self, p: &ArzParams, rho: &[f64], key: [u64; 8]) {
         let n = rho.len();
         for ((c, v), &r) in self.rho[..n].iter_mut().zip(&mut self.v[..n]).zip(rho) {
@@ -220,7 +223,7 @@ impl VeqCache {
 }
 
 /// Whether two slices hold the same bits (so 0.0 and -0.0 differ, and a NaN equals itself).
-#[inline]
+#[inline(always)]
 fn same_bits(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len()
         && a.iter()
@@ -347,11 +350,27 @@ fn select(c: bool, a: f64, b: f64) -> f64 {
     f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
 }
 
-/// Advances (rho, y) by dt: hyperbolic part with the AVs' constraints, relaxation (towards
-/// V_eq (1 + forcing) when a forcing field is given), AV motion. Returns the boundary fluxes.
-/// Allocates nothing. Needs at least 3 cells.
+crate::simd::multiversion! {
+    /// Advances (rho, y) by dt: hyperbolic part with the AVs' constraints, relaxation (towards
+    /// V_eq (1 + forcing) when a forcing field is given), AV motion. Returns the boundary fluxes.
+    /// Allocates nothing. Needs at least 3 cells. Compiled for baseline x86-64, AVX2 and AVX-512
+    /// and run with the widest the CPU has ([`crate::simd`]), with bit-identical results.
+    pub fn step(
+        p: &ArzParams,
+        grid: &Grid,
+        dt: f64,
+        rho: &mut [f64],
+        y: &mut [f64],
+        avs: &mut [Av],
+        forcing: Option<&[f64]>,
+        scr: &mut Scratch,
+    ) -> BoundaryFlux => step_body;
+}
+
+/// [`step`]'s body, inlined into each of its instruction-set versions.
 #[allow(clippy::too_many_arguments)]
-pub fn step(
+#[inline(always)]
+fn step_body(
     p: &ArzParams,
     grid: &Grid,
     dt: f64,
@@ -454,7 +473,7 @@ pub fn step(
 }
 
 /// The fluxes through the road's ends over dt of one stage.
-#[inline]
+#[inline(always)]
 fn boundary_flux(dt: f64, q: &[f64], fy: &[f64]) -> BoundaryFlux {
     let n = q.len() - 1;
     BoundaryFlux {
@@ -466,6 +485,7 @@ fn boundary_flux(dt: f64, q: &[f64], fy: &[f64]) -> BoundaryFlux {
 }
 
 /// The exact relaxation with factor e = exp(-t / tau) over a time t (module docs).
+#[inline(always)]
 fn relax(p: &ArzParams, e: f64, rho: &[f64], y: &mut [f64], forcing: Option<&[f64]>) {
     let n = rho.len();
     let (kp, wmax) = (p.kp, p.w_max());
@@ -487,6 +507,7 @@ fn primitive(kp: f64, vac: f64, v_max: f64, r: f64, y: f64) -> (f64, f64, f64) {
 }
 
 /// The primitives of every cell into `wk.inv`, `wk.w`, `wk.v`.
+#[inline(always)]
 fn primitives(p: &ArzParams, rho: &[f64], y: &[f64], wk: &mut Work) {
     let n = rho.len();
     let (kp, vac, v_max) = (p.kp, VACUUM * p.rho_max, p.v_max);
@@ -578,6 +599,7 @@ fn reconstruct(
 /// k - 1 and k), with the AV faces. `second`: from the MUSCL face states, else from the cell
 /// averages. `record_av` stores the downstream speed each AV sees (the first stage of a step).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn fluxes(
     p: &ArzParams,
     grid: &Grid,

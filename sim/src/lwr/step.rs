@@ -96,15 +96,22 @@ fn av_faces(
     }
 }
 
-/// Advances one environment by one PDE step dt. Allocates nothing.
-///
-/// Implementation: the classical Godunov update runs as one fused pass over the cells (step 1
-/// and 4 of the module docs); the AV faces (step 3) are computed beforehand from the same old
-/// densities and applied afterwards as corrections: a face whose flux changes from F_c to F_o
-/// moves dt / dx (F_o - F_c) from its left cell to its right cell. This is exactly the update
-/// with the AV fluxes, and it stays conservative (each correction is one value added to one cell
-/// and subtracted from its neighbour).
-pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
+crate::simd::multiversion! {
+    /// Advances one environment by one PDE step dt. Allocates nothing.
+    ///
+    /// Implementation: the classical Godunov update runs as one fused pass over the cells (step 1
+    /// and 4 of the module docs); the AV faces (step 3) are computed beforehand from the same old
+    /// densities and applied afterwards as corrections: a face whose flux changes from F_c to F_o
+    /// moves dt / dx (F_o - F_c) from its left cell to its right cell. This is exactly the update
+    /// with the AV fluxes, and it stays conservative (each correction is one value added to one cell
+    /// and subtracted from its neighbour). Compiled for baseline x86-64, AVX2 and AVX-512 and run
+    /// with the widest the CPU has ([`crate::simd`]), with bit-identical results.
+    pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) => substep_body;
+}
+
+/// [`substep`]'s body, inlined into each of its instruction-set versions.
+#[inline(always)]
+fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
     let n = cfg.cells;
     let fd = cfg.fd;
     let dt = cfg.dt;
@@ -341,7 +348,7 @@ fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, f: f64, fc: f64) {
 /// rho_j += lam k (e_{j+1/2} - e_{j-1/2}). Same values as the demand/supply form up to round-off;
 /// each face is computed once from the old densities (rho_{j+1} is read before it is written),
 /// and comparisons instead of f64::max keep the loop branch-free (no NaN handling).
-#[inline]
+#[inline(always)]
 fn fused_update(fd: &Greenshields, rho: &mut [f64], f_first: f64, f_last: f64, lam: f64) {
     let n = rho.len();
     let rc = fd.critical();
@@ -364,7 +371,7 @@ fn fused_update(fd: &Greenshields, rho: &mut [f64], f_first: f64, f_last: f64, l
 }
 
 /// Step 4: rho_j -= lam (F_{j+1/2} - F_{j-1/2}).
-#[inline]
+#[inline(always)]
 fn update_cells(rho: &mut [f64], faces: &[f64], lam: f64) {
     let n = rho.len();
     let (fl, fr) = (&faces[..n], &faces[1..n + 1]);
