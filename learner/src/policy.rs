@@ -305,7 +305,7 @@ impl Policy {
                 let z = (actions[e * ad + j] - means[e * ad + j]) * self.inv_std[j];
                 sq += z * z;
                 // NaN-proof: a non-finite z counts as infinitely far.
-                if !(z.abs() <= max_z) {
+                if z.is_nan() || z.abs() > max_z {
                     (max_z, at) = (z.abs(), e * ad + j);
                 }
             }

@@ -713,7 +713,7 @@ impl Trainer {
             let version = self.learner.version();
             let every = self.cfg.checkpoint_every;
             let mut eval_return = None;
-            if self.store.is_some() && every > 0 && version % every == 0 {
+            if self.store.is_some() && every > 0 && version.is_multiple_of(every) {
                 let eval = self.evaluate(&weights)?;
                 eval_return = if eval.is_empty() {
                     mean_episode_return

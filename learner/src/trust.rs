@@ -86,7 +86,7 @@ pub fn recompute(
         }
     }
     let (max_action_z, k) = policy.score(&r.obs, &r.actions, scratch)?;
-    if !(max_action_z <= MAX_ACTION_Z) {
+    if max_action_z.is_nan() || max_action_z > MAX_ACTION_Z {
         return Err(Distrust::OutOfRange(format!(
             "actions[{k}] = {} lies {max_action_z:.1} standard deviations from the mean of version {} (at most {MAX_ACTION_Z})",
             r.actions[k],

@@ -169,7 +169,7 @@ impl EnvCore {
             .detach(|| learner_cli::simulate::time_space_rgb(record, &title, (width, height)))
             .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
         let flat = PyArray1::from_vec(py, rgb);
-        Ok(flat.reshape([height as usize, width as usize, 3])?)
+        flat.reshape([height as usize, width as usize, 3])
     }
 
     /// The episode summary so far.

@@ -90,7 +90,7 @@ impl PolicyCore {
         })
         .map_err(obs_err)?;
         let out = if clip { &buf.env_actions } else { &buf.actions };
-        Ok(PyArray1::from_slice(py, out).reshape([n, self.policy.act_dim()])?)
+        PyArray1::from_slice(py, out).reshape([n, self.policy.act_dim()])
     }
 
     /// The critic's values for `obs` (`[n, obs_dim]` float32), `[n]`.

@@ -40,10 +40,15 @@ fn main() {
     let base = Scenario::load("ring-stopgo")
         .expect("built-in")
         .to_toml_string();
-    assert!(base.contains("amplitude = 0.01"), "ring-stopgo's noise changed");
+    assert!(
+        base.contains("amplitude = 0.01"),
+        "ring-stopgo's noise changed"
+    );
     println!("ring-stopgo, {n} held-out seeds: vehicle-weighted speed std (episode mean)");
     println!();
-    println!("| noise amplitude | no control | AV speed | best constant | std | change | AV speed |");
+    println!(
+        "| noise amplitude | no control | AV speed | best constant | std | change | AV speed |"
+    );
     println!("|---|---|---|---|---|---|---|");
     for amp in [0.0, 0.0025, 0.005, 0.01, 0.02] {
         let text = base.replace("amplitude = 0.01", &format!("amplitude = {amp:?}"));
@@ -74,7 +79,9 @@ fn main() {
         );
     }
     println!();
-    println!("The spread by quarter of the episode (time units 0-5, 5-10, 10-15, 15-20 of control):");
+    println!(
+        "The spread by quarter of the episode (time units 0-5, 5-10, 10-15, 15-20 of control):"
+    );
     println!();
     println!("| noise amplitude | command | 1st quarter | 2nd | 3rd | 4th |");
     println!("|---|---|---|---|---|---|");
@@ -89,7 +96,11 @@ fn main() {
                     q[i] += qs[i] / seeds.len() as f64;
                 }
             }
-            let label = if c == 1.0 { "no control".to_string() } else { c.to_string() };
+            let label = if c == 1.0 {
+                "no control".to_string()
+            } else {
+                c.to_string()
+            };
             println!(
                 "| {amp} | {label} | {:.4} | {:.4} | {:.4} | {:.4} |",
                 q[0], q[1], q[2], q[3]

@@ -166,7 +166,7 @@ fn setup(root: &Path) -> Result<TestEnv> {
     };
 
     let req = root.join("python").join("requirements-test.txt");
-    let req_hash = format!("{:016x}", hash_files(&[req.clone()])?);
+    let req_hash = format!("{:016x}", hash_files(std::slice::from_ref(&req))?);
     let req_stamp = venv.join(".wavebreak-requirements");
     if read_stamp(&req_stamp) != Some(req_hash.clone()) {
         step(&format!("installing {}", req.display()));
