@@ -174,7 +174,7 @@ impl Physical {
 /// speed jumps at shocks and at an AV are discontinuities, whose numerical acceleration grows as
 /// 1 / dx, so an uncapped a^2 term would grow without bound under grid refinement. The linear
 /// term is left uncapped: across a jump its integral is the vehicles' kinetic-energy change
-/// (see [`measure`]), independent of the grid.
+/// (see `measure`), independent of the grid.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FuelModel {
     /// Idle fuel rate alpha, mL/s.

@@ -6,7 +6,7 @@
 //! blends) or AVX-512 (eight lanes, mask registers) they run up to twice as fast, and the
 //! second-order ARZ step (two MUSCL reconstructions of many simple operations each) gains
 //! most (docs/benchmarks.md, "The ARZ step"). Each hot entry point is therefore compiled three
-//! times, by [`multiversion!`], and dispatched per call on the widest instruction set that
+//! times, by `multiversion!`, and dispatched per call on the widest instruction set that
 //! the CPU has and that [`current`] allows.
 //!
 //! **Results do not depend on the instruction set, bit for bit.** Every operation in these
@@ -23,7 +23,7 @@
 //! value; inside the library a value that cannot be used falls back to `auto`.
 //!
 //! Safety: the only `unsafe` of this crate is the call of a `#[target_feature]` function in the
-//! dispatcher that [`multiversion!`] writes, and each such call sits behind a run-time check
+//! dispatcher that `multiversion!` writes, and each such call sits behind a run-time check
 //! (`is_x86_feature_detected!`, through [`Isa::is_available`]) of exactly the features that
 //! function is compiled with, made on every call, so no value of [`Isa`] from anywhere can run
 //! an instruction the CPU lacks.
