@@ -197,6 +197,7 @@ pub async fn run_session(
         n_envs,
         n_steps,
         sync,
+        simd = %sim::simd::current(),
         "joined the learner"
     );
     if let Some(joined) = &config.joined {
