@@ -60,6 +60,19 @@ fn episode_seed(seed: u64, env: usize, k: u64) -> u64 {
 }
 
 /// The compiled core of `wavebreak`.
+/// The instruction set the simulator's PDE loops run with in this process, and every set this
+/// CPU has, narrowest first (`sim::simd`; results are the same bit for bit under each).
+#[pyfunction]
+fn instruction_sets() -> (String, Vec<String>) {
+    (
+        sim::simd::current().name().to_string(),
+        sim::simd::Isa::available()
+            .iter()
+            .map(|i| i.name().to_string())
+            .collect(),
+    )
+}
+
 #[pymodule]
 fn _wavebreak(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -74,6 +87,7 @@ fn _wavebreak(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scenario::metric_names, m)?)?;
     m.add_function(wrap_pyfunction!(scenario::summary_names, m)?)?;
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(instruction_sets, m)?)?;
     m.add_function(wrap_pyfunction!(vec_env::bench_rust_vec_env, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -155,3 +155,40 @@ def test_seeding():
     assert np.array_equal(o1, o2)
     o3, i3 = env.reset()
     assert i3["seed"] != 11
+
+
+def test_instruction_sets_are_reported_and_capped_by_the_environment():
+    import subprocess
+    import sys
+
+    current, available = wavebreak.instruction_sets()
+    assert available[0] == "baseline"
+    assert current in available
+    assert set(available) <= {"baseline", "avx2", "avx512"}
+    code = "import wavebreak; print(wavebreak.instruction_sets()[0])"
+    for isa in available:
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            env={**__import__("os").environ, "WAVEBREAK_SIMD": isa},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        assert out.stdout.strip() == isa
+    # The same episode under the narrowest and the widest set: the same observations.
+    code = (
+        "import wavebreak, numpy as np; e = wavebreak.make('ring-stopgo'); o, _ = e.reset(seed=3);"
+        "r = [e.step(np.array([0.55], dtype=np.float32))[1] for _ in range(5)];"
+        "print(repr(o.tolist()), repr(r))"
+    )
+    outs = {
+        isa: subprocess.run(
+            [sys.executable, "-c", code],
+            env={**__import__("os").environ, "WAVEBREAK_SIMD": isa},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        for isa in (available[0], available[-1])
+    }
+    assert outs[available[0]] == outs[available[-1]] and outs[available[0]]

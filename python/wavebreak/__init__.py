@@ -10,6 +10,8 @@ re-implementation: the same scenario, seed and actions give the same trajectory 
   stepped by one Rust call with the GIL released.
 - :class:`Policy`: a trained policy loaded from a checkpoint or run directory.
 - :func:`builtin_scenarios`: the built-in scenario names (data-driven ``ngsim-*`` included).
+- :func:`instruction_sets`: the instruction set the PDE loops run with (AVX-512, AVX2 or
+  baseline x86-64, chosen at run time; ``WAVEBREAK_SIMD`` caps it) and those the CPU has.
 
 A scenario is a built-in name (``"shockwave"``), a path to a scenario TOML file, or the TOML
 text itself (docs/scenarios.md has the format). Errors raise :class:`ScenarioError` (a
@@ -23,6 +25,7 @@ from ._wavebreak import (
     ScenarioError,
     __version__,
     builtin_scenarios,
+    instruction_sets,
     metric_names,
     summary_names,
 )
@@ -39,6 +42,7 @@ __all__ = [
     "WavebreakVecEnv",
     "__version__",
     "builtin_scenarios",
+    "instruction_sets",
     "make",
     "make_vec",
     "metric_names",

@@ -89,5 +89,9 @@ class PolicyCore:
     @property
     def train_scenario(self) -> str | None: ...
 
+def instruction_sets() -> tuple[str, list[str]]:
+    """(the instruction set the PDE loops run with, every set this CPU has): "baseline", "avx2",
+    "avx512"; WAVEBREAK_SIMD caps the first; results are the same bit for bit under each."""
+
 def episode_seed(seed: int, env: int, k: int) -> int:
     """The reset seed of episode k of env `env` in a vector environment seeded with `seed`."""
