@@ -59,7 +59,6 @@ fn episode_seed(seed: u64, env: usize, k: u64) -> u64 {
     sim::episode_seed(seed, env, k)
 }
 
-/// The compiled core of `wavebreak`.
 /// The instruction set the simulator's PDE loops run with in this process, and every set this
 /// CPU has, narrowest first (`sim::simd`; results are the same bit for bit under each).
 #[pyfunction]
@@ -73,6 +72,7 @@ fn instruction_sets() -> (String, Vec<String>) {
     )
 }
 
+/// The compiled core of `wavebreak`.
 #[pymodule]
 fn _wavebreak(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();

@@ -168,8 +168,23 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for cells in [200usize, 1_000] {
+        let inner = (200_000 / cells).max(1);
+        // The raw step loop: one read-modify-write of rho and y per cell (the bench's own loop,
+        // baseline code: measured once per road size, printed in each row).
+        let mut a = vec![0.45f64; cells];
+        let mut b = vec![0.9f64; cells];
+        let (calls, secs) = time_for(budget, || {
+            for _ in 0..inner {
+                for (x, z) in a.iter_mut().zip(b.iter_mut()) {
+                    *x = *x * 0.999_999 + 1e-7;
+                    *z = *z * 0.999_999 + 1e-7;
+                }
+                black_box(&mut a);
+                black_box(&mut b);
+            }
+        });
+        let raw = (calls * inner as u64 * cells as u64) as f64 / secs;
         for isa in Isa::available() {
-            let inner = (200_000 / cells).max(1);
             // The six step variants (order, AV, noise), timed round by round in turn.
             let variants = [
                 (Order::First, false, false),
@@ -232,20 +247,6 @@ fn main() {
             else {
                 unreachable!("six variants")
             };
-            // The raw step loop: one read-modify-write of rho and y per cell.
-            let mut a = vec![0.45f64; cells];
-            let mut b = vec![0.9f64; cells];
-            let (calls, secs) = time_for(budget, || {
-                for _ in 0..inner {
-                    for (x, z) in a.iter_mut().zip(b.iter_mut()) {
-                        *x = *x * 0.999_999 + 1e-7;
-                        *z = *z * 0.999_999 + 1e-7;
-                    }
-                    black_box(&mut a);
-                    black_box(&mut b);
-                }
-            });
-            let raw = (calls * inner as u64 * cells as u64) as f64 / secs;
             println!(
                 "| {cells} | {isa} | {first:.3e} | {second:.3e} | {:.2}x | {first_av:.3e} | {second_av:.3e} | {:.2}x | {first_noise:.3e} | {second_noise:.3e} | {:.2}x | {raw:.3e} |",
                 first / second,

@@ -228,16 +228,15 @@ macro_rules! multiversion {
                     $body($($arg),*)
                 }
                 match $crate::simd::current() {
-                    isa @ $crate::simd::Isa::Avx512 if isa.is_available() => {
+                    $crate::simd::Isa::Avx512 if $crate::simd::Isa::Avx512.is_available() => {
                         // SAFETY: `avx512` is compiled with avx2, avx512f, avx512dq and
                         // avx512vl, and `Isa::Avx512.is_available()` has just detected all four
                         // on this CPU.
                         return unsafe { avx512($($arg),*) };
                     }
-                    isa @ ($crate::simd::Isa::Avx512 | $crate::simd::Isa::Avx2)
+                    $crate::simd::Isa::Avx512 | $crate::simd::Isa::Avx2
                         if $crate::simd::Isa::Avx2.is_available() =>
                     {
-                        let _ = isa;
                         // SAFETY: `avx2` is compiled with avx2 alone, and
                         // `Isa::Avx2.is_available()` has just detected it on this CPU.
                         return unsafe { avx2($($arg),*) };

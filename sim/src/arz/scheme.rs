@@ -31,9 +31,9 @@
 //! Implementation. Every pass over the cells is a loop over slices without a branch (data
 //! dependent choices are selects on the bits, `select`), which LLVM vectorises on the baseline
 //! x86-64 build (SSE2, two f64 lanes) and, in the AVX2 and AVX-512 versions of [`step`] that
-//! [`crate::simd`] chooses at run time, on four and eight lanes. A second-order step makes seven passes: the leading
-//! half relaxation with the primitives (1 / rho, w, v) of its result; the reconstruction, then
-//! the face fluxes, of stage 1; U1 = U0 + dt L(U0) with the primitives of U1; the
+//! [`crate::simd`] chooses at run time, on four and eight lanes. A second-order step makes
+//! seven passes: the leading half relaxation with the primitives (1 / rho, w, v) of its
+//! result; the reconstruction, then the face fluxes, of stage 1; U1 = U0 + dt L(U0) with the primitives of U1; the
 //! reconstruction and the faces of stage 2; the Heun average with the trailing half
 //! relaxation. The trailing half relaxation keeps V_eq(rho) per cell, and the next step's
 //! leading one reuses it when rho is bit-identical (relaxation does not change rho; see
