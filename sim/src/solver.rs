@@ -35,6 +35,13 @@ pub(crate) struct Batch {
     pub av_v: Vec<f64>,
     /// `[env][av]` position at the start of the current control step (for the ego speed).
     pub av_y0: Vec<f64>,
+    /// `[env][av]` the mass ahead of each AV inside its own cell: between the AV and the
+    /// nearer of its cell's downstream face and the next AV in the same cell (mass units,
+    /// density x length). The scheme keeps it as part of the state (the AV cell is split at the
+    /// AV, [`crate::lwr::step`], [`crate::arz::scheme`]), so that the AV is a vehicle: for an
+    /// AV that cannot be passed, the count of vehicles ahead of it changes only by what leaves
+    /// through that face.
+    pub av_ahead: Vec<f64>,
     /// `[env][segment]` this episode's segment densities.
     pub seg_rho: Vec<f64>,
     /// `[env]` this episode's shift of the initial breakpoints.
@@ -80,6 +87,7 @@ pub(crate) struct EnvMut<'a> {
     pub av_speed: &'a mut [f64],
     pub av_v: &'a mut [f64],
     pub av_y0: &'a mut [f64],
+    pub av_ahead: &'a mut [f64],
     pub seg_rho: &'a mut [f64],
     pub shift: &'a mut f64,
     pub knots_in: &'a mut [f64],
@@ -124,6 +132,7 @@ impl Batch {
             av_speed: vec![0.0; n * na],
             av_v: vec![0.0; n * na],
             av_y0: vec![0.0; n * na],
+            av_ahead: vec![0.0; n * na],
             seg_rho: vec![0.0; n * cfg.segments.len()],
             shift: vec![0.0; n],
             knots_in: vec![0.0; n * kin],
@@ -159,6 +168,7 @@ impl Batch {
             + self.av_speed.capacity()
             + self.av_v.capacity()
             + self.av_y0.capacity()
+            + self.av_ahead.capacity()
             + self.seg_rho.capacity()
             + self.shift.capacity()
             + self.knots_in.capacity()
@@ -200,6 +210,7 @@ impl Batch {
             av_speed: chunk(&mut self.av_speed, e, na),
             av_v: chunk(&mut self.av_v, e, na),
             av_y0: chunk(&mut self.av_y0, e, na),
+            av_ahead: chunk(&mut self.av_ahead, e, na),
             seg_rho: chunk(&mut self.seg_rho, e, ns),
             shift: &mut self.shift[e],
             knots_in: chunk(&mut self.knots_in, e, kin),
@@ -367,6 +378,38 @@ fn start_avs(cfg: &Config, s: &mut EnvMut<'_>) {
         s.av_speed[i] = s.av_v[i].min(v_down).max(0.0);
         s.av_y0[i] = s.av_y[i];
     }
+    init_av_ahead(cfg, s.rho, s.av_y, s.av_ahead);
+}
+
+/// The mass ahead of each AV in its cell ([`Batch::av_ahead`]) when the AVs are placed on a
+/// road of cell averages: the cell is read as uniform, so AV i holds rho_m times the distance
+/// to the nearer of its cell's downstream face and the next AV in the same cell. An AV beyond
+/// the exit of an open road holds nothing.
+pub(crate) fn init_av_ahead(cfg: &Config, rho: &[f64], av_y: &[f64], ahead: &mut [f64]) {
+    let na = av_y.len();
+    for i in 0..na {
+        let y = av_y[i];
+        if !cfg.ring && (y >= cfg.length || y < 0.0) {
+            ahead[i] = 0.0;
+            continue;
+        }
+        let m = cell_of(cfg, y);
+        let xl = local(cfg, y);
+        let mut end = (m + 1) as f64 * cfg.dx;
+        if i + 1 < na && cell_of(cfg, av_y[i + 1]) == m && (cfg.ring || av_y[i + 1] < cfg.length) {
+            end = end.min(xl + (av_y[i + 1] - y)).max(xl);
+        } else if cfg.ring && i + 1 == na && na > 1 && cell_of(cfg, av_y[0]) == m {
+            let d = av_y[0] + cfg.length - y;
+            end = end.min(xl + d).max(xl);
+        }
+        ahead[i] = rho[m] * (end - xl).max(0.0);
+    }
+}
+
+/// Position `y` on the road: wrapped into [0, L) on a ring, as is on an open road.
+#[inline]
+pub(crate) fn local(cfg: &Config, y: f64) -> f64 {
+    if cfg.ring { y.rem_euclid(cfg.length) } else { y }
 }
 
 /// The speed field / V_max of one environment's state, whatever the model: v_j = V_max (1 -
