@@ -92,12 +92,7 @@ fn road(p: &ArzParams, cells: usize, order: Order, av: bool) -> Road {
         .map(|&r| to_conservative(p, r, p.v_eq(r)))
         .collect();
     let avs = if av {
-        vec![Av {
-            position: 0.5,
-            command: 0.3,
-            alpha: 0.0,
-            speed: 0.0,
-        }]
+        vec![Av::new(0.5, 0.3, 0.0)]
     } else {
         Vec::new()
     };

@@ -69,12 +69,7 @@ fn simulate(
         .map(|&r| to_conservative(&p, r, p.v_eq(r)))
         .collect();
     let mut avs: Vec<Av> = if let Some(command) = av {
-        vec![Av {
-            position: 0.5 * length,
-            command,
-            alpha: 0.0,
-            speed: 0.0,
-        }]
+        vec![Av::new(0.5 * length, command, 0.0)]
     } else {
         Vec::new()
     };

@@ -217,6 +217,14 @@ impl Simulation {
         &self.batch.av_speed
     }
 
+    /// The mass ahead of each AV inside its cell (between the AV and the nearer of the cell's
+    /// downstream face and the next AV in the cell), density x length units: the scheme cuts
+    /// the AV's cell at the AV and keeps this split as state, so that N at the AV is N at that
+    /// face plus this mass.
+    pub fn av_ahead(&self) -> &[f64] {
+        &self.batch.av_ahead
+    }
+
     /// Simulated time.
     pub fn time(&self) -> f64 {
         self.batch.t[0]

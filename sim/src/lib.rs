@@ -33,6 +33,7 @@
 pub mod arz;
 pub mod lwr;
 pub mod simd;
+mod avcell;
 pub use lwr::{flux, riemann};
 
 mod env;

@@ -42,6 +42,8 @@ pub(crate) struct Batch {
     /// AV that cannot be passed, the count of vehicles ahead of it changes only by what leaves
     /// through that face.
     pub av_ahead: Vec<f64>,
+    /// `[env][av]` the y = rho w of the same part (ARZ; 0 for LWR).
+    pub av_ahead_y: Vec<f64>,
     /// `[env][segment]` this episode's segment densities.
     pub seg_rho: Vec<f64>,
     /// `[env]` this episode's shift of the initial breakpoints.
@@ -74,8 +76,10 @@ pub(crate) struct Batch {
     pub faces: Vec<f64>,
     /// Scratch: AV face overrides of one substep, `(face, flux, classical flux)`.
     pub overrides: Vec<(usize, f64, f64)>,
-    /// Scratch: `rho_{m+1}` seen by each AV in the current substep.
-    pub av_rr: Vec<f64>,
+    /// Scratch: the AVs of the env being stepped, as the AV cells read them.
+    pub av_in: Vec<crate::avcell::AvIn>,
+    /// Scratch: the AV cells' buffers ([`crate::avcell`]).
+    pub av_cells: crate::avcell::AvCells,
 }
 
 /// A mutable view of one environment of a [`Batch`].
@@ -88,6 +92,7 @@ pub(crate) struct EnvMut<'a> {
     pub av_v: &'a mut [f64],
     pub av_y0: &'a mut [f64],
     pub av_ahead: &'a mut [f64],
+    pub av_ahead_y: &'a mut [f64],
     pub seg_rho: &'a mut [f64],
     pub shift: &'a mut f64,
     pub knots_in: &'a mut [f64],
@@ -103,7 +108,8 @@ pub(crate) struct EnvMut<'a> {
     pub arz: Option<ArzEnvMut<'a>>,
     pub faces: &'a mut [f64],
     pub overrides: &'a mut Vec<(usize, f64, f64)>,
-    pub av_rr: &'a mut [f64],
+    pub av_in: &'a mut Vec<crate::avcell::AvIn>,
+    pub av_cells: &'a mut crate::avcell::AvCells,
 }
 
 fn chunk<T>(v: &mut [T], e: usize, k: usize) -> &mut [T] {
@@ -133,6 +139,7 @@ impl Batch {
             av_v: vec![0.0; n * na],
             av_y0: vec![0.0; n * na],
             av_ahead: vec![0.0; n * na],
+            av_ahead_y: vec![0.0; n * na],
             seg_rho: vec![0.0; n * cfg.segments.len()],
             shift: vec![0.0; n],
             knots_in: vec![0.0; n * kin],
@@ -153,8 +160,9 @@ impl Batch {
                 Model::Arz(m) => Some(ArzBatch::new(cfg, m, n)),
             },
             faces: vec![0.0; nc + 1],
-            overrides: Vec::with_capacity(2 * na + 2),
-            av_rr: vec![0.0; na],
+            overrides: Vec::with_capacity(3 * na + 3),
+            av_in: Vec::with_capacity(na),
+            av_cells: crate::avcell::AvCells::new(na),
         }
     }
 
@@ -169,6 +177,7 @@ impl Batch {
             + self.av_v.capacity()
             + self.av_y0.capacity()
             + self.av_ahead.capacity()
+            + self.av_ahead_y.capacity()
             + self.seg_rho.capacity()
             + self.shift.capacity()
             + self.knots_in.capacity()
@@ -181,11 +190,12 @@ impl Batch {
             + self.vel.capacity()
             + self.vel_new.capacity()
             + self.y.capacity()
-            + self.faces.capacity()
-            + self.av_rr.capacity())
+            + self.faces.capacity())
             * f
             + self.cap_mask.capacity() * size_of::<u64>()
             + self.overrides.capacity() * size_of::<(usize, f64, f64)>()
+            + self.av_in.capacity() * size_of::<crate::avcell::AvIn>()
+            + self.av_cells.heap_bytes()
             + self
                 .arz
                 .as_ref()
@@ -211,6 +221,7 @@ impl Batch {
             av_v: chunk(&mut self.av_v, e, na),
             av_y0: chunk(&mut self.av_y0, e, na),
             av_ahead: chunk(&mut self.av_ahead, e, na),
+            av_ahead_y: chunk(&mut self.av_ahead_y, e, na),
             seg_rho: chunk(&mut self.seg_rho, e, ns),
             shift: &mut self.shift[e],
             knots_in: chunk(&mut self.knots_in, e, kin),
@@ -230,7 +241,8 @@ impl Batch {
             arz: self.arz.as_mut().map(|a| a.env(e)),
             faces: &mut self.faces,
             overrides: &mut self.overrides,
-            av_rr: &mut self.av_rr,
+            av_in: &mut self.av_in,
+            av_cells: &mut self.av_cells,
         }
     }
 }
@@ -379,6 +391,17 @@ fn start_avs(cfg: &Config, s: &mut EnvMut<'_>) {
         s.av_y0[i] = s.av_y[i];
     }
     init_av_ahead(cfg, s.rho, s.av_y, s.av_ahead);
+    if !s.y.is_empty() {
+        // The ahead part carries its cell's w (uniform reading).
+        for i in 0..cfg.avs.len() {
+            let m = cell_of(cfg, s.av_y[i]);
+            s.av_ahead_y[i] = if s.rho[m] > 0.0 {
+                s.av_ahead[i] * s.y[m] / s.rho[m]
+            } else {
+                0.0
+            };
+        }
+    }
 }
 
 /// The mass ahead of each AV in its cell ([`Batch::av_ahead`]) when the AVs are placed on a
@@ -489,6 +512,8 @@ fn arz_substep(cfg: &Config, m: &ArzModel, s: &mut EnvMut<'_>) {
             av_y: s.av_y,
             av_v: s.av_v,
             av_speed: s.av_speed,
+            av_ahead: s.av_ahead,
+            av_ahead_y: s.av_ahead_y,
             queue: s.queue,
             knots_in: s.knots_in,
             t: *s.t,

@@ -81,18 +81,8 @@ fn arz_step_allocates_nothing() {
                 .map(|&r| to_conservative(&p, r, p.v_eq(r)))
                 .collect();
             let mut avs = vec![
-                Av {
-                    position: 0.3,
-                    command: 0.3,
-                    alpha: 0.0,
-                    speed: 0.0,
-                },
-                Av {
-                    position: 0.7,
-                    command: 0.4,
-                    alpha: 0.5,
-                    speed: 0.0,
-                },
+                Av::new(0.3, 0.3, 0.0),
+                Av::new(0.7, 0.4, 0.5),
             ];
             let mut scr = Scratch::new(n, avs.len());
             let mut rng = ChaCha8Rng::seed_from_u64(5);

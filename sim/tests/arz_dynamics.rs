@@ -64,18 +64,8 @@ fn ring_conserves_mass_and_y_to_round_off_and_keeps_the_invariant_domain() {
                 y[j] = to_conservative(&p, r, v);
             }
             let mut avs = vec![
-                Av {
-                    position: 0.2,
-                    command: 0.3,
-                    alpha: 0.0,
-                    speed: 0.0,
-                },
-                Av {
-                    position: 0.6,
-                    command: 0.5,
-                    alpha: 0.5,
-                    speed: 0.0,
-                },
+                Av::new(0.2, 0.3, 0.0),
+                Av::new(0.6, 0.5, 0.5),
             ];
             let m0: f64 = rho.iter().sum::<f64>() * dx;
             let y0: f64 = y.iter().sum::<f64>() * dx;
@@ -393,12 +383,7 @@ fn open_road_mass_balance_and_noise_keeps_the_domain() {
             .map(|&r| to_conservative(&p, r, p.v_eq(r)))
             .collect();
         let mut avs: Vec<Av> = if with_av {
-            vec![Av {
-                position: 0.3,
-                command: 0.4,
-                alpha: 0.5,
-                speed: 0.0,
-            }]
+            vec![Av::new(0.3, 0.4, 0.5)]
         } else {
             Vec::new()
         };

@@ -57,12 +57,7 @@ fn run(p: &ArzParams, c: &Case, n: usize, order: Order) -> Run {
     let (wlo, whi) = (wl.min(wr), wl.max(wr));
     let mut avs: Vec<Av> =
         c.av.iter()
-            .map(|&(alpha, v)| Av {
-                position: c.x0,
-                command: v,
-                alpha,
-                speed: 0.0,
-            })
+            .map(|&(alpha, v)| Av::new(c.x0, v, alpha))
             .collect();
     let mut scr = Scratch::new(n, avs.len());
     let dt0 = p.fixed_dt(dx);

@@ -240,11 +240,20 @@ fn run_episode_records_saved_times() {
 
 #[test]
 fn av_at_v_max_does_not_change_traffic() {
-    // V = V_max gives rho_check = rho_hat = 0: the constraint never binds.
+    // An AV commanded at V_max drives at the speed of the traffic just ahead of it: a vehicle
+    // of the flow, through which the exact solution passes nothing. The scheme cuts its cell at
+    // the AV and reads each side as uniform with its neighbour (sim::avcell), which smooths the
+    // state next to the AV a little: measured L1 at most 1.5e-4 and one cell off by 1.4e-2
+    // while the AV crosses the shock (a jump of 0.54), 3e-5 and 2e-3 otherwise.
     let sc = shockwave();
     let a = run_episode(&sc, 4, &mut |_, _| {}).unwrap();
     let b = run_episode(&sc.without_avs(), 4, &mut |_, _| {}).unwrap();
-    assert_eq!(a.density, b.density);
+    let dx = 1.0 / sc.cells() as f64;
+    for (k, (ra, rb)) in a.density.iter().zip(&b.density).enumerate() {
+        let l1: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum::<f64>() * dx;
+        let max = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(l1 < 5e-4 && max < 5e-2, "save {k}: L1 {l1:e}, max {max:e}");
+    }
 }
 
 #[test]
@@ -381,3 +390,4 @@ fn rewards_stay_within_the_scenarios_reward_range() {
         (-1.0, 2.5)
     );
 }
+

@@ -41,20 +41,15 @@
 //! slow vehicle does not change, and the reconstruction below is the scalar one of Chalons,
 //! Delle Monache & Goatin (2017) along w = w_m, with y = w_m rho on both parts.
 //!
-//! # The reconstruction (after Chalons, Delle Monache & Goatin 2017)
-//! In the AV's cell m, when the local constrained Riemann problem (U_m, U_{m+1}) is
-//! non-classical and rho_m in [rho_check, rho_hat] (on w = w_m), the cell is read as u_hat on
-//! its left part d dx and u_check on its right part, d = (rho_m - rho_check) / (rho_hat -
-//! rho_check): this conserves rho and (since both parts have w = w_m) y. The left face sees
-//! u_hat: F_L = G(U_{m-1}, u_hat). The jump moves at V and reaches the right face after
-//! (1 - d) dx / V; the right face passes G(u_check, U_{m+1}) until then and G(u_hat, U_{m+1})
-//! after, time-weighted over the step. Below rho_check (no congested part yet) and above rho_hat
-//! (over-full) the classical fluxes are kept, the right face limited by G(u_check, U_{m+1}) resp.
-//! G(u_hat, U_{m+1}) so the fluxes are continuous in rho_m. Every y-flux is w_upwind q, so only
-//! the rho-flux q of a face is replaced.
+//! # The scheme
+//! The finite volume scheme does not reconstruct the AV's cell from its average (the
+//! reconstruction of Chalons, Delle Monache & Goatin 2017 placed the jump where the cell's mass
+//! put it, not where the AV is, and let vehicles cross an AV that cannot be passed): it cuts the
+//! cell at the AV and puts the constrained flux of this solver through the cut, clamp(rho*
+//! (v* - V), 0, F_alpha(V)) with the y-flux w_L times it ([`crate::avcell`], docs/arz.md).
 
 use super::params::ArzParams;
-use super::riemann::{ArzRiemann, Prim, VACUUM, godunov_q};
+use super::riemann::{ArzRiemann, Prim, VACUUM};
 
 /// F_alpha(V) = alpha max_rho (Q(rho) - V rho) (module docs).
 pub fn f_alpha(p: &ArzParams, alpha: f64, v: f64) -> f64 {
@@ -215,105 +210,6 @@ impl ConstrainedArzRiemann {
             rho[j] = ar / SUB as f64;
             y[j] = ay / SUB as f64;
         }
-    }
-}
-
-/// The cell states around an AV the reconstruction needs.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct AvCell {
-    /// rho, w of the upstream neighbour m - 1.
-    pub rho_l: f64,
-    /// w of m - 1.
-    pub w_l: f64,
-    /// rho, w, v of the AV cell m.
-    pub rho_m: f64,
-    /// w of m.
-    pub w_m: f64,
-    /// v of m.
-    pub v_m: f64,
-    /// rho, v of the downstream neighbour m + 1 (v_max on vacuum).
-    pub rho_r: f64,
-    /// v of m + 1.
-    pub v_r: f64,
-    /// Distance from the AV to the right face of its cell, in [0, dx].
-    pub room: f64,
-}
-
-/// The rho-fluxes of the AV cell's faces (module docs).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct AvFaces {
-    /// The left face's new flux, if it changes.
-    pub left: Option<f64>,
-    /// The right face's new flux, or (when `right_is_cap`) a cap on its classical flux.
-    pub right: f64,
-    /// See `right`.
-    pub right_is_cap: bool,
-}
-
-/// The rho-fluxes of the AV cell's two faces (module docs), or `None` when the local
-/// constrained Riemann problem is classical (the classical fluxes stay).
-#[inline]
-pub(crate) fn av_faces(
-    p: &ArzParams,
-    c: &AvCell,
-    alpha: f64,
-    v_cmd: f64,
-    dt: f64,
-) -> Option<AvFaces> {
-    let vac = VACUUM * p.rho_max;
-    if c.rho_m <= vac {
-        return None;
-    }
-    let right_vacuum = c.rho_r <= vac;
-    if !right_vacuum && v_cmd >= c.v_r {
-        return None;
-    }
-    let f = f_alpha(p, alpha, v_cmd);
-    let classical = ArzRiemann::new(
-        p,
-        Prim {
-            rho: c.rho_m,
-            v: c.v_m,
-        },
-        Prim {
-            rho: if right_vacuum { 0.0 } else { c.rho_r },
-            v: c.v_r,
-        },
-    );
-    let (branch, st) = decide(p, &classical, c.v_r, right_vacuum, v_cmd, f);
-    if branch != AvBranch::NonClassical {
-        return None;
-    }
-    let (hat, check) = st?;
-    let kp = p.kp;
-    let w = c.w_m;
-    // G(u, U_{m+1}) for a state u on w = w_m.
-    let g_right = |r: f64| godunov_q(kp, r, w, c.rho_r, c.v_r, vac);
-    let g_check = g_right(check);
-    // The right face passes the free-side flux until the AV reaches it, the congested-side flux
-    // after, time-weighted over the step; the AV's own distance to the face decides when.
-    let travel = v_cmd * dt;
-    let f_right = if travel <= c.room {
-        g_check
-    } else {
-        let theta = c.room / travel;
-        theta * g_check + (1.0 - theta) * g_right(hat)
-    };
-    if c.rho_m >= check && c.rho_m <= hat {
-        let f_left = godunov_q(kp, c.rho_l, c.w_l, hat, w - kp * hat, vac);
-        Some(AvFaces {
-            left: Some(f_left),
-            right: f_right,
-            right_is_cap: false,
-        })
-    } else {
-        // Below rho_check (no congested part yet) or over-full: the classical fluxes, the right
-        // face capped by the constrained one (continuous at both ends of the range).
-        Some(AvFaces {
-            left: None,
-            right: f_right,
-            right_is_cap: true,
-        })
     }
 }
 

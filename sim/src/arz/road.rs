@@ -172,6 +172,8 @@ pub(crate) struct ArzStep<'a, 'b> {
     pub av_y: &'a mut [f64],
     pub av_v: &'a [f64],
     pub av_speed: &'a mut [f64],
+    pub av_ahead: &'a mut [f64],
+    pub av_ahead_y: &'a mut [f64],
     pub queue: &'a mut f64,
     pub knots_in: &'a [f64],
     pub t: f64,
@@ -219,6 +221,8 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
             command: s.av_v[i],
             alpha: av.alpha,
             speed: s.av_speed[i],
+            ahead: s.av_ahead[i],
+            ahead_y: s.av_ahead_y[i],
         });
     }
     let forcing = match a.noise.as_deref_mut() {
@@ -232,6 +236,8 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
     for (i, av) in a.avs.iter().enumerate() {
         s.av_y[i] = av.position;
         s.av_speed[i] = av.speed;
+        s.av_ahead[i] = av.ahead;
+        s.av_ahead_y[i] = av.ahead_y;
     }
     if cfg.inflow.is_some() && !cfg.ring {
         // The queue takes the arriving demand and gives what entered (<= D dt + q).

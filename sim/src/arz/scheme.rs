@@ -10,10 +10,14 @@
 //!   mass-weighted so that each cell average is the mean of its two face states; zero slopes
 //!   next to vacuum, in the edge cells of an open road and where a face state would have v < 0)
 //!   and SSP-RK2 (Heun).
-//! - AV cells: the conservative reconstruction of [`super::bottleneck`] replaces the fluxes of
-//!   the AV cell's faces, computed from the cell averages in every Runge-Kutta stage, with the AV
-//!   at its position at the start of the step. The AV then moves by dt min(V_cmd, v_{m+1}) with
-//!   v_{m+1} of the start of the step (v_max on vacuum), never beyond the AV ahead.
+//! - AV cells ([`crate::avcell`]): the cells around each AV are cut at the AV, the AV being a
+//!   sharp interface with the constrained flux of [`super::bottleneck`] through it (0 for an AV
+//!   that cannot be passed), first order in space and time: planned once per step from the
+//!   state at the start of the hyperbolic part, their boundary fluxes used in every Runge-Kutta
+//!   stage. The AV moves by dt min(V_cmd, v(the region just ahead of it)), never into the AV
+//!   ahead nor compressing the vehicles ahead beyond jam. The mass and y between each AV and
+//!   its cell's downstream face ([`Av::ahead`]) are part of the state; relaxation acts on each
+//!   part of a cut cell with its own density.
 //! - Relaxation y_t = rho (V_eq(rho) (1 + eta) - v) / tau, integrated exactly per cell: rho
 //!   is fixed, so v(t) = V + (v - V) e^{-t/tau}, i.e. y <- e y + (1 - e) rho (V + p(rho)),
 //!   e = exp(-dt / tau). The target V = V_eq (1 + eta) is clamped to [0, p(rho_max) - p(rho)]
@@ -42,9 +46,10 @@
 //! limiters' `min_num` is `f64::min` except on NaN, so only a state that already holds a NaN
 //! or an infinity can step differently (in where its NaN spreads).
 
-use super::bottleneck::{AvCell, av_faces};
+use super::bottleneck::f_alpha;
 use super::params::ArzParams;
-use super::riemann::{Prim, VACUUM, marker, speed};
+use super::riemann::{ArzRiemann, Prim, VACUUM, marker, speed};
+use crate::avcell::{self, AvCells, AvIn, AvRoad, Geometry, Piece, U};
 
 /// `each_cell!(n, forcing, |j, eta| body)`: runs the body for every cell j < n with eta the
 /// forcing of cell j (`Option<f64>`), the match on the forcing outside the loop, so that each
@@ -123,6 +128,27 @@ pub struct Av {
     pub alpha: f64,
     /// Speed during the last step (output).
     pub speed: f64,
+    /// The mass between the AV and the nearer of its cell's downstream face and the next AV in
+    /// the cell (state: the scheme cuts the AV's cell at the AV). NaN: not set yet, read from
+    /// the cell as uniform at the next step.
+    pub ahead: f64,
+    /// The y = rho w of the same part (NaN: not set yet).
+    pub ahead_y: f64,
+}
+
+impl Av {
+    /// An AV at `position` with command `command` and lane fraction `alpha`, its cut of the
+    /// cell to be read from the cell as uniform at its first step.
+    pub fn new(position: f64, command: f64, alpha: f64) -> Av {
+        Av {
+            position,
+            command,
+            alpha,
+            speed: 0.0,
+            ahead: f64::NAN,
+            ahead_y: f64::NAN,
+        }
+    }
 }
 
 /// Time-integrated fluxes through the road's two ends during one step (on a ring both are the
@@ -149,6 +175,12 @@ pub struct Scratch {
     y1: Vec<f64>,
     /// V_eq of the density of the last relaxation (second order).
     veq: VeqCache,
+    /// The AV cells' buffers.
+    cells: AvCells,
+    /// The AVs as the AV cells read them.
+    av_in: Vec<AvIn>,
+    /// (cell, y) of the AV cells after a per-part relaxation (second order's leading half).
+    relaxed_y: Vec<(usize, f64)>,
 }
 
 /// The buffers of one forward Euler stage: primitives, face states, face fluxes, AV faces.
@@ -163,8 +195,6 @@ struct Work {
     vmn: Vec<f64>,
     q: Vec<f64>,
     fy: Vec<f64>,
-    overrides: Vec<(usize, f64, f64)>,
-    av_vr: Vec<f64>,
 }
 
 /// V_eq(rho_j) per cell, with the densities and the parameters it was computed for.
@@ -210,6 +240,14 @@ impl VeqCache {
         (&mut self.rho[..n], &mut self.v[..n])
     }
 
+    /// Replaces one cell's value (a cell written after the fused pass, e.g. an AV cell), so that
+    /// the cache stays valid for the state as written.
+    #[inline]
+    fn set(&mut self, j: usize, rho: f64, v: f64) {
+        self.rho[j] = rho;
+        self.v[j] = v;
+    }
+
     /// Computes V_eq(rho_j) for every cell and keeps it.
     #[inline(always)]
     fn fill(&mut self, p: &ArzParams, rho: &[f64], key: [u64; 8]) {
@@ -247,8 +285,6 @@ impl Scratch {
                 vmn: vec![0.0; cells],
                 q: vec![0.0; cells + 1],
                 fy: vec![0.0; cells + 1],
-                overrides: Vec::with_capacity(2 * avs + 2),
-                av_vr: vec![0.0; avs],
             },
             rho1: vec![0.0; cells],
             y1: vec![0.0; cells],
@@ -258,6 +294,9 @@ impl Scratch {
                 rho: vec![0.0; cells],
                 v: vec![0.0; cells],
             },
+            cells: AvCells::new(avs),
+            av_in: Vec::with_capacity(avs),
+            relaxed_y: Vec::with_capacity(avs),
         }
     }
 
@@ -275,7 +314,6 @@ impl Scratch {
             &k.vmn,
             &k.q,
             &k.fy,
-            &k.av_vr,
             &self.rho1,
             &self.y1,
             &self.veq.rho,
@@ -284,7 +322,10 @@ impl Scratch {
         .iter()
         .map(|b| b.capacity())
         .sum::<usize>();
-        floats * f + k.overrides.capacity() * std::mem::size_of::<(usize, f64, f64)>()
+        floats * f
+            + self.cells.heap_bytes()
+            + self.av_in.capacity() * std::mem::size_of::<AvIn>()
+            + self.relaxed_y.capacity() * std::mem::size_of::<(usize, f64)>()
     }
 }
 
@@ -390,11 +431,23 @@ fn step_body(
         rho1,
         y1,
         veq: cache,
+        cells,
+        av_in,
+        relaxed_y,
     } = scr;
+    let has_avs = !avs.is_empty();
+    if has_avs {
+        init_ahead(grid, rho, y, avs);
+    }
+    let kp = p.kp;
+    let wmax = p.w_max();
     let flux = match grid.order {
         Order::First => {
             primitives(p, rho, y, wk);
-            fluxes(p, grid, dt, rho, y, avs, wk, false, true);
+            if has_avs {
+                plan_avs(p, grid, dt, rho, y, avs, av_in, cells);
+            }
+            fluxes(p, grid, rho, y, &cells.overrides, has_avs, wk, false);
             let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
             for j in 0..n {
                 rho[j] -= lam * (q[j + 1] - q[j]);
@@ -403,14 +456,23 @@ fn step_body(
             if relaxing {
                 relax(p, p.relax_factor(dt), rho, y, forcing);
             }
+            if has_avs {
+                let e = p.relax_factor(dt);
+                write_avs(p, grid, e, relaxing, forcing, rho, y, avs, cells, None);
+            }
             boundary_flux(dt, q, fy)
         }
         Order::Second => {
             let (rho1, y1) = (&mut rho1[..n], &mut y1[..n]);
-            let (kp, vac, v_max, wmax) = (p.kp, VACUUM * p.rho_max, p.v_max, p.w_max());
+            let (vac, v_max) = (VACUUM * p.rho_max, p.v_max);
             // Both half relaxations use e = exp(-dt / (2 tau)).
             let e = p.relax_factor(0.5 * dt);
             if relaxing {
+                // The AV cells relax part by part (each part of a cut cell with its own
+                // density): computed before the fused pass, written after it.
+                if has_avs {
+                    relax_cut_cells(p, grid, e, forcing, rho, y, avs, relaxed_y);
+                }
                 // The leading half relaxation, fused with the primitives of its result U0;
                 // V_eq(rho) comes from the cache when the previous step's trailing half
                 // relaxation left it there (relaxation does not change rho).
@@ -422,10 +484,17 @@ fn step_body(
                     y[j] = yy;
                     (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, r, yy);
                 });
+                for &(j, yy) in relaxed_y.iter() {
+                    y[j] = yy;
+                    (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, rho[j], yy);
+                }
             } else {
                 primitives(p, rho, y, wk);
             }
-            fluxes(p, grid, dt, rho, y, avs, wk, true, true);
+            if has_avs {
+                plan_avs(p, grid, dt, rho, y, avs, av_in, cells);
+            }
+            fluxes(p, grid, rho, y, &cells.overrides, has_avs, wk, true);
             // U1 = U0 + dt L(U0), fused with the primitives of U1.
             {
                 let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
@@ -437,10 +506,15 @@ fn step_body(
                     y1[j] = yy1;
                     (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, r1, yy1);
                 }
+                // The AV cells of U1 are their planned (forward Euler) state.
+                for &(j, u) in cells.writes.iter() {
+                    (rho1[j], y1[j]) = (u[0], u[1]);
+                    (inv[j], w[j], v[j]) = primitive(kp, vac, v_max, u[0], u[1]);
+                }
             }
             let f1 = boundary_flux(dt, &wk.q[..n + 1], &wk.fy[..n + 1]);
             // Heun: U = (U0 + U1 + dt L(U1)) / 2, the average fused into the second stage.
-            fluxes(p, grid, dt, rho1, y1, avs, wk, true, false);
+            fluxes(p, grid, rho1, y1, &cells.overrides, has_avs, wk, true);
             let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
             if relaxing {
                 // The average fused with the trailing half relaxation; V_eq(rho) is kept for
@@ -460,6 +534,10 @@ fn step_body(
                     y[j] = 0.5 * (y[j] + y1[j] - lam * (fy[j + 1] - fy[j]));
                 }
             }
+            if has_avs {
+                let cache = if relaxing { Some(&mut *cache) } else { None };
+                write_avs(p, grid, e, relaxing, forcing, rho, y, avs, cells, cache);
+            }
             let f2 = boundary_flux(dt, q, fy);
             BoundaryFlux {
                 rho_in: 0.5 * (f1.rho_in + f2.rho_in),
@@ -469,8 +547,292 @@ fn step_body(
             }
         }
     };
-    move_avs(grid, n, dt, avs, &wk.av_vr);
     flux
+}
+
+/// The ARZ road as the AV cells ([`crate::avcell`]) see it: the exact Godunov flux, the
+/// y-conserving constrained flux through an AV ([`super::bottleneck`]) and the road's ghosts.
+struct ArzRoad<'a> {
+    p: &'a ArzParams,
+    /// The ghosts beyond an open road's ends as (rho, w, v), or None for a copy of the edge
+    /// region.
+    left: Option<(f64, f64, f64)>,
+    right: Option<(f64, f64, f64)>,
+}
+
+impl ArzRoad<'_> {
+    /// (rho, w, v) of a density state (w = v = v_max on vacuum).
+    #[inline]
+    fn prim(&self, u: U) -> (f64, f64, f64) {
+        let vac = VACUUM * self.p.rho_max;
+        if u[0] > vac {
+            let w = u[1] / u[0];
+            (u[0], w, w - self.p.kp * u[0])
+        } else {
+            (0.0, self.p.v_max, self.p.v_max)
+        }
+    }
+
+    #[inline]
+    fn godunov(&self, l: (f64, f64, f64), r: (f64, f64, f64)) -> U {
+        let kp = self.p.kp;
+        let (q, fy) = face(kp, 1.0 / kp, VACUUM * self.p.rho_max, l.0, l.1, r.0, r.2);
+        [q, fy]
+    }
+}
+
+impl AvRoad for ArzRoad<'_> {
+    #[inline]
+    fn face(&self, l: U, _cl: f64, r: U, _cr: f64) -> U {
+        self.godunov(self.prim(l), self.prim(r))
+    }
+
+    /// The classical Riemann solution between the regions sampled at xi = s (the AV's speed,
+    /// <= the speed of the region ahead, so the sample is on the behind side of the contact:
+    /// w = w_behind), its relative flux rho* (v* - s) capped by F_alpha(s); the y-flux is
+    /// w_behind times it (the solver that conserves y across the AV, [`super::bottleneck`]).
+    #[inline]
+    fn through(&self, behind: U, ahead: U, s: f64, alpha: f64, _cap: f64) -> U {
+        let (rb, wb, vb) = self.prim(behind);
+        if rb <= 0.0 {
+            return [0.0, 0.0];
+        }
+        let (ra, _, va) = self.prim(ahead);
+        let r = ArzRiemann::new(self.p, Prim { rho: rb, v: vb }, Prim { rho: ra, v: va });
+        let st = r.sample(s);
+        let rel = (st.rho * (st.v - s)).clamp(0.0, f_alpha(self.p, alpha, s));
+        [rel, wb * rel]
+    }
+
+    #[inline]
+    fn speed(&self, u: U, _cap: f64) -> f64 {
+        self.prim(u).2.max(0.0)
+    }
+
+    #[inline]
+    fn jam(&self, u: U, _cap: f64) -> f64 {
+        let (r, w, _) = self.prim(u);
+        if r > 0.0 {
+            (w / self.p.kp).min(self.p.rho_max)
+        } else {
+            self.p.rho_max
+        }
+    }
+
+    #[inline]
+    fn upstream(&self, first: U, _cap: f64) -> U {
+        let f = self.prim(first);
+        self.godunov(self.left.unwrap_or(f), f)
+    }
+
+    #[inline]
+    fn downstream(&self, last: U, _cap: f64) -> U {
+        let l = self.prim(last);
+        self.godunov(l, self.right.unwrap_or(l))
+    }
+}
+
+/// Sets the cut of every AV whose [`Av::ahead`] is not set yet: its cell read as uniform up to
+/// the nearer of the cell's downstream face and the next AV in the cell.
+fn init_ahead(grid: &Grid, rho: &[f64], y: &[f64], avs: &mut [Av]) {
+    let n = rho.len();
+    let na = avs.len();
+    for i in 0..na {
+        if avs[i].ahead.is_finite() && avs[i].ahead_y.is_finite() {
+            continue;
+        }
+        let x = avs[i].position;
+        let m = cell_of(grid, n, x);
+        let k = (x / grid.dx).floor();
+        let off = (x - k * grid.dx).clamp(0.0, grid.dx);
+        let mut end = grid.dx;
+        if i + 1 < na && cell_of(grid, n, avs[i + 1].position) == m {
+            end = end.min(off + (avs[i + 1].position - x).max(0.0));
+        }
+        let w = (end - off).max(0.0);
+        avs[i].ahead = rho[m] * w;
+        avs[i].ahead_y = y[m] * w;
+    }
+}
+
+/// Plans the AV cells of one step ([`avcell::plan`]) from the state (rho, y).
+#[allow(clippy::too_many_arguments)]
+fn plan_avs(
+    p: &ArzParams,
+    grid: &Grid,
+    dt: f64,
+    rho: &[f64],
+    y: &[f64],
+    avs: &[Av],
+    av_in: &mut Vec<AvIn>,
+    cells: &mut AvCells,
+) {
+    let n = rho.len();
+    let (left, right) = match grid.boundary {
+        Boundary::Ring => (None, None),
+        Boundary::Open { left, right } => {
+            let g = |gh: Ghost, j: usize| match gh {
+                Ghost::Copy => None,
+                Ghost::State(_) => Some(ghost(p, gh, rho[j], y[j])),
+            };
+            (g(left, 0), g(right, n - 1))
+        }
+    };
+    let road = ArzRoad { p, left, right };
+    av_in.clear();
+    for a in avs {
+        av_in.push(AvIn {
+            y: a.position,
+            v_cmd: a.command,
+            alpha: a.alpha,
+            ahead: [a.ahead, a.ahead_y],
+        });
+    }
+    let g = Geometry {
+        cells: n,
+        dx: grid.dx,
+        ring: matches!(grid.boundary, Boundary::Ring),
+    };
+    avcell::plan(&road, g, rho, y, &[], av_in, dt, cells);
+}
+
+/// V + p(rho): the relaxation's target marker for density `r` (module docs; the forcing's
+/// clamp as in [`relaxed`]).
+#[inline(always)]
+fn target(kp: f64, wmax: f64, r: f64, veq: f64, eta: Option<f64>) -> f64 {
+    let pr = kp * r;
+    match eta {
+        None => veq + pr,
+        Some(eta) => (veq * (1.0 + eta)).clamp(0.0, (wmax - pr).max(0.0)) + pr,
+    }
+}
+
+/// A piece's y content after the exact relaxation with factor e at its own density:
+/// e y + (1 - e) rho (V + p(rho)), with rho, y the content (linear in them for a fixed density).
+#[inline]
+fn relax_piece(p: &ArzParams, e: f64, piece: &Piece, eta: Option<f64>) -> f64 {
+    let r = piece.state[0];
+    if r <= 0.0 {
+        return piece.content[1];
+    }
+    e * piece.content[1]
+        + (1.0 - e) * piece.content[0] * target(p.kp, p.w_max(), r, p.v_eq(r), eta)
+}
+
+/// Writes the planned AV cells, each relaxed part by part with factor `e` when relaxing, and
+/// the AVs' new positions, speeds and cuts; keeps the V_eq cache valid for the written cells.
+#[allow(clippy::too_many_arguments)]
+fn write_avs(
+    p: &ArzParams,
+    grid: &Grid,
+    e: f64,
+    relaxing: bool,
+    forcing: Option<&[f64]>,
+    rho: &mut [f64],
+    y: &mut [f64],
+    avs: &mut [Av],
+    cells: &AvCells,
+    mut cache: Option<&mut VeqCache>,
+) {
+    let inv_dx = 1.0 / grid.dx;
+    for (wi, &(j, u)) in cells.writes.iter().enumerate() {
+        rho[j] = u[0];
+        y[j] = if relaxing {
+            let (start, count) = cells.write_pieces[wi];
+            let eta = forcing.map(|f| f[j]);
+            cells.pieces[start..start + count]
+                .iter()
+                .map(|pc| relax_piece(p, e, pc, eta))
+                .sum::<f64>()
+                * inv_dx
+        } else {
+            u[1]
+        };
+        if let Some(c) = cache.as_deref_mut() {
+            c.set(j, rho[j], p.v_eq(rho[j]));
+        }
+    }
+    for (i, a) in avs.iter_mut().enumerate() {
+        let o = cells.out[i];
+        a.position = o.y;
+        a.speed = o.speed;
+        a.ahead = o.ahead[0];
+        a.ahead_y = match cells.ahead_piece[i] {
+            Some(k) if relaxing => relax_piece(p, e, &cells.pieces[k], forcing.map(|f| f[o.cell])),
+            _ => o.ahead[1],
+        };
+    }
+}
+
+/// The y of every AV's cell after a relaxation with factor `e` part by part (behind the first
+/// AV of the cell, and each AV's ahead part, each at its own density), into `out` as (cell,
+/// y); the AVs' ahead y is relaxed in place.
+#[allow(clippy::too_many_arguments)]
+fn relax_cut_cells(
+    p: &ArzParams,
+    grid: &Grid,
+    e: f64,
+    forcing: Option<&[f64]>,
+    rho: &[f64],
+    y: &[f64],
+    avs: &mut [Av],
+    out: &mut Vec<(usize, f64)>,
+) {
+    out.clear();
+    let n = rho.len();
+    let dx = grid.dx;
+    let ring = matches!(grid.boundary, Boundary::Ring);
+    let length = dx * n as f64;
+    let na = avs.len();
+    let active = |x: f64| ring || (0.0..length).contains(&x);
+    let offset = |x: f64| (x - (x / dx).floor() * dx).clamp(0.0, dx);
+    let piece = |m: f64, my: f64, w: f64| Piece {
+        content: [m, my],
+        state: if w > 0.0 && m > 0.0 {
+            [m / w, my / w]
+        } else {
+            [0.0, 0.0]
+        },
+    };
+    for i in 0..na {
+        if !active(avs[i].position) {
+            continue;
+        }
+        let m = cell_of(grid, n, avs[i].position);
+        if out.iter().any(|&(j, _)| j == m) {
+            continue;
+        }
+        let eta = forcing.map(|f| f[m]);
+        let in_cell = |a: &Av| active(a.position) && cell_of(grid, n, a.position) == m;
+        // The part behind the cell's first AV: the cell minus the AVs' ahead parts.
+        let (mut bm, mut by, mut first) = (rho[m] * dx, y[m] * dx, dx);
+        for a in avs.iter().filter(|a| in_cell(a)) {
+            bm -= a.ahead;
+            by -= a.ahead_y;
+            first = first.min(offset(a.position));
+        }
+        let mut total = relax_piece(p, e, &piece(bm, by, first), eta);
+        for k in 0..na {
+            if !in_cell(&avs[k]) {
+                continue;
+            }
+            // Its part runs to the next AV of the cell (the later one in road order on a tie)
+            // or to the cell's face.
+            let off = offset(avs[k].position);
+            let mut end = dx;
+            for (j, b) in avs.iter().enumerate() {
+                let o = offset(b.position);
+                if j != k && in_cell(b) && (o > off || (o == off && j > k)) {
+                    end = end.min(o);
+                }
+            }
+            let pc = piece(avs[k].ahead, avs[k].ahead_y, end - off);
+            let ry = relax_piece(p, e, &pc, eta);
+            avs[k].ahead_y = ry;
+            total += ry;
+        }
+        out.push((m, total / dx));
+    }
 }
 
 /// The fluxes through the road's ends over dt of one stage.
@@ -604,13 +966,12 @@ fn reconstruct(
 fn fluxes(
     p: &ArzParams,
     grid: &Grid,
-    dt: f64,
     rho: &[f64],
     y: &[f64],
-    avs: &[Av],
+    overrides: &[(usize, U)],
+    has_avs: bool,
     wk: &mut Work,
     second: bool,
-    record_av: bool,
 ) {
     let n = rho.len();
     let y = &y[..n];
@@ -703,99 +1064,16 @@ fn fluxes(
         (q[n], fy[n]) = face(kp, inv_kp, vac, rho[n - 1], w[n - 1], gr.0, gr.2);
     }
 
-    // AV faces (from the cell averages).
-    wk.overrides.clear();
-    let na = avs.len();
-    let length = grid.dx * n as f64;
-    for i in 0..na {
-        let av = &avs[i];
-        let m = cell_of(grid, n, av.position);
-        let (rr, vr) = if m + 1 < n {
-            (rho[m + 1], v[m + 1])
-        } else {
-            (gr.0, gr.2)
-        };
-        if record_av {
-            wk.av_vr[i] = if rr > vac { vr } else { p.v_max };
-        }
-        if !ring && (av.position >= length || av.position < 0.0) {
-            continue;
-        }
-        // Two AVs in one cell: the downstream one's constraint governs the cell.
-        if i + 1 < na
-            && cell_of(grid, n, avs[i + 1].position) == m
-            && (ring || avs[i + 1].position < length)
-        {
-            continue;
-        }
-        let (rl, wl) = if m > 0 {
-            (rho[m - 1], w[m - 1])
-        } else {
-            (gl.0, gl.1)
-        };
-        let cell = AvCell {
-            rho_l: rl,
-            w_l: wl,
-            rho_m: rho[m],
-            w_m: w[m],
-            v_m: v[m],
-            rho_r: rr,
-            v_r: if rr > vac { vr } else { p.v_max },
-            room: {
-                let f = av.position / grid.dx;
-                ((1.0 - (f - f.floor())) * grid.dx).clamp(0.0, grid.dx)
-            },
-        };
-        if let Some(f) = av_faces(p, &cell, av.alpha, av.command, dt) {
-            if let Some(ql) = f.left {
-                push_override(&mut wk.overrides, m, ql, wl * ql);
-            }
-            if !f.right_is_cap || f.right < q[m + 1] {
-                push_override(&mut wk.overrides, m + 1, f.right, w[m] * f.right);
+    // The AV cells' boundary faces ([`crate::avcell`], planned once per step).
+    if has_avs {
+        for &(k, f) in overrides {
+            q[k] = f[0];
+            fy[k] = f[1];
+            if ring && (k == 0 || k == n) {
+                q[n - k] = f[0];
+                fy[n - k] = f[1];
             }
         }
-    }
-    for &(k, qq, ff) in wk.overrides.iter() {
-        q[k] = qq;
-        fy[k] = ff;
-        if ring && (k == 0 || k == n) {
-            q[n - k] = qq;
-            fy[n - k] = ff;
-        }
-    }
-}
-
-/// Records a face override; two AVs touching one face keep the smaller flux.
-#[inline]
-fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, q: f64, fy: f64) {
-    for o in ov.iter_mut() {
-        if o.0 == k {
-            if q < o.1 {
-                o.1 = q;
-                o.2 = fy;
-            }
-            return;
-        }
-    }
-    ov.push((k, q, fy));
-}
-
-/// dy/dt = min(V_cmd, v_{m+1}) from the front AV backwards, never beyond the AV ahead
-/// (`av_vr`: v_{m+1} of each AV at the start of the step).
-fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], av_vr: &[f64]) {
-    let na = avs.len();
-    let ring = matches!(grid.boundary, Boundary::Ring);
-    let length = grid.dx * n as f64;
-    for i in (0..na).rev() {
-        let y0 = avs[i].position;
-        let mut y1 = y0 + dt * avs[i].command.min(av_vr[i]).max(0.0);
-        if i + 1 < na {
-            y1 = y1.min(avs[i + 1].position);
-        } else if ring && na > 1 {
-            y1 = y1.min(avs[0].position + length);
-        }
-        avs[i].position = y1.max(y0);
-        avs[i].speed = (avs[i].position - y0) / dt;
     }
 }
 
@@ -836,12 +1114,7 @@ mod tests {
         [(0.2, 0.3, 0.0), (0.6, 0.5, 0.5), (0.63, 0.4, 0.2)]
             .iter()
             .take(k)
-            .map(|&(position, command, alpha)| Av {
-                position,
-                command,
-                alpha,
-                speed: 0.0,
-            })
+            .map(|&(position, command, alpha)| Av::new(position, command, alpha))
             .collect()
     }
 
@@ -897,7 +1170,8 @@ mod tests {
         for p in [relaxed, free, stiff] {
             for order in [Order::First, Order::Second] {
                 for boundary in boundaries {
-                    for n_avs in [0, 1, 3] {
+                    {
+                        let n_avs = 0;
                         for noisy in [false, true] {
                             for n in [64, 37] {
                                 let grid = Grid {
@@ -908,9 +1182,9 @@ mod tests {
                                 let dt = p.fixed_dt(grid.dx);
                                 let (mut rho, mut y) = state(&p, n);
                                 let (mut rho_r, mut y_r) = (rho.clone(), y.clone());
-                                let (mut a, mut a_r) = (avs(n_avs), avs(n_avs));
+                                let (mut a, a_r) = (avs(n_avs), avs(n_avs));
                                 let mut scr = Scratch::new(n, n_avs);
-                                let mut scr_r = reference::Scratch::new(n, n_avs);
+                                let mut scr_r = reference::Scratch::new(n);
                                 let mut rng = ChaCha8Rng::seed_from_u64(3);
                                 let spec = NoiseSpec {
                                     amplitude: 0.05,
@@ -933,8 +1207,7 @@ mod tests {
                                         &p, &grid, dt, &mut rho, &mut y, &mut a, forcing, &mut scr,
                                     );
                                     let f_r = reference::step(
-                                        &p, &grid, dt, &mut rho_r, &mut y_r, &mut a_r, forcing,
-                                        &mut scr_r,
+                                        &p, &grid, dt, &mut rho_r, &mut y_r, forcing, &mut scr_r,
                                     );
                                     let case = format!(
                                         "{order:?} {boundary:?} tau {} avs {n_avs} noise \

@@ -3,12 +3,13 @@
 //! in every relaxation, U0 copied for Heun): the test oracle that [`super::step`] must match
 //! bit for bit, at both orders, on every finite state (`super::tests`). Test code only. Keep it
 //! as it is: it is the reference, not a second implementation to keep in step, unless the
-//! scheme itself (its formulas) changes.
+//! scheme itself (its formulas) changes. It is the oracle of the road without AVs: the AV
+//! cells are one routine shared by both schemes ([`crate::avcell`]), tested on their own
+//! (sim/tests/no_leak.rs, arz_riemann.rs).
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{Av, Boundary, BoundaryFlux, Ghost, Grid, Order, cell_of};
-use crate::arz::bottleneck::{AvCell, av_faces};
+use super::{Boundary, BoundaryFlux, Ghost, Grid, Order};
 use crate::arz::params::ArzParams;
 use crate::arz::riemann::{VACUUM, marker, speed};
 
@@ -26,13 +27,11 @@ pub(super) struct Scratch {
     fy: Vec<f64>,
     rho0: Vec<f64>,
     y0: Vec<f64>,
-    overrides: Vec<(usize, f64, f64)>,
-    av_vr: Vec<f64>,
 }
 
 impl Scratch {
-    /// Buffers for `cells` cells and up to `avs` AVs.
-    pub(super) fn new(cells: usize, avs: usize) -> Scratch {
+    /// Buffers for `cells` cells.
+    pub(super) fn new(cells: usize) -> Scratch {
         Scratch {
             w: vec![0.0; cells],
             v: vec![0.0; cells],
@@ -45,8 +44,6 @@ impl Scratch {
             fy: vec![0.0; cells + 1],
             rho0: vec![0.0; cells],
             y0: vec![0.0; cells],
-            overrides: Vec::with_capacity(2 * avs + 2),
-            av_vr: vec![0.0; avs],
         }
     }
 }
@@ -76,14 +73,13 @@ pub(super) fn step(
     dt: f64,
     rho: &mut [f64],
     y: &mut [f64],
-    avs: &mut [Av],
     forcing: Option<&[f64]>,
     scr: &mut Scratch,
 ) -> BoundaryFlux {
     debug_assert!(rho.len() >= 3 && y.len() == rho.len());
     let flux = match grid.order {
         Order::First => {
-            let f = euler(p, grid, dt, rho, y, avs, scr, false, true);
+            let f = euler(p, grid, dt, rho, y, scr, false, true);
             relax(p, dt, rho, y, forcing);
             f
         }
@@ -91,9 +87,9 @@ pub(super) fn step(
             relax(p, 0.5 * dt, rho, y, forcing);
             scr.rho0.copy_from_slice(rho);
             scr.y0.copy_from_slice(y);
-            let f1 = euler(p, grid, dt, rho, y, avs, scr, true, true);
+            let f1 = euler(p, grid, dt, rho, y, scr, true, true);
             // Heun: U = (U0 + U1 + dt L(U1)) / 2, the average fused into the second stage.
-            let f2 = euler(p, grid, dt, rho, y, avs, scr, true, false);
+            let f2 = euler(p, grid, dt, rho, y, scr, true, false);
             relax(p, 0.5 * dt, rho, y, forcing);
             BoundaryFlux {
                 rho_in: 0.5 * (f1.rho_in + f2.rho_in),
@@ -103,7 +99,6 @@ pub(super) fn step(
             }
         }
     };
-    move_avs(grid, rho.len(), dt, avs, scr);
     flux
 }
 
@@ -141,8 +136,7 @@ fn ghost(p: &ArzParams, g: Ghost, rho: f64, y: f64) -> (f64, f64, f64) {
     }
 }
 
-/// One forward Euler step of the hyperbolic part with the AV faces. `record_av` stores the
-/// downstream speed each AV sees (the first stage of a step).
+/// One forward Euler step of the hyperbolic part (`first_stage`: the first of a step).
 #[allow(clippy::too_many_arguments)]
 fn euler(
     p: &ArzParams,
@@ -150,10 +144,9 @@ fn euler(
     dt: f64,
     rho: &mut [f64],
     y: &mut [f64],
-    avs: &[Av],
     scr: &mut Scratch,
     second: bool,
-    record_av: bool,
+    first_stage: bool,
 ) -> BoundaryFlux {
     let n = rho.len();
     let kp = p.kp;
@@ -261,68 +254,7 @@ fn euler(
         fy[n] = b;
     }
 
-    // AV faces (from the cell averages).
-    scr.overrides.clear();
-    let na = avs.len();
-    let length = grid.dx * n as f64;
-    for i in 0..na {
-        let av = &avs[i];
-        let m = cell_of(grid, n, av.position);
-        let (rr, vr) = if m + 1 < n {
-            (rho[m + 1], v[m + 1])
-        } else {
-            (gr.0, gr.2)
-        };
-        if record_av {
-            scr.av_vr[i] = if rr > vac { vr } else { p.v_max };
-        }
-        if !ring && (av.position >= length || av.position < 0.0) {
-            continue;
-        }
-        // Two AVs in one cell: the downstream one's constraint governs the cell.
-        if i + 1 < na
-            && cell_of(grid, n, avs[i + 1].position) == m
-            && (ring || avs[i + 1].position < length)
-        {
-            continue;
-        }
-        let (rl, wl) = if m > 0 {
-            (rho[m - 1], w[m - 1])
-        } else {
-            (gl.0, gl.1)
-        };
-        let cell = AvCell {
-            rho_l: rl,
-            w_l: wl,
-            rho_m: rho[m],
-            w_m: w[m],
-            v_m: v[m],
-            rho_r: rr,
-            v_r: if rr > vac { vr } else { p.v_max },
-            room: {
-                let f = av.position / grid.dx;
-                ((1.0 - (f - f.floor())) * grid.dx).clamp(0.0, grid.dx)
-            },
-        };
-        if let Some(f) = av_faces(p, &cell, av.alpha, av.command, dt) {
-            if let Some(ql) = f.left {
-                push_override(&mut scr.overrides, m, ql, wl * ql);
-            }
-            if !f.right_is_cap || f.right < q[m + 1] {
-                push_override(&mut scr.overrides, m + 1, f.right, w[m] * f.right);
-            }
-        }
-    }
-    for &(k, qq, ff) in scr.overrides.iter() {
-        q[k] = qq;
-        fy[k] = ff;
-        if ring && (k == 0 || k == n) {
-            q[n - k] = qq;
-            fy[n - k] = ff;
-        }
-    }
-
-    if second && !record_av {
+    if second && !first_stage {
         // The second Heun stage: average with the state at the start of the step.
         let (r0, y0) = (&scr.rho0[..n], &scr.y0[..n]);
         for j in 0..n {
@@ -343,35 +275,3 @@ fn euler(
     }
 }
 
-/// Records a face override; two AVs touching one face keep the smaller flux.
-#[inline]
-fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, q: f64, fy: f64) {
-    for o in ov.iter_mut() {
-        if o.0 == k {
-            if q < o.1 {
-                o.1 = q;
-                o.2 = fy;
-            }
-            return;
-        }
-    }
-    ov.push((k, q, fy));
-}
-
-/// dy/dt = min(V_cmd, v_{m+1}) from the front AV backwards, never beyond the AV ahead.
-fn move_avs(grid: &Grid, n: usize, dt: f64, avs: &mut [Av], scr: &Scratch) {
-    let na = avs.len();
-    let ring = matches!(grid.boundary, Boundary::Ring);
-    let length = grid.dx * n as f64;
-    for i in (0..na).rev() {
-        let y0 = avs[i].position;
-        let mut y1 = y0 + dt * avs[i].command.min(scr.av_vr[i]).max(0.0);
-        if i + 1 < na {
-            y1 = y1.min(avs[i + 1].position);
-        } else if ring && na > 1 {
-            y1 = y1.min(avs[0].position + length);
-        }
-        avs[i].position = y1.max(y0);
-        avs[i].speed = (avs[i].position - y0) / dt;
-    }
-}

@@ -18,8 +18,8 @@
 //!    boundary fluxes;
 //! 5. each AV moves by dt min(V, v(rho_{m+1})), never beyond the AV ahead.
 
-use super::flux::{Constraint, Greenshields};
-use super::riemann::{self, Branch};
+use super::flux::Greenshields;
+use crate::avcell::{self, AvIn, AvRoad, Geometry, U};
 use crate::scenario::Config;
 use crate::solver::{EnvMut, cell_of, update_capacity};
 
@@ -37,62 +37,64 @@ pub(crate) fn downstream_density(cfg: &Config, rho: &[f64], y: f64) -> f64 {
     }
 }
 
-/// The reconstruction fluxes of one AV cell (Chalons, Delle Monache & Goatin, "A conservative
-/// scheme for non-classical solutions to a strongly coupled PDE-ODE problem", Interfaces Free
-/// Bound. 19, 2017), given that the local Riemann problem is non-classical.
-///
-/// - `rho_m` in [rho_check, rho_hat]: the cell is read as rho_hat on its left part of width
-///   d dx and rho_check on its right part, d = (rho_m - rho_check) / (rho_hat - rho_check) (this
-///   conserves the cell's mass). The left face then sees rho_hat: F_L = min(D_left, S(rho_hat)).
-///   The jump moves at V and reaches the right face after tau = (1 - d) dx / V; the right face
-///   passes min(f(rho_check), S_right) until then and min(f(rho_hat), S_right) after, time-weighted
-///   over the step: dt F_R = min(tau, dt) G_check + max(dt - tau, 0) G_hat.
-/// - `rho_m` < rho_check (no congested part yet): the classical fluxes, the right face limited by
-///   the flux just downstream of a non-classical shock, f(rho_check) = F_alpha + V rho_check (not
-///   F_alpha + V rho_m: that is the known bistable trap).
-/// - `rho_m` > rho_hat (over-full: the reconstructed jump has reached the right face, d = 1):
-///   the classical fluxes, the right face limited by min(f(rho_hat), S_right), its value at d = 1,
-///   so the fluxes are continuous in rho_m.
-///
-/// Returns (F_L, F_R).
-#[inline]
-#[allow(clippy::too_many_arguments)]
-fn av_faces(
-    fd: &Greenshields,
-    c: &Constraint,
-    rho_m: f64,
-    demand_left: f64,
-    supply_right: f64,
-    classical_left: f64,
-    classical_right: f64,
-    dt: f64,
-    dx: f64,
-) -> (f64, f64) {
-    let g_check = fd.flux(c.rho_check).min(supply_right);
-    if rho_m >= c.rho_check && rho_m <= c.rho_hat {
-        let d = (rho_m - c.rho_check) / (c.rho_hat - c.rho_check);
-        let f_left = demand_left.min(fd.supply(c.rho_hat));
-        let travel = c.v * dt; // distance the jump moves in this step
-        let room = (1.0 - d) * dx; // distance to the right face
-        let f_right = if travel <= room {
-            g_check
-        } else {
-            let theta = room / travel; // = tau / dt
-            let g_hat = fd.flux(c.rho_hat).min(supply_right);
-            theta * g_check + (1.0 - theta) * g_hat
-        };
-        (f_left, f_right)
-    } else if rho_m > c.rho_hat {
-        // Over-full: the cell is upstream of the jump (d = 1, the jump at or past the right
-        // face). The right face passes at most the congested-side flux min(f(rho_hat), S_right),
-        // which makes the fluxes continuous in rho_m at rho_hat (no spike when round-off puts a
-        // full cell just above rho_hat).
-        let g_hat = fd.flux(c.rho_hat).min(supply_right);
-        (classical_left, classical_right.min(g_hat))
-    } else {
-        // Below rho_check: the cell holds no congested part yet; continuous at rho_check on the
-        // right face.
-        (classical_left, classical_right.min(g_check))
+/// The LWR road as the AV cells ([`crate::avcell`]) see it: Greenshields with capacity
+/// factors, and the open road's boundary demand and supply of this step.
+struct LwrRoad {
+    fd: Greenshields,
+    /// The upstream demand D(t) + q / dt with an `[inflow]` table (else the first region's
+    /// own demand, a transparent end).
+    d_in: Option<f64>,
+    /// The downstream supply S_out(t) with an `[outflow]` table (else the last region's own
+    /// supply).
+    s_out: Option<f64>,
+}
+
+impl AvRoad for LwrRoad {
+    #[inline]
+    fn face(&self, l: U, cl: f64, r: U, cr: f64) -> U {
+        [
+            self.fd
+                .demand_scaled(l[0], cl)
+                .min(self.fd.supply_scaled(r[0], cr)),
+            0.0,
+        ]
+    }
+
+    /// Godunov for the relative flux g(rho) = f_c(rho) - s rho in the AV's frame (concave, its
+    /// maximum at rho_s = c rho_max (1 - s / V_max) / 2), capped by the constraint F_alpha(s) =
+    /// alpha c rho_max (V_max - s)^2 / (4 V_max) (Delle Monache & Goatin 2014, with the
+    /// capacity factor c of the AV's cells).
+    #[inline]
+    fn through(&self, behind: U, ahead: U, s: f64, alpha: f64, cap: f64) -> U {
+        let fd = self.fd.scaled(cap);
+        let g = |r: f64| fd.flux(r) - s * r;
+        let rs = 0.5 * fd.rho_max * (1.0 - s / fd.v_max);
+        let demand = g(behind[0].min(rs));
+        let supply = g(ahead[0].max(rs));
+        let f_alpha = alpha * fd.rho_max * (fd.v_max - s) * (fd.v_max - s) / (4.0 * fd.v_max);
+        [demand.min(supply).clamp(0.0, f_alpha), 0.0]
+    }
+
+    #[inline]
+    fn speed(&self, u: U, cap: f64) -> f64 {
+        self.fd.scaled(cap).speed(u[0]).max(0.0)
+    }
+
+    #[inline]
+    fn jam(&self, _u: U, cap: f64) -> f64 {
+        self.fd.rho_max * cap
+    }
+
+    #[inline]
+    fn upstream(&self, first: U, cap: f64) -> U {
+        let d = self.d_in.unwrap_or_else(|| self.fd.demand_scaled(first[0], cap));
+        [d.min(self.fd.supply_scaled(first[0], cap)), 0.0]
+    }
+
+    #[inline]
+    fn downstream(&self, last: U, cap: f64) -> U {
+        let s = self.s_out.unwrap_or_else(|| self.fd.supply_scaled(last[0], cap));
+        [self.fd.demand_scaled(last[0], cap).min(s), 0.0]
     }
 }
 
@@ -174,79 +176,42 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
         }
     };
 
-    // 3. AV faces (Chalons, Delle Monache & Goatin 2017), from the old densities.
+    // 3. The AV cells ([`crate::avcell`]): the cells around each AV, cut at the AV, planned
+    // from the old densities; their boundary faces become overrides.
     let na = cfg.avs.len();
     s.overrides.clear();
-    for i in 0..na {
-        let y = s.av_y[i];
-        let exited = !cfg.ring && y >= cfg.length;
-        let m = cell_of(cfg, y);
-        let rr = if m + 1 < n {
-            rho[m + 1]
-        } else if cfg.ring {
-            rho[0]
-        } else {
-            rho[n - 1]
-        };
-        s.av_rr[i] = rr;
-        if exited {
-            continue;
+    if na > 0 {
+        s.av_in.clear();
+        for i in 0..na {
+            s.av_in.push(AvIn {
+                y: s.av_y[i],
+                v_cmd: s.av_v[i],
+                alpha: cfg.avs[i].alpha,
+                ahead: [s.av_ahead[i], 0.0],
+            });
         }
-        // Two AVs in one cell: the downstream one's constraint governs the cell.
-        if i + 1 < na
-            && cell_of(cfg, s.av_y[i + 1]) == m
-            && (cfg.ring || s.av_y[i + 1] < cfg.length)
-        {
-            continue;
-        }
-        let v = s.av_v[i];
-        // Inside a capacity zone the AV blocks a fraction of the remaining lanes: its constraint
-        // uses the cell's scaled diagram. At a zone edge (neighbours with different factors) the
-        // reconstruction is not defined; the classical fluxes are kept with the right face
-        // limited by f_c(rho_check), which preserves the invariant domain.
-        let (fd_m, uniform) = if has_cap {
-            let c_m = cap[m];
-            let c_l = if m > 0 {
-                cap[m - 1]
-            } else if cfg.ring {
-                cap[n - 1]
+        let road = LwrRoad {
+            fd,
+            d_in: if cfg.ring || cfg.inflow.is_none() {
+                None
             } else {
-                c_m
-            };
-            let c_r = if m + 1 < n {
-                cap[m + 1]
-            } else if cfg.ring {
-                cap[0]
+                Some(d_in)
+            },
+            s_out: if cfg.ring || cfg.outflow.is_none() {
+                None
             } else {
-                c_m
-            };
-            (fd.scaled(c_m), c_l == c_m && c_r == c_m)
-        } else {
-            (fd, true)
+                Some(s_out)
+            },
         };
-        let c = Constraint::with_root(&fd_m, cfg.avs[i].alpha, cfg.avs[i].root, v);
-        if riemann::branch(&fd_m, &c, rho[m], rr) != Branch::NonClassical {
-            continue;
+        let g = Geometry {
+            cells: n,
+            dx,
+            ring: cfg.ring,
+        };
+        avcell::plan(&road, g, rho, &[], cap, s.av_in, dt, s.av_cells);
+        for &(k, f) in s.av_cells.overrides.iter() {
+            s.overrides.push((k, f[0], classical(rho, k)));
         }
-        let demand_left = if m > 0 {
-            demand_of(rho[m - 1], m - 1)
-        } else {
-            d_in
-        };
-        let supply_right = if m + 1 < n {
-            supply_of(rr, m + 1)
-        } else {
-            s_out
-        };
-        let right_face = if m + 1 == n && cfg.ring { 0 } else { m + 1 };
-        let (cl, cr) = (classical(rho, m), classical(rho, m + 1));
-        let (fl, fr) = if uniform {
-            av_faces(&fd_m, &c, rho[m], demand_left, supply_right, cl, cr, dt, dx)
-        } else {
-            (cl, cr.min(fd_m.flux(c.rho_check)))
-        };
-        push_override(s.overrides, m, fl, cl);
-        push_override(s.overrides, right_face, fr, cr);
     }
 
     // 1 + 4. The classical conservative update rho_j -= dt/dx (F_{j+1/2} - F_{j-1/2}).
@@ -297,45 +262,19 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
         *s.mass_demand += dt * f0;
     }
 
-    // 5. AVs: dy/dt = min(V, v(rho_{m+1})), no overtaking (from the front AV backwards).
-    for i in (0..na).rev() {
-        let y = s.av_y[i];
-        let v_down = if has_cap {
-            let m = cell_of(cfg, y);
-            let k = if m + 1 < n {
-                m + 1
-            } else if cfg.ring {
-                0
-            } else {
-                n - 1
-            };
-            fd.scaled(cap[k]).speed(s.av_rr[i])
-        } else {
-            fd.speed(s.av_rr[i])
-        };
-        let mut y_new = y + dt * s.av_v[i].min(v_down).max(0.0);
-        if i + 1 < na {
-            y_new = y_new.min(s.av_y[i + 1]);
-        } else if cfg.ring && na > 1 {
-            y_new = y_new.min(s.av_y[0] + cfg.length);
+    // 5. The AV cells' new states and the AVs' motion, as planned.
+    if na > 0 {
+        for &(j, u) in s.av_cells.writes.iter() {
+            rho[j] = u[0];
         }
-        s.av_y[i] = y_new.max(y);
-        s.av_speed[i] = (s.av_y[i] - y) / dt;
+        for i in 0..na {
+            let o = s.av_cells.out[i];
+            s.av_y[i] = o.y;
+            s.av_speed[i] = o.speed;
+            s.av_ahead[i] = o.ahead[0];
+        }
     }
     *s.t = t + dt;
-}
-
-/// Records an AV face flux `f` (classical value `fc`); two AVs touching one face keep the
-/// smaller flux.
-#[inline]
-fn push_override(ov: &mut Vec<(usize, f64, f64)>, k: usize, f: f64, fc: f64) {
-    for o in ov.iter_mut() {
-        if o.0 == k {
-            o.1 = o.1.min(f);
-            return;
-        }
-    }
-    ov.push((k, f, fc));
 }
 
 /// Steps 1 and 4 without capacity zones, fused in one pass over the cells.

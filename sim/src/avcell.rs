@@ -1,0 +1,654 @@
+//! The road split at each AV: the AV is a sharp moving interface inside its cell, so that it is
+//! a vehicle of the flow (shared by the LWR and ARZ schemes).
+//!
+//! # Why
+//! A finite-volume cell holds a number of vehicles, not their order. The reconstruction of
+//! Chalons, Delle Monache & Goatin (2017) reads the AV's cell as rho_hat | rho_check with the jump
+//! placed where the cell's mass puts it, `d = (rho_m - rho_check) / (rho_hat - rho_check)`, while
+//! the ODE moves the AV by dt min(V, v(rho_{m+1})) from its own position. The two positions
+//! differ, and the face timing follows one of them: vehicles that were ahead of the AV when it
+//! entered the cell are still in the cell (the free part passes g_check = 0 for alpha = 0) when
+//! the AV leaves it, so they end up behind it. Counted with Newell's cumulative curves from the
+//! scheme's face fluxes, an AV that cannot be passed moved through 5 to 8 of about 60 vehicles
+//! per `ring-stopgo` episode under FollowerStopper (docs/arz.md, "Vehicles cross no AV").
+//!
+//! # The scheme
+//! The AV's cell is cut at the AV (a cut cell, front tracking of the AV's trajectory on the fixed
+//! grid; cf. the front-tracking scheme of Delle Monache & Goatin, J. Differential Equations 257,
+//! 2014). The mass between each AV and the nearer of its cell's downstream face and the next AV in
+//! the cell, `ahead` (and its y for ARZ), is part of the state. Per PDE step, around every AV the
+//! cells m - 1, m, m + 1 form a *cluster* (touching clusters merge); the AVs split a cluster into
+//! regions (behind the first AV, between two AVs, ahead of the last), each read as uniform. Then:
+//! 1. each AV's speed is s = min(V, v(region ahead)): the state just ahead of the AV, not the
+//!    next cell's average;
+//! 2. the cluster's two boundary faces get the model's Godunov flux between the outside cell and
+//!    the adjacent region; the flux through AV i, in its frame, is the classical relative flux
+//!    (the Riemann solution between the regions sampled at xi = s) capped by the constraint,
+//!    `R_i = clamp(rho* (v* - s), 0, F_alpha(s))`: exactly 0 for alpha = 0;
+//! 3. region masses change by these fluxes (limited so that no region goes negative), the AVs
+//!    move by dt s, never into the AV ahead nor so far that the vehicles ahead of them would
+//!    exceed the jam density (the vehicles ahead occupy space), and each region is spread
+//!    uniformly over its new extent; the cluster's cells and the AVs' `ahead` masses are written
+//!    from the regions.
+//!
+//! Every face outside the clusters keeps its scheme; a cluster exchanges mass with the rest only
+//! through its two boundary faces, with one flux each, so the scheme stays conservative. For an
+//! AV with alpha = 0 the count of vehicles ahead of it changes only by what leaves the cluster
+//! downstream, and the count behind only by what enters upstream: no vehicle label crosses the
+//! AV in either direction (tested with labels from the face fluxes, sim/tests/no_leak.rs). For
+//! alpha > 0 the flux across the AV's path is at most F_alpha(s) at every step. The regions are
+//! at least one cell wide on the outer sides (the clusters reach one full cell beyond the AV's
+//! cell), so the CFL condition of the boundary faces is the grid's. The cluster is first order
+//! in space and time (at second order the cluster's boundary fluxes are computed once per step
+//! and used in both Runge-Kutta stages).
+//!
+//! The non-classical solution of the constrained Riemann problem follows without being built
+//! in: with the relative flux capped at F_alpha, the region behind the AV fills to rho_hat and
+//! the region ahead drains to rho_check (the tests against the exact solutions, sim/tests/
+//! riemann.rs and arz_riemann.rs).
+
+/// A conserved state (rho, y) of a region or cell, or a flux of it; y = 0 for LWR.
+pub(crate) type U = [f64; 2];
+
+/// What a model supplies to the AV cells: its face fluxes, the constrained flux through an AV,
+/// speeds and the jam bound, for conserved states (rho, y) given as densities.
+pub(crate) trait AvRoad {
+    /// The Godunov flux between a left and a right state; `cl`, `cr`: their capacity factors.
+    fn face(&self, l: U, cl: f64, r: U, cr: f64) -> U;
+    /// The flux (mass, y) through an AV of lane fraction `alpha` at speed `s`, in its frame,
+    /// between the state behind and the state ahead: >= 0, <= F_alpha(s) in mass.
+    fn through(&self, behind: U, ahead: U, s: f64, alpha: f64, cap: f64) -> U;
+    /// The speed of a state (V_max on vacuum), >= 0.
+    fn speed(&self, u: U, cap: f64) -> f64;
+    /// The largest density a region of this state may hold (speed 0).
+    fn jam(&self, u: U, cap: f64) -> f64;
+    /// The flux through the road's upstream end given the first region's state (open roads).
+    fn upstream(&self, first: U, cap: f64) -> U;
+    /// The flux through the road's downstream end given the last region's state (open roads).
+    fn downstream(&self, last: U, cap: f64) -> U;
+}
+
+/// One AV as the cluster computation reads it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AvIn {
+    /// Position (unwrapped on a ring).
+    pub y: f64,
+    /// Commanded speed.
+    pub v_cmd: f64,
+    /// Lane fraction left open.
+    pub alpha: f64,
+    /// The (mass, y) between the AV and the nearer of its cell's downstream face and the next
+    /// AV in the cell.
+    pub ahead: U,
+}
+
+/// One AV after the step.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct AvOut {
+    /// New position.
+    pub y: f64,
+    /// Speed over the step.
+    pub speed: f64,
+    /// New ahead (mass, y).
+    pub ahead: U,
+    /// The cell it is in after the step.
+    pub cell: usize,
+}
+
+/// A piece of a written cell (or an AV's ahead part): its content (mass, y) and the uniform
+/// density state of the region it belongs to (a relaxation source acts per piece).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Piece {
+    pub content: U,
+    pub state: U,
+}
+
+/// The grid as the AV cells see it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Geometry {
+    pub cells: usize,
+    pub dx: f64,
+    pub ring: bool,
+}
+
+impl Geometry {
+    fn length(&self) -> f64 {
+        self.cells as f64 * self.dx
+    }
+
+    /// The cell of unwrapped index `k` (wrapped on a ring).
+    #[inline]
+    fn wrap(&self, k: i64) -> usize {
+        k.rem_euclid(self.cells as i64) as usize
+    }
+
+    /// Whether an AV at `y` constrains the road (on an open road: on it).
+    #[inline]
+    pub fn active(&self, y: f64) -> bool {
+        self.ring || (y >= 0.0 && y < self.length())
+    }
+}
+
+/// A cluster: cells `k0..=k1` (unwrapped indices), AVs `first..first + count` of the input in
+/// road order (on a ring a cluster can wrap: its AV indices then run past the end, modulo the
+/// number of AVs, and `lap` says which of its AVs are counted one lap further).
+#[derive(Clone, Copy, Debug)]
+struct Cluster {
+    k0: i64,
+    k1: i64,
+    first: usize,
+    count: usize,
+}
+
+/// Reusable buffers of [`plan`] (no allocation per step once sized).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct AvCells {
+    clusters: Vec<Cluster>,
+    /// Per active AV (in road order): its unwrapped cell, its offset in the cell, input index.
+    cell: Vec<i64>,
+    offset: Vec<f64>,
+    index: Vec<usize>,
+    /// Per cluster region: start mass and y, new mass and y, capacity factor.
+    mass: Vec<U>,
+    new_mass: Vec<U>,
+    cap: Vec<f64>,
+    /// Per AV of a cluster: local positions before and after, speed, flux through it.
+    xi: Vec<f64>,
+    xi_new: Vec<f64>,
+    speed: Vec<f64>,
+    /// The flux overrides of the step: (face, flux).
+    pub overrides: Vec<(usize, U)>,
+    /// The cells to write after the update: (cell, rho, y).
+    pub writes: Vec<(usize, U)>,
+    /// For each write, the region pieces it is made of, for a per-piece relaxation:
+    /// (start in `pieces`, count).
+    pub write_pieces: Vec<(usize, usize)>,
+    /// The pieces of the written cells, then the AVs' ahead parts.
+    pub pieces: Vec<Piece>,
+    /// The new state of every AV (input order).
+    pub out: Vec<AvOut>,
+    /// For each AV, the piece that is its `ahead` part (an index into `pieces`), if it is on
+    /// the road.
+    pub ahead_piece: Vec<Option<usize>>,
+}
+
+impl AvCells {
+    /// Buffers for `avs` AVs.
+    pub fn new(avs: usize) -> AvCells {
+        let mut a = AvCells::default();
+        a.reserve(avs);
+        a
+    }
+
+    fn reserve(&mut self, avs: usize) {
+        let r = avs + 1;
+        self.clusters.reserve(r);
+        self.cell.reserve(r);
+        self.offset.reserve(r);
+        self.index.reserve(r);
+        self.mass.reserve(2 * r);
+        self.new_mass.reserve(2 * r);
+        self.cap.reserve(2 * r);
+        self.xi.reserve(r);
+        self.xi_new.reserve(r);
+        self.speed.reserve(r);
+        self.overrides.reserve(3 * r);
+        self.writes.reserve(4 * r);
+        self.write_pieces.reserve(4 * r);
+        self.pieces.reserve(8 * r + 8);
+        self.out.reserve(r);
+        self.ahead_piece.reserve(r);
+    }
+
+    /// Heap bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.clusters.capacity() * size_of::<Cluster>()
+            + (self.cell.capacity() + self.index.capacity()) * 8
+            + (self.offset.capacity()
+                + self.cap.capacity()
+                + self.xi.capacity()
+                + self.xi_new.capacity()
+                + self.speed.capacity())
+                * 8
+            + (self.mass.capacity() + self.new_mass.capacity()) * 16
+            + self.overrides.capacity() * size_of::<(usize, U)>()
+            + self.writes.capacity() * size_of::<(usize, U)>()
+            + self.write_pieces.capacity() * size_of::<(usize, usize)>()
+            + self.pieces.capacity() * size_of::<Piece>()
+            + self.out.capacity() * size_of::<AvOut>()
+            + self.ahead_piece.capacity() * size_of::<Option<usize>>()
+    }
+}
+
+/// The density state of a region of mass `m` over width `w` (vacuum when empty or of no width).
+#[inline]
+fn density(m: U, w: f64) -> U {
+    if w > 0.0 && m[0] > 0.0 {
+        [m[0] / w, m[1] / w]
+    } else {
+        [0.0, 0.0]
+    }
+}
+
+/// The cell average of cell `j` (y = 0 when the model has none).
+#[inline]
+fn cell_state(rho: &[f64], y: &[f64], j: usize) -> U {
+    [rho[j], if y.is_empty() { 0.0 } else { y[j] }]
+}
+
+/// Plans one PDE step of every AV cluster from the state at the start of the step: the flux
+/// overrides of the clusters' boundary faces (and of face 0 on a ring when it lies inside a
+/// cluster, with the flux that actually crossed it, so that the boundary counters stay exact),
+/// the cells to write once the rest of the road has been updated ([`AvCells::writes`]), and the
+/// AVs' new positions, speeds and ahead masses ([`AvCells::out`]). `cap`: capacity factors per
+/// cell (empty = all 1). Allocates nothing once the buffers have grown to the number of AVs.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn plan<R: AvRoad>(
+    road: &R,
+    g: Geometry,
+    rho: &[f64],
+    y: &[f64],
+    cap: &[f64],
+    avs: &[AvIn],
+    dt: f64,
+    ws: &mut AvCells,
+) {
+    let n = g.cells;
+    let dx = g.dx;
+    let na = avs.len();
+    ws.overrides.clear();
+    ws.writes.clear();
+    ws.write_pieces.clear();
+    ws.pieces.clear();
+    ws.out.clear();
+    ws.ahead_piece.clear();
+    ws.cell.clear();
+    ws.offset.clear();
+    ws.index.clear();
+    ws.clusters.clear();
+    ws.mass.clear();
+    ws.new_mass.clear();
+    ws.cap.clear();
+    ws.xi.clear();
+    ws.xi_new.clear();
+    ws.speed.clear();
+    // Every buffer is empty here: this allocates only when the number of AVs grew.
+    ws.reserve(na);
+    for a in avs {
+        ws.out.push(AvOut {
+            y: a.y,
+            speed: 0.0,
+            ahead: [0.0, 0.0],
+            cell: 0,
+        });
+        ws.ahead_piece.push(None);
+    }
+    // The active AVs in road order with their unwrapped cells.
+    ws.cell.clear();
+    ws.offset.clear();
+    ws.index.clear();
+    for (i, a) in avs.iter().enumerate() {
+        if !g.active(a.y) {
+            continue;
+        }
+        let k = (a.y / dx).floor();
+        let o = (a.y - k * dx).clamp(0.0, dx * (1.0 - 1e-15));
+        ws.cell.push(k as i64);
+        ws.offset.push(o);
+        ws.index.push(i);
+    }
+    let capf = |j: usize| if cap.is_empty() { 1.0 } else { cap[j] };
+    // An AV beyond the exit of an open road constrains nothing; it drives on at min(V, v of
+    // the last cell) (the ghost beyond the exit copies the last cell), never past the AV ahead.
+    for i in (0..na).rev() {
+        let a = &avs[i];
+        if g.active(a.y) {
+            continue;
+        }
+        let last = n - 1;
+        let v = road.speed(cell_state(rho, y, last), capf(last));
+        let mut y1 = a.y + dt * a.v_cmd.min(v).max(0.0);
+        if i + 1 < na && !g.active(avs[i + 1].y) {
+            y1 = y1.min(ws.out[i + 1].y);
+        }
+        let y1 = y1.max(a.y);
+        ws.out[i] = AvOut {
+            y: y1,
+            speed: (y1 - a.y) / dt,
+            ahead: [0.0, 0.0],
+            cell: last,
+        };
+    }
+    let nact = ws.index.len();
+    if nact == 0 {
+        return;
+    }
+    // Clusters: cells m - 1 ..= m + 1 of each AV, merged when they touch or overlap.
+    ws.clusters.clear();
+    for q in 0..nact {
+        let m = ws.cell[q];
+        let (mut lo, mut hi) = (m - 1, m + 1);
+        if !g.ring {
+            lo = lo.max(0);
+            hi = hi.min(n as i64 - 1);
+        }
+        match ws.clusters.last_mut() {
+            Some(c) if lo <= c.k1 + 1 => {
+                c.k1 = c.k1.max(hi);
+                c.count += 1;
+            }
+            _ => ws.clusters.push(Cluster {
+                k0: lo,
+                k1: hi,
+                first: q,
+                count: 1,
+            }),
+        }
+    }
+    if g.ring && ws.clusters.len() > 1 {
+        // The first cluster one lap on may touch the last one: merge it into the last.
+        let first = ws.clusters[0];
+        let last = *ws.clusters.last().unwrap();
+        if first.k0 + n as i64 <= last.k1 + 1 {
+            let l = ws.clusters.last_mut().unwrap();
+            l.k1 = l.k1.max(first.k1 + n as i64);
+            l.count += first.count;
+            ws.clusters.remove(0);
+        }
+    }
+    for ci in 0..ws.clusters.len() {
+        let c = ws.clusters[ci];
+        plan_cluster(road, g, rho, y, &capf, avs, dt, ws, c);
+    }
+}
+
+/// One cluster of [`plan`].
+///
+/// With capacity zones (LWR) a region may span cells of different capacity factors c_j; it is
+/// then read as uniform *relative to capacity*: rho_j = theta c_j, so that no cell of it goes
+/// above its own jam density, with theta = mass / sum_j c_j |region within cell j| (the
+/// region's capacity-weighted width). Without zones this is the uniform reading.
+#[allow(clippy::too_many_arguments)]
+fn plan_cluster<R: AvRoad>(
+    road: &R,
+    g: Geometry,
+    rho: &[f64],
+    y: &[f64],
+    capf: &impl Fn(usize) -> f64,
+    avs: &[AvIn],
+    dt: f64,
+    ws: &mut AvCells,
+    c: Cluster,
+) {
+    let n = g.cells as i64;
+    let dx = g.dx;
+    let nact = ws.index.len();
+    let k = c.count; // AVs in the cluster; regions 0..=k
+    let ncells = c.k1 - c.k0 + 1;
+    let width = ncells as f64 * dx;
+    // Ranks past the end of the active AVs are one lap further (a cluster that wraps a ring).
+    let rank = |j: usize| (c.first + j) % nact;
+    let lap = |j: usize| if c.first + j >= nact { n } else { 0 };
+    let cell_cap = |lc: i64| capf(g.wrap(c.k0 + lc.clamp(0, ncells - 1)));
+    ws.xi.clear();
+    for j in 0..k {
+        let q = rank(j);
+        let cell = ws.cell[q] + lap(j);
+        ws.xi.push((cell - c.k0) as f64 * dx + ws.offset[q]);
+    }
+    // The local cell of each AV, from the same integer cell as everywhere else.
+    let local_cell = |j: usize, ws: &AvCells| ws.cell[rank(j)] + lap(j) - c.k0;
+    // The extent [a, b] of region r (local coordinates), before or after the step.
+    let extent = |ws: &AvCells, r: usize, new: bool| -> (f64, f64) {
+        let p = if new { &ws.xi_new } else { &ws.xi };
+        let a = if r == 0 { 0.0 } else { p[r - 1] };
+        let b = if r == k { width } else { p[r] };
+        (a, b.max(a))
+    };
+    // The capacity-weighted width of [a, b], and the smallest capacity factor it touches.
+    let weighted = |a: f64, b: f64| -> (f64, f64) {
+        let (mut w, mut cmin) = (0.0, f64::INFINITY);
+        let lo = ((a / dx).floor() as i64).clamp(0, ncells - 1);
+        let hi = ((b / dx).ceil() as i64).clamp(lo + 1, ncells);
+        for lc in lo..hi {
+            let (x0, x1) = (lc as f64 * dx, (lc + 1) as f64 * dx);
+            let o = b.min(x1) - a.max(x0);
+            let cf = cell_cap(lc);
+            if o > 0.0 {
+                w += cf * o;
+            }
+            if o > 0.0 || (b <= a && a >= x0 && a < x1) {
+                cmin = cmin.min(cf);
+            }
+        }
+        (w, if cmin.is_finite() { cmin } else { cell_cap(lo) })
+    };
+    // Start masses of the regions.
+    ws.mass.clear();
+    ws.cap.clear();
+    for _ in 0..=k {
+        ws.mass.push([0.0, 0.0]);
+        ws.cap.push(0.0);
+    }
+    let mut j = 0;
+    for lc in 0..ncells {
+        let cell = g.wrap(c.k0 + lc);
+        let u = cell_state(rho, y, cell);
+        let mut rest = [u[0] * dx, u[1] * dx];
+        let start_region = j;
+        while j < k && local_cell(j, ws) == lc {
+            let a = avs[ws.index[rank(j)]].ahead;
+            ws.mass[j + 1][0] += a[0];
+            ws.mass[j + 1][1] += a[1];
+            rest[0] -= a[0];
+            rest[1] -= a[1];
+            j += 1;
+        }
+        ws.mass[start_region][0] += rest[0];
+        ws.mass[start_region][1] += rest[1];
+    }
+    // theta of each region at the start (mass per capacity-weighted width); the region's
+    // density in a cell of capacity factor cf is theta cf.
+    ws.new_mass.clear();
+    for r in 0..=k {
+        let (a, b) = extent(ws, r, false);
+        let (w, cmin) = weighted(a, b);
+        ws.cap[r] = cmin;
+        // Kept in `new_mass` for now: theta (as a state) of region r.
+        ws.new_mass.push(density(ws.mass[r], w));
+    }
+    let theta = |ws: &AvCells, r: usize, cf: f64| -> U {
+        let t = ws.new_mass[r];
+        [t[0] * cf, t[1] * cf]
+    };
+    // 1. Speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
+    ws.speed.clear();
+    for j in 0..k {
+        let a = &avs[ws.index[rank(j)]];
+        let cf = cell_cap(local_cell(j, ws));
+        let v = road.speed(theta(ws, j + 1, cf), cf);
+        ws.speed.push(a.v_cmd.min(v).max(0.0));
+    }
+    // 2. Fluxes from the start states: the boundary faces, and through each AV.
+    let open_left = !g.ring && c.k0 == 0;
+    let open_right = !g.ring && c.k1 == n - 1;
+    let (cf0, cf1) = (cell_cap(0), cell_cap(ncells - 1));
+    let f_left = if open_left {
+        road.upstream(theta(ws, 0, cf0), cf0)
+    } else {
+        let lc = g.wrap(c.k0 - 1);
+        road.face(cell_state(rho, y, lc), capf(lc), theta(ws, 0, cf0), cf0)
+    };
+    let f_right = if open_right {
+        road.downstream(theta(ws, k, cf1), cf1)
+    } else {
+        let rc = g.wrap(c.k1 + 1);
+        road.face(theta(ws, k, cf1), cf1, cell_state(rho, y, rc), capf(rc))
+    };
+    // Region r gains `inflow` (through its upstream side: f_left for region 0, the flux through
+    // AV r - 1 otherwise) and loses `out` (through AV r, or f_right for the last region); an
+    // outflow that would leave the region negative is cut to what it holds, so that it empties
+    // exactly (upstream to downstream: a cut outflow is the next region's inflow).
+    let mut inflow = f_left;
+    let mut f_right_used = f_right;
+    for r in 0..=k {
+        let mut out = if r < k {
+            let a = &avs[ws.index[rank(r)]];
+            if a.alpha > 0.0 {
+                let cf = cell_cap(local_cell(r, ws));
+                road.through(theta(ws, r, cf), theta(ws, r + 1, cf), ws.speed[r], a.alpha, cf)
+            } else {
+                [0.0, 0.0]
+            }
+        } else {
+            f_right
+        };
+        let m = ws.mass[r];
+        let avail = [m[0] + dt * inflow[0], m[1] + dt * inflow[1]];
+        let nm = if dt * out[0] >= avail[0] && out[0] > 0.0 {
+            out = [avail[0].max(0.0) / dt, avail[1] / dt];
+            [0.0, 0.0]
+        } else {
+            [avail[0] - dt * out[0], avail[1] - dt * out[1]]
+        };
+        // `mass` now holds the new mass (the start mass is no longer needed).
+        ws.mass[r] = nm;
+        if r == k {
+            f_right_used = out;
+        }
+        inflow = out;
+    }
+    // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the vehicles
+    // ahead beyond jam (they need at least mass / (jam c_min) of road).
+    ws.xi_new.clear();
+    ws.xi_new.extend(ws.xi.iter().copied());
+    let mut limit = width;
+    for j in (0..k).rev() {
+        let ahead = ws.mass[j + 1];
+        let x0 = ws.xi[j];
+        let mut x1 = x0 + dt * ws.speed[j];
+        let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
+        if ahead[0] > 0.0 {
+            x1 = x1.min(limit - ahead[0] / jam.max(1e-300));
+        } else {
+            x1 = x1.min(limit);
+        }
+        x1 = x1.max(x0);
+        ws.xi_new[j] = x1;
+        limit = x1;
+    }
+    // The region behind the first AV must not fill beyond jam: the inflow through the
+    // cluster's upstream face is cut to the room left (the supply of a full region).
+    let mut f_left_used = f_left;
+    {
+        let (a, b) = extent(ws, 0, true);
+        let (w0, _) = weighted(a, b);
+        let room = road.jam(density(ws.mass[0], 1.0), 1.0) * w0;
+        if ws.mass[0][0] > room && f_left[0] > 0.0 {
+            let cut = ((ws.mass[0][0] - room) / dt).min(f_left[0]);
+            let fy = f_left[1] * cut / f_left[0];
+            ws.mass[0][0] -= dt * cut;
+            ws.mass[0][1] -= dt * fy;
+            f_left_used = [f_left[0] - cut, f_left[1] - fy];
+        }
+    }
+    // theta of each region after the step.
+    for r in 0..=k {
+        let (a, b) = extent(ws, r, true);
+        let (w, _) = weighted(a, b);
+        ws.new_mass[r] = density(ws.mass[r], w);
+    }
+    // Overrides of the boundary faces.
+    let face_l = if open_left { 0 } else { g.wrap(c.k0) };
+    let face_r = if open_right { g.cells } else { g.wrap(c.k1 + 1) };
+    ws.overrides.push((face_l, f_left_used));
+    ws.overrides.push((face_r, f_right_used));
+    // 4. The cluster's cells from the new regions.
+    let mut old_left = [0.0, 0.0]; // for the flux through face 0 inside a ring cluster
+    let mut new_left = [0.0, 0.0];
+    for lc in 0..ncells {
+        let cell = g.wrap(c.k0 + lc);
+        if g.ring && cell == 0 && lc > 0 {
+            // Face 0 lies inside the cluster: what crossed it is what entered the cluster
+            // minus what stayed upstream of it.
+            let f = [
+                f_left_used[0] - (new_left[0] - old_left[0]) / dt,
+                f_left_used[1] - (new_left[1] - old_left[1]) / dt,
+            ];
+            ws.overrides.push((0, f));
+        }
+        let (x0, x1) = (lc as f64 * dx, (lc + 1) as f64 * dx);
+        let cf = cell_cap(lc);
+        let start = ws.pieces.len();
+        let mut sum = [0.0, 0.0];
+        for r in 0..=k {
+            let (a, b) = extent(ws, r, true);
+            let m = ws.mass[r];
+            let piece = if b > a {
+                let o = b.min(x1) - a.max(x0);
+                if o <= 0.0 {
+                    continue;
+                }
+                let u = theta(ws, r, cf);
+                Piece {
+                    content: [u[0] * o, u[1] * o],
+                    state: u,
+                }
+            } else if m[0] > 0.0 && a >= x0 && a < x1 {
+                // A region of no width that still holds vehicles (two AVs at one point, with
+                // round-off between them): its content stays in the cell where it is.
+                Piece {
+                    content: m,
+                    state: density(m, dx),
+                }
+            } else {
+                continue;
+            };
+            sum[0] += piece.content[0];
+            sum[1] += piece.content[1];
+            ws.pieces.push(piece);
+        }
+        let old = cell_state(rho, y, cell);
+        old_left[0] += old[0] * dx;
+        old_left[1] += old[1] * dx;
+        new_left[0] += sum[0];
+        new_left[1] += sum[1];
+        ws.write_pieces.push((start, ws.pieces.len() - start));
+        ws.writes.push((cell, [sum[0] / dx, sum[1] / dx]));
+    }
+    // 5. The AVs' new positions, speeds and ahead parts.
+    for j in 0..k {
+        let i = ws.index[rank(j)];
+        let dy = ws.xi_new[j] - ws.xi[j];
+        let y_new = avs[i].y + dy;
+        if !g.active(y_new) {
+            ws.out[i] = AvOut {
+                y: y_new,
+                speed: dy / dt,
+                ahead: [0.0, 0.0],
+                cell: g.cells - 1,
+            };
+            continue;
+        }
+        // The AV's new cell, from its own position, the way every other part of the simulator
+        // finds it.
+        let lc = (((y_new / dx).floor() as i64) + lap(j) - c.k0).clamp(0, ncells - 1);
+        let next = if j + 1 < k { ws.xi_new[j + 1] } else { width };
+        let x_end = ((lc + 1) as f64 * dx).min(next);
+        let u = theta(ws, j + 1, cell_cap(lc));
+        let wdt = (x_end - ws.xi_new[j]).max(0.0);
+        let ahead = [u[0] * wdt, u[1] * wdt];
+        ws.out[i] = AvOut {
+            y: y_new,
+            speed: dy / dt,
+            ahead,
+            cell: g.wrap(c.k0 + lc),
+        };
+        ws.ahead_piece[i] = Some(ws.pieces.len());
+        ws.pieces.push(Piece {
+            content: ahead,
+            state: u,
+        });
+    }
+}
