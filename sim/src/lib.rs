@@ -4,10 +4,12 @@
 //! action, reward and metrics of the paper's MDP, section 3; docs/scenarios.md, "The
 //! environment").
 //!
-//! Human traffic is the LWR conservation law rho_t + f(rho)_x = 0 with the Greenshields flux,
-//! solved by the Godunov (supply/demand) scheme; each AV is an ODE dy/dt = min(V, v(rho(y+)))
-//! whose flux constraint is captured by the conservative reconstruction of Chalons, Delle
-//! Monache & Goatin (2017). Scenarios are TOML files (`scenarios/*.toml`, embedded).
+//! Human traffic is a macroscopic PDE: the first-order LWR conservation law rho_t + f(rho)_x = 0
+//! with the Greenshields flux (Godunov, supply/demand), or the second-order Aw-Rascle-Zhang
+//! model with relaxation, where stop-and-go waves sustain themselves (`arz`; the default run's
+//! model). Each AV is an ODE dy/dt = min(V, v(rho(y+))) and a moving bottleneck: its cell is cut
+//! at the AV, with the constrained flux through the cut (`avcell`), so that an AV is a vehicle
+//! of the flow and one that cannot be passed lets no vehicle through. Scenarios are TOML files (`scenarios/*.toml`, embedded).
 //!
 //! This crate must not know about anything but the model: no IO except reading a scenario file,
 //! no async, no neural networks, no network. Randomness comes only from explicit seeds.

@@ -2,8 +2,8 @@
 //! struct-of-arrays: `[env][cell]` densities in one buffer, `[env][av]` AV arrays, `[env]`
 //! scalars), its reset from a scenario's initial data, the capacity zones, and [`substep`], which
 //! advances one environment by one PDE time step through a borrowed [`EnvMut`] view with the
-//! scenario's model: [`crate::lwr::step`] (Godunov + the reconstruction of Chalons, Delle Monache
-//! & Goatin at each AV) or [`crate::arz::road`] (Aw-Rascle-Zhang with relaxation). A third model
+//! scenario's model: [`crate::lwr::step`] (Godunov, each AV's cell cut at the AV,
+//! `crate::avcell`) or [`crate::arz::road`] (Aw-Rascle-Zhang with relaxation). A third model
 //! is a new module folder and one arm of each `match` here. Nothing here allocates per step.
 
 use rand::Rng;

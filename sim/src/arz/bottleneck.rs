@@ -38,8 +38,8 @@
 //! this solver is used rather than the second one (which keeps v_R downstream of the AV and
 //! conserves only rho): it keeps the scheme conservative in both rho and y (so a ring conserves
 //! y to round-off even with AVs, without relaxation), w stays a driver attribute that passing a
-//! slow vehicle does not change, and the reconstruction below is the scalar one of Chalons,
-//! Delle Monache & Goatin (2017) along w = w_m, with y = w_m rho on both parts.
+//! slow vehicle does not change, and the flux through the AV's cut in the scheme carries y =
+//! w_L q with it.
 //!
 //! # The scheme
 //! The finite volume scheme does not reconstruct the AV's cell from its average (the

@@ -8,7 +8,7 @@
 //!   (F_alpha, rho_check, rho_hat).
 //! - [`riemann`]: exact Riemann solvers, classical and constrained by an AV (the test reference).
 //! - `step`: the PDE step of one environment, Godunov (supply/demand) with capacity zones and the
-//!   conservative reconstruction of Chalons, Delle Monache & Goatin (2017) at each AV.
+//!   AV's cell cut at the AV ([`crate::avcell`]: the constrained flux through the cut).
 //!
 //! `crate::solver` holds what both models share (the state, reset, the dispatch per model);
 //! [`crate::arz`] is the second-order model beside this one.

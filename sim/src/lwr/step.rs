@@ -1,5 +1,5 @@
-//! The LWR step: Godunov (supply/demand) with a space/time capacity profile, and the conservative
-//! reconstruction of Chalons, Delle Monache & Goatin (2017) at each AV. [`substep`] advances one
+//! The LWR step: Godunov (supply/demand) with a space/time capacity profile, and each AV as a
+//! cut in its cell ([`crate::avcell`]). [`substep`] advances one
 //! environment (the state of [`crate::solver::Batch`], through an [`EnvMut`] view) by one PDE time
 //! step and allocates nothing.
 //!
@@ -11,12 +11,14 @@
 //!    copy the edge cells: transparent ends) when no `[inflow]`/`[outflow]` table is given; with
 //!    an `[inflow]` demand D(t), D_in = D(t) + q / dt where q is the entrance point queue, which
 //!    then changes by dt (D(t) - F_{1/2}) (a demand boundary: nothing leaves the system upstream);
-//! 3. AV faces: where the local Riemann problem (rho_m, rho_{m+1}) at AV speed V is non-classical
-//!    (see [`crate::lwr::riemann::branch`]), the two faces of the AV cell m are replaced by the
-//!    reconstruction fluxes (see [`av_faces`]);
+//! 3. AV cells ([`crate::avcell`]): the cells m - 1..=m + 1 around each AV (cell m) are cut at
+//!    the AV into uniform regions with the constrained relative flux through the cut,
+//!    clamp(G_s(behind, ahead), 0, F_alpha(s)) (0 for alpha = 0), planned from the old densities;
+//!    the two boundary faces of each such cluster are overridden;
 //! 4. rho_j -= dt / dx (F_{j+1/2} - F_{j-1/2}): conservative, so total mass changes only by the
-//!    boundary fluxes;
-//! 5. each AV moves by dt min(V, v(rho_{m+1})), never beyond the AV ahead.
+//!    boundary fluxes; then the clusters' cells are written from their regions;
+//! 5. each AV moves by dt s, s = min(V, v(the region just ahead of it)), never beyond the AV
+//!    ahead nor compressing the vehicles ahead of it beyond jam.
 
 use super::flux::Greenshields;
 use crate::avcell::{self, AvIn, AvRoad, Geometry, U};
