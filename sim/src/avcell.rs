@@ -497,7 +497,13 @@ fn plan_cluster<R: AvRoad>(
             let a = &avs[ws.index[rank(r)]];
             if a.alpha > 0.0 {
                 let cf = cell_cap(local_cell(r, ws));
-                road.through(theta(ws, r, cf), theta(ws, r + 1, cf), ws.speed[r], a.alpha, cf)
+                road.through(
+                    theta(ws, r, cf),
+                    theta(ws, r + 1, cf),
+                    ws.speed[r],
+                    a.alpha,
+                    cf,
+                )
             } else {
                 [0.0, 0.0]
             }
@@ -561,7 +567,11 @@ fn plan_cluster<R: AvRoad>(
     }
     // Overrides of the boundary faces.
     let face_l = if open_left { 0 } else { g.wrap(c.k0) };
-    let face_r = if open_right { g.cells } else { g.wrap(c.k1 + 1) };
+    let face_r = if open_right {
+        g.cells
+    } else {
+        g.wrap(c.k1 + 1)
+    };
     ws.overrides.push((face_l, f_left_used));
     ws.overrides.push((face_r, f_right_used));
     // 4. The cluster's cells from the new regions.

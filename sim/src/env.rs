@@ -225,6 +225,22 @@ impl Simulation {
         &self.batch.av_ahead
     }
 
+    /// The observation of the current state (as [`Env`] writes it, `[obs_dim]`, entries in
+    /// [0, 1]), with each AV's speed over the last PDE step (an `Env` reports its speed over the
+    /// last control step): for driving a controller one PDE step at a time.
+    pub fn observation(&self) -> Vec<f32> {
+        let cfg = self.scenario.config();
+        let mut out = vec![0.0; self.scenario.obs_dim()];
+        metrics::observe(
+            cfg,
+            &self.batch.rho,
+            &self.batch.av_y,
+            &self.batch.av_speed,
+            &mut out,
+        );
+        out
+    }
+
     /// Simulated time.
     pub fn time(&self) -> f64 {
         self.batch.t[0]

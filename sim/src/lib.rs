@@ -33,9 +33,9 @@
 //!   dispatched at run time on what the CPU has, with bit-identical results.
 
 pub mod arz;
+mod avcell;
 pub mod lwr;
 pub mod simd;
-mod avcell;
 pub use lwr::{flux, riemann};
 
 mod env;

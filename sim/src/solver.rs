@@ -432,7 +432,11 @@ pub(crate) fn init_av_ahead(cfg: &Config, rho: &[f64], av_y: &[f64], ahead: &mut
 /// Position `y` on the road: wrapped into [0, L) on a ring, as is on an open road.
 #[inline]
 pub(crate) fn local(cfg: &Config, y: f64) -> f64 {
-    if cfg.ring { y.rem_euclid(cfg.length) } else { y }
+    if cfg.ring {
+        y.rem_euclid(cfg.length)
+    } else {
+        y
+    }
 }
 
 /// The speed field / V_max of one environment's state, whatever the model: v_j = V_max (1 -

@@ -80,10 +80,7 @@ fn arz_step_allocates_nothing() {
                 .iter()
                 .map(|&r| to_conservative(&p, r, p.v_eq(r)))
                 .collect();
-            let mut avs = vec![
-                Av::new(0.3, 0.3, 0.0),
-                Av::new(0.7, 0.4, 0.5),
-            ];
+            let mut avs = vec![Av::new(0.3, 0.3, 0.0), Av::new(0.7, 0.4, 0.5)];
             let mut scr = Scratch::new(n, avs.len());
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let spec = NoiseSpec {

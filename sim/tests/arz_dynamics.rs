@@ -63,10 +63,7 @@ fn ring_conserves_mass_and_y_to_round_off_and_keeps_the_invariant_domain() {
                 rho[j] = r;
                 y[j] = to_conservative(&p, r, v);
             }
-            let mut avs = vec![
-                Av::new(0.2, 0.3, 0.0),
-                Av::new(0.6, 0.5, 0.5),
-            ];
+            let mut avs = vec![Av::new(0.2, 0.3, 0.0), Av::new(0.6, 0.5, 0.5)];
             let m0: f64 = rho.iter().sum::<f64>() * dx;
             let y0: f64 = y.iter().sum::<f64>() * dx;
             let dt = p.fixed_dt(dx);

@@ -251,7 +251,11 @@ fn av_at_v_max_does_not_change_traffic() {
     let dx = 1.0 / sc.cells() as f64;
     for (k, (ra, rb)) in a.density.iter().zip(&b.density).enumerate() {
         let l1: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum::<f64>() * dx;
-        let max = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let max = ra
+            .iter()
+            .zip(rb)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
         assert!(l1 < 5e-4 && max < 5e-2, "save {k}: L1 {l1:e}, max {max:e}");
     }
 }
@@ -390,4 +394,3 @@ fn rewards_stay_within_the_scenarios_reward_range() {
         (-1.0, 2.5)
     );
 }
-

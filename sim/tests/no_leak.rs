@@ -47,13 +47,10 @@ fn label(sim: &Simulation, i: usize) -> f64 {
     let dx = sc.length() / sc.cells() as f64;
     let y = sim.av_positions();
     let k = (y[i] / dx).floor() as i64;
-    let mut ahead = 0.0;
-    for j in i..y.len() {
-        if (y[j] / dx).floor() as i64 != k {
-            break;
-        }
-        ahead += sim.av_ahead()[j];
-    }
+    let ahead: f64 = (i..y.len())
+        .take_while(|&j| (y[j] / dx).floor() as i64 == k)
+        .map(|j| sim.av_ahead()[j])
+        .sum();
     count_at_face(sim, k + 1) + ahead
 }
 
@@ -153,7 +150,10 @@ fn with_alpha_zero(text: &str) -> String {
 fn two_avs(sc: &Scenario) -> Scenario {
     let text = sc.to_toml_string();
     let (head, rest) = text.split_once("[[av]]").unwrap();
-    let (_, tail) = rest.split_once("\n[").map(|(a, b)| (a, format!("\n[{b}"))).unwrap();
+    let (_, tail) = rest
+        .split_once("\n[")
+        .map(|(a, b)| (a, format!("\n[{b}")))
+        .unwrap();
     let avs = "[[av]]\nposition_range = [0.0, 0.4]\nalpha = 0.0\nspeed = 1.0\n\n\
                [[av]]\nposition_range = [0.5, 0.9]\nalpha = 0.0\nspeed = 1.0\n";
     Scenario::from_toml_str(&format!("{head}{avs}{tail}"), "two-avs").unwrap()
@@ -250,8 +250,16 @@ fn the_flux_across_an_av_that_can_be_passed_is_at_most_f_alpha_at_every_step() {
                 };
                 let c = &run(&mut sim, cmd, f)[0];
                 let case = format!("{}: seed {seed}, {policy}", sc.name());
-                assert!(c.smallest >= -1e-12, "{case}: the AV passed {:e} of mass", -c.smallest);
-                assert!(c.excess <= 1e-12, "{case}: {:e} above dt F_alpha in one step", c.excess);
+                assert!(
+                    c.smallest >= -1e-12,
+                    "{case}: the AV passed {:e} of mass",
+                    -c.smallest
+                );
+                assert!(
+                    c.excess <= 1e-12,
+                    "{case}: {:e} above dt F_alpha in one step",
+                    c.excess
+                );
                 assert!(c.passed > 0.0, "{case}: nothing passed the AV");
                 // The face-only bracket agrees: the label grew by at least what the faces
                 // show.

@@ -441,7 +441,7 @@ fn step_body(
     }
     let kp = p.kp;
     let wmax = p.w_max();
-    let flux = match grid.order {
+    match grid.order {
         Order::First => {
             primitives(p, rho, y, wk);
             if has_avs {
@@ -546,8 +546,7 @@ fn step_body(
                 y_out: 0.5 * (f1.y_out + f2.y_out),
             }
         }
-    };
-    flux
+    }
 }
 
 /// The ARZ road as the AV cells ([`crate::avcell`]) see it: the exact Godunov flux, the
@@ -715,8 +714,7 @@ fn relax_piece(p: &ArzParams, e: f64, piece: &Piece, eta: Option<f64>) -> f64 {
     if r <= 0.0 {
         return piece.content[1];
     }
-    e * piece.content[1]
-        + (1.0 - e) * piece.content[0] * target(p.kp, p.w_max(), r, p.v_eq(r), eta)
+    e * piece.content[1] + (1.0 - e) * piece.content[0] * target(p.kp, p.w_max(), r, p.v_eq(r), eta)
 }
 
 /// Writes the planned AV cells, each relaxed part by part with factor `e` when relaxing, and

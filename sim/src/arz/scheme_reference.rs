@@ -77,7 +77,7 @@ pub(super) fn step(
     scr: &mut Scratch,
 ) -> BoundaryFlux {
     debug_assert!(rho.len() >= 3 && y.len() == rho.len());
-    let flux = match grid.order {
+    match grid.order {
         Order::First => {
             let f = euler(p, grid, dt, rho, y, scr, false, true);
             relax(p, dt, rho, y, forcing);
@@ -98,8 +98,7 @@ pub(super) fn step(
                 y_out: 0.5 * (f1.y_out + f2.y_out),
             }
         }
-    };
-    flux
+    }
 }
 
 /// The exact relaxation over `dt` (module docs).
@@ -274,4 +273,3 @@ fn euler(
         y_out: dt * fy[n],
     }
 }
-

@@ -89,13 +89,17 @@ impl AvRoad for LwrRoad {
 
     #[inline]
     fn upstream(&self, first: U, cap: f64) -> U {
-        let d = self.d_in.unwrap_or_else(|| self.fd.demand_scaled(first[0], cap));
+        let d = self
+            .d_in
+            .unwrap_or_else(|| self.fd.demand_scaled(first[0], cap));
         [d.min(self.fd.supply_scaled(first[0], cap)), 0.0]
     }
 
     #[inline]
     fn downstream(&self, last: U, cap: f64) -> U {
-        let s = self.s_out.unwrap_or_else(|| self.fd.supply_scaled(last[0], cap));
+        let s = self
+            .s_out
+            .unwrap_or_else(|| self.fd.supply_scaled(last[0], cap));
         [self.fd.demand_scaled(last[0], cap).min(s), 0.0]
     }
 }
