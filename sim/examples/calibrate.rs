@@ -40,7 +40,7 @@ fn main() {
                 s.ego_speed,
                 s.avg_speed,
                 s.speed_tv,
-                s.speed_std,
+                s.spatial_speed_std,
                 s.throughput,
                 s.episode_return,
             ];
@@ -50,7 +50,7 @@ fn main() {
         }
         println!(
             "{} {label}, {n} seeds, {} steps: avg_flux {:.4} min_flux {:.4} ego_speed {:.4} avg_speed {:.4} \
-             speed_tv {:.4} speed_std {:.4} throughput {:.4} return {:.3}",
+             speed_tv {:.4} spatial_speed_std {:.4} throughput {:.4} return {:.3}",
             sc.name(),
             sc.episode_steps(),
             acc[0],

@@ -25,10 +25,10 @@ fn episode_profile(sc: &Scenario, action: f32, seed: u64) -> (f64, f64, [f64; 4]
     let mut quarters = [0.0; 4];
     for k in 0..steps {
         let out = env.step(&a).expect("valid action");
-        quarters[(4 * k / steps).min(3)] += out.metrics.vehicle_speed_std / (steps / 4) as f64;
+        quarters[(4 * k / steps).min(3)] += out.metrics.speed_std / (steps / 4) as f64;
     }
     let s = env.summary();
-    (s.vehicle_speed_std, s.ego_speed, quarters)
+    (s.speed_std, s.ego_speed, quarters)
 }
 
 fn main() {

@@ -11,6 +11,7 @@
 use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
 use crate::scenario::{Config, Scenario};
 use crate::solver::{self, Batch, EnvMut};
+use crate::vehicles::{self, Vehicles};
 
 /// An action that cannot be applied.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -63,7 +64,8 @@ pub(crate) fn check_actions(
 }
 
 /// Runs one control step of one environment (actions already checked): sets the desired speeds,
-/// runs the PDE substeps (calling `hook` after each) and returns the step's metrics.
+/// runs the PDE substeps (calling `hook` after each; the vehicle labels `veh` sample their
+/// positions and count arrivals and exits after each) and returns the step's metrics.
 ///
 /// The vehicle count N = on-road mass + entrance queue is linear in time within each PDE step
 /// (the face fluxes are constant over it), so its mean over the control step (the travel-time
@@ -72,6 +74,7 @@ pub(crate) fn check_actions(
 pub(crate) fn control_step(
     cfg: &Config,
     s: &mut EnvMut<'_>,
+    veh: &mut Vehicles,
     actions: &[f32],
     mut hook: impl FnMut(&Config, &EnvMut<'_>),
 ) -> StepMetrics {
@@ -86,13 +89,16 @@ pub(crate) fn control_step(
     let count = |s: &EnvMut<'_>| m0 + (*s.mass_in - in0) - (*s.mass_out - out0) + *s.queue;
     let mut n_prev = count(s);
     let mut vehicle_time = 0.0;
-    for _ in 0..cfg.substeps {
+    veh.begin_step(cfg, &vehicles::State::of(s));
+    for i in 1..=cfg.substeps {
         solver::substep(cfg, s);
         let n_now = count(s);
         vehicle_time += 0.5 * cfg.dt * (n_prev + n_now);
         n_prev = n_now;
+        veh.after_substep(cfg, &vehicles::State::of(s), i);
         hook(cfg, s);
     }
+    let per_vehicle = veh.end_step(cfg, &vehicles::State::of(s));
     let cdt = cfg.control_dt;
     let na = cfg.avs.len();
     let mut ego = 0.0;
@@ -106,8 +112,9 @@ pub(crate) fn control_step(
     let inputs = metrics::StepInputs {
         ego: if na > 0 { Some(ego / na as f64) } else { None },
         throughput: (*s.mass_out - out0) / cdt / (v_max * cfg.fd.rho_max),
-        vehicles: vehicle_time / cdt / veh_unit,
+        vehicle_count: vehicle_time / cdt / veh_unit,
         queue: *s.queue / veh_unit,
+        vehicles: per_vehicle,
     };
     solver::speed_field(cfg, s.rho, s.cap, s.y, s.vel_new);
     let field = metrics::Field {
@@ -298,6 +305,7 @@ pub struct StepOutcome {
 pub struct Env {
     scenario: Scenario,
     batch: Batch,
+    vehicles: Vehicles,
     obs: Vec<f32>,
     acc: EpisodeAcc,
     steps: u32,
@@ -309,6 +317,7 @@ impl Env {
         let mut env = Env {
             scenario: scenario.clone(),
             batch: Batch::new(scenario.config(), 1),
+            vehicles: Vehicles::new(scenario.config()),
             obs: vec![0.0; scenario.obs_dim()],
             acc: EpisodeAcc::default(),
             steps: 0,
@@ -320,7 +329,9 @@ impl Env {
     /// Starts an episode whose initial data are drawn from `seed`; returns the first observation.
     pub fn reset(&mut self, seed: u64) -> &[f32] {
         let cfg = self.scenario.config();
-        solver::reset(cfg, &mut self.batch.env(cfg, 0), seed);
+        let s = &mut self.batch.env(cfg, 0);
+        solver::reset(cfg, s, seed);
+        self.vehicles.reset(cfg, &vehicles::State::of(s));
         self.acc = EpisodeAcc::default();
         self.steps = 0;
         metrics::observe(
@@ -349,7 +360,13 @@ impl Env {
             return Err(ActionError::EpisodeOver);
         }
         check_actions(actions, 1, cfg.avs.len())?;
-        let m = control_step(cfg, &mut self.batch.env(cfg, 0), actions, hook);
+        let m = control_step(
+            cfg,
+            &mut self.batch.env(cfg, 0),
+            &mut self.vehicles,
+            actions,
+            hook,
+        );
         let reward = m.reward(&cfg.reward);
         self.acc.add(&m, reward);
         self.steps += 1;
@@ -376,7 +393,20 @@ impl Env {
 
     /// The summary of the episode so far.
     pub fn summary(&self) -> EpisodeSummary {
-        self.acc.summary(&self.scenario.config().units)
+        self.acc
+            .summary(&self.scenario.config().units, &self.vehicles.trips())
+    }
+
+    /// The vehicle labels (`sim::vehicles`): positions, speeds and accelerations at the end of
+    /// the last control step, and the episode's travel times.
+    pub fn vehicles(&self) -> &Vehicles {
+        &self.vehicles
+    }
+
+    /// The state the vehicle labels are read from, for [`crate::run_episode`].
+    pub(crate) fn label_state(&mut self) -> EnvMut<'_> {
+        let cfg = self.scenario.config();
+        self.batch.env(cfg, 0)
     }
 
     /// Cell averages of the density, physical units.

@@ -26,6 +26,8 @@
 //! - `solver`: what the models share: the struct-of-arrays state, reset, capacity zones, and the
 //!   PDE step dispatched to the scenario's model (a third model is a new module folder).
 //! - `metrics`: [`StepMetrics`], the reward, the observation, [`EpisodeSummary`].
+//! - [`vehicles`]: vehicle labels from Newell's cumulative counts N(x, t): every vehicle's
+//!   trajectory, speed and fuel, and travel times ([`Vehicles`]), for the per-vehicle metrics.
 //! - `env`: [`Simulation`] (raw PDE access), [`Env`] (Gymnasium-like), [`ActionError`].
 //! - `vec_env`: [`VecEnv`], batched environments with auto-reset and no allocation per step.
 //! - `record`: [`run_episode`] and [`EpisodeRecord`] for `learner simulate`.
@@ -36,6 +38,7 @@ pub mod arz;
 mod avcell;
 pub mod lwr;
 pub mod simd;
+pub mod vehicles;
 pub use lwr::{flux, riemann};
 
 mod env;
@@ -55,3 +58,4 @@ pub use scenario::{
     MAX_PROFILE_BINS, ModelKind, Scenario,
 };
 pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};
+pub use vehicles::{Trips, Vehicles};

@@ -21,8 +21,8 @@ use crate::scenario::Config;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Deviation {
-    /// The vehicle-weighted (density-weighted) standard deviation of speed: the spread of speeds
-    /// across vehicles, the reading that matches the paper's "Avg. deviation" magnitudes.
+    /// The standard deviation of speed across vehicles ([`StepMetrics::speed_std`], from the
+    /// vehicle labels of [`crate::vehicles`]), the reading Stern et al. (2018) report.
     #[default]
     Std,
     /// The total variation of the speed field over the road, sum_j |v_{j+1} - v_j|.
@@ -52,7 +52,7 @@ impl std::str::FromStr for Deviation {
             "std" => Ok(Deviation::Std),
             "tv" => Ok(Deviation::Tv),
             _ => Err(format!(
-                "deviation `{s}`: expected \"std\" (vehicle-weighted standard deviation of speed) or \"tv\" (total variation)"
+                "deviation `{s}`: expected \"std\" (standard deviation of speed across vehicles) or \"tv\" (total variation)"
             )),
         }
     }
@@ -246,16 +246,18 @@ pub struct StepMetrics {
     /// Total variation of the speed field over the road, sum |v_{j+1} - v_j| (on a ring the
     /// wrap-around jump is included).
     pub speed_tv: f64,
-    /// Spatial standard deviation of the speed field (cells weighted equally, empty ones too).
+    /// Standard deviation of speed across vehicles: of v_k / V_max over the live vehicle labels
+    /// of [`crate::vehicles`] (queued ones at 0), each label's speed its displacement over
+    /// `[vehicles] speed_interval` (0 when no vehicle is live).
     pub speed_std: f64,
     /// Flux through the downstream end (on a ring: through the detector at x = 0 = L), averaged
     /// over the step.
     pub throughput: f64,
-    /// Vehicle-weighted standard deviation of speed, sqrt(sum rho (v - v_avg)^2 / sum rho) with
-    /// v_avg = `avg_speed` (0 on an empty road): the spread of speeds across vehicles; empty cells
-    /// count as no vehicle, queued vehicles as vehicles at speed 0.
-    #[serde(default)]
-    pub vehicle_speed_std: f64,
+    /// Cell-based (density-weighted) standard deviation of speed, sqrt(sum rho (v - v_avg)^2 /
+    /// sum rho) with v_avg = `avg_speed` (0 on an empty road): every vehicle of a cell at the
+    /// cell's speed; empty cells count as no vehicle, queued vehicles as vehicles at speed 0.
+    #[serde(default, alias = "vehicle_speed_std")]
+    pub cell_speed_std: f64,
     /// Vehicles on the road and in the entrance queue, / (rho_max L), averaged over the step
     /// (exactly: the count is linear in time within each PDE step). Its integral over time is the
     /// total travel time.
@@ -268,11 +270,20 @@ pub struct StepMetrics {
     /// vehicle-time lost per unit time, against every vehicle driving at V_max.
     #[serde(default)]
     pub delay: f64,
-    /// Fuel rate of all vehicles, sum_j rho_j f(v_j, a_j) dx on the road (see [`FuelModel`]) plus
-    /// the idle rate alpha of each queued vehicle, divided by rho_max L f(V_max, 0), the rate of a
-    /// jam-full road cruising at V_max.
+    /// Fuel rate of all vehicles, per vehicle: sum_k Delta f(v_k, a_k) over the live vehicle
+    /// labels of [`crate::vehicles`] (Biggs & Akcelik, [`FuelModel`], on each label's own speed
+    /// and acceleration; queued labels idle at alpha), divided by rho_max L f(V_max, 0), the
+    /// rate of a jam-full road cruising at V_max.
     #[serde(default)]
     pub fuel: f64,
+    /// Spatial standard deviation of the speed field (cells weighted equally, empty ones too).
+    #[serde(default)]
+    pub spatial_speed_std: f64,
+    /// Fuel rate of the fields, sum_j rho_j f(v_j, a_j) dx on the road (a_j the material
+    /// derivative of the speed field, see `measure`) plus the idle rate alpha of each queued
+    /// vehicle, normalized like `fuel`.
+    #[serde(default)]
+    pub cell_fuel: f64,
 }
 
 impl StepMetrics {
@@ -280,13 +291,13 @@ impl StepMetrics {
     #[inline]
     pub fn deviation(&self, d: Deviation) -> f64 {
         match d {
-            Deviation::Std => self.vehicle_speed_std,
+            Deviation::Std => self.speed_std,
             Deviation::Tv => self.speed_tv,
         }
     }
 
     /// The reward r = w1 Phi + w2 V_ego - w3 Dev - w_delay Delay - w_fuel Fuel (eq. (7) of the
-    /// paper for the first three terms; Dev is the vehicle-weighted std or the TV).
+    /// paper for the first three terms; Dev is the std across vehicles or the TV).
     #[inline]
     pub fn reward(&self, spec: &RewardSpec) -> f64 {
         let w = &spec.weights;
@@ -332,14 +343,15 @@ pub struct EpisodeSummary {
     pub avg_speed: f64,
     /// Mean over steps of the total variation of speed.
     pub speed_tv: f64,
-    /// Mean over steps of the spatial (unweighted) standard deviation of speed.
+    /// Mean over steps of the standard deviation of speed across vehicles
+    /// ([`StepMetrics::speed_std`]; Stern et al.'s reading).
     pub speed_std: f64,
     /// Mean over steps of the downstream (detector) flux.
     pub throughput: f64,
-    /// Mean over steps of the vehicle-weighted standard deviation of speed (the paper's "Avg.
-    /// deviation" reading).
-    #[serde(default)]
-    pub vehicle_speed_std: f64,
+    /// Mean over steps of the cell-based (density-weighted) standard deviation of speed
+    /// ([`StepMetrics::cell_speed_std`]).
+    #[serde(default, alias = "vehicle_speed_std")]
+    pub cell_speed_std: f64,
     /// Total travel time: vehicles on the road and in the entrance queue, integrated over the
     /// episode (vehicles x time, scenario units).
     #[serde(default)]
@@ -357,12 +369,33 @@ pub struct EpisodeSummary {
     /// The entrance queue at the end of the episode (vehicles, scenario units).
     #[serde(default)]
     pub queue_end: f64,
-    /// Fuel burnt on the road over the episode, litres ([`FuelModel`], `[physical]` scales).
+    /// Fuel burnt over the episode, per vehicle ([`StepMetrics::fuel`]), litres
+    /// ([`FuelModel`], `[physical]` scales).
     #[serde(default)]
     pub fuel: f64,
-    /// Fuel per distance travelled, litres per 100 vehicle-km.
+    /// `fuel` per distance travelled, litres per 100 vehicle-km.
     #[serde(default)]
     pub fuel_per_100km: f64,
+    /// Mean over steps of the spatial (unweighted) standard deviation of the speed field.
+    #[serde(default)]
+    pub spatial_speed_std: f64,
+    /// Fuel burnt over the episode from the fields ([`StepMetrics::cell_fuel`]), litres.
+    #[serde(default)]
+    pub cell_fuel: f64,
+    /// `cell_fuel` per distance travelled, litres per 100 vehicle-km.
+    #[serde(default)]
+    pub cell_fuel_per_100km: f64,
+    /// Mean travel time of the vehicles (labels) that both arrived and left during the episode,
+    /// from the count curves at the entrance and the exit (scenario time units; 0 when none, and
+    /// on a ring).
+    #[serde(default)]
+    pub mean_travel_time: f64,
+    /// Their mean delay: travel time minus L / V_max.
+    #[serde(default)]
+    pub mean_delay: f64,
+    /// How many vehicle labels `mean_travel_time` and `mean_delay` cover.
+    #[serde(default)]
+    pub timed_vehicles: u64,
 }
 
 /// Constant factors from normalized step metrics to the scenario's units and to SI, computed once
@@ -424,15 +457,18 @@ impl EpisodeAcc {
         s.speed_tv += m.speed_tv;
         s.speed_std += m.speed_std;
         s.throughput += m.throughput;
-        s.vehicle_speed_std += m.vehicle_speed_std;
+        s.cell_speed_std += m.cell_speed_std;
         s.vehicles += m.vehicles;
         s.queue += m.queue;
         s.delay += m.delay;
         s.fuel += m.fuel;
+        s.spatial_speed_std += m.spatial_speed_std;
+        s.cell_fuel += m.cell_fuel;
         self.queue_end = m.queue;
     }
 
-    pub fn summary(&self, u: &Units) -> EpisodeSummary {
+    /// The summary, with the per-vehicle travel times `trips` of the episode.
+    pub fn summary(&self, u: &Units, trips: &crate::vehicles::Trips) -> EpisodeSummary {
         let k = if self.n == 0 {
             0.0
         } else {
@@ -441,7 +477,15 @@ impl EpisodeAcc {
         let s = &self.sums;
         let dt = u.control_dt;
         let fuel = s.fuel * dt * u.fuel_litres;
+        let cell_fuel = s.cell_fuel * dt * u.fuel_litres;
         let vkt_m = s.mean_flux * dt * u.vkt_m;
+        let per_100km = |litres: f64| {
+            if vkt_m > 0.0 {
+                100.0 * litres / (vkt_m / 1000.0)
+            } else {
+                0.0
+            }
+        };
         EpisodeSummary {
             episode_return: self.ret,
             length: self.n,
@@ -452,18 +496,20 @@ impl EpisodeAcc {
             speed_tv: s.speed_tv * k,
             speed_std: s.speed_std * k,
             throughput: s.throughput * k,
-            vehicle_speed_std: s.vehicle_speed_std * k,
+            cell_speed_std: s.cell_speed_std * k,
             travel_time: s.vehicles * dt * u.vehicles,
             delay: s.delay * dt * u.vehicles,
             vehicles_served: s.throughput * dt * u.flux,
             queue: s.queue * k * u.vehicles,
             queue_end: self.queue_end * u.vehicles,
             fuel,
-            fuel_per_100km: if vkt_m > 0.0 {
-                100.0 * fuel / (vkt_m / 1000.0)
-            } else {
-                0.0
-            },
+            fuel_per_100km: per_100km(fuel),
+            spatial_speed_std: s.spatial_speed_std * k,
+            cell_fuel,
+            cell_fuel_per_100km: per_100km(cell_fuel),
+            mean_travel_time: trips.mean_travel_time,
+            mean_delay: trips.mean_delay,
+            timed_vehicles: trips.count,
         }
     }
 }
@@ -490,9 +536,11 @@ pub(crate) struct StepInputs {
     /// Mean exit flux / (V_max rho_max) over the step.
     pub throughput: f64,
     /// Vehicles on the road and in the queue / (rho_max L), averaged over the step.
-    pub vehicles: f64,
+    pub vehicle_count: f64,
     /// Entrance queue / (rho_max L) at the end of the step.
     pub queue: f64,
+    /// The per-vehicle speed spread and fuel of the step ([`crate::vehicles`]).
+    pub vehicles: crate::vehicles::VehicleStep,
 }
 
 /// The LWR speed field v_j / V_max = max(0, 1 - rho_j / (c_j rho_max)) (Greenshields, with the
@@ -513,13 +561,14 @@ pub(crate) fn lwr_speed_field(cfg: &Config, rho: &[f64], cap: &[f64], out: &mut 
 /// Computes the metrics of one step from the fields `f` (see [`Field`]).
 ///
 /// - Flux f_j = (rho_j / rho_max) v_j; avg_speed = sum rho v / (sum rho + queue);
-///   vehicle_speed_std weighted by rho, the queue's vehicles at v = 0; speed_std over cells;
-///   speed_tv = sum |v_{j+1} - v_j| (+ the wrap on a ring).
+///   cell_speed_std weighted by rho, the queue's vehicles at v = 0; spatial_speed_std over
+///   cells; speed_tv = sum |v_{j+1} - v_j| (+ the wrap on a ring). `speed_std` and `fuel` are
+///   the per-vehicle ones of `inp.vehicles`.
 /// - Delay rate = sum_j rho_j (1 - v_j) dx / (rho_max L) + queue.
 /// - Fuel: a_j = (v_j - v_prev_j) / dt_c + (v_j^2 - v_{j-1}^2) / (2 dx), the material derivative
 ///   v_t + (v^2 / 2)_x by a backward difference over the control interval dt_c and an upwind
 ///   (v >= 0) difference of v^2 / 2 in space (v_{-1} = v_0 on an open road, periodic on a ring),
-///   converted to SI by the `[physical]` scales; fuel rate = sum_j rho_j f(v_j, a_j) dx /
+///   converted to SI by the `[physical]` scales; cell_fuel rate = sum_j rho_j f(v_j, a_j) dx /
 ///   (rho_max L f(V_max, 0)). The conservative form v v_x = (v^2 / 2)_x makes the power M a v of
 ///   the vehicles crossing a steady speed jump from v_L to v_R equal to their kinetic-energy gain
 ///   rho v M (v_R^2 - v_L^2) / 2 per unit time, whatever the grid.
@@ -576,13 +625,15 @@ pub(crate) fn measure(cfg: &Config, f: &Field<'_>, inp: &StepInputs) -> StepMetr
         ego_speed: inp.ego.unwrap_or(avg_speed),
         avg_speed,
         speed_tv: tv,
-        speed_std: (sum_v2 / nf - mean_v * mean_v).max(0.0).sqrt(),
+        speed_std: inp.vehicles.speed_std,
         throughput: inp.throughput,
-        vehicle_speed_std: vstd,
-        vehicles: inp.vehicles,
+        cell_speed_std: vstd,
+        vehicles: inp.vehicle_count,
         queue: inp.queue,
         delay: slow / nf + inp.queue,
-        fuel: (fuel / nf + inp.queue * fm.alpha) * fuel_ref,
+        fuel: inp.vehicles.fuel,
+        spatial_speed_std: (sum_v2 / nf - mean_v * mean_v).max(0.0).sqrt(),
+        cell_fuel: (fuel / nf + inp.queue * fm.alpha) * fuel_ref,
     }
 }
 
@@ -664,14 +715,17 @@ interval = 0.25
         // Vehicles: 0.5 at 0.5, 0.5 at 0.5, 1 at 0 => mean 0.25, variance
         // (0.5 * 0.0625 * 2 + 1 * 0.0625) / 2 = 0.0625 => std 0.25. The empty cell counts not.
         assert!((m.avg_speed - 0.25).abs() < 1e-15, "{m:?}");
-        assert!((m.vehicle_speed_std - 0.25).abs() < 1e-15, "{m:?}");
+        assert!((m.cell_speed_std - 0.25).abs() < 1e-15, "{m:?}");
         // Cells: mean 0.5, variance (0.25 + 0 + 0 + 0.25) / 4 => std sqrt(0.125).
-        assert!((m.speed_std - 0.125f64.sqrt()).abs() < 1e-15, "{m:?}");
+        assert!(
+            (m.spatial_speed_std - 0.125f64.sqrt()).abs() < 1e-15,
+            "{m:?}"
+        );
         // TV: 0.5 + 0 + 0.5.
         assert!((m.speed_tv - 1.0).abs() < 1e-15, "{m:?}");
         // Delay rate: (0.5 * 0.5 + 0.5 * 0.5 + 1 * 1) / 4 = 0.375.
         assert!((m.delay - 0.375).abs() < 1e-15, "{m:?}");
-        assert!(m.fuel > 0.0, "{m:?}");
+        assert!(m.cell_fuel > 0.0, "{m:?}");
         // With a queue of as many vehicles as the road holds (0.5 of rho_max L): they count at
         // speed 0. Mean (0.5 * 0.5 / 4 + 0.5 * 0.5 / 4) / 1 = 0.125; E[v^2] = 0.0625.
         let q = measure(
@@ -684,11 +738,11 @@ interval = 0.25
         );
         assert!((q.avg_speed - 0.125).abs() < 1e-15, "{q:?}");
         let want = (0.0625f64 - 0.125 * 0.125).sqrt();
-        assert!((q.vehicle_speed_std - want).abs() < 1e-15, "{q:?}");
+        assert!((q.cell_speed_std - want).abs() < 1e-15, "{q:?}");
         assert!((q.delay - (0.375 + 0.5)).abs() < 1e-15, "{q:?}");
         // Each queued vehicle idles: + 0.5 alpha / f(V_max, 0).
         let fm = FuelModel::LIGHT_VEHICLE;
-        assert!((q.fuel - m.fuel - 0.5 * fm.alpha / fm.rate(30.0, 0.0)).abs() < 1e-15);
+        assert!((q.cell_fuel - m.cell_fuel - 0.5 * fm.alpha / fm.rate(30.0, 0.0)).abs() < 1e-15);
         // An empty road has no spread at all.
         let z = [0.0; 4];
         let one = [1.0; 4];
@@ -702,7 +756,10 @@ interval = 0.25
             },
             &StepInputs::default(),
         );
-        assert_eq!((e.vehicle_speed_std, e.avg_speed, e.fuel), (0.0, 1.0, 0.0));
+        assert_eq!(
+            (e.cell_speed_std, e.avg_speed, e.cell_fuel),
+            (0.0, 1.0, 0.0)
+        );
     }
 
     #[test]
@@ -756,9 +813,9 @@ interval = 0.25
         }
         let f_ref = 0.375 + 0.09 * (0.333 + 0.00108 * 900.0) * 30.0;
         assert!(
-            (m.fuel - expected / f_ref).abs() < 1e-12,
+            (m.cell_fuel - expected / f_ref).abs() < 1e-12,
             "{} vs {}",
-            m.fuel,
+            m.cell_fuel,
             expected / f_ref
         );
         // Cell 1 decelerates hard (R_T < 0): only the idle rate.
@@ -785,21 +842,21 @@ interval = 0.25
         let fm = FuelModel::LIGHT_VEHICLE;
         let expected = 0.3 * fm.rate(21.0, 0.0) / fm.rate(30.0, 0.0);
         assert!(
-            (m.fuel - expected).abs() < 1e-14,
+            (m.cell_fuel - expected).abs() < 1e-14,
             "{} vs {expected}",
-            m.fuel
+            m.cell_fuel
         );
         // And the episode totals: 40 vehicles (0.3 x 133.3) burning f(21, 0) mL/s each.
         let u = cfg.units;
         let mut acc = EpisodeAcc::default();
         acc.add(&m, 0.0);
-        let s = acc.summary(&u);
+        let s = acc.summary(&u, &crate::vehicles::Trips::default());
         let secs = 0.25 * 1000.0 / 30.0;
         let litres = 0.3 * (1000.0 / 7.5) * fm.rate(21.0, 0.0) * secs / 1000.0;
         assert!(
-            (s.fuel - litres).abs() < 1e-12 * litres,
+            (s.cell_fuel - litres).abs() < 1e-12 * litres,
             "{} vs {litres}",
-            s.fuel
+            s.cell_fuel
         );
     }
 

@@ -1,9 +1,11 @@
-//! [`run_episode`]: one whole episode recorded for `learner simulate` (density.csv, av.csv).
+//! [`run_episode`]: one whole episode recorded for `learner simulate` (density.csv, av.csv), with
+//! every vehicle's trajectory (the labels of [`crate::vehicles`]).
 
 use crate::env::{ActionError, Env};
 use crate::metrics::EpisodeSummary;
 use crate::scenario::{Config, Scenario};
 use crate::solver::EnvMut;
+use crate::vehicles::{Lattice, Snapshot, State};
 
 /// One AV sample of an [`EpisodeRecord`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -35,6 +37,22 @@ pub struct EpisodeRecord {
     pub queue: Vec<f64>,
     /// Every AV at every saved time.
     pub avs: Vec<AvSample>,
+    /// `[saved time]` the lattice index of the first entry of that time's `vehicle_positions`:
+    /// entry i is vehicle label `vehicle_first[f] + i` ([`crate::Vehicles::label`]), so one
+    /// index is one vehicle across the saved times (to draw every k-th vehicle, take the
+    /// indices divisible by k). On a ring always 0, and vehicle 0 is the first AV.
+    pub vehicle_first: Vec<i64>,
+    /// `[saved time][vehicle]` position of every live vehicle label, downstream first: on a
+    /// ring all `[vehicles] count` labels, *unwrapped* (a trajectory is continuous and grows;
+    /// `rem_euclid(length)` puts it on the road); on an open road the labels on the road, then
+    /// those waiting in the entrance queue at position 0. The label an AV replaces is at the AV.
+    pub vehicle_positions: Vec<Vec<f64>>,
+    /// `[saved time]` how many entries of `vehicle_positions` are on the road (the rest are
+    /// queued).
+    pub vehicle_on_road: Vec<usize>,
+    /// The mass each vehicle label stands for (density x length units; Delta of
+    /// `sim::vehicles`).
+    pub vehicle_spacing: f64,
     /// The episode summary (normalized units).
     pub summary: EpisodeSummary,
     /// Road length.
@@ -55,9 +73,16 @@ struct Frame<'a> {
     queue: f64,
     av_y: &'a [f64],
     av_speed: &'a [f64],
+    labels: State<'a>,
 }
 
-fn save(cfg: &Config, t: f64, f: Frame<'_>, rec: &mut EpisodeRecord) {
+/// The episode's vehicle lattice and the scratch its snapshots use.
+struct Labels {
+    lattice: Lattice,
+    snapshot: Snapshot,
+}
+
+fn save(cfg: &Config, t: f64, f: Frame<'_>, labels: &mut Labels, rec: &mut EpisodeRecord) {
     let Frame {
         rho,
         cap,
@@ -65,7 +90,15 @@ fn save(cfg: &Config, t: f64, f: Frame<'_>, rec: &mut EpisodeRecord) {
         queue,
         av_y,
         av_speed,
+        labels: state,
     } = f;
+    let mut positions = Vec::new();
+    let (first, on_road) = labels
+        .snapshot
+        .take(cfg, &labels.lattice, &state, &mut positions);
+    rec.vehicle_first.push(first);
+    rec.vehicle_positions.push(positions);
+    rec.vehicle_on_road.push(on_road);
     rec.times.push(t);
     rec.density.push(rho.to_vec());
     let mut v = vec![0.0; rho.len()];
@@ -106,26 +139,33 @@ pub fn run_episode(
         speed: Vec::new(),
         queue: Vec::new(),
         avs: Vec::new(),
+        vehicle_first: Vec::new(),
+        vehicle_positions: Vec::new(),
+        vehicle_on_road: Vec::new(),
+        vehicle_spacing: env.vehicles().spacing(),
         summary: EpisodeSummary::default(),
         length: cfg.length,
         rho_max: cfg.fd.rho_max,
         v_max: cfg.fd.v_max,
         entrance_queue: !cfg.ring && cfg.inflow.is_some(),
     };
-    let (rho0, cap0, y0) = env.fields();
-    save(
-        cfg,
-        0.0,
-        Frame {
-            rho: rho0,
-            cap: cap0,
-            y: y0,
-            queue: env.queue(),
-            av_y: env.av_positions(),
-            av_speed: env.av_speeds(),
-        },
-        &mut rec,
-    );
+    let mut labels = Labels {
+        lattice: env.vehicles().lattice(),
+        snapshot: Snapshot::new(cfg),
+    };
+    {
+        let s = env.label_state();
+        let frame = Frame {
+            rho: s.rho,
+            cap: s.cap,
+            y: s.y,
+            queue: *s.queue,
+            av_y: s.av_y,
+            av_speed: s.av_speed,
+            labels: State::of(&s),
+        };
+        save(cfg, 0.0, frame, &mut labels, &mut rec);
+    }
     let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
     let mut actions = defaults.clone();
     let mut obs = env.obs().to_vec();
@@ -143,8 +183,9 @@ pub fn run_episode(
                     queue: *s.queue,
                     av_y: s.av_y,
                     av_speed: s.av_speed,
+                    labels: State::of(s),
                 };
-                save(cfg, *s.t, frame, &mut rec);
+                save(cfg, *s.t, frame, &mut labels, &mut rec);
                 while next_save <= *s.t + eps {
                     next_save += cfg.save_every;
                 }

@@ -140,6 +140,20 @@ struct RawScenario {
     physical: Option<RawPhysical>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     model: Option<RawModel>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vehicles: Option<RawVehicles>,
+}
+
+/// `[vehicles]`: the vehicle labels of the per-vehicle metrics (`sim::vehicles`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawVehicles {
+    /// M, the number of labels (ring: over the road's mass; open road: over the initial road's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    count: Option<i64>,
+    /// h, the interval a vehicle's speed is measured over (scenario time units).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    speed_interval: Option<f64>,
 }
 
 /// The traffic model of `[model] kind`.
@@ -490,6 +504,8 @@ pub(crate) struct Config {
     pub zones: Vec<Zone>,
     /// The traffic model and its validated parameters.
     pub model: Model,
+    /// The vehicle labels of the per-vehicle metrics (`[vehicles]`).
+    pub vehicles: crate::vehicles::VehicleSpec,
 }
 
 /// The validated traffic model of a scenario.
@@ -573,6 +589,12 @@ fn table_at(text: &str, at: usize) -> Option<String> {
         .find(|l| l.starts_with('['))
         .map(|l| l.to_string())
 }
+
+/// A bound on the cells a vehicle label crosses in one PDE step, for the reward's bounds: with
+/// the CFL condition a face passes less than the mass of its upstream cell, so a label moves
+/// less than two cells per step on the plain grid; the AV cells, which can pass a region's whole
+/// content in one step, are allowed twice that.
+const LABEL_CELLS_PER_STEP: f64 = 4.0;
 
 /// The most bins an `[initial] profile` may have: the reset integrates every bin over every cell
 /// (O(cells x bins) per episode).
@@ -1053,6 +1075,24 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
         }
     }
 
+    // [vehicles]
+    let vehicles = validate_vehicles(
+        &c,
+        raw.vehicles.as_ref(),
+        &VehicleInputs {
+            fd: &fd,
+            length,
+            ring,
+            segments: &segments,
+            physical: &physical,
+            dt,
+            substeps,
+            control_dt,
+            t_total: horizon + warmup_steps as f64 * dt,
+            inflow: inflow.as_ref(),
+        },
+    )?;
+
     Ok(Config {
         name: raw.name.clone(),
         fd,
@@ -1082,6 +1122,140 @@ fn validate(raw: &RawScenario, origin: &str) -> Result<Config, ConfigError> {
         outflow,
         zones,
         model,
+        vehicles,
+    })
+}
+
+/// What `[vehicles]` is validated against.
+struct VehicleInputs<'a> {
+    fd: &'a Greenshields,
+    length: f64,
+    ring: bool,
+    segments: &'a [Segment],
+    physical: &'a Physical,
+    dt: f64,
+    substeps: usize,
+    control_dt: f64,
+    /// Warm-up and horizon: how long an entrance queue can grow.
+    t_total: f64,
+    inflow: Option<&'a Profile>,
+}
+
+/// Validates `[vehicles]` (absent: every default). See [`crate::vehicles`] and docs/scenarios.md.
+fn validate_vehicles(
+    c: &Check<'_>,
+    raw: Option<&RawVehicles>,
+    v: &VehicleInputs<'_>,
+) -> Result<crate::vehicles::VehicleSpec, ConfigError> {
+    use crate::vehicles::{MAX_LABELS, MAX_LIVE_LABELS, MIN_LABELS, VehicleSpec};
+    let raw = raw.cloned().unwrap_or_default();
+    // Vehicles per mass unit (density unit x length unit) of `[physical]`.
+    let ph = v.physical;
+    let per_mass = ph.rho_max * ph.length / (v.fd.rho_max * v.length);
+    // The road mass of the initial data with every range at its middle (no shift, no noise).
+    let nominal: f64 = v
+        .segments
+        .iter()
+        .map(|s| 0.5 * (s.rho.lo + s.rho.hi) * (s.to - s.from))
+        .sum();
+    let count = match raw.count {
+        None => ((nominal * per_mass).round() as usize).clamp(MIN_LABELS, MAX_LABELS),
+        Some(k) if (MIN_LABELS as i64..=MAX_LABELS as i64).contains(&k) => k as usize,
+        Some(k) => {
+            return Err(c.err(
+                "vehicles.count",
+                k,
+                format!(
+                    "an integer in [{MIN_LABELS}, {MAX_LABELS}] (the number of vehicle labels; by \
+                     default the vehicles on the road at reset, {} here)",
+                    ((nominal * per_mass).round() as usize).clamp(MIN_LABELS, MAX_LABELS)
+                ),
+            ));
+        }
+    };
+    // h in whole PDE steps: explicit (rounded to the nearest whole step), or the step count
+    // nearest to one second of `[physical]` time; at least one step, at most half the control
+    // interval.
+    let half = v.substeps / 2;
+    let speed_steps = match raw.speed_interval {
+        Some(h) => {
+            if !h.is_finite() || h < v.dt * (1.0 - 1e-9) {
+                return Err(c.err(
+                    "vehicles.speed_interval",
+                    h,
+                    format!(
+                        "at least one PDE time step, dt = {} (a whole number of steps; 2 h at \
+                         most the control interval {})",
+                        v.dt, v.control_dt
+                    ),
+                ));
+            }
+            if 2.0 * h > v.control_dt * (1.0 + 1e-9) || half == 0 {
+                return Err(c.err(
+                    "vehicles.speed_interval",
+                    h,
+                    format!(
+                        "at most half the control interval, {} (speeds at t - 2h, t - h and t \
+                         of a control step; dt = {}{})",
+                        0.5 * v.control_dt,
+                        v.dt,
+                        if half == 0 {
+                            ", and the control interval holds a single PDE step: set \
+                             control.interval to at least 2 dt"
+                        } else {
+                            ""
+                        }
+                    ),
+                ));
+            }
+            ((h / v.dt).round() as usize).clamp(1, half)
+        }
+        None => {
+            let secs = (ph.length / v.length) / (ph.v_max / v.fd.v_max);
+            let steps = (1.0 / (v.dt * secs)).round();
+            (steps.max(1.0) as usize).min(half.max(1))
+        }
+    };
+    // Open roads: a fixed spacing, from the nominal initial mass (one `[physical]` vehicle per
+    // label on a road that starts empty), so that the live labels are bounded once.
+    let open_spacing = if nominal > 0.0 {
+        nominal / count as f64
+    } else {
+        1.0 / per_mass
+    };
+    let (road_capacity, trip_capacity) = if v.ring {
+        (count, 0)
+    } else {
+        let road_max = v.fd.rho_max * v.length;
+        let demand_max = match v.inflow {
+            None => 0.0,
+            Some(Profile::Points(p)) => p.iter().map(|q| q.1).fold(0.0, f64::max),
+            Some(Profile::Random { hi, .. }) => *hi,
+            Some(Profile::Initial) => v.fd.v_max * v.fd.rho_max,
+        };
+        let queue_max = demand_max * v.t_total;
+        let road = (road_max / open_spacing).ceil() + 2.0;
+        let live = ((road_max + queue_max) / open_spacing).ceil() + 2.0;
+        if !(live <= MAX_LIVE_LABELS as f64) {
+            return Err(c.err(
+                "vehicles.count",
+                count,
+                format!(
+                    "fewer labels: on this open road up to {live:.0} labels can be live at once \
+                     (a jam-full road and the largest entrance queue the demand can build, at \
+                     {open_spacing} mass units per label), and at most {MAX_LIVE_LABELS} are \
+                     tracked"
+                ),
+            ));
+        }
+        (road as usize, live as usize)
+    };
+    Ok(VehicleSpec {
+        count,
+        speed_steps,
+        open_spacing,
+        road_capacity,
+        trip_capacity,
     })
 }
 
@@ -1367,7 +1541,14 @@ impl Scenario {
     /// when weighted. Conservative on purpose: the learner refuses batches outside it.
     pub fn reward_range(&self) -> (f64, f64) {
         let cfg = &self.cfg;
-        let (mut lo, mut hi) = crate::StepMetrics::reward_range(&cfg.weights, cfg.cells);
+        // A vehicle label moves less than `LABEL_CELLS_PER_STEP` cells per PDE step (see
+        // below), so its speed is below that many dx / dt and the std across vehicles below
+        // half of it (in units of V_max); the TV's [0, cells] usually holds it already.
+        let v_label = LABEL_CELLS_PER_STEP * cfg.dx / cfg.dt;
+        let dev_max = cfg
+            .cells
+            .max((0.5 * v_label / cfg.fd.v_max).ceil() as usize);
+        let (mut lo, mut hi) = crate::StepMetrics::reward_range(&cfg.weights, dev_max);
         let spec = cfg.reward;
         // The entrance queue / (rho_max L) can hold at most what arrived over the warm-up and
         // the episode.
@@ -1391,22 +1572,41 @@ impl Scenario {
         if spec.delay != 0.0 {
             add(spec.delay, 1.0 + queue);
         }
-        // Fuel rate: every vehicle on the road at most at V_max with the largest acceleration a
-        // speed field can show (a jump of V_max in one control interval, or across one cell),
-        // plus the queue idling, against the jam-full road cruising at V_max.
+        // Fuel rate, per vehicle label: each label at most at the label speed bound with the
+        // largest acceleration it allows (that speed gained over h), the labels holding at
+        // most a jam-full road, the queue and one spacing of round-up, against the jam-full
+        // road cruising at V_max.
         if spec.fuel != 0.0 {
             let ph = &cfg.physical;
             let secs = (ph.length / cfg.length) / (ph.v_max / cfg.fd.v_max);
-            let dx_m = ph.length / cfg.cells as f64;
-            let a_max = ph.v_max / (cfg.control_dt * secs) + ph.v_max * ph.v_max / (2.0 * dx_m);
+            let m_per_len = ph.length / cfg.length;
+            let v_max_si = v_label * m_per_len / secs;
+            let h_si = cfg.vehicles.speed_steps as f64 * cfg.dt * secs;
+            let a_max = v_max_si / h_si;
             let fm = crate::FuelModel::LIGHT_VEHICLE;
             let f_ref = fm.rate(ph.v_max, 0.0);
-            add(
-                spec.fuel,
-                (fm.rate(ph.v_max, a_max) + fm.alpha * queue) / f_ref,
-            );
+            let road = cfg.fd.rho_max * cfg.length;
+            let spacing = if cfg.ring {
+                road / crate::vehicles::MIN_LABELS as f64
+            } else {
+                cfg.vehicles.open_spacing
+            };
+            let labels = (road + queue * road + spacing) / road;
+            add(spec.fuel, labels * fm.rate(v_max_si, a_max) / f_ref);
         }
         (lo, hi)
+    }
+
+    /// `[vehicles] count`, validated: M, the number of vehicle labels (ring: over the road's
+    /// mass; open road: over the nominal initial road's, see `sim::vehicles`).
+    pub fn vehicle_count(&self) -> usize {
+        self.cfg.vehicles.count
+    }
+
+    /// `[vehicles] speed_interval`, validated: h, the interval a vehicle's speed is measured
+    /// over, a whole number of PDE steps (scenario time units).
+    pub fn speed_interval(&self) -> f64 {
+        self.cfg.vehicles.speed_steps as f64 * self.cfg.dt
     }
 
     /// Control steps per episode (the time limit).

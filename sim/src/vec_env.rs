@@ -11,6 +11,7 @@ use crate::env::{self, ActionError};
 use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
 use crate::scenario::Scenario;
 use crate::solver::{self, Batch};
+use crate::vehicles::{self, Vehicles};
 
 /// The golden-ratio increment of SplitMix64 (Steele, Lea & Flood, "Fast splittable
 /// pseudorandom number generators", OOPSLA 2014).
@@ -42,6 +43,8 @@ pub struct VecEnv {
     scenario: Scenario,
     seed: u64,
     batch: Batch,
+    /// `[n_envs]` the vehicle labels of each env.
+    vehicles: Vec<Vehicles>,
     obs_dim: usize,
     act_dim: usize,
     /// `[n_envs * obs_dim]`; for an env that just ended, the first obs of its next episode.
@@ -76,6 +79,7 @@ impl VecEnv {
             scenario: scenario.clone(),
             seed,
             batch: Batch::new(cfg, n_envs),
+            vehicles: (0..n_envs).map(|_| Vehicles::new(cfg)).collect(),
             obs_dim,
             act_dim,
             obs: vec![0.0; n_envs * obs_dim],
@@ -100,6 +104,7 @@ impl VecEnv {
         let seed = episode_seed(self.seed, e, self.episode[e]);
         let mut s = self.batch.env(cfg, e);
         solver::reset(cfg, &mut s, seed);
+        self.vehicles[e].reset(cfg, &vehicles::State::of(&s));
         metrics::observe(
             cfg,
             s.rho,
@@ -169,7 +174,13 @@ impl VecEnv {
         for e in 0..self.batch.n {
             let cfg = self.scenario.config();
             let mut s = self.batch.env(cfg, e);
-            let m = env::control_step(cfg, &mut s, &actions[e * ad..(e + 1) * ad], |_, _| {});
+            let m = env::control_step(
+                cfg,
+                &mut s,
+                &mut self.vehicles[e],
+                &actions[e * ad..(e + 1) * ad],
+                |_, _| {},
+            );
             let reward = m.reward(&cfg.reward);
             self.rewards[e] = reward as f32;
             self.metrics[e] = m;
@@ -181,7 +192,9 @@ impl VecEnv {
             if self.steps[e] >= cfg.episode_steps {
                 self.truncated[e] = true;
                 self.final_obs[e * od..(e + 1) * od].copy_from_slice(obs);
-                self.finished.push((e, self.acc[e].summary(&cfg.units)));
+                let trips = self.vehicles[e].trips();
+                self.finished
+                    .push((e, self.acc[e].summary(&cfg.units, &trips)));
                 self.episode[e] += 1;
                 self.reset_env(e);
             } else {
@@ -238,6 +251,11 @@ impl VecEnv {
         &self.batch.av_y[e * n..(e + 1) * n]
     }
 
+    /// The vehicle labels of env `e` (`sim::vehicles`).
+    pub fn vehicles(&self, e: usize) -> &Vehicles {
+        &self.vehicles[e]
+    }
+
     /// Control steps taken in env `e`'s current episode.
     pub fn episode_steps_taken(&self, e: usize) -> u32 {
         self.steps[e]
@@ -252,6 +270,12 @@ impl VecEnv {
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         self.batch.heap_bytes()
+            + self
+                .vehicles
+                .iter()
+                .map(Vehicles::heap_bytes)
+                .sum::<usize>()
+            + self.vehicles.capacity() * size_of::<Vehicles>()
             + (self.obs.capacity() + self.final_obs.capacity() + self.rewards.capacity())
                 * size_of::<f32>()
             + self.terminated.capacity()

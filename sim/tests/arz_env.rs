@@ -50,7 +50,7 @@ fn second_half_mean_std(scenario: &Scenario, action: f32, seed: u64) -> (f64, f6
     for step in 0..n {
         let out = env.step(&actions).unwrap();
         if step >= n / 2 {
-            std += out.metrics.vehicle_speed_std;
+            std += out.metrics.speed_std;
             ego += out.metrics.ego_speed;
             k += 1.0;
         }
@@ -131,7 +131,7 @@ fn uncontrolled_ring_grows_stop_and_go_waves_and_a_slower_av_dissolves_them() {
     let (free, _) = second_half_mean_std(&sc, 1.0, 5);
     assert!(
         free > 0.08,
-        "vehicle-weighted speed std without control: {free}"
+        "speed std across vehicles without control: {free}"
     );
     // An AV that cannot be passed, commanding 0.9 V_eq(0.45): the waves are dissolved.
     let v = 0.9 * sc.equilibrium_speed(0.45);

@@ -94,13 +94,12 @@ fn observation_layout_and_range() {
         );
         assert!(!out.terminated);
         assert_eq!(out.truncated, k + 1 == sc.episode_steps());
-        // The scenario's deviation term is the default, the vehicle-weighted std of speed.
+        // The scenario's deviation term is the default, the std of speed across vehicles.
         let w = sc.reward_weights();
         assert_eq!(sc.reward().deviation, sim::Deviation::Std);
         let m = out.metrics;
         assert!(
-            (out.reward - (w[0] * m.min_flux + w[1] * m.ego_speed - w[2] * m.vehicle_speed_std))
-                .abs()
+            (out.reward - (w[0] * m.min_flux + w[1] * m.ego_speed - w[2] * m.speed_std)).abs()
                 < 1e-12
         );
     }

@@ -147,7 +147,8 @@ fn travel_time_delay_served_and_fuel_of_a_uniform_free_flow_road_are_analytic() 
         assert!((m.vehicles - 0.2).abs() < 1e-12, "{m:?}");
         assert_eq!(m.queue, 0.0);
         assert!((m.delay - 0.2 * 0.2).abs() < 1e-12, "{m:?}");
-        assert!(m.vehicle_speed_std.abs() < 1e-7, "{m:?}");
+        assert!(m.cell_speed_std.abs() < 1e-7, "{m:?}");
+        assert!(m.speed_std.abs() < 1e-7, "{m:?}");
     }
     let s = env.summary();
     let t = sc.horizon();
@@ -261,7 +262,7 @@ fn the_reward_uses_the_selected_deviation_and_the_delay_and_fuel_weights() {
             let out = env.step(&[if k < 5 { 0.0 } else { 1.0 }]).unwrap();
             let m = out.metrics;
             let dev = match spec.deviation {
-                sim::Deviation::Std => m.vehicle_speed_std,
+                sim::Deviation::Std => m.speed_std,
                 sim::Deviation::Tv => m.speed_tv,
             };
             let w = spec.weights;

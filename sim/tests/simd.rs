@@ -32,7 +32,10 @@ fn trace(scenario: &Scenario, seed: u64, steps: usize) -> Trace {
                 out.metrics.min_flux,
                 out.metrics.avg_speed,
                 out.metrics.speed_std,
-                out.metrics.vehicle_speed_std,
+                out.metrics.cell_speed_std,
+                out.metrics.spatial_speed_std,
+                out.metrics.fuel,
+                out.metrics.cell_fuel,
                 out.metrics.throughput,
             ],
         );
