@@ -1174,8 +1174,8 @@ fn validate_vehicles(
         }
     };
     // h in whole PDE steps: explicit (rounded to the nearest whole step), or the step count
-    // nearest to one second of `[physical]` time; at least one step, at most half the control
-    // interval.
+    // nearest to DEFAULT_SPEED_INTERVAL_S of `[physical]` time; at least one step, at most half
+    // the control interval.
     let half = v.substeps / 2;
     let speed_steps = match raw.speed_interval {
         Some(h) => {
@@ -1212,7 +1212,7 @@ fn validate_vehicles(
         }
         None => {
             let secs = (ph.length / v.length) / (ph.v_max / v.fd.v_max);
-            let steps = (1.0 / (v.dt * secs)).round();
+            let steps = (crate::vehicles::DEFAULT_SPEED_INTERVAL_S / (v.dt * secs)).round();
             (steps.max(1.0) as usize).min(half.max(1))
         }
     };
@@ -1236,7 +1236,7 @@ fn validate_vehicles(
         let queue_max = demand_max * v.t_total;
         let road = (road_max / open_spacing).ceil() + 2.0;
         let live = ((road_max + queue_max) / open_spacing).ceil() + 2.0;
-        if !(live <= MAX_LIVE_LABELS as f64) {
+        if live.is_nan() || live > MAX_LIVE_LABELS as f64 {
             return Err(c.err(
                 "vehicles.count",
                 count,
