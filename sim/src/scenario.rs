@@ -1704,6 +1704,23 @@ mod tests {
         assert_eq!(Scenario::builtin_names()[0], "shockwave");
     }
 
+    /// `[vehicles]` defaults: about the vehicles on the road at reset, h the whole PDE steps
+    /// nearest 0.3 s, and on open roads buffers for every label that can be live at once.
+    #[test]
+    fn vehicle_label_defaults_of_the_builtins() {
+        for name in Scenario::builtin_names() {
+            let s = Scenario::load(name).unwrap();
+            let v = s.cfg.vehicles;
+            assert!((crate::vehicles::MIN_LABELS..=crate::vehicles::MAX_LABELS).contains(&v.count));
+            assert!(v.speed_steps >= 1 && 2 * v.speed_steps <= s.cfg.substeps, "{name}");
+            assert!(v.trip_capacity < 100_000, "{name}: {v:?}");
+        }
+        let r = Scenario::load("ring-stopgo").unwrap();
+        // 0.45 of a 1 km ring of 7.5 m vehicles: 60; dt = 0.1 s, so h = 3 steps.
+        assert_eq!((r.vehicle_count(), r.cfg.vehicles.speed_steps), (60, 3));
+        assert_eq!(r.cfg.vehicles.road_capacity, 60);
+    }
+
     #[test]
     fn shockwave_defaults() {
         let s = Scenario::load("shockwave").unwrap();
