@@ -95,7 +95,7 @@ pub(crate) fn control_step(
         let n_now = count(s);
         vehicle_time += 0.5 * cfg.dt * (n_prev + n_now);
         n_prev = n_now;
-        veh.after_substep(cfg, &vehicles::State::of(s), i);
+        veh.after_substep_in(cfg, &vehicles::State::of(s), i);
         hook(cfg, s);
     }
     let per_vehicle = veh.end_step(cfg, &vehicles::State::of(s));
@@ -282,6 +282,21 @@ impl Simulation {
     /// The scenario.
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
+    }
+
+    /// The state the vehicle labels read ([`Vehicles::on_simulation`]).
+    #[inline]
+    pub(crate) fn label_state(&self) -> vehicles::State<'_> {
+        let b = &self.batch;
+        vehicles::State {
+            rho: &b.rho,
+            av_y: &b.av_y,
+            av_ahead: &b.av_ahead,
+            mass_in: b.mass_in[0],
+            mass_out: b.mass_out[0],
+            queue: b.queue[0],
+            t: b.t[0],
+        }
     }
 }
 

@@ -1712,7 +1712,10 @@ mod tests {
             let s = Scenario::load(name).unwrap();
             let v = s.cfg.vehicles;
             assert!((crate::vehicles::MIN_LABELS..=crate::vehicles::MAX_LABELS).contains(&v.count));
-            assert!(v.speed_steps >= 1 && 2 * v.speed_steps <= s.cfg.substeps, "{name}");
+            assert!(
+                v.speed_steps >= 1 && 2 * v.speed_steps <= s.cfg.substeps,
+                "{name}"
+            );
             assert!(v.trip_capacity < 100_000, "{name}: {v:?}");
         }
         let r = Scenario::load("ring-stopgo").unwrap();

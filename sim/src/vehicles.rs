@@ -65,6 +65,7 @@
 
 use std::collections::VecDeque;
 
+use crate::Simulation;
 use crate::metrics::FuelModel;
 use crate::scenario::Config;
 use crate::solver::{EnvMut, cell_of, local};
@@ -138,8 +139,9 @@ pub(crate) struct Curve {
     knots: Vec<Knot>,
     /// N at each AV's position (input order; NaN for an AV off an open road), road frame.
     av_n: Vec<f64>,
-    /// The AVs on the road in road order (scratch).
+    /// The AVs on the road in road order, and their cells (scratch).
     order: Vec<usize>,
+    order_cell: Vec<usize>,
 }
 
 impl Curve {
@@ -148,13 +150,14 @@ impl Curve {
             knots: Vec::with_capacity(cells + 1 + avs),
             av_n: vec![f64::NAN; avs],
             order: Vec::with_capacity(avs),
+            order_cell: Vec::with_capacity(avs),
         }
     }
 
     fn heap_bytes(&self) -> usize {
         self.knots.capacity() * std::mem::size_of::<Knot>()
             + self.av_n.capacity() * 8
-            + self.order.capacity() * 8
+            + (self.order.capacity() + self.order_cell.capacity()) * 8
     }
 
     /// Builds N(., t) of `st` (see the module docs).
@@ -186,37 +189,59 @@ impl Curve {
                 }
             }
         }
+        self.order_cell.clear();
+        for &i in &self.order {
+            self.order_cell.push(cell_of(cfg, st.av_y[i]));
+        }
+        let Curve {
+            knots,
+            av_n,
+            order,
+            order_cell,
+        } = self;
+        // Every face and every AV on the road: written by index (no reallocation: the
+        // capacity is cells + 1 + AVs).
+        knots.resize(n + 1 + order.len(), Knot::default());
+        let kn = &mut knots[..];
+        let mut b = 0;
         let mut nl = st.mass_in;
         let mut q = 0;
-        for j in 0..n {
+        // The next AV's cell (n: none left).
+        let mut next = order_cell.first().copied().unwrap_or(n);
+        let rho = &st.rho[..n];
+        for (j, &r) in rho.iter().enumerate() {
             let xl = j as f64 * dx;
-            self.knots.push(Knot { x: xl, n: nl });
-            let cell_mass = st.rho[j] * dx;
+            kn[b] = Knot { x: xl, n: nl };
+            b += 1;
+            let cell_mass = r * dx;
             let nr = nl - cell_mass;
-            let q0 = q;
-            while q < self.order.len() && cell_of(cfg, st.av_y[self.order[q]]) == j {
-                q += 1;
-            }
-            if q > q0 {
+            if next == j {
+                let q0 = q;
+                while q < order.len() && order_cell[q] == j {
+                    q += 1;
+                }
+                next = order_cell.get(q).copied().unwrap_or(n);
                 let xr = xl + dx;
-                let mut ahead: f64 = (q0..q).map(|r| st.av_ahead[self.order[r]].max(0.0)).sum();
-                for r in q0..q {
-                    let i = self.order[r];
+                let mut ahead: f64 = (q0..q).map(|r| st.av_ahead[order[r]].max(0.0)).sum();
+                for &i in &order[q0..q] {
                     let y = local(cfg, st.av_y[i]).clamp(xl, xr);
                     // N(y_i) = N(right face) + the ahead masses of AV i and of the cell's AVs
                     // ahead of it, never above N at the left face.
                     let v = (nr + ahead.min(cell_mass.max(0.0))).min(nl);
-                    self.knots.push(Knot { x: y, n: v });
-                    self.av_n[i] = v;
+                    kn[b] = Knot { x: y, n: v };
+                    b += 1;
+                    av_n[i] = v;
                     ahead -= st.av_ahead[i].max(0.0);
                 }
             }
             nl = nr;
         }
-        self.knots.push(Knot {
+        kn[b] = Knot {
             x: n as f64 * dx,
             n: nl,
-        });
+        };
+        // An AV whose cell could not be matched in road order (round-off at a face) is no knot.
+        knots.truncate(b + 1);
     }
 
     /// N at x = 0.
@@ -299,10 +324,17 @@ impl Lattice {
             let n0 = curve.n0();
             // The lap p_j that brings k_j + p_j m into [N(L), N(0)): then x_j = x'(k_j + p_j m)
             // + p_j L is the inf over the unwrapped road. p_j is non-increasing in j and takes
-            // at most two values (the labels span less than m), so the targets in decreasing
-            // order are j = d - 1, .., 0, then M - 1, .., d, d the first j with p_j < p_0.
-            let lap = |j: usize| ((n0 - self.label(j as i64)) / mass).ceil() - 1.0;
-            let p0 = lap(0);
+            // at most two values, p_0 and p_0 - 1 (the labels span less than m), so the targets
+            // in decreasing order are j = d - 1, .., 0, then M - 1, .., d, d the first j with
+            // p_j < p_0.
+            let p0 = ((n0 - self.label(0)) / mass).ceil() - 1.0;
+            let lap = |j: usize| {
+                if self.label(j as i64) + p0 * mass < n0 {
+                    p0
+                } else {
+                    p0 - 1.0
+                }
+            };
             let (mut lo, mut hi) = (0usize, m);
             while lo < hi {
                 let mid = (lo + hi) / 2;
@@ -738,9 +770,13 @@ impl Vehicles {
 
     /// Called after PDE step `i` (1-based) of a control step: the travel times, and the samples
     /// due at this step.
-    pub(crate) fn after_substep(&mut self, cfg: &Config, st: &State<'_>, i: usize) {
+    pub(crate) fn after_substep_in(&mut self, cfg: &Config, st: &State<'_>, i: usize) {
         if !cfg.ring {
             self.count_trips(st);
+        }
+        let first = self.sample_index(cfg, 0);
+        if (i as i64) < first {
+            return;
         }
         for s in 0..3 {
             if (s > 0 || !self.two_h_exceeds(cfg)) && self.sample_index(cfg, s) == i as i64 {
@@ -866,6 +902,36 @@ impl Vehicles {
             speed_std: var.sqrt(),
             fuel: f * self.lat.spacing / (cfg.fd.rho_max * cfg.length) / f_ref,
         }
+    }
+
+    /// Labels for a raw [`Simulation`] stepped by hand, started on its current state as an
+    /// episode's reset would. Drive them like [`crate::Env`] does: per control step,
+    /// [`Vehicles::begin_control_step`], then after each of the scenario's
+    /// [`crate::Scenario::substeps`] calls of [`Simulation::substep`]
+    /// [`Vehicles::after_substep`] with its 1-based index, then [`Vehicles::end_control_step`].
+    pub fn on_simulation(sim: &Simulation) -> Vehicles {
+        let cfg = sim.scenario().config();
+        let mut v = Vehicles::new(cfg);
+        v.reset(cfg, &sim.label_state());
+        v
+    }
+
+    /// Before the first PDE step of a control step of `sim`.
+    pub fn begin_control_step(&mut self, sim: &Simulation) {
+        self.begin_step(sim.scenario().config(), &sim.label_state());
+    }
+
+    /// After PDE step `substep` (1-based) of a control step of `sim`.
+    pub fn after_substep(&mut self, sim: &Simulation, substep: usize) {
+        self.after_substep_in(sim.scenario().config(), &sim.label_state(), substep);
+    }
+
+    /// After the last PDE step of a control step of `sim`: every label's speed and
+    /// acceleration; returns the standard deviation of speed across vehicles, / V_max (the
+    /// step's `speed_std`).
+    pub fn end_control_step(&mut self, sim: &Simulation) -> f64 {
+        self.end_step(sim.scenario().config(), &sim.label_state())
+            .speed_std
     }
 
     /// The lattice of the current episode.

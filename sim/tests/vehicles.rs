@@ -515,3 +515,28 @@ fn bad_vehicles_input_names_the_field_the_value_and_what_was_expected() {
         assert!(env.vehicles().accelerations().iter().all(|&a| a == 0.0));
     }
 }
+
+#[test]
+fn labels_driven_over_a_simulation_read_what_env_reads() {
+    // The public driving API (`Vehicles::on_simulation`) over raw PDE steps gives the step's
+    // `speed_std` of `Env::step`, bit for bit.
+    let sc = Scenario::load("ring-stopgo").unwrap();
+    let mut env = Env::new(&sc);
+    env.reset(4);
+    let mut sim = sim::Simulation::new(&sc, 4);
+    sim.set_desired_speeds(&[0.57f32 as f64]).unwrap();
+    let mut labels = sim::Vehicles::on_simulation(&sim);
+    assert_eq!(labels.positions(), env.vehicles().positions());
+    for _ in 0..6 {
+        let out = env.step(&[0.57]).unwrap();
+        labels.begin_control_step(&sim);
+        for i in 1..=sc.substeps() {
+            sim.substep();
+            labels.after_substep(&sim, i);
+        }
+        let std = labels.end_control_step(&sim);
+        assert_eq!(std, out.metrics.speed_std);
+        assert_eq!(labels.speeds(), env.vehicles().speeds());
+        assert_eq!(labels.positions(), env.vehicles().positions());
+    }
+}
