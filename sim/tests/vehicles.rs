@@ -86,6 +86,22 @@ fn uniform_flow_has_a_per_vehicle_speed_std_of_exactly_zero() {
             assert_eq!(entered, 24, "labels that left the open road");
         }
     }
+    // With an AV that cannot be passed following the traffic (it is one of the vehicles, at
+    // the same speed), LWR and ARZ: zero up to round-off (the AV's cut cell divides by its
+    // region widths, so the arithmetic is no longer exact).
+    for model in ["", "[model]\nkind = \"arz\"\n"] {
+        let text = format!(
+            "{}{model}[[av]]\nposition = 0.34375\nalpha = 0.0\nspeed = 1.0\n",
+            UNIFORM_RING.replace("cfl = 0.5", "cfl = 0.3")
+        );
+        let sc = scenario(&text);
+        let mut env = Env::new(&sc);
+        for _ in 0..sc.episode_steps() {
+            let out = env.step(&[1.0]).unwrap();
+            assert_eq!(env.vehicles().av_labels(), &[Some(0)]);
+            assert!(out.metrics.speed_std < 1e-12, "{model}: {:?}", out.metrics);
+        }
+    }
     // The same without dyadic numbers: zero up to round-off.
     let text = UNIFORM_RING
         .replace("rho = 0.5", "rho = 0.37")
@@ -244,11 +260,16 @@ fn the_av_is_one_of_the_vehicles_on_a_ring() {
     // At reset the AV is vehicle 0: label 0 is its label and its position.
     assert_eq!(veh.av_labels(), &[Some(0)]);
     assert!((veh.positions()[0] - env.av_positions()[0]).abs() < 1e-12);
-    for _ in 0..sc.episode_steps() {
-        env.step(&[0.57]).unwrap();
+    // Commands that slow it, free it and jerk it about.
+    let commands = [0.57f32, 0.2, 1.0, 0.0, 0.8, 0.45];
+    for k in 0..sc.episode_steps() as usize {
+        env.step(&[commands[k % commands.len()]]).unwrap();
         let veh = env.vehicles();
         let mass = veh.spacing() * sc.vehicle_count() as f64;
         let j = veh.av_labels()[0].expect("the AV replaces a label");
+        // An AV that cannot be passed keeps its label (no vehicle crosses it): it stays
+        // vehicle 0.
+        assert_eq!(j, 0, "step {k}");
         let x = veh.positions();
         let y = env.av_positions()[0];
         // Its label's trajectory is the AV's (in the label's lap), its speed the AV's.
@@ -381,7 +402,7 @@ fn the_per_vehicle_speed_std_agrees_between_h_and_2h_on_ring_stopgo() {
 
 #[test]
 fn run_episode_records_every_vehicles_trajectory() {
-    // A ring: all M labels at every save, one of them the AV, every trajectory moving forward.
+    // A ring: all M labels at every save, vehicle 0 the AV, every trajectory moving forward.
     let sc = scenario(
         &Scenario::load("ring-stopgo")
             .unwrap()
@@ -394,22 +415,17 @@ fn run_episode_records_every_vehicles_trajectory() {
     assert!(rec.vehicle_first.iter().all(|&f| f == 0));
     assert!(rec.vehicle_on_road.iter().all(|&n| n == m));
     let at_av = |x: f64, av: f64| (x.rem_euclid(1.0) - av).abs() < 1e-9;
-    // At t = 0 the AV is vehicle 0 (its label is the lattice's anchor).
-    assert!(at_av(rec.vehicle_positions[0][0], rec.avs[0].position));
     for (f, x) in rec.vehicle_positions.iter().enumerate() {
         assert_eq!(x.len(), m);
         let av = rec.avs[f].position;
+        // The AV cannot be passed: it is vehicle 0 throughout.
+        assert!(at_av(x[0], av), "frame {f}");
         assert_eq!(x.iter().filter(|&&p| at_av(p, av)).count(), 1, "frame {f}");
         assert!(x.windows(2).all(|w| w[1] <= w[0]) && x[0] - x[m - 1] < 1.0);
         if f > 0 {
-            // A label that the AV replaces in one frame but not the next jumps back to its own
-            // count (when vehicles cross the AV); the others only move forward.
             let prev = &rec.vehicle_positions[f - 1];
-            let av_prev = rec.avs[f - 1].position;
             for (j, (&a, &b)) in x.iter().zip(prev).enumerate() {
-                if !at_av(a, av) && !at_av(b, av_prev) {
-                    assert!(a >= b, "frame {f} label {j}: {a} < {b}");
-                }
+                assert!(a >= b, "frame {f} label {j}: {a} < {b}");
             }
         }
     }
