@@ -702,7 +702,7 @@ fn other_scenario_md(sc: &Scenario, rows: &[ControllerEval]) -> String {
         Metric::MinFlux,
         Metric::EgoSpeed,
         Metric::AvgSpeed,
-        Metric::VehicleSpeedStd,
+        Metric::SpeedStd,
         Metric::SpeedTv,
         Metric::Throughput,
         Metric::TravelTime,

@@ -164,8 +164,8 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         s.min_flux,
         s.ego_speed,
         s.avg_speed,
-        s.vehicle_speed_std,
         s.speed_std,
+        s.cell_speed_std,
         s.speed_tv,
         s.throughput
     );

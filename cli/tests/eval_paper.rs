@@ -125,7 +125,8 @@ fn eval_writes_finite_metrics_and_a_vmax_policy_matches_no_control() {
         "{md}"
     );
     for key in [
-        "vehicle_speed_std_mean",
+        "cell_speed_std_mean",
+        "spatial_speed_std_mean",
         "travel_time_mean",
         "delay_mean",
         "vehicles_served_mean",
@@ -268,7 +269,7 @@ fn paper_writes_a_report_whose_table_parses() {
     assert_eq!(
         lines.next(),
         Some(
-            "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,vehicle_speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel"
+            "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel"
         )
     );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();

@@ -120,10 +120,7 @@ fn assert_plausible_episode_metrics(
     assert!(tv >= 0.0 && tv.is_finite(), "{what}: speed_tv {tv}");
     let (dev_lo, dev_hi) = match std {
         Some(s) => {
-            assert!(
-                (0.0..=0.5 * v_max).contains(&s),
-                "{what}: vehicle_speed_std {s}"
-            );
+            assert!((0.0..=0.5 * v_max).contains(&s), "{what}: speed_std {s}");
             (s, s)
         }
         None => (0.0, 0.5 * v_max),
@@ -262,7 +259,7 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
         f("min_flux"),
         f("avg_speed"),
         f("speed_tv"),
-        Some(f("vehicle_speed_std")),
+        Some(f("speed_std")),
     );
 
     // An evaluation during training (--no-eval skips only the final one): the newest policy's
@@ -277,7 +274,7 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
         ev["min_flux"].as_f64().unwrap(),
         ev["avg_speed"].as_f64().unwrap(),
         ev["speed_tv"].as_f64().unwrap(),
-        ev["vehicle_speed_std"].as_f64(),
+        ev["speed_std"].as_f64(),
     );
     let (code, png) = eval_png.expect("/eval.png answers");
     assert_eq!(code, 200);

@@ -340,8 +340,11 @@ fn a_stopped_av_fills_the_counted_entrance_queue_and_metrics_json_has_the_operat
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     let s = &m["summary"];
     for k in [
-        "vehicle_speed_std",
         "speed_std",
+        "cell_speed_std",
+        "spatial_speed_std",
+        "cell_fuel",
+        "cell_fuel_per_100km",
         "speed_tv",
         "throughput",
         "travel_time",

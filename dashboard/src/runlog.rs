@@ -16,8 +16,8 @@ pub const METRICS_CSV: &str = "metrics.csv";
 /// the same sections.
 pub fn update_tag(field: &str) -> String {
     let group = match field {
-        "mean_return" | "min_flux" | "avg_speed" | "speed_tv" | "vehicle_speed_std"
-        | "travel_time" | "delay" | "fuel" => "episode",
+        "mean_return" | "min_flux" | "avg_speed" | "speed_tv" | "speed_std" | "travel_time"
+        | "delay" | "fuel" => "episode",
         "policy_loss" | "value_loss" | "entropy" | "approx_kl" | "clip_frac"
         | "explained_variance" | "grad_norm" | "learning_rate" => "ppo",
         _ => "throughput",
@@ -252,7 +252,7 @@ fn parse_row(line: &str) -> Option<UpdateRow> {
         env_steps_per_sec: f(15)?,
         mean_lag: f(16)?,
         // Not in metrics.csv: unknown for a restored row.
-        vehicle_speed_std: f64::NAN,
+        speed_std: f64::NAN,
         travel_time: f64::NAN,
         delay: f64::NAN,
         fuel: f64::NAN,
@@ -289,7 +289,7 @@ mod tests {
     /// `r` with the four fields that metrics.csv does not hold set to 0.
     pub(crate) fn without_operator_metrics(r: &UpdateRow) -> UpdateRow {
         UpdateRow {
-            vehicle_speed_std: 0.0,
+            speed_std: 0.0,
             travel_time: 0.0,
             delay: 0.0,
             fuel: 0.0,

@@ -141,10 +141,10 @@ pub struct UpdateRow {
     pub env_steps_per_sec: f64,
     /// Mean policy-version lag of the batches used.
     pub mean_lag: f64,
-    /// Mean over the update's episodes of the vehicle-weighted standard deviation of speed.
+    /// Mean over the update's episodes of the standard deviation of speed across vehicles.
     /// This and the next three are not columns of metrics.csv (whose header older run
     /// directories keep, so that they can be resumed); TensorBoard and the page show them.
-    pub vehicle_speed_std: f64,
+    pub speed_std: f64,
     /// Mean over the update's episodes of the total travel time (road and entrance queue).
     pub travel_time: f64,
     /// Mean over the update's episodes of the delay against free flow.
@@ -200,7 +200,7 @@ impl UpdateRow {
     /// The episode metrics beyond metrics.csv's columns (TensorBoard `episode/` and the page).
     pub fn operator_scalars(&self) -> [(&'static str, f64); 4] {
         [
-            ("vehicle_speed_std", self.vehicle_speed_std),
+            ("speed_std", self.speed_std),
             ("travel_time", self.travel_time),
             ("delay", self.delay),
             ("fuel", self.fuel),
@@ -272,8 +272,8 @@ pub struct EvalRow {
     pub avg_speed: f64,
     /// Mean of the episodes' speed total variation.
     pub speed_tv: f64,
-    /// Mean of the episodes' vehicle-weighted standard deviation of speed.
-    pub vehicle_speed_std: f64,
+    /// Mean of the episodes' standard deviation of speed across vehicles.
+    pub speed_std: f64,
     /// Mean of the episodes' exit flux.
     pub throughput: f64,
     /// Mean of the episodes' total travel time (road and entrance queue).
@@ -292,7 +292,7 @@ impl EvalRow {
             ("min_flux", self.min_flux),
             ("avg_speed", self.avg_speed),
             ("speed_tv", self.speed_tv),
-            ("vehicle_speed_std", self.vehicle_speed_std),
+            ("speed_std", self.speed_std),
             ("throughput", self.throughput),
             ("travel_time", self.travel_time),
             ("delay", self.delay),

@@ -84,7 +84,7 @@ fn row(v: u64) -> UpdateRow {
         learning_rate: 3e-4,
         env_steps_per_sec: 12_345.0,
         mean_lag: 0.5,
-        vehicle_speed_std: 0.125,
+        speed_std: 0.125,
         travel_time: 1.25 + v as f64,
         delay: 0.75,
         fuel: 5.5,
@@ -111,7 +111,7 @@ fn event_file_loads_in_python_tensorboard() {
         min_flux: 0.1,
         avg_speed: 0.6,
         speed_tv: 0.2,
-        vehicle_speed_std: 0.125,
+        speed_std: 0.125,
         throughput: 0.25,
         travel_time: 1.5,
         delay: 0.75,
@@ -158,7 +158,7 @@ fn event_file_loads_in_python_tensorboard() {
         "eval/travel_time",
         "eval/delay",
         "eval/fuel",
-        "eval/vehicle_speed_std",
+        "eval/speed_std",
     ] {
         assert!(tags.contains(&tag), "{tag}: {tags:?}");
     }

@@ -252,9 +252,12 @@ pub struct EpisodeMeans {
     pub avg_speed: f64,
     /// Mean of speed_tv.
     pub speed_tv: f64,
-    /// Mean of vehicle_speed_std (vehicle-weighted standard deviation of speed).
+    /// Mean of speed_std (the standard deviation of speed across vehicles).
     #[serde(default)]
-    pub vehicle_speed_std: f64,
+    pub speed_std: f64,
+    /// Mean of cell_speed_std (the cell-based, density-weighted standard deviation of speed).
+    #[serde(default, alias = "vehicle_speed_std")]
+    pub cell_speed_std: f64,
     /// Mean of travel_time (road and entrance queue, scenario units).
     #[serde(default)]
     pub travel_time: f64,
@@ -264,21 +267,27 @@ pub struct EpisodeMeans {
     /// Mean of vehicles_served.
     #[serde(default)]
     pub vehicles_served: f64,
-    /// Mean of fuel (litres).
+    /// Mean of fuel (litres, per vehicle).
     #[serde(default)]
     pub fuel: f64,
-    /// Mean of speed_std (the spatial, unweighted standard deviation of speed).
+    /// Mean of cell_fuel (litres, from the fields).
     #[serde(default)]
-    pub speed_std: f64,
+    pub cell_fuel: f64,
+    /// Mean of spatial_speed_std (the spatial, unweighted standard deviation of speed).
+    #[serde(default)]
+    pub spatial_speed_std: f64,
     /// Mean of throughput (the flux through the exit).
     #[serde(default)]
     pub throughput: f64,
     /// Mean of queue_end (the entrance queue at the end of the episode).
     #[serde(default)]
     pub queue_end: f64,
-    /// Mean of fuel_per_100km (litres per 100 vehicle-km).
+    /// Mean of fuel_per_100km (litres per 100 vehicle-km, per vehicle).
     #[serde(default)]
     pub fuel_per_100km: f64,
+    /// Mean of cell_fuel_per_100km (litres per 100 vehicle-km, from the fields).
+    #[serde(default)]
+    pub cell_fuel_per_100km: f64,
 }
 
 impl EpisodeMeans {
@@ -293,15 +302,18 @@ impl EpisodeMeans {
             m.ego_speed += e.ego_speed;
             m.avg_speed += e.avg_speed;
             m.speed_tv += e.speed_tv;
-            m.vehicle_speed_std += e.vehicle_speed_std;
+            m.speed_std += e.speed_std;
+            m.cell_speed_std += e.cell_speed_std;
             m.travel_time += e.travel_time;
             m.delay += e.delay;
             m.vehicles_served += e.vehicles_served;
             m.fuel += e.fuel;
-            m.speed_std += e.speed_std;
+            m.cell_fuel += e.cell_fuel;
+            m.spatial_speed_std += e.spatial_speed_std;
             m.throughput += e.throughput;
             m.queue_end += e.queue_end;
             m.fuel_per_100km += e.fuel_per_100km;
+            m.cell_fuel_per_100km += e.cell_fuel_per_100km;
         }
         if m.episodes > 0 {
             let n = m.episodes as f64;
@@ -311,15 +323,18 @@ impl EpisodeMeans {
             m.ego_speed /= n;
             m.avg_speed /= n;
             m.speed_tv /= n;
-            m.vehicle_speed_std /= n;
+            m.speed_std /= n;
+            m.cell_speed_std /= n;
             m.travel_time /= n;
             m.delay /= n;
             m.vehicles_served /= n;
             m.fuel /= n;
-            m.speed_std /= n;
+            m.cell_fuel /= n;
+            m.spatial_speed_std /= n;
             m.throughput /= n;
             m.queue_end /= n;
             m.fuel_per_100km /= n;
+            m.cell_fuel_per_100km /= n;
         }
         m
     }
@@ -910,10 +925,10 @@ mod tests {
                 "{m:?}"
             );
             assert!(m.speed_tv >= 0.0 && m.speed_tv.is_finite(), "{m:?}");
-            // return = sum over 40 steps of w1 min_flux + w2 ego_speed - w3 vehicle_speed_std (the
+            // return = sum over 40 steps of w1 min_flux + w2 ego_speed - w3 speed_std (the
             // default deviation), so its mean is 40 (w1 mean min_flux + w2 mean ego_speed - w3
-            // mean vehicle_speed_std).
-            let expected = 40.0 * (w1 * m.min_flux + w2 * m.ego_speed - w3 * m.vehicle_speed_std);
+            // mean speed_std).
+            let expected = 40.0 * (w1 * m.min_flux + w2 * m.ego_speed - w3 * m.speed_std);
             assert!(
                 (m.episode_return - expected).abs() < 1e-6 * expected.abs().max(1.0),
                 "{m:?}: expected return {expected}"

@@ -270,7 +270,7 @@ const RING_WEIGHTS: [f64; 3] = [0.0, 0.5, 0.5];
 /// in parallel for 163 840 env steps each, evaluated deterministically on 16 held-out seeds
 /// against no control (the AV follows traffic). Asserted per seed: the return beats no control
 /// by more than 2.5 paired standard errors and on at least 14 of the 16 episodes; the
-/// vehicle-weighted speed spread falls by at least a quarter; the AV's mean speed stays within
+/// speed spread across vehicles falls by at least a quarter; the AV's mean speed stays within
 /// 5% of no control's.
 #[test]
 fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
@@ -282,7 +282,7 @@ fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
     let mean = |e: &[EpisodeSummary], f: fn(&EpisodeSummary) -> f64| {
         e.iter().map(f).sum::<f64>() / e.len() as f64
     };
-    let nc_std = mean(&no_control, |e| e.vehicle_speed_std);
+    let nc_std = mean(&no_control, |e| e.speed_std);
     let nc_speed = mean(&no_control, |e| e.ego_speed);
     let trained: Vec<Vec<EpisodeSummary>> = std::thread::scope(|scope| {
         let handles: Vec<_> = [1u64, 2]
@@ -300,7 +300,7 @@ fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
     });
     for run in &trained {
         let (m, se, better) = paired(run, &no_control);
-        let std = mean(run, |e| e.vehicle_speed_std);
+        let std = mean(run, |e| e.speed_std);
         let speed = mean(run, |e| e.ego_speed);
         println!(
             "ring-stopgo, w = {RING_WEIGHTS:?}: return {:+.4} over no control (se {se:.4}, better \

@@ -64,7 +64,7 @@ impl From<EpisodeSummary> for v1::EpisodeMetrics {
             speed_tv: s.speed_tv,
             speed_std: s.speed_std,
             throughput: s.throughput,
-            vehicle_speed_std: s.vehicle_speed_std,
+            cell_speed_std: s.cell_speed_std,
             travel_time: s.travel_time,
             delay: s.delay,
             vehicles_served: s.vehicles_served,
@@ -72,6 +72,12 @@ impl From<EpisodeSummary> for v1::EpisodeMetrics {
             queue_end: s.queue_end,
             fuel: s.fuel,
             fuel_per_100km: s.fuel_per_100km,
+            spatial_speed_std: s.spatial_speed_std,
+            cell_fuel: s.cell_fuel,
+            cell_fuel_per_100km: s.cell_fuel_per_100km,
+            mean_travel_time: s.mean_travel_time,
+            mean_delay: s.mean_delay,
+            timed_vehicles: s.timed_vehicles,
         }
     }
 }
@@ -88,7 +94,7 @@ impl From<v1::EpisodeMetrics> for EpisodeSummary {
             speed_tv: m.speed_tv,
             speed_std: m.speed_std,
             throughput: m.throughput,
-            vehicle_speed_std: m.vehicle_speed_std,
+            cell_speed_std: m.cell_speed_std,
             travel_time: m.travel_time,
             delay: m.delay,
             vehicles_served: m.vehicles_served,
@@ -96,6 +102,12 @@ impl From<v1::EpisodeMetrics> for EpisodeSummary {
             queue_end: m.queue_end,
             fuel: m.fuel,
             fuel_per_100km: m.fuel_per_100km,
+            spatial_speed_std: m.spatial_speed_std,
+            cell_fuel: m.cell_fuel,
+            cell_fuel_per_100km: m.cell_fuel_per_100km,
+            mean_travel_time: m.mean_travel_time,
+            mean_delay: m.mean_delay,
+            timed_vehicles: m.timed_vehicles,
         }
     }
 }

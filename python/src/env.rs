@@ -48,6 +48,15 @@ impl EnvCore {
                 speed: v,
             });
         }
+        // The vehicles (labels) as `sim::run_episode` records them: on the road, then queued.
+        let veh = self.env.vehicles();
+        let mut x = veh.positions().to_vec();
+        let on_road = x.len();
+        x.resize(on_road + veh.queued(), 0.0);
+        h.vehicle_first.push(veh.first());
+        h.vehicle_positions.push(x);
+        h.vehicle_on_road.push(on_road);
+        h.vehicle_spacing = veh.spacing();
     }
 
     fn empty_history(s: &Scenario) -> EpisodeRecord {
@@ -59,6 +68,10 @@ impl EnvCore {
             speed: Vec::new(),
             queue: Vec::new(),
             avs: Vec::new(),
+            vehicle_first: Vec::new(),
+            vehicle_positions: Vec::new(),
+            vehicle_on_road: Vec::new(),
+            vehicle_spacing: 0.0,
             summary: EpisodeSummary::default(),
             length: s.length(),
             rho_max: s.rho_max(),

@@ -68,7 +68,7 @@ def test_info_has_the_step_metrics_and_the_summary_at_the_end():
     # `[control] deviation` (default: the vehicle-weighted speed std; shockwave sets no delay or
     # fuel weight).
     w = env.scenario["reward_weights"]
-    dev = info["speed_tv"] if env.scenario.get("deviation") == "tv" else info["vehicle_speed_std"]
+    dev = info["speed_tv"] if env.scenario.get("deviation") == "tv" else info["speed_std"]
     assert r == pytest.approx(w[0] * info["min_flux"] + w[1] * info["ego_speed"] - w[2] * dev, rel=1e-12)
 
 

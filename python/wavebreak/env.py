@@ -33,7 +33,7 @@ class WavebreakEnv(gym.Env[np.ndarray, np.ndarray]):
     the ``episode_steps``-th step; a further ``step`` raises :class:`wavebreak.ResetNeeded`.
 
     ``info`` of every step holds the step metrics (``sim::StepMetrics``: ``min_flux``,
-    ``mean_flux``, ``ego_speed``, ``avg_speed``, ``speed_tv``, ``speed_std``, ``throughput``, and
+    ``mean_flux``, ``ego_speed``, ``avg_speed``, ``speed_tv``, ``speed_std`` (across vehicles), ``throughput``, and
     any field the simulator adds), as floats; on the last step ``info["episode"]`` is the episode
     summary (``sim::EpisodeSummary``: ``episode_return``, ``length``, means of the metrics).
 

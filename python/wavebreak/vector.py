@@ -36,7 +36,7 @@ class WavebreakVecEnv(gym.vector.VectorEnv):
     starts from the seed ``sim::episode_seed(seed, e, k)``.
 
     ``info`` of every step: each step metric (``min_flux``, ``mean_flux``, ``ego_speed``,
-    ``avg_speed``, ``speed_tv``, ``speed_std``, ``throughput``, and any field the simulator adds)
+    ``avg_speed``, ``speed_tv``, ``speed_std`` (across vehicles), ``throughput``, and any field the simulator adds)
     as a ``(num_envs,)`` float64 array with its all-True mask ``_name``; when episodes end,
     ``info["episode"]`` holds the episode summaries (``episode_return``, ``length``, means of the
     metrics; ``(num_envs,)`` arrays, 0 where no episode ended) with mask ``info["_episode"]``, and

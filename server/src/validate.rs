@@ -347,7 +347,7 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
             ep.speed_tv,
             ep.speed_std,
             ep.throughput,
-            ep.vehicle_speed_std,
+            ep.cell_speed_std,
             ep.travel_time,
             ep.delay,
             ep.vehicles_served,
@@ -355,6 +355,11 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
             ep.queue_end,
             ep.fuel,
             ep.fuel_per_100km,
+            ep.spatial_speed_std,
+            ep.cell_fuel,
+            ep.cell_fuel_per_100km,
+            ep.mean_travel_time,
+            ep.mean_delay,
         ];
         if fields.iter().any(|x| !x.is_finite()) {
             return Err(Reject::new(

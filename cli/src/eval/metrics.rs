@@ -15,12 +15,14 @@ pub enum Metric {
     EgoSpeed,
     /// Speed of all vehicles, sum rho v / sum rho (Table 1's "Avg. speed").
     AvgSpeed,
-    /// Vehicle-weighted standard deviation of speed (Table 1's "Avg. deviation", std reading).
-    VehicleSpeedStd,
+    /// Standard deviation of speed across vehicles (Table 1's "Avg. deviation", std reading).
+    SpeedStd,
+    /// Cell-based (density-weighted) standard deviation of speed.
+    CellSpeedStd,
     /// Total variation of speed.
     SpeedTv,
     /// Spatial (unweighted) standard deviation of speed.
-    SpeedStd,
+    SpatialSpeedStd,
     /// Downstream (detector) flux.
     Throughput,
     /// Total travel time, road and entrance queue (vehicles x time, scenario units).
@@ -31,23 +33,26 @@ pub enum Metric {
     VehiclesServed,
     /// Entrance queue at the end of the episode (vehicles, scenario units).
     QueueEnd,
-    /// Fuel burnt on the road (litres).
+    /// Fuel burnt, per vehicle (litres).
     Fuel,
     /// Fuel per distance (litres per 100 vehicle-km).
     FuelPer100km,
+    /// Fuel burnt, from the fields (litres).
+    CellFuel,
     /// Episode return under the reward the table states.
     Return,
 }
 
 /// Every metric, Table 1's first.
-pub const METRICS: [Metric; 15] = [
+pub const METRICS: [Metric; 17] = [
     Metric::AvgFlux,
     Metric::MinFlux,
     Metric::EgoSpeed,
     Metric::AvgSpeed,
-    Metric::VehicleSpeedStd,
-    Metric::SpeedTv,
     Metric::SpeedStd,
+    Metric::CellSpeedStd,
+    Metric::SpeedTv,
+    Metric::SpatialSpeedStd,
     Metric::Throughput,
     Metric::TravelTime,
     Metric::Delay,
@@ -55,6 +60,7 @@ pub const METRICS: [Metric; 15] = [
     Metric::QueueEnd,
     Metric::Fuel,
     Metric::FuelPer100km,
+    Metric::CellFuel,
     Metric::Return,
 ];
 
@@ -66,9 +72,10 @@ impl Metric {
             Metric::MinFlux => "min_flux",
             Metric::EgoSpeed => "ego_speed",
             Metric::AvgSpeed => "avg_speed",
-            Metric::VehicleSpeedStd => "vehicle_speed_std",
-            Metric::SpeedTv => "speed_tv",
             Metric::SpeedStd => "speed_std",
+            Metric::CellSpeedStd => "cell_speed_std",
+            Metric::SpeedTv => "speed_tv",
+            Metric::SpatialSpeedStd => "spatial_speed_std",
             Metric::Throughput => "throughput",
             Metric::TravelTime => "travel_time",
             Metric::Delay => "delay",
@@ -76,6 +83,7 @@ impl Metric {
             Metric::QueueEnd => "queue_end",
             Metric::Fuel => "fuel",
             Metric::FuelPer100km => "fuel_per_100km",
+            Metric::CellFuel => "cell_fuel",
             Metric::Return => "return",
         }
     }
@@ -87,9 +95,10 @@ impl Metric {
             Metric::MinFlux => "Min flux",
             Metric::EgoSpeed => "Ego speed",
             Metric::AvgSpeed => "Avg. speed",
-            Metric::VehicleSpeedStd => "Avg. deviation (std)",
+            Metric::SpeedStd => "Avg. deviation (std)",
+            Metric::CellSpeedStd => "Speed std (cells)",
             Metric::SpeedTv => "Speed TV",
-            Metric::SpeedStd => "Speed std (cells)",
+            Metric::SpatialSpeedStd => "Speed std (spatial)",
             Metric::Throughput => "Throughput",
             Metric::TravelTime => "Travel time",
             Metric::Delay => "Delay",
@@ -97,6 +106,7 @@ impl Metric {
             Metric::QueueEnd => "Queue (end)",
             Metric::Fuel => "Fuel [L]",
             Metric::FuelPer100km => "Fuel [L/100 km]",
+            Metric::CellFuel => "Fuel, cells [L]",
             Metric::Return => "Return",
         }
     }
@@ -108,9 +118,10 @@ impl Metric {
             Metric::MinFlux => s.min_flux,
             Metric::EgoSpeed => s.ego_speed,
             Metric::AvgSpeed => s.avg_speed,
-            Metric::VehicleSpeedStd => s.vehicle_speed_std,
-            Metric::SpeedTv => s.speed_tv,
             Metric::SpeedStd => s.speed_std,
+            Metric::CellSpeedStd => s.cell_speed_std,
+            Metric::SpeedTv => s.speed_tv,
+            Metric::SpatialSpeedStd => s.spatial_speed_std,
             Metric::Throughput => s.throughput,
             Metric::TravelTime => s.travel_time,
             Metric::Delay => s.delay,
@@ -118,6 +129,7 @@ impl Metric {
             Metric::QueueEnd => s.queue_end,
             Metric::Fuel => s.fuel,
             Metric::FuelPer100km => s.fuel_per_100km,
+            Metric::CellFuel => s.cell_fuel,
             Metric::Return => s.episode_return,
         }
     }

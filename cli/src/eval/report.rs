@@ -11,7 +11,7 @@ use anyhow::Context as _;
 use super::metrics::{ControllerEval, METRICS, Metric, mean_std};
 
 /// Header of `table.csv` (Table 1's layout), exactly.
-pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,vehicle_speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel";
+pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel";
 
 /// One row of the paper's Table 1 (normalized units).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -72,7 +72,7 @@ pub const PAPER_TABLE1: [PaperRow; 5] = [
 pub const PAPER_CLAIMS: [(Metric, f64); 3] = [
     (Metric::MinFlux, 0.15),
     (Metric::AvgSpeed, 0.17),
-    (Metric::VehicleSpeedStd, -0.35),
+    (Metric::SpeedStd, -0.35),
 ];
 
 /// The paper's row for these weights, if Table 1 has one.
@@ -186,7 +186,7 @@ fn paired_md(base: &ControllerEval, rows: &[ControllerEval]) -> String {
             r.episodes.len().min(base.episodes.len())
         );
         for m in [
-            Metric::VehicleSpeedStd,
+            Metric::SpeedStd,
             Metric::EgoSpeed,
             Metric::Throughput,
             Metric::TravelTime,
@@ -297,7 +297,7 @@ const TABLE_CSV_METRICS: [Metric; 11] = [
     Metric::MinFlux,
     Metric::EgoSpeed,
     Metric::AvgSpeed,
-    Metric::VehicleSpeedStd,
+    Metric::SpeedStd,
     Metric::SpeedTv,
     Metric::Throughput,
     Metric::TravelTime,
@@ -351,7 +351,7 @@ pub fn table_md(entries: &[TableEntry], episodes: usize, seeds: usize) -> String
             e.mean(Metric::MinFlux),
             cell(e.mean(Metric::EgoSpeed), paper.map(|p| p.ego_speed)),
             cell(e.mean(Metric::AvgSpeed), paper.map(|p| p.avg_speed)),
-            cell(e.mean(Metric::VehicleSpeedStd), paper.map(|p| p.deviation)),
+            cell(e.mean(Metric::SpeedStd), paper.map(|p| p.deviation)),
             e.mean(Metric::SpeedTv),
             e.mean(Metric::Throughput),
             e.mean(Metric::TravelTime),
@@ -385,7 +385,7 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
         for m in [
             Metric::MinFlux,
             Metric::AvgSpeed,
-            Metric::VehicleSpeedStd,
+            Metric::SpeedStd,
             Metric::AvgFlux,
             Metric::EgoSpeed,
         ] {
@@ -401,7 +401,7 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
             ) {
                 (Some(p), Some(nc)) => match m {
                     Metric::AvgSpeed => Some((p.avg_speed - nc.avg_speed) / nc.avg_speed),
-                    Metric::VehicleSpeedStd => Some((p.deviation - nc.deviation) / nc.deviation),
+                    Metric::SpeedStd => Some((p.deviation - nc.deviation) / nc.deviation),
                     Metric::AvgFlux => Some((p.avg_flux - nc.avg_flux) / nc.avg_flux),
                     Metric::EgoSpeed => Some((p.ego_speed - nc.ego_speed) / nc.ego_speed),
                     _ => None,
@@ -463,7 +463,7 @@ mod tests {
                         avg_speed: v,
                         min_flux: v,
                         speed_tv: 1.0 - v,
-                        vehicle_speed_std: 0.5 * (1.0 - v),
+                        speed_std: 0.5 * (1.0 - v),
                         travel_time: 2.0 * v,
                         fuel: 3.0 * v,
                         avg_flux: v,
@@ -493,20 +493,14 @@ mod tests {
         // Every column of the header has a value, and the operator metrics are there.
         let cols: Vec<&str> = ppo.split(',').collect();
         assert_eq!(cols.len(), TABLE_CSV_HEADER.split(',').count(), "{ppo}");
-        for key in [
-            "vehicle_speed_std",
-            "throughput",
-            "travel_time",
-            "delay",
-            "fuel",
-        ] {
+        for key in ["speed_std", "throughput", "travel_time", "delay", "fuel"] {
             assert!(TABLE_CSV_HEADER.split(',').any(|c| c == key), "{key}");
         }
         let k = |key: &str| TABLE_CSV_HEADER.split(',').position(|c| c == key).unwrap();
         let num = |i: usize| cols[i].parse::<f64>().unwrap();
         assert!((num(k("travel_time")) - 1.3).abs() < 1e-9, "{ppo}");
         assert!((num(k("fuel")) - 1.95).abs() < 1e-9, "{ppo}");
-        assert!((num(k("vehicle_speed_std")) - 0.175).abs() < 1e-9, "{ppo}");
+        assert!((num(k("speed_std")) - 0.175).abs() < 1e-9, "{ppo}");
         let md = table_md(&rows, 1, 2);
         assert!(md.contains("0.2055"), "{md}");
         assert!(md.contains("+30.0% [+20.0%, +40.0%]"), "{md}");
@@ -535,7 +529,7 @@ mod tests {
                 .iter()
                 .map(|&x| EpisodeSummary {
                     episode_return: x,
-                    vehicle_speed_std: x,
+                    speed_std: x,
                     ..Default::default()
                 })
                 .collect(),

@@ -138,7 +138,7 @@ fn update_row(
         min_flux: episode(|m| m.min_flux),
         avg_speed: episode(|m| m.avg_speed),
         speed_tv: episode(|m| m.speed_tv),
-        vehicle_speed_std: episode(|m| m.vehicle_speed_std),
+        speed_std: episode(|m| m.speed_std),
         travel_time: episode(|m| m.travel_time),
         delay: episode(|m| m.delay),
         fuel: episode(|m| m.fuel),
@@ -514,7 +514,7 @@ pub fn evaluate_for_dashboard(
         min_flux: e.min_flux,
         avg_speed: e.avg_speed,
         speed_tv: e.speed_tv,
-        vehicle_speed_std: e.vehicle_speed_std,
+        speed_std: e.speed_std,
         throughput: e.throughput,
         travel_time: e.travel_time,
         delay: e.delay,
@@ -624,7 +624,7 @@ mod tests {
                 .all(|u| u.operator_scalars().iter().all(|(_, v)| v.is_nan()))
         );
         let csv_part = |u: &UpdateRow| UpdateRow {
-            vehicle_speed_std: 0.0,
+            speed_std: 0.0,
             travel_time: 0.0,
             delay: 0.0,
             fuel: 0.0,
