@@ -65,7 +65,7 @@ def test_info_has_the_step_metrics_and_the_summary_at_the_end():
     assert ep["episode_return"] == pytest.approx(total, rel=1e-12)
     assert ep["min_flux"] == pytest.approx(np.mean(min_flux), rel=1e-12)
     # The reward is r = w1 Phi + w2 V_ego - w3 Dev of the step's metrics, Dev the scenario's
-    # `[control] deviation` (default: the vehicle-weighted speed std; shockwave sets no delay or
+    # `[control] deviation` (default: the speed std across vehicles; shockwave sets no delay or
     # fuel weight).
     w = env.scenario["reward_weights"]
     dev = info["speed_tv"] if env.scenario.get("deviation") == "tv" else info["speed_std"]

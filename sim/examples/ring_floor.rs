@@ -4,7 +4,7 @@
 //! For each noise amplitude (0 to 2% of V_eq; `[model.noise] amplitude`, the scenario's is 1%)
 //! it runs no control (the AV at V_max) and constant commands near the traffic's mean speed on
 //! the same held-out seeds (7 000 000 000 + i, as `learner eval`) and prints the episode mean of
-//! the vehicle-weighted speed standard deviation, its change against no control, and the AV's
+//! the standard deviation of speed across vehicles (`speed_std`), its change against no control, and the AV's
 //! mean speed. A constant command opens the same kind of gap as the trained policy
 //! (docs/arz.md), so its spread is the floor of gap holding at that speed: what the noise leaves
 //! inside the platoon behind the AV.
@@ -44,7 +44,7 @@ fn main() {
         base.contains("amplitude = 0.01"),
         "ring-stopgo's noise changed"
     );
-    println!("ring-stopgo, {n} held-out seeds: vehicle-weighted speed std (episode mean)");
+    println!("ring-stopgo, {n} held-out seeds: speed std across vehicles (episode mean)");
     println!();
     println!(
         "| noise amplitude | no control | AV speed | best constant | std | change | AV speed |"

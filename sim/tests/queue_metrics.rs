@@ -211,7 +211,7 @@ fn holding_the_av_back_cannot_lower_total_travel_time_on_shockwave() {
 
 #[test]
 fn old_scenario_files_keep_working_and_the_reward_form_round_trips() {
-    // No [control] deviation: the default is the vehicle-weighted std; delay/fuel weights 0.
+    // No [control] deviation: the default is the std across vehicles; delay/fuel weights 0.
     let sc = demand_road(0.2, true);
     let r = sc.reward();
     assert_eq!(r.deviation, sim::Deviation::Std);

@@ -24,8 +24,8 @@ pub struct PaperRow {
     pub ego_speed: f64,
     /// Avg. speed.
     pub avg_speed: f64,
-    /// Avg. deviation: the paper calls it the deviation of speed; its magnitudes match the
-    /// vehicle-weighted standard deviation of speed, which is what we compare it with.
+    /// Avg. deviation: the paper calls it the deviation of speed; we compare it with the
+    /// standard deviation of speed across vehicles (`speed_std`).
     pub deviation: f64,
 }
 
@@ -322,9 +322,8 @@ pub fn table_md(entries: &[TableEntry], episodes: usize, seeds: usize) -> String
         s,
         "## Table 1: ours vs the paper\n\nOurs: mean over {episodes} held-out episodes and {seeds} training seed(s) \
          (deterministic policy); paper: Table 1. Normalized units, except travel time and delay \
-         (vehicles x time) and fuel (litres). Avg. deviation: ours is the vehicle-weighted standard \
-         deviation of speed (the reading whose magnitudes match the paper's); the total variation \
-         beside it.\n"
+         (vehicles x time) and fuel (litres). Avg. deviation: ours is the standard deviation of \
+         speed across vehicles (`speed_std`, per vehicle); the total variation beside it.\n"
     );
     s.push_str("| controller | [w1, w2, w3] | Avg. flux (ours / paper) | Min flux (ours) | Ego speed (ours / paper) | Avg. speed (ours / paper) | Avg. deviation, std (ours / paper) | Speed TV | Throughput | Travel time | Delay | Fuel [L] |\n");
     s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
