@@ -147,7 +147,8 @@ fn travel_time_delay_served_and_fuel_of_a_uniform_free_flow_road_are_analytic() 
         assert!((m.vehicles - 0.2).abs() < 1e-12, "{m:?}");
         assert_eq!(m.queue, 0.0);
         assert!((m.delay - 0.2 * 0.2).abs() < 1e-12, "{m:?}");
-        assert!(m.vehicle_speed_std.abs() < 1e-7, "{m:?}");
+        assert!(m.cell_speed_std.abs() < 1e-7, "{m:?}");
+        assert!(m.speed_std.abs() < 1e-7, "{m:?}");
     }
     let s = env.summary();
     let t = sc.horizon();
@@ -210,7 +211,7 @@ fn holding_the_av_back_cannot_lower_total_travel_time_on_shockwave() {
 
 #[test]
 fn old_scenario_files_keep_working_and_the_reward_form_round_trips() {
-    // No [control] deviation: the default is the vehicle-weighted std; delay/fuel weights 0.
+    // No [control] deviation: the default is the std across vehicles; delay/fuel weights 0.
     let sc = demand_road(0.2, true);
     let r = sc.reward();
     assert_eq!(r.deviation, sim::Deviation::Std);
@@ -261,7 +262,7 @@ fn the_reward_uses_the_selected_deviation_and_the_delay_and_fuel_weights() {
             let out = env.step(&[if k < 5 { 0.0 } else { 1.0 }]).unwrap();
             let m = out.metrics;
             let dev = match spec.deviation {
-                sim::Deviation::Std => m.vehicle_speed_std,
+                sim::Deviation::Std => m.speed_std,
                 sim::Deviation::Tv => m.speed_tv,
             };
             let w = spec.weights;
