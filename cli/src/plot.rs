@@ -62,12 +62,16 @@ pub struct TimeSpace<'a> {
     pub queue: Option<&'a [f64]>,
 }
 
-/// One AV trajectory to draw over the field: (t, position) samples.
+/// One trajectory to draw over the field: (t, position) samples.
 pub struct Trajectory<'a> {
-    /// Label in the legend, e.g. "AV 0".
+    /// Label in the legend, e.g. "AV 0" (the first vehicle trajectory's label stands for all of
+    /// them).
     pub label: String,
     /// Samples in time order.
     pub points: &'a [(f64, f64)],
+    /// An AV (a thick white or black line) or a human-driven vehicle (a thin grey line, drawn
+    /// under the AVs: the picture of Stern et al. 2018 and Flow).
+    pub vehicle: bool,
 }
 
 /// Maps u in [0, 1] to a perceptually ordered colour (the "turbo"-like ramp traffic engineers
@@ -322,8 +326,18 @@ fn draw_field<DB: DrawingBackend>(
         labelled = true;
     }
 
-    for (k, traj) in trajectories.iter().enumerate() {
-        let colour = if k % 2 == 0 { WHITE } else { BLACK };
+    // Vehicles first (thin, grey, one legend entry), the AVs over them.
+    let mut vehicle_labelled = false;
+    let mut order: Vec<&Trajectory<'_>> = trajectories.iter().filter(|t| t.vehicle).collect();
+    order.extend(trajectories.iter().filter(|t| !t.vehicle));
+    let mut av = 0;
+    for traj in order {
+        let (colour, width) = if traj.vehicle {
+            (RGBColor(60, 60, 60).mix(0.55), 1)
+        } else {
+            av += 1;
+            (if av % 2 == 1 { WHITE } else { BLACK }.mix(1.0), 2)
+        };
         // A trajectory on a ring wraps around; break the line where it jumps back.
         let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
         for w in traj.points.windows(2) {
@@ -338,11 +352,16 @@ fn draw_field<DB: DrawingBackend>(
         }
         for (s, seg) in segments.into_iter().enumerate() {
             let series = chart
-                .draw_series(LineSeries::new(seg, colour.stroke_width(2)))
+                .draw_series(LineSeries::new(seg, colour.stroke_width(width)))
                 .map_err(|e| draw_err(&e))?;
-            if s == 0 {
+            let first_of_kind = if traj.vehicle {
+                !std::mem::replace(&mut vehicle_labelled, true)
+            } else {
+                true
+            };
+            if s == 0 && first_of_kind {
                 series.label(traj.label.clone()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(width))
                 });
             }
         }
@@ -594,6 +613,7 @@ mod tests {
             &[Trajectory {
                 label: "AV 0".into(),
                 points: &traj,
+                vehicle: false,
             }],
             (500, 300),
         )

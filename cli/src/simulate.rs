@@ -7,11 +7,15 @@
 //!   scenario's units, and last the vehicles waiting in the entrance queue (density x length
 //!   units; 0 without an `[inflow]` demand);
 //! - `av.csv`: header `t,av,position,speed`, one row per AV per saved time;
+//! - `vehicles.csv`: header `t,vehicle,position,queued`, one row per vehicle label
+//!   (`sim::vehicles`: Newell's cumulative count from the scheme's face fluxes) per saved time,
+//!   position wrapped onto the road, `queued` 1 for a vehicle waiting in the entrance queue;
 //! - `metrics.json`: the episode summary ([`sim::EpisodeSummary`]: the paper's metrics, the
 //!   speed spreads, travel time, delay, vehicles served, queue and fuel) plus what was run and
 //!   the reward its return was computed with;
 //! - `time_space.png`: the density heatmap (time on x, position on y, labelled colour bar) with
-//!   the AV trajectories drawn over it.
+//!   every k-th vehicle's trajectory (thin grey lines, about 20 of them) and the AV
+//!   trajectories drawn over it.
 //!
 //! Progress (one unit per control step) goes to standard error: a bar on a terminal, plain
 //! lines otherwise ([`crate::progress`]); standard output only gets the summary.
@@ -244,6 +248,7 @@ pub fn write_outputs(
         let _ = writeln!(av, "{},{},{},{}", s.t, s.av, s.position, s.speed);
     }
     write_file(&out.join("av.csv"), av.as_bytes())?;
+    write_file(&out.join("vehicles.csv"), vehicles_csv(record).as_bytes())?;
 
     let metrics = MetricsFile {
         scenario: scenario.name(),
@@ -323,14 +328,21 @@ fn with_time_space<R>(
                 .collect()
         })
         .collect();
-    let trajectories: Vec<Trajectory<'_>> = paths
+    let vehicles = vehicle_paths(record, VEHICLE_LINES);
+    let every = vehicle_every(record, VEHICLE_LINES);
+    let mut trajectories: Vec<Trajectory<'_>> = vehicles
         .iter()
-        .enumerate()
-        .map(|(k, p)| Trajectory {
-            label: format!("AV {k}"),
+        .map(|p| Trajectory {
+            label: format!("every {every}th vehicle"),
             points: p,
+            vehicle: true,
         })
         .collect();
+    trajectories.extend(paths.iter().enumerate().map(|(k, p)| Trajectory {
+        label: format!("AV {k}"),
+        points: p,
+        vehicle: false,
+    }));
     let field = match quantity {
         Quantity::Density => TimeSpace {
             times: &record.times,
@@ -352,6 +364,70 @@ fn with_time_space<R>(
         },
     };
     draw(&field, &trajectories)
+}
+
+/// About this many human-driven vehicles' trajectories are drawn in a time-space figure.
+const VEHICLE_LINES: usize = 20;
+
+/// k of "every k-th vehicle": the most vehicles live at one saved time over `lines`, at least 1.
+fn vehicle_every(record: &EpisodeRecord, lines: usize) -> usize {
+    let most = record.vehicle_on_road.iter().copied().max().unwrap_or(0);
+    most.div_ceil(lines.max(1)).max(1)
+}
+
+/// The (t, position) path on the road of every k-th vehicle label of `record` (k from
+/// [`vehicle_every`]), positions wrapped onto the road; vehicle 0 on a ring is the first AV,
+/// drawn as the AV. A vehicle that is queued or has left is not drawn then.
+fn vehicle_paths(record: &EpisodeRecord, lines: usize) -> Vec<Vec<(f64, f64)>> {
+    let every = vehicle_every(record, lines) as i64;
+    let mut paths: std::collections::BTreeMap<i64, Vec<(f64, f64)>> = Default::default();
+    let ring_av = record.vehicle_first.iter().all(|&f| f == 0) && !record.avs.is_empty();
+    for (f, &t) in record.times.iter().enumerate() {
+        let (Some(&first), Some(xs), Some(&on_road)) = (
+            record.vehicle_first.get(f),
+            record.vehicle_positions.get(f),
+            record.vehicle_on_road.get(f),
+        ) else {
+            continue;
+        };
+        for (i, &x) in xs.iter().take(on_road).enumerate() {
+            let label = first + i as i64;
+            if label.rem_euclid(every) != 0 || (ring_av && label == 0) {
+                continue;
+            }
+            paths
+                .entry(label)
+                .or_default()
+                .push((t, x.rem_euclid(record.length)));
+        }
+    }
+    paths.into_values().filter(|p| p.len() > 1).collect()
+}
+
+/// `vehicles.csv`: `t,vehicle,position,queued`, one row per vehicle label per saved time
+/// (position wrapped onto the road; a queued vehicle waits at 0).
+fn vehicles_csv(record: &EpisodeRecord) -> String {
+    let mut csv = String::from("t,vehicle,position,queued\n");
+    for (f, &t) in record.times.iter().enumerate() {
+        let (Some(&first), Some(xs), Some(&on_road)) = (
+            record.vehicle_first.get(f),
+            record.vehicle_positions.get(f),
+            record.vehicle_on_road.get(f),
+        ) else {
+            continue;
+        };
+        for (i, &x) in xs.iter().enumerate() {
+            let queued = i >= on_road;
+            let _ = writeln!(
+                csv,
+                "{t},{},{},{}",
+                first + i as i64,
+                x.rem_euclid(record.length),
+                u8::from(queued)
+            );
+        }
+    }
+    csv
 }
 
 /// `t,c0,..,c{n-1}[,extra]` then one row per saved time.

@@ -414,3 +414,64 @@ fn every_instruction_set_writes_the_same_files_and_a_bad_one_is_refused() {
         );
     }
 }
+
+/// `vehicles.csv`: (t, vehicle, position, queued) rows.
+fn read_vehicles(dir: &Path) -> Vec<(f64, i64, f64, bool)> {
+    let text = std::fs::read_to_string(dir.join("vehicles.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,vehicle,position,queued"));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), 4, "row {l}");
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3] == "1",
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn vehicles_csv_has_every_vehicle_and_the_av_is_vehicle_0() {
+    // ring-stopgo under FollowerStopper: the AV that cannot be passed is vehicle label 0 at
+    // every saved time (no vehicle crosses it), and each saved time lists every vehicle once.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = learner()
+        .args([
+            "simulate",
+            "--scenario",
+            "ring-stopgo",
+            "--policy",
+            "follower-stopper",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    ok(o);
+    let rows = read_vehicles(&out);
+    let avs = read_av(&out);
+    let times: std::collections::BTreeSet<u64> = rows.iter().map(|r| r.0.to_bits()).collect();
+    assert_eq!(times.len(), avs.len(), "one saved time per AV sample");
+    let per_time = rows.len() / times.len();
+    assert!(
+        (50..=70).contains(&per_time),
+        "about 60 vehicles, got {per_time}"
+    );
+    for &(t, _, y, _) in &avs {
+        let mine: Vec<_> = rows.iter().filter(|r| r.0 == t).collect();
+        assert_eq!(mine.len(), per_time, "every vehicle at t = {t}");
+        let v0 = mine.iter().find(|r| r.1 == 0).expect("vehicle 0");
+        let d = (v0.2 - y.rem_euclid(1.0)).abs();
+        assert!(
+            d.min(1.0 - d) < 1e-9,
+            "t = {t}: vehicle 0 at {} but the AV at {y}",
+            v0.2
+        );
+        assert!(mine.iter().all(|r| !r.3 && (0.0..1.0).contains(&r.2)));
+    }
+}
