@@ -14,7 +14,7 @@
 //!   speed spreads, travel time, delay, vehicles served, queue and fuel) plus what was run and
 //!   the reward its return was computed with;
 //! - `time_space.png`: the density heatmap (time on x, position on y, labelled colour bar) with
-//!   every k-th vehicle's trajectory (thin grey lines, about 20 of them) and the AV
+//!   every k-th vehicle's trajectory (thin grey lines, about 10 of them) and the AV
 //!   trajectories drawn over it.
 //!
 //! Progress (one unit per control step) goes to standard error: a bar on a terminal, plain
@@ -333,7 +333,11 @@ fn with_time_space<R>(
     let mut trajectories: Vec<Trajectory<'_>> = vehicles
         .iter()
         .map(|p| Trajectory {
-            label: format!("every {every}th vehicle"),
+            label: if every == 1 {
+                "every vehicle".to_string()
+            } else {
+                format!("every {} vehicle", ordinal(every))
+            },
             points: p,
             vehicle: true,
         })
@@ -366,8 +370,21 @@ fn with_time_space<R>(
     draw(&field, &trajectories)
 }
 
-/// About this many human-driven vehicles' trajectories are drawn in a time-space figure.
-const VEHICLE_LINES: usize = 20;
+/// About this many human-driven vehicles' trajectories are drawn in a time-space figure (more
+/// hide the field on a ring, where each of them laps it about ten times an episode).
+const VEHICLE_LINES: usize = 10;
+
+/// "2nd", "3rd", "11th", ...
+fn ordinal(k: usize) -> String {
+    let suffix = match (k % 10, k % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{k}{suffix}")
+}
 
 /// k of "every k-th vehicle": the most vehicles live at one saved time over `lines`, at least 1.
 fn vehicle_every(record: &EpisodeRecord, lines: usize) -> usize {
