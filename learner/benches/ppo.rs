@@ -4,7 +4,8 @@
 //! 10 epochs x 32 minibatches (128 samples each). The update runs in a 1-thread rayon pool
 //! (`PpoConfig::threads`, the default); inference is plain Rust on the calling thread.
 //! Also the recomputation of a batch's log-probabilities and values (`learner::trust::recompute`)
-//! as a fraction of the update.
+//! and, within it, the derivation of its observation statistics from its observations
+//! (`Policy::observation_stats`), each as a fraction of the update.
 //! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` to try a 2-thread pool).
 //! The PyTorch figure for the same shapes comes from `benches/ppo_torch.py`.
 
@@ -25,8 +26,8 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
     policy
         .act(&raw, ActMode::Stochastic, rng, &mut out)
         .unwrap();
-    let mut stats = RunningMeanStd::new(OBS);
-    stats.update(&raw);
+    let mut stats = RunningMeanStd::default();
+    policy.observation_stats(&out.obs_norm, &mut stats).unwrap();
     Rollout {
         policy_version: policy.version(),
         n_steps: STEPS,
@@ -118,11 +119,35 @@ fn main() {
         }
         times.sort_by(|a, b| a.total_cmp(b));
         let rec = times[times.len() / 2];
-        println!("recompute   the same 4096 samples, logprobs + values + bounds (learner::trust)");
+        println!(
+            "recompute   the same 4096 samples, logprobs + values + bounds + observation statistics (learner::trust)"
+        );
         println!(
             "  median {:.2} ms = {:.1}% of the update's median",
             rec * 1e3,
             100.0 * rec / median
+        );
+
+        // Of which: the observation statistics the normaliser merges, derived from the batch's
+        // normalised observations by inverting the version's normaliser (two passes over
+        // 4096 x 52 entries).
+        let mut stats = RunningMeanStd::default();
+        let mut times = Vec::new();
+        for _ in 0..(20 * reps) {
+            let t = Instant::now();
+            policy.observation_stats(&fresh.obs, &mut stats).unwrap();
+            times.push(t.elapsed().as_secs_f64());
+        }
+        assert_eq!(stats.count, n);
+        times.sort_by(|a, b| a.total_cmp(b));
+        let st = times[times.len() / 2];
+        println!(
+            "obs_stats   the same 4096 x 52 observations, normaliser inverted + mean and variance (Policy::observation_stats)"
+        );
+        println!(
+            "  median {:.3} ms = {:.3}% of the update's median",
+            st * 1e3,
+            100.0 * st / median
         );
     }
 

@@ -48,8 +48,6 @@ pub struct Collector {
     final_rows: Vec<f32>,
     /// Indices of truncated envs in this step.
     final_idx: Vec<usize>,
-    /// Welford sum of squared deviations for the batch's observation statistics, `[obs_dim]`.
-    m2: Vec<f64>,
 }
 
 impl Collector {
@@ -63,7 +61,6 @@ impl Collector {
             val: ActBatch::new(),
             final_rows: Vec::with_capacity(n_envs * od),
             final_idx: Vec::with_capacity(n_envs),
-            m2: vec![0.0; od],
         }
     }
 
@@ -116,30 +113,9 @@ impl Collector {
         out.truncation_values.resize(n, 0.0);
         out.last_values.resize(ne, 0.0);
         out.episodes.clear();
-        out.obs_stats.mean.resize(od, 0.0);
-        out.obs_stats.var.resize(od, 0.0);
-        out.obs_stats.mean.fill(0.0);
-        out.obs_stats.count = 0.0;
-        self.m2.fill(0.0);
 
         for t in 0..n_steps {
             let rows = t * ne..(t + 1) * ne;
-            // Raw-observation statistics of the batch (Welford, one row at a time).
-            for row in self.env.obs().chunks_exact(od) {
-                out.obs_stats.count += 1.0;
-                let c = out.obs_stats.count;
-                for ((m, m2), &x) in out
-                    .obs_stats
-                    .mean
-                    .iter_mut()
-                    .zip(self.m2.iter_mut())
-                    .zip(row)
-                {
-                    let d = x as f64 - *m;
-                    *m += d / c;
-                    *m2 += d * (x as f64 - *m);
-                }
-            }
             policy.act(self.env.obs(), ActMode::Stochastic, rng, &mut self.act)?;
             out.obs[rows.start * od..rows.end * od].copy_from_slice(&self.act.obs_norm);
             out.actions[rows.start * ad..rows.end * ad].copy_from_slice(&self.act.actions);
@@ -179,10 +155,10 @@ impl Collector {
         }
         policy.values(self.env.obs(), &mut self.val)?;
         out.last_values.copy_from_slice(&self.val.values);
-        let c = out.obs_stats.count;
-        for (v, m2) in out.obs_stats.var.iter_mut().zip(&self.m2) {
-            *v = m2 / c;
-        }
+        // The observation statistics the learner merges, from the normalised observations by
+        // the same inversion the learner applies to a batch from the network
+        // (`trust::recompute`), so both paths train on the same normaliser, bit for bit.
+        policy.observation_stats(&out.obs, &mut out.obs_stats)?;
         Ok(())
     }
 }

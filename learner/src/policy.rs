@@ -21,6 +21,7 @@
 
 use crate::config::Activation;
 use crate::model::tanh_f32;
+use crate::normalize::RunningMeanStd;
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -326,6 +327,67 @@ impl Policy {
         (0..self.arch.obs_dim)
             .map(|i| (map(a, i), map(b, i)))
             .unzip()
+    }
+
+    /// Statistics of the raw observations behind normalised ones, written to `out` (its buffers
+    /// are reused): every entry `z` of `obs_norm` (`[n, obs_dim]`, as [`ActBatch::obs_norm`]
+    /// holds them) is mapped back through this policy's normaliser, `x = z / scale + mean` in f64
+    /// from the same f32 mean and scale [`Policy::act`] normalised with, clamped to
+    /// [`sim::OBS_RANGE`], and the `n` rows are summarised in two passes (count, mean, population
+    /// variance), ready for [`RunningMeanStd::merge`].
+    ///
+    /// This is what moves the learner's normaliser: the observations a batch carries, never
+    /// statistics a worker reports. The inversion reproduces an observation the normaliser did
+    /// not clip to within the f32 rounding of normalising it (about 1e-7); an entry clipped at
+    /// `±obs_clip` (more than `obs_clip` standard deviations from the mean) comes back as the
+    /// clip's edge, `mean ± obs_clip · std`. The clamp only removes rounding (and the slack the
+    /// trust check allows) beyond [`sim::OBS_RANGE`], so the result always passes
+    /// [`RunningMeanStd::check_range`] over that range. Both the collector that acted and the
+    /// learner that re-scores a batch call this, so they agree to the bit.
+    pub fn observation_stats(
+        &self,
+        obs_norm: &[f32],
+        out: &mut RunningMeanStd,
+    ) -> Result<(), PolicyError> {
+        let od = self.arch.obs_dim;
+        if !obs_norm.len().is_multiple_of(od) {
+            return Err(PolicyError::ObsShape {
+                len: obs_norm.len(),
+                obs_dim: od,
+            });
+        }
+        if let Some(i) = obs_norm.iter().position(|x| !x.is_finite()) {
+            return Err(PolicyError::NonFinite { row: i / od });
+        }
+        let n = obs_norm.len() / od;
+        out.mean.clear();
+        out.mean.resize(od, 0.0);
+        out.var.clear();
+        if n == 0 {
+            out.var.resize(od, 1.0);
+            out.count = 0.0;
+            return Ok(());
+        }
+        out.var.resize(od, 0.0);
+        let (lo, hi) = (sim::OBS_RANGE.0 as f64, sim::OBS_RANGE.1 as f64);
+        let raw = |z: f32, i: usize| {
+            (z as f64 / self.obs_scale[i] as f64 + self.obs_mean[i] as f64).clamp(lo, hi)
+        };
+        for row in obs_norm.chunks_exact(od) {
+            for (i, (m, &z)) in out.mean.iter_mut().zip(row).enumerate() {
+                *m += raw(z, i);
+            }
+        }
+        out.mean.iter_mut().for_each(|m| *m /= n as f64);
+        for row in obs_norm.chunks_exact(od) {
+            for (i, ((v, &m), &z)) in out.var.iter_mut().zip(&out.mean).zip(row).enumerate() {
+                let d = raw(z, i) - m;
+                *v += d * d;
+            }
+        }
+        out.var.iter_mut().for_each(|v| *v /= n as f64);
+        out.count = n as f64;
+        Ok(())
     }
 
     /// Bounds `(lo, hi)` of the critic's output over every observation this policy can see (the

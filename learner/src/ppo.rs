@@ -264,6 +264,7 @@ impl PpoLearner {
     pub fn update(&mut self, batches: &[Rollout]) -> Result<UpdateStats, LearnerError> {
         for (index, b) in batches.iter().enumerate() {
             b.validate()
+                .and_then(|()| b.check_statistics())
                 .map_err(|source| LearnerError::Rollout { index, source })?;
             if b.obs_dim != self.arch.obs_dim || b.act_dim != self.arch.act_dim {
                 let source = RolloutError::Mismatch {

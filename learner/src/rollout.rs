@@ -32,6 +32,17 @@ pub enum RolloutError {
         /// First offending index.
         index: usize,
     },
+    /// The observation statistics do not summarise the rollout's observations (not computed, or
+    /// of another number of samples).
+    #[error(
+        "rollout's observation statistics summarise {count} observations, it holds {samples}: they are derived from its observations by whoever holds its version's weights (Collector::collect, learner::trust::recompute)"
+    )]
+    Statistics {
+        /// `obs_stats.count`.
+        count: f64,
+        /// `n_steps * n_envs`.
+        samples: usize,
+    },
     /// The batch was made for other dimensions than the learner's.
     #[error(
         "rollout has obs_dim {obs_dim}, act_dim {act_dim}; the learner expects {want_obs}, {want_act}"
@@ -81,7 +92,12 @@ pub struct Rollout {
     pub last_values: Vec<f32>,
     /// Episodes that ended during the batch.
     pub episodes: Vec<EpisodeSummary>,
-    /// Statistics of the raw observations in this batch.
+    /// Statistics of the raw observations behind `obs`, derived from them by inverting the
+    /// version's normaliser ([`crate::Policy::observation_stats`]): set by whoever holds the
+    /// version's weights, the [`crate::Collector`] that acted or the learner re-scoring a batch
+    /// from the network ([`crate::trust::recompute`]); empty (dimension 0, count 0) until then,
+    /// as a batch arrives from the network (workers send none). The update merges them into the
+    /// normaliser and refuses a rollout without them.
     pub obs_stats: RunningMeanStd,
 }
 
@@ -124,8 +140,6 @@ impl Rollout {
             ("truncated", self.truncated.len(), n),
             ("truncation_values", self.truncation_values.len(), n),
             ("last_values", self.last_values.len(), self.n_envs),
-            ("obs_stats", self.obs_stats.mean.len(), self.obs_dim),
-            ("obs_stats.var", self.obs_stats.var.len(), self.obs_dim),
         ];
         for (field, found, expected) in lens {
             if found != expected {
@@ -149,10 +163,36 @@ impl Rollout {
                 return Err(RolloutError::NonFinite { field, index });
             }
         }
-        if !self.obs_stats.is_valid() {
-            return Err(RolloutError::NonFinite {
-                field: "obs_stats",
-                index: 0,
+        // Statistics not derived yet (a batch from the network before its recomputation) are
+        // empty; once there, they must fit the observations.
+        let s = &self.obs_stats;
+        if !(s.mean.is_empty() && s.var.is_empty() && s.count == 0.0) {
+            for (field, found) in [("obs_stats", s.mean.len()), ("obs_stats.var", s.var.len())] {
+                if found != self.obs_dim {
+                    return Err(RolloutError::Length {
+                        field,
+                        found,
+                        expected: self.obs_dim,
+                    });
+                }
+            }
+            if !s.is_valid() {
+                return Err(RolloutError::NonFinite {
+                    field: "obs_stats",
+                    index: 0,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks that `obs_stats` summarise this rollout's observations (their count is the number
+    /// of samples); [`Rollout::validate`] checked their shape. The update requires it.
+    pub fn check_statistics(&self) -> Result<(), RolloutError> {
+        if self.obs_stats.count != self.samples() as f64 || self.obs_stats.mean.is_empty() {
+            return Err(RolloutError::Statistics {
+                count: self.obs_stats.count,
+                samples: self.samples(),
             });
         }
         Ok(())

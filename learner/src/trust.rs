@@ -14,10 +14,16 @@
 //!    the update only ever sees the learner's own arithmetic;
 //! 4. bounds the values it cannot recompute (`truncation_values`, `last_values`: the critic on
 //!    observations the rollout does not carry) by the critic's range over every observation the
-//!    version can see ([`Policy::value_range`]).
+//!    version can see ([`Policy::value_range`]);
+//! 5. derives the observation statistics the update merges into the normaliser from the batch's
+//!    own observations, by inverting the version's normaliser ([`Policy::observation_stats`]):
+//!    a worker reports no statistics (the protocol has no such field since version 2), so there
+//!    is nothing to forge, and the normaliser moves exactly as the observations the update
+//!    trains on say.
 //!
-//! Rewards, episode metrics and observation statistics are bounded by the scenario elsewhere
-//! (`sim::Scenario::reward_range`, [`crate::RunningMeanStd::check_range`]).
+//! Rewards and episode metrics are bounded by the scenario elsewhere
+//! (`sim::Scenario::reward_range`), and the episode flags checked against its time limit (the
+//! learner service's validation).
 
 use crate::policy::{ActBatch, Policy, PolicyError};
 use crate::rollout::Rollout;
@@ -63,8 +69,9 @@ fn close(reported: f32, recomputed: f32, (abs, rel): (f32, f32)) -> bool {
     (reported - recomputed).abs() <= abs + rel * recomputed.abs()
 }
 
-/// Checks `r` against `policy` (the weights of version `r.policy_version`) and replaces its
-/// log-probabilities and values with the recomputed ones. `scratch` is reused between calls.
+/// Checks `r` against `policy` (the weights of version `r.policy_version`), replaces its
+/// log-probabilities and values with the recomputed ones and sets its observation statistics
+/// from its observations ([`Policy::observation_stats`]). `scratch` is reused between calls.
 /// Shapes must have been checked ([`Rollout::validate`]).
 pub fn recompute(
     r: &mut Rollout,
@@ -144,5 +151,6 @@ pub fn recompute(
     }
     r.logprobs.copy_from_slice(&scratch.logprobs);
     r.values.copy_from_slice(&scratch.values);
+    policy.observation_stats(&r.obs, &mut r.obs_stats)?;
     Ok(out)
 }
