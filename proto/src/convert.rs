@@ -27,9 +27,6 @@ pub struct TaggedRollout {
 /// ([`crate::control`]).
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ConvertError {
-    /// A required sub-message is absent.
-    #[error("field `{0}` is missing")]
-    Missing(&'static str),
     /// A field holds a value the protocol does not allow.
     #[error("field `{field}` is {value}, expected {expected}")]
     Invalid {
@@ -112,32 +109,6 @@ impl From<v1::EpisodeMetrics> for EpisodeSummary {
     }
 }
 
-impl From<&RunningMeanStd> for v1::ObsStatistics {
-    fn from(s: &RunningMeanStd) -> Self {
-        v1::ObsStatistics {
-            count: s.count,
-            mean: s.mean.clone(),
-            m2: s.var.iter().map(|v| v * s.count).collect(),
-        }
-    }
-}
-
-impl From<v1::ObsStatistics> for RunningMeanStd {
-    fn from(s: v1::ObsStatistics) -> Self {
-        // An empty summary keeps the "variance 1 while empty" convention of RunningMeanStd.
-        let var = if s.count > 0.0 {
-            s.m2.iter().map(|m2| m2 / s.count).collect()
-        } else {
-            vec![1.0; s.m2.len()]
-        };
-        RunningMeanStd {
-            mean: s.mean,
-            var,
-            count: s.count,
-        }
-    }
-}
-
 impl From<TaggedRollout> for v1::RolloutBatch {
     fn from(t: TaggedRollout) -> Self {
         let r = t.rollout;
@@ -149,7 +120,7 @@ impl From<TaggedRollout> for v1::RolloutBatch {
             n_envs: saturate_u32(r.n_envs),
             obs_dim: saturate_u32(r.obs_dim),
             act_dim: saturate_u32(r.act_dim),
-            obs_stats: Some(v1::ObsStatistics::from(&r.obs_stats)),
+            // `r.obs_stats` stays behind: the learner derives its own from `obs`.
             obs: r.obs,
             actions: r.actions,
             logprobs: r.logprobs,
@@ -172,7 +143,6 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
     type Error = ConvertError;
 
     fn try_from(b: v1::RolloutBatch) -> Result<Self, Self::Error> {
-        let obs_stats = b.obs_stats.ok_or(ConvertError::Missing("obs_stats"))?;
         let rollout = Rollout {
             policy_version: b.policy_version,
             n_steps: b.n_steps as usize,
@@ -189,7 +159,8 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
             truncation_values: b.truncation_values,
             last_values: b.last_values,
             episodes: b.episodes.into_iter().map(EpisodeSummary::from).collect(),
-            obs_stats: RunningMeanStd::from(obs_stats),
+            // Not on the wire: derived from `obs` by the learner (`learner::trust::recompute`).
+            obs_stats: RunningMeanStd::default(),
         };
         Ok(TaggedRollout {
             worker_id: b.worker_id,
@@ -258,21 +229,36 @@ mod tests {
         };
         let back = TaggedRollout::try_from(b).unwrap();
         assert_eq!((back.worker_id, back.sequence), (9, 3));
-        assert_eq!(back.rollout, rollout());
+        // Everything but the statistics, which a worker does not send: the learner derives
+        // them from the observations, so they arrive empty.
+        assert_eq!(
+            back.rollout,
+            Rollout {
+                obs_stats: RunningMeanStd::default(),
+                ..rollout()
+            }
+        );
     }
 
     #[test]
-    fn a_batch_without_obs_stats_is_refused() {
-        let b = v1::RolloutBatch {
-            obs_stats: None,
-            ..v1::RolloutBatch::from(TaggedRollout {
-                worker_id: 1,
-                sequence: 0,
-                rollout: rollout(),
-            })
-        };
-        let e = TaggedRollout::try_from(b).unwrap_err();
-        assert_eq!(e, ConvertError::Missing("obs_stats"));
-        assert_eq!(e.to_string(), "field `obs_stats` is missing");
+    fn protocol_1_statistics_are_not_decoded() {
+        use prost::Message as _;
+        // A version-1 peer's field 18 (ObsStatistics {count 2, mean [0.39]}) appended to a
+        // batch: decoding skips it, nothing of it reaches the rollout.
+        let mut bytes = v1::RolloutBatch::from(TaggedRollout {
+            worker_id: 1,
+            sequence: 0,
+            rollout: rollout(),
+        })
+        .encode_to_vec();
+        let stats = [0x09, 0, 0, 0, 0, 0, 0, 0, 0x40, 0x12, 0x08];
+        let mean = 0.39f64.to_le_bytes();
+        bytes.extend([0x92, 0x01, (stats.len() + mean.len()) as u8]);
+        bytes.extend(stats);
+        bytes.extend(mean);
+        let b = v1::RolloutBatch::decode(bytes.as_slice()).unwrap();
+        let back = TaggedRollout::try_from(b).unwrap();
+        assert_eq!(back.rollout.obs_stats, RunningMeanStd::default());
+        assert_eq!(back.rollout.obs, rollout().obs);
     }
 }

@@ -35,7 +35,10 @@ pub mod v1 {
 }
 
 /// The protocol version this build speaks ([`v1::Join::protocol_version`]).
-pub const PROTOCOL_VERSION: u32 = 1;
+///
+/// 2: `RolloutBatch.obs_stats` (field 18) is gone; the learner derives the statistics from the
+/// batch's observations. A worker or learner of version 1 is refused at Join.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Default limit on one encoded gRPC message, both directions, both sides: 64 MiB.
 ///

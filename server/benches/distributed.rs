@@ -58,6 +58,7 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
         run_dir: dir.path().to_path_buf(),
         resume: false,
         token: None,
+        tokens_file: None,
         tls: None,
     };
     let mut handles = Vec::new();

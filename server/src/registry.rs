@@ -38,6 +38,10 @@ pub struct WorkerEntry {
     pub delivered_version: Option<u64>,
     /// Sequence number of the newest judged batch (accepted or not).
     pub last_sequence: Option<u64>,
+    /// Control steps per environment of the batches judged on this stream (accepted or not):
+    /// the worker stepped its environments through all of them, so this is where its next
+    /// batch starts in its episodes.
+    pub steps_judged: u64,
     /// Set when the stream ended.
     pub gone_at: Option<Instant>,
 }
@@ -168,6 +172,7 @@ impl Registry {
             sent_times: 0,
             delivered_version: None,
             last_sequence: None,
+            steps_judged: 0,
             gone_at: None,
         };
         self.workers.insert(id, entry);
@@ -207,10 +212,11 @@ impl Registry {
         }
     }
 
-    /// Notes a judged batch's sequence number.
-    pub fn judged(&mut self, id: u64, sequence: u64) {
+    /// Notes a judged batch's sequence number and its `n_steps` control steps per environment.
+    pub fn judged(&mut self, id: u64, sequence: u64, n_steps: usize) {
         if let Some(w) = self.workers.get_mut(&id) {
             w.last_sequence = Some(sequence);
+            w.steps_judged = w.steps_judged.saturating_add(n_steps as u64);
         }
     }
 

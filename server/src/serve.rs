@@ -24,11 +24,11 @@ use prost::bytes::Bytes;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
 use tonic::transport::server::TcpIncoming;
-use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 
 pub use learner::{BatchRecord, UpdateReport};
 
-use crate::auth::TokenCheck;
+use crate::auth::{Credentials, TOKENS_RELOAD_INTERVAL, TokenCheck, TokensFile, watch_tokens_file};
 use crate::config::RunConfig;
 use crate::gather::{RemoteSource, publishable};
 use crate::registry::Registry;
@@ -39,13 +39,18 @@ use crate::service::{
 use crate::status::{Counters, StatusHandle, StatusSnapshot};
 use crate::validate::RejectReason;
 
-/// A PEM certificate chain and private key for TLS.
+/// A PEM certificate chain and private key for TLS, and optionally the CA of the client
+/// certificates (mutual TLS).
 #[derive(Clone, Debug)]
 pub struct TlsIdentity {
     /// Certificate chain, PEM.
     pub cert_pem: Vec<u8>,
     /// Private key, PEM.
     pub key_pem: Vec<u8>,
+    /// PEM CA certificate(s) that sign the workers' client certificates: with it, every stream
+    /// must present one (the TLS handshake fails otherwise), and a Join's name must be one of
+    /// its DNS names (PERMISSION_DENIED otherwise).
+    pub client_ca_pem: Option<Vec<u8>>,
 }
 
 /// Everything `serve` needs besides the listener.
@@ -60,8 +65,12 @@ pub struct ServeConfig {
     pub run_dir: PathBuf,
     /// Continue from the newest good checkpoint in `run_dir/checkpoints` if there is one.
     pub resume: bool,
-    /// Shared secret workers must present (`None`: no authentication).
+    /// Shared secret workers must present (`None`: no authentication, unless `tokens_file`).
     pub token: Option<String>,
+    /// A tokens file (`NAME SHA256-HEX` per line, [`crate::auth::TokenTable::parse`]): every
+    /// worker presents its own token and joins under the name bound to it; the file is read again
+    /// every second, so a line removed revokes that worker. Exclusive with `token`.
+    pub tokens_file: Option<PathBuf>,
     /// Serve TLS with this identity.
     pub tls: Option<TlsIdentity>,
 }
@@ -146,6 +155,24 @@ pub async fn serve_with(
 ) -> Result<ServeOutcome, ServeError> {
     let started = Instant::now();
     let train = config.run.train.clone();
+    let credentials = match (&config.token, &config.tokens_file) {
+        (Some(_), Some(_)) => {
+            return Err(ServeError::Config(
+                "a shared token and a tokens file exclude each other: with a tokens file every worker presents its own token".into(),
+            ));
+        }
+        (Some(t), None) => Credentials::Shared(Arc::from(t.as_bytes())),
+        (None, Some(path)) => {
+            let file = TokensFile::load(path).map_err(|e| ServeError::Config(e.to_string()))?;
+            tracing::info!(file = %path.display(), credentials = file.current().len(), "worker tokens loaded; each worker joins under the name its token is bound to");
+            Credentials::File(Arc::new(file))
+        }
+        (None, None) => Credentials::Open,
+    };
+    let client_certs = config
+        .tls
+        .as_ref()
+        .is_some_and(|t| t.client_ca_pem.is_some());
     let dist = config.run.distributed.clone();
     let needed = 2 * train.ppo.n_minibatches;
     if train.n_envs * train.rollout_steps < needed {
@@ -208,7 +235,16 @@ pub async fn serve_with(
         batches: batch_tx,
         shutdown: stop_rx.clone(),
         policies: Mutex::new(policies),
+        credentials: credentials.clone(),
+        client_certs,
     });
+    if let Credentials::File(file) = &credentials {
+        tokio::spawn(watch_tokens_file(
+            file.clone(),
+            TOKENS_RELOAD_INTERVAL,
+            stop_rx.clone(),
+        ));
+    }
 
     // The gRPC server.
     let learner_service =
@@ -217,7 +253,7 @@ pub async fn serve_with(
             .max_encoding_message_size(dist.max_message_bytes);
     let learner_service = tonic::service::interceptor::InterceptedService::new(
         learner_service,
-        TokenCheck::new(config.token.as_deref(), counters.clone()),
+        TokenCheck::with(credentials, counters.clone()),
     );
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -229,9 +265,14 @@ pub async fn serve_with(
         .map_err(|e| ServeError::Config(format!("reflection: {e}")))?;
     let mut builder = server_builder();
     if let Some(tls) = &config.tls {
-        builder = builder.tls_config(
-            ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)),
-        )?;
+        let mut tls_config =
+            ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem));
+        if let Some(ca) = &tls.client_ca_pem {
+            // Required (not optional): a client without a certificate from this CA fails the
+            // handshake, before any gRPC.
+            tls_config = tls_config.client_ca_root(Certificate::from_pem(ca));
+        }
+        builder = builder.tls_config(tls_config)?;
     }
     let server_stop = {
         let mut rx = stop_rx.clone();

@@ -30,6 +30,7 @@ use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
+use crate::auth::{BoundName, Credentials};
 use crate::config::{DistributedConfig, Mode};
 use crate::registry::Registry;
 use crate::status::Counters;
@@ -143,6 +144,11 @@ pub struct Shared {
     pub shutdown: watch::Receiver<bool>,
     /// Weights of the versions batches are still accepted from.
     pub policies: Mutex<PolicyHistory>,
+    /// What the streams authenticated with (a session watches a tokens file for revocations).
+    pub credentials: Credentials,
+    /// Mutual TLS: every stream presented a client certificate from the client CA, and a Join's
+    /// name must be one of its DNS names.
+    pub client_certs: bool,
 }
 
 impl Shared {
@@ -198,6 +204,12 @@ impl v1::learner_server::Learner for LearnerService {
         request: Request<Streaming<v1::WorkerMessage>>,
     ) -> Result<Response<Self::SessionStream>, Status> {
         let addr = request.remote_addr();
+        // What the credential binds the worker's name to: a tokens-file line (put there by the
+        // interceptor), the client certificate's DNS names (mutual TLS).
+        let bound = request.extensions().get::<BoundName>().cloned();
+        let client_cert = request
+            .peer_certs()
+            .and_then(|chain| chain.first().map(|c| c.as_ref().to_vec()));
         let mut inbound = request.into_inner();
         let shared = &self.shared;
         let first = match tokio::time::timeout(JOIN_TIMEOUT, inbound.message()).await {
@@ -251,7 +263,11 @@ impl v1::learner_server::Learner for LearnerService {
             ));
         }
         let n_envs = t.n_envs.min(join.max_envs);
-        let name: String = join.name.chars().take(64).collect();
+        if let Err(detail) = check_identity(shared, &join.name, bound.as_ref(), client_cert) {
+            tracing::warn!(addr = ?addr, name = %join.name.escape_debug(), "refused a Join under a name its credential does not hold");
+            return Err(reject(shared, RejectReason::PermissionDenied, &detail));
+        }
+        let name: String = join.name.chars().take(crate::auth::MAX_NAME_CHARS).collect();
         let quarantined = shared.registry().quarantined(&name, Instant::now());
         if let Some(left) = quarantined {
             return Err(reject(
@@ -300,10 +316,46 @@ impl v1::learner_server::Learner for LearnerService {
             addr,
             tx,
             scratch: ActBatch::new(),
+            bound,
         };
         tokio::spawn(session.run(inbound));
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
+}
+
+/// Whether a Join's `name` is the one the stream's credential holds: the tokens-file line's
+/// name (`bound`), and with mutual TLS one of the client certificate's DNS names. With one shared
+/// token (or none) any name passes: the name is then only what the worker says.
+fn check_identity(
+    shared: &Shared,
+    name: &str,
+    bound: Option<&BoundName>,
+    client_cert: Option<Vec<u8>>,
+) -> Result<(), String> {
+    if let Some(b) = bound
+        && b.name != name
+    {
+        return Err(format!(
+            "this worker's token is bound to the name `{}` (the learner's tokens file); it cannot join as `{}`",
+            b.name,
+            name.escape_debug()
+        ));
+    }
+    if shared.client_certs {
+        let Some(der) = client_cert else {
+            return Err("no client certificate (the learner requires one from its client CA)".into());
+        };
+        crate::auth::certificate_names(&der, name)
+            .map_err(|why| format!("cannot join as `{}`: {why}", name.escape_debug()))?;
+    }
+    let verified = bound.is_some() || shared.client_certs;
+    if verified && name.chars().count() > crate::auth::MAX_NAME_CHARS {
+        return Err(format!(
+            "a worker name bound to a credential has at most {} characters",
+            crate::auth::MAX_NAME_CHARS
+        ));
+    }
+    Ok(())
 }
 
 fn reject(shared: &Shared, reason: RejectReason, detail: &str) -> Status {
@@ -343,12 +395,15 @@ fn inbound_error(shared: &Shared, status: Status) -> Status {
 struct Session {
     shared: Arc<Shared>,
     worker_id: u64,
-    /// The Join's name: the key of the quarantine.
+    /// The Join's name: the key of the quarantine (the credential's name in a tokens-file or
+    /// mutual-TLS mode, where no other credential may take it).
     name: String,
     addr: Option<SocketAddr>,
     tx: Outbound,
     /// Buffers of the recomputation, reused between batches.
     scratch: ActBatch,
+    /// The tokens-file credential the stream joined with: the stream ends when it is revoked.
+    bound: Option<BoundName>,
 }
 
 /// Why a session ended.
@@ -366,6 +421,16 @@ impl Session {
         let heartbeat = Duration::from_secs(u64::from(self.shared.dist.heartbeat_secs.max(1)));
         let mut liveness = tokio::time::interval(heartbeat);
         liveness.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // Tokens-file mode: every reload of the file is a chance that this credential is gone.
+        let mut reloads = match (&self.bound, &self.shared.credentials) {
+            (Some(_), Credentials::File(f)) => {
+                let mut r = f.subscribe();
+                // A reload between the interceptor's check and now is looked at at once.
+                r.mark_changed();
+                Some(r)
+            }
+            _ => None,
+        };
         // The current weights go out right after the assignment.
         let first = published.borrow_and_update().clone();
         let end = match self.send_published(&first).await {
@@ -406,6 +471,13 @@ impl Session {
                             break End::Status(status);
                         }
                     },
+                    changed = async { reloads.as_mut().expect("guarded").changed().await }, if reloads.is_some() => {
+                        if changed.is_err() {
+                            reloads = None;
+                        } else if let Some(status) = self.revoked() {
+                            break End::Status(status);
+                        }
+                    }
                     _ = liveness.tick() => {
                         let silent = self.shared.registry().get(self.worker_id).map(|w| w.last_seen.elapsed());
                         if silent.is_some_and(|s| s > self.shared.dist.worker_timeout()) {
@@ -422,6 +494,21 @@ impl Session {
         }
         self.shared.registry().leave(self.worker_id, Instant::now());
         tracing::info!(worker_id = self.worker_id, addr = ?self.addr, "worker left");
+    }
+
+    /// The status that ends the stream when its tokens-file credential is no longer in force.
+    fn revoked(&self) -> Option<Status> {
+        let (Some(b), Credentials::File(file)) = (&self.bound, &self.shared.credentials) else {
+            return None;
+        };
+        if file.still_bound(&b.hash, &b.name) {
+            return None;
+        }
+        tracing::warn!(worker_id = self.worker_id, name = %self.name, addr = ?self.addr, "the worker's token was revoked (removed from the tokens file): ending its stream");
+        Some(Status::unauthenticated(format!(
+            "the token of `{}` was revoked: the learner's tokens file no longer holds it",
+            b.name
+        )))
     }
 
     async fn send(&self, msg: impl Into<v1::LearnerMessage>) -> Result<(), End> {
@@ -511,6 +598,7 @@ impl Session {
                 max_lag: self.shared.dist.effective_max_lag(),
                 reward_range: self.shared.template.reward_range,
                 episode_steps: self.shared.template.episode_steps,
+                steps_before: w.steps_judged,
             }
         };
         let verdict = check_batch(
@@ -528,7 +616,11 @@ impl Session {
         });
         if !matches!(&verdict, Err(r) if r.reason == RejectReason::UnknownWorker || r.reason == RejectReason::Sequence)
         {
-            self.shared.registry().judged(self.worker_id, sequence);
+            self.shared.registry().judged(
+                self.worker_id,
+                sequence,
+                self.shared.template.rollout_steps,
+            );
         }
         match verdict {
             Ok(()) => {}

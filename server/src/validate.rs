@@ -12,6 +12,9 @@ use learner::Rollout;
 pub enum RejectReason {
     /// No or wrong bearer token (counted by the interceptor).
     Unauthenticated,
+    /// A Join under a name the stream's credential is not bound to (tokens file, client
+    /// certificate).
+    PermissionDenied,
     /// A batch before Join, a second Join, or an empty message.
     Protocol,
     /// The Join's protocol version differs from ours.
@@ -26,8 +29,8 @@ pub enum RejectReason {
     NonFinite,
     /// A finite number outside the plausible range (actions, log-probabilities, observations).
     OutOfRange,
-    /// Observation statistics inconsistent (negative M2, wrong count).
-    ObsStats,
+    /// `terminated`, `truncated` or an episode's length contradicts the scenario's time limit.
+    Episode,
     /// A policy version the learner has not published (or not sent to this worker).
     FutureVersion,
     /// A version older than the policy lag allows; the stream goes on.
@@ -52,8 +55,9 @@ pub enum RejectReason {
 
 impl RejectReason {
     /// Every reason, for reports that list zeros too.
-    pub const ALL: [RejectReason; 18] = [
+    pub const ALL: [RejectReason; 19] = [
         RejectReason::Unauthenticated,
+        RejectReason::PermissionDenied,
         RejectReason::Protocol,
         RejectReason::ProtocolVersion,
         RejectReason::UnknownWorker,
@@ -61,7 +65,7 @@ impl RejectReason {
         RejectReason::Shape,
         RejectReason::NonFinite,
         RejectReason::OutOfRange,
-        RejectReason::ObsStats,
+        RejectReason::Episode,
         RejectReason::FutureVersion,
         RejectReason::StaleVersion,
         RejectReason::Duplicate,
@@ -77,6 +81,7 @@ impl RejectReason {
     pub fn as_str(self) -> &'static str {
         match self {
             RejectReason::Unauthenticated => "unauthenticated",
+            RejectReason::PermissionDenied => "permission_denied",
             RejectReason::Protocol => "protocol",
             RejectReason::ProtocolVersion => "protocol_version",
             RejectReason::UnknownWorker => "unknown_worker",
@@ -84,7 +89,7 @@ impl RejectReason {
             RejectReason::Shape => "shape",
             RejectReason::NonFinite => "non_finite",
             RejectReason::OutOfRange => "out_of_range",
-            RejectReason::ObsStats => "obs_stats",
+            RejectReason::Episode => "episode",
             RejectReason::FutureVersion => "future_version",
             RejectReason::StaleVersion => "stale_version",
             RejectReason::Duplicate => "duplicate",
@@ -102,6 +107,7 @@ impl RejectReason {
         use tonic::Code;
         match self {
             RejectReason::Unauthenticated => Code::Unauthenticated,
+            RejectReason::PermissionDenied => Code::PermissionDenied,
             RejectReason::Protocol
             | RejectReason::ProtocolVersion
             | RejectReason::UnknownWorker
@@ -111,7 +117,7 @@ impl RejectReason {
             RejectReason::Shape
             | RejectReason::NonFinite
             | RejectReason::OutOfRange
-            | RejectReason::ObsStats
+            | RejectReason::Episode
             | RejectReason::FutureVersion
             | RejectReason::Malformed
             | RejectReason::Inconsistent => Code::InvalidArgument,
@@ -189,6 +195,10 @@ pub struct Expectation {
     pub reward_range: (f64, f64),
     /// Episode length in control steps (bounds an episode's return and length).
     pub episode_steps: u32,
+    /// Control steps per environment of the batches judged on this stream before this one: a
+    /// stream's environments start an episode with the stream, so this is where the batch's
+    /// first step lies in its episodes.
+    pub steps_before: u64,
 }
 
 /// Largest |value| of a normalised observation. The learner clips at `obs_clip` (10 by
@@ -245,7 +255,7 @@ pub fn check_batch(
     check_shape(r, e)?;
     check_numbers(r)?;
     check_bounds(r, e)?;
-    check_obs_stats(r)?;
+    check_episodes(r, e)?;
     // Last, because the only non-fatal reason should only be given to an otherwise good batch.
     let lag = e.current_version - r.policy_version;
     if lag > e.max_lag {
@@ -274,7 +284,7 @@ fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
     }
     // The expected sizes come from our own assignment, so they cannot overflow once equal.
     let se = e.n_steps * e.n_envs;
-    let lens: [(&str, usize, usize); 10] = [
+    let lens: [(&str, usize, usize); 9] = [
         ("obs", r.obs.len(), se * e.obs_dim),
         ("actions", r.actions.len(), se * e.act_dim),
         ("logprobs", r.logprobs.len(), se),
@@ -284,19 +294,11 @@ fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
         ("truncated", r.truncated.len(), se),
         ("truncation_values", r.truncation_values.len(), se),
         ("last_values", r.last_values.len(), e.n_envs),
-        ("obs_stats.mean", r.obs_stats.mean.len(), e.obs_dim),
     ];
     for (name, got, want) in lens {
         if got != want {
             return Err(shape(format!("{name} has {got} elements, expected {want}")));
         }
-    }
-    if r.obs_stats.var.len() != e.obs_dim {
-        return Err(shape(format!(
-            "obs_stats.m2 has {} elements, expected {}",
-            r.obs_stats.var.len(),
-            e.obs_dim
-        )));
     }
     // Every env can finish at most one episode per step.
     if r.episodes.len() > se {
@@ -417,42 +419,70 @@ fn check_bounds(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
     Ok(())
 }
 
-fn check_obs_stats(r: &Rollout) -> Result<(), Reject> {
-    let s = &r.obs_stats;
-    if !s.count.is_finite() || s.mean.iter().chain(&s.var).any(|x| !x.is_finite()) {
-        return Err(Reject::new(
-            RejectReason::NonFinite,
-            "obs_stats has a non-finite value",
-        ));
+/// The episode flags and lengths against the scenario's time limit. A sim environment has no
+/// terminal state: every episode runs exactly `episode_steps` control steps (one decision each)
+/// and ends truncated, never terminated (`sim::Env`). A stream's environments all start an
+/// episode with the stream (its worker's fresh `learner::Collector`) and its batches follow each
+/// other step for step, so the learner knows, from the steps it has judged on the stream, at
+/// which step of the batch every environment's episode ends: `truncated` must say exactly that,
+/// and `episodes` hold one full-length episode per truncation.
+fn check_episodes(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
+    let reject = |detail: String| Reject::new(RejectReason::Episode, detail);
+    let limit = u64::from(e.episode_steps.max(1));
+    let ne = r.n_envs;
+    if let Some(k) = r.terminated.iter().position(|&t| t) {
+        return Err(reject(format!(
+            "terminated[{k}] = true (step {} of env {}): the scenario has no terminal state, its episodes end only at their time limit of {limit} control steps (truncated)",
+            k / ne,
+            k % ne
+        )));
     }
-    if s.var.iter().any(|v| *v < 0.0) {
-        return Err(Reject::new(
-            RejectReason::ObsStats,
-            "obs_stats.m2 is negative",
-        ));
+    // The batch's step t is control step (steps_before + t) % limit + 1 of its episode.
+    let start = e.steps_before % limit;
+    let mut finished = 0usize;
+    for t in 0..r.n_steps {
+        let of_episode = (start + t as u64) % limit + 1;
+        let due = of_episode == limit;
+        if let Some(env) = (0..ne).find(|&env| r.truncated[t * ne + env] != due) {
+            let k = t * ne + env;
+            return Err(reject(if due {
+                format!(
+                    "truncated[{k}] = false (step {t} of env {env}): that step is the episode's {limit}th control step, its time limit"
+                )
+            } else {
+                format!(
+                    "truncated[{k}] = true (step {t} of env {env}): the episode is at its control step {of_episode} of {limit} there ({} steps of this stream before the batch); episodes end only at the time limit",
+                    e.steps_before
+                )
+            }));
+        }
+        if due {
+            finished += ne;
+        }
     }
-    let samples = (r.n_steps * r.n_envs) as f64;
-    if s.count != samples {
-        return Err(Reject::new(
-            RejectReason::ObsStats,
-            format!(
-                "obs_stats.count = {}, expected n_steps * n_envs = {samples}",
-                s.count
-            ),
-        ));
+    if let Some((i, ep)) = r
+        .episodes
+        .iter()
+        .enumerate()
+        .find(|(_, ep)| ep.length != e.episode_steps)
+    {
+        return Err(reject(format!(
+            "episodes[{i}].length = {}, but every episode of the scenario runs its time limit of {} control steps",
+            ep.length, e.episode_steps
+        )));
     }
-    // Raw observation entries lie in sim::OBS_RANGE: so do the means, and the variances are
-    // bounded by (hi - mean)(mean - lo) <= 1/4.
-    let (lo, hi) = sim::OBS_RANGE;
-    s.check_range(lo as f64, hi as f64)
-        .map_err(|m| Reject::new(RejectReason::ObsStats, format!("obs_stats: {m}")))?;
+    if r.episodes.len() != finished {
+        return Err(reject(format!(
+            "episodes has {} entries, but the batch's truncations finish {finished} episodes",
+            r.episodes.len()
+        )));
+    }
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use learner::normalize::RunningMeanStd;
 
     fn expectation() -> Expectation {
         Expectation {
@@ -467,13 +497,12 @@ mod tests {
             max_lag: 0,
             reward_range: (-1.0, 1.0),
             episode_steps: 10,
+            steps_before: 0,
         }
     }
 
     fn good() -> Rollout {
         let (t, e, o, a) = (2, 3, 4, 1);
-        let mut stats = RunningMeanStd::new(o);
-        stats.update(&vec![0.5; t * e * o]);
         Rollout {
             policy_version: 5,
             n_steps: t,
@@ -490,7 +519,7 @@ mod tests {
             truncation_values: vec![0.0; t * e],
             last_values: vec![0.0; e],
             episodes: vec![],
-            obs_stats: stats,
+            obs_stats: Default::default(),
         }
     }
 
@@ -531,16 +560,6 @@ mod tests {
         r.policy_version = 4;
         assert_eq!(reason(&r), Some(R::StaleVersion));
         let mut r = good();
-        r.obs_stats.count = 1.0;
-        assert_eq!(reason(&r), Some(R::ObsStats));
-        // Finite but impossible for observations in [0, 1].
-        let mut r = good();
-        r.obs_stats.mean[1] = 1e200;
-        assert_eq!(reason(&r), Some(R::ObsStats));
-        let mut r = good();
-        r.obs_stats.var[0] = 0.3;
-        assert_eq!(reason(&r), Some(R::ObsStats));
-        let mut r = good();
         r.rewards[3] = -10.0;
         assert_eq!(reason(&r), Some(R::OutOfRange));
         let mut r = good();
@@ -551,7 +570,7 @@ mod tests {
         });
         assert_eq!(reason(&r), Some(R::OutOfRange));
         r.episodes[0].episode_return = 4.0;
-        assert_eq!(reason(&r), None);
+        assert_eq!(reason(&r), Some(R::Episode));
         r.episodes[0].length = 11;
         assert_eq!(reason(&r), Some(R::OutOfRange));
         let r = good();
@@ -580,5 +599,62 @@ mod tests {
             RejectReason::Oversized.code(),
             tonic::Code::ResourceExhausted
         );
+    }
+    #[test]
+    fn episode_flags_and_lengths_follow_the_time_limit() {
+        use RejectReason as R;
+        // Episodes of 10 steps, batches of 2 steps x 3 envs: the stream's fifth batch (8 steps
+        // before it) ends every episode at its second step.
+        let e = Expectation {
+            steps_before: 8,
+            ..expectation()
+        };
+        let judge = |r: &Rollout, e: &Expectation| check_batch(7, 4, r, e).map_err(|j| j.reason);
+        let episode = sim::EpisodeSummary {
+            episode_return: 1.0,
+            length: 10,
+            ..Default::default()
+        };
+        let mut end = good();
+        end.truncated[3..6].fill(true);
+        end.episodes = vec![episode; 3];
+        assert_eq!(judge(&end, &e), Ok(()));
+        // The same batch one step earlier or later in the stream.
+        for before in [7, 9, 0] {
+            let e = Expectation {
+                steps_before: before,
+                ..expectation()
+            };
+            let err = check_batch(7, 4, &end, &e).unwrap_err();
+            assert_eq!(err.reason, R::Episode, "{before}: {err}");
+            assert!(err.detail.starts_with("truncated["), "{err}");
+        }
+        // A truncation missing at the time limit, an episode missing or extra.
+        let mut r = end.clone();
+        r.truncated[4] = false;
+        let err = check_batch(7, 4, &r, &e).unwrap_err();
+        assert!(err.detail.starts_with("truncated[4] = false"), "{err}");
+        let mut r = end.clone();
+        r.episodes.pop();
+        let err = check_batch(7, 4, &r, &e).unwrap_err();
+        assert!(err.detail.contains("finish 3 episodes"), "{err}");
+        // A terminated flag anywhere, mid-episode or at the time limit.
+        for k in [0, 4] {
+            let mut r = end.clone();
+            r.terminated[k] = true;
+            let err = check_batch(7, 4, &r, &e).unwrap_err();
+            assert_eq!(err.reason, R::Episode);
+            assert!(err.detail.starts_with(&format!("terminated[{k}] = true")), "{err}");
+        }
+        // A length shorter than the time limit.
+        let mut r = end;
+        r.episodes[1].length = 9;
+        let err = check_batch(7, 4, &r, &e).unwrap_err();
+        assert!(err.detail.starts_with("episodes[1].length = 9"), "{err}");
+        // Mid-episode batches have no truncation and no episode.
+        let mut r = good();
+        r.truncated[2] = true;
+        assert_eq!(judge(&r, &expectation()), Err(R::Episode));
+        assert_eq!(judge(&good(), &expectation()), Ok(()));
     }
 }

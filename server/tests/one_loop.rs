@@ -49,6 +49,7 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWei
         run_dir: dir.path().to_path_buf(),
         resume: false,
         token: None,
+        tokens_file: None,
         tls: None,
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);

@@ -22,7 +22,7 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use tonic::transport::{Certificate, ClientTlsConfig, Endpoint};
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 
 pub mod backoff;
 pub mod health;
@@ -49,6 +49,9 @@ pub struct WorkerConfig {
     pub tls_ca: Option<Vec<u8>>,
     /// Name expected in the learner's certificate (default: the host of `connect`).
     pub tls_domain: Option<String>,
+    /// PEM client certificate and key, for a learner that requires mutual TLS (the learner
+    /// binds the worker's name to the certificate's DNS names).
+    pub tls_client: Option<(Vec<u8>, Vec<u8>)>,
     /// First reconnection delay.
     pub backoff_initial: Duration,
     /// Largest reconnection delay.
@@ -75,6 +78,7 @@ impl WorkerConfig {
             name: default_name(),
             tls_ca: None,
             tls_domain: None,
+            tls_client: None,
             backoff_initial: Duration::from_millis(200),
             backoff_max: Duration::from_secs(10),
             max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
@@ -107,6 +111,11 @@ pub enum WorkerError {
         "the learner refused our token (UNAUTHENTICATED): {0}; pass --token or set WAVEBREAK_TOKEN to the learner's token"
     )]
     Unauthenticated(String),
+    /// The learner refused our name: our credential is bound to another one.
+    #[error(
+        "the learner refused this worker's name (PERMISSION_DENIED): {0}; --name (or WAVEBREAK_WORKER_NAME) must be the name this worker's token or client certificate is bound to"
+    )]
+    PermissionDenied(String),
     /// We speak another protocol version.
     #[error("incompatible protocol: {0}")]
     Incompatible(String),
@@ -159,6 +168,9 @@ pub fn endpoint(config: &WorkerConfig) -> Result<Endpoint, WorkerError> {
             if let Some(domain) = &config.tls_domain {
                 tls = tls.domain_name(domain.clone());
             }
+            if let Some((cert, key)) = &config.tls_client {
+                tls = tls.identity(Identity::from_pem(cert, key));
+            }
             ep = ep
                 .tls_config(tls)
                 .map_err(|e| WorkerError::Config(format!("TLS: {e}")))?;
@@ -166,6 +178,12 @@ pub fn endpoint(config: &WorkerConfig) -> Result<Endpoint, WorkerError> {
         (None, true) => {
             return Err(WorkerError::Config(
                 "an https:// address needs --tls-ca (the CA that signed the learner's certificate)"
+                    .into(),
+            ));
+        }
+        (None, false) if config.tls_client.is_some() => {
+            return Err(WorkerError::Config(
+                "a client certificate (--tls-cert) needs TLS: an https:// address and --tls-ca"
                     .into(),
             ));
         }

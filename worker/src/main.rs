@@ -1,7 +1,8 @@
 //! The `worker` binary: flags, logging, signals, then `worker::run`.
 //!
 //! Exit codes: 0 when the learner finished training or on SIGINT/SIGTERM, 2 for bad flags or a
-//! refusal that retrying cannot fix (wrong token, incompatible protocol), 1 otherwise.
+//! refusal that retrying cannot fix (wrong or revoked token, a name the credential does not hold,
+//! incompatible protocol), 1 otherwise.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -20,9 +21,14 @@ struct Args {
     /// Most environments to host (the learner may assign fewer).
     #[arg(long, default_value_t = 16)]
     envs: usize,
-    /// Shared secret the learner expects.
-    #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true)]
+    /// The learner's shared secret, or this worker's own token when the learner has a tokens
+    /// file (then --name must be the name the token is bound to).
+    #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// Read the token from this file (surrounding whitespace ignored), e.g. a Kubernetes Secret
+    /// mounted as a volume.
+    #[arg(long, env = "WAVEBREAK_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
     /// Name shown by the learner (default: the host name).
     #[arg(long, env = "WAVEBREAK_WORKER_NAME")]
     name: Option<String>,
@@ -32,6 +38,13 @@ struct Args {
     /// Name to expect in the learner's certificate (default: the host of --connect).
     #[arg(long)]
     tls_domain: Option<String>,
+    /// PEM client certificate for a learner that requires mutual TLS (with --tls-key and
+    /// --tls-ca); --name must be one of its DNS names.
+    #[arg(long, requires_all = ["tls_key", "tls_ca"])]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
     /// Log format on standard error: readable text, or one JSON object per line.
     #[arg(long, value_enum, default_value = "text")]
     log_format: LogFormat,
@@ -100,6 +113,15 @@ fn main() -> ExitCode {
     config.envs = args.envs;
     config.progress_every = args.progress_every;
     config.token = args.token.filter(|t| !t.is_empty());
+    if let Some(path) = &args.token_file {
+        match std::fs::read_to_string(path) {
+            Ok(t) if !t.trim().is_empty() => config.token = Some(t.trim().to_string()),
+            Ok(_) => {
+                return fatal(json, &format!("--token-file {}: the file is empty", path.display()), 2);
+            }
+            Err(e) => return fatal(json, &format!("--token-file {}: {e}", path.display()), 2),
+        }
+    }
     if let Some(name) = args.name {
         config.name = name;
     }
@@ -110,6 +132,12 @@ fn main() -> ExitCode {
         match worker::read_pem(path) {
             Ok(pem) => config.tls_ca = Some(pem),
             Err(e) => return fatal(json, &e.to_string(), 2),
+        }
+    }
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        match (worker::read_pem(cert), worker::read_pem(key)) {
+            (Ok(cert_pem), Ok(key_pem)) => config.tls_client = Some((cert_pem, key_pem)),
+            (Err(e), _) | (_, Err(e)) => return fatal(json, &e.to_string(), 2),
         }
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
@@ -164,6 +192,7 @@ fn main() -> ExitCode {
         Err(e) => {
             let code = match e {
                 worker::WorkerError::Unauthenticated(_)
+                | worker::WorkerError::PermissionDenied(_)
                 | worker::WorkerError::Incompatible(_)
                 | worker::WorkerError::Refused { .. }
                 | worker::WorkerError::Config(_) => 2,

@@ -120,8 +120,11 @@ fn retry(reason: impl Into<String>, joined: bool) -> SessionError {
 /// Classifies a status received while joining: refusals that retrying cannot fix are fatal.
 fn join_error(status: Status) -> SessionError {
     match status.code() {
-        Code::Unauthenticated | Code::PermissionDenied => {
+        Code::Unauthenticated => {
             SessionError::Fatal(WorkerError::Unauthenticated(status.message().to_string()))
+        }
+        Code::PermissionDenied => {
+            SessionError::Fatal(WorkerError::PermissionDenied(status.message().to_string()))
         }
         Code::FailedPrecondition if status.message().contains("protocol version") => {
             SessionError::Fatal(WorkerError::Incompatible(status.message().to_string()))

@@ -60,6 +60,13 @@ pub struct TrainArgs {
     /// Shared secret workers must present.
     #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// A worker identity per token instead of one shared token: a file of `NAME SHA256-HEX`
+    /// lines (the SHA-256 of each worker's own token, `printf %s "$TOKEN" | sha256sum`). A worker
+    /// joins only under the name its token is bound to; the file is read again every second, so
+    /// removing a line revokes that worker alone. Needs --local-workers 0 (in-process workers
+    /// have no token of their own).
+    #[arg(long, env = "WAVEBREAK_TOKENS_FILE", conflicts_with = "token")]
+    pub tokens_file: Option<PathBuf>,
     /// PEM certificate chain for TLS (with --tls-key).
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -70,6 +77,11 @@ pub struct TrainArgs {
     /// certificate).
     #[arg(long, requires = "tls_cert")]
     pub tls_ca: Option<PathBuf>,
+    /// Mutual TLS: PEM CA of the workers' client certificates. Every worker must present one
+    /// (the handshake fails otherwise) and join under one of its DNS names. Needs --tls-cert and
+    /// --local-workers 0.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
     /// Log format on standard error.
     #[arg(long, value_enum, default_value = "text")]
     pub log_format: LogFormat,
@@ -499,15 +511,26 @@ async fn train_distributed(
         (Some(c), Some(k)) => Some(TlsIdentity {
             cert_pem: read(c)?,
             key_pem: read(k)?,
+            client_ca_pem: args.tls_client_ca.as_deref().map(read).transpose()?,
         }),
         _ => None,
     };
+    if args.local_workers > 0 && (args.tokens_file.is_some() || args.tls_client_ca.is_some()) {
+        return Err(usage(format!(
+            "--tokens-file and --tls-client-ca give every worker a credential of its own, which the {} in-process workers do not have: add --local-workers 0 and start the workers with theirs",
+            args.local_workers
+        )));
+    }
     let local_ca = match &args.tls_ca {
         Some(path) => Some(read(path)?),
         None => tls.as_ref().map(|t| t.cert_pem.clone()),
     };
     let token = args.token.clone().filter(|t| !t.is_empty());
-    if token.is_none() && !addr.ip().is_loopback() {
+    if token.is_none()
+        && args.tokens_file.is_none()
+        && args.tls_client_ca.is_none()
+        && !addr.ip().is_loopback()
+    {
         tracing::warn!(%addr, "listening beyond loopback without --token: anyone who reaches the port can send batches");
     }
     // The dashboard first: a taken port fails before anything else has started.
@@ -589,6 +612,7 @@ async fn train_distributed(
         run_dir: args.run_dir.clone(),
         resume: args.resume,
         token,
+        tokens_file: args.tokens_file.clone(),
         tls,
     };
     let service_status = StatusHandle::new();
