@@ -12,6 +12,9 @@
 //! - [`Learner`], [`start_learner`], [`start_worker`]: the two programs.
 //! - [`read_updates`], [`read_status`], [`wait_until`]: observing a run.
 //! - [`tiny_config`]: a run file small enough for a test.
+//! - [`RawMessage`], [`raw_session`]: a session whose messages are bytes made by hand (fields no
+//!   current peer can send).
+//! - [`Pki`]: certificate authorities and certificates made at test time (rcgen), for TLS.
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
@@ -340,5 +343,180 @@ pub fn assert_sync_updates(updates: &[serde_json::Value]) {
                 "batch carries the version that produced it: {u}"
             );
         }
+    }
+}
+
+/// A message sent as the bytes it holds: a protobuf encoding made by hand, e.g. with a field the
+/// protocol no longer has. (Decoding one keeps nothing.)
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RawMessage(pub Vec<u8>);
+
+impl prost::Message for RawMessage {
+    fn encode_raw(&self, buf: &mut impl prost::bytes::BufMut) {
+        buf.put_slice(&self.0);
+    }
+
+    fn merge_field(
+        &mut self,
+        tag: u32,
+        wire_type: prost::encoding::WireType,
+        buf: &mut impl prost::bytes::Buf,
+        ctx: prost::encoding::DecodeContext,
+    ) -> Result<(), prost::DecodeError> {
+        prost::encoding::skip_field(wire_type, tag, buf, ctx)
+    }
+
+    fn encoded_len(&self) -> usize {
+        self.0.len()
+    }
+
+    fn clear(&mut self) {
+        self.0.clear();
+    }
+}
+
+/// Opens `wavebreak.v1.Learner/Session` at `url` sending the raw messages of `rx` (each the
+/// encoding of a `WorkerMessage`, or anything else), with `token` as the bearer token. A
+/// connection that fails is UNAVAILABLE.
+pub async fn raw_session(
+    url: &str,
+    token: Option<&str>,
+    rx: tokio::sync::mpsc::Receiver<RawMessage>,
+) -> Result<tonic::Streaming<proto::v1::LearnerMessage>, tonic::Status> {
+    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).expect("a URL");
+    raw_session_at(endpoint, token, rx).await
+}
+
+/// [`raw_session`] over `endpoint` (say, with a TLS configuration).
+pub async fn raw_session_at(
+    endpoint: tonic::transport::Endpoint,
+    token: Option<&str>,
+    rx: tokio::sync::mpsc::Receiver<RawMessage>,
+) -> Result<tonic::Streaming<proto::v1::LearnerMessage>, tonic::Status> {
+    let channel = endpoint
+        .connect()
+        .await
+        .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready()
+        .await
+        .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+    let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    if let Some(t) = token {
+        req.metadata_mut()
+            .insert("authorization", format!("Bearer {t}").parse().unwrap());
+    }
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static("/wavebreak.v1.Learner/Session");
+    let codec = tonic_prost::ProstCodec::<RawMessage, proto::v1::LearnerMessage>::default();
+    grpc.streaming(req, path, codec)
+        .await
+        .map(|r| r.into_inner())
+}
+
+/// Certificates made at test time: a CA, the learner's certificate for `localhost` signed by
+/// it, and client certificates signed by it or by another CA. Everything (private keys
+/// included) is written to a temporary directory only.
+pub struct Pki {
+    dir: PathBuf,
+    ca: rcgen::CertifiedIssuer<'static, rcgen::KeyPair>,
+    other: rcgen::CertifiedIssuer<'static, rcgen::KeyPair>,
+}
+
+/// Paths of a certificate and its key.
+#[derive(Clone, Debug)]
+pub struct CertFiles {
+    /// PEM certificate.
+    pub cert: PathBuf,
+    /// PEM private key.
+    pub key: PathBuf,
+}
+
+impl Pki {
+    /// Two CAs (`ca.pem`, `other-ca.pem`) and the learner's certificate (`learner.pem`,
+    /// `learner.key`, for `localhost` and 127.0.0.1), in `dir`.
+    pub fn new(dir: &Path) -> Pki {
+        let ca_params = |cn: &str| {
+            let mut p = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+            p.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+            p.distinguished_name
+                .push(rcgen::DnType::CommonName, cn.to_string());
+            p.key_usages = vec![
+                rcgen::KeyUsagePurpose::KeyCertSign,
+                rcgen::KeyUsagePurpose::DigitalSignature,
+            ];
+            p
+        };
+        let ca = rcgen::CertifiedIssuer::self_signed(
+            ca_params("wavebreak test CA"),
+            rcgen::KeyPair::generate().unwrap(),
+        )
+        .unwrap();
+        let other = rcgen::CertifiedIssuer::self_signed(
+            ca_params("another CA"),
+            rcgen::KeyPair::generate().unwrap(),
+        )
+        .unwrap();
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join("ca.pem"), ca.pem()).unwrap();
+        std::fs::write(dir.join("other-ca.pem"), other.pem()).unwrap();
+        let pki = Pki {
+            dir: dir.to_path_buf(),
+            ca,
+            other,
+        };
+        pki.issue(
+            "learner",
+            &["localhost", "127.0.0.1"],
+            rcgen::ExtendedKeyUsagePurpose::ServerAuth,
+            false,
+        );
+        pki
+    }
+
+    /// `ca.pem`: the CA of the learner's and the clients' certificates.
+    pub fn ca(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+
+    /// The learner's certificate and key.
+    pub fn learner(&self) -> CertFiles {
+        CertFiles {
+            cert: self.dir.join("learner.pem"),
+            key: self.dir.join("learner.key"),
+        }
+    }
+
+    /// A client certificate for the DNS names `names`, signed by the CA (or by the other CA).
+    pub fn client(&self, file: &str, names: &[&str], other_ca: bool) -> CertFiles {
+        self.issue(
+            file,
+            names,
+            rcgen::ExtendedKeyUsagePurpose::ClientAuth,
+            other_ca,
+        )
+    }
+
+    fn issue(
+        &self,
+        file: &str,
+        names: &[&str],
+        usage: rcgen::ExtendedKeyUsagePurpose,
+        other_ca: bool,
+    ) -> CertFiles {
+        let sans: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        let mut p = rcgen::CertificateParams::new(sans).unwrap();
+        p.distinguished_name
+            .push(rcgen::DnType::CommonName, names[0].to_string());
+        p.extended_key_usages = vec![usage];
+        let key = rcgen::KeyPair::generate().unwrap();
+        let issuer = if other_ca { &self.other } else { &self.ca };
+        let cert = p.signed_by(&key, issuer).unwrap();
+        let files = CertFiles {
+            cert: self.dir.join(format!("{file}.pem")),
+            key: self.dir.join(format!("{file}.key")),
+        };
+        std::fs::write(&files.cert, cert.pem()).unwrap();
+        std::fs::write(&files.key, key.serialize_pem()).unwrap();
+        files
     }
 }

@@ -15,14 +15,17 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Code;
 
-/// A hostile client that speaks the protocol correctly: it collects a real batch with the
-/// weights it was sent (the real simulator and policy), so that only the mutation is wrong.
+/// A hostile client that speaks the protocol correctly: it collects real batches with the
+/// weights it was sent (the real simulator and policy, its environments stepping on from batch
+/// to batch as a worker's do), so that only the mutation is wrong.
 struct Hostile {
     tx: mpsc::Sender<v1::WorkerMessage>,
     inbound: tonic::Streaming<v1::LearnerMessage>,
     assignment: v1::Assignment,
     policy: Policy,
     sequence: u64,
+    collector: Collector,
+    rng: rand::rngs::StdRng,
 }
 
 /// Joins as `name`; `Err` is the status that refused the Join.
@@ -51,24 +54,27 @@ async fn join(url: &str, name: &str) -> Result<Hostile, tonic::Status> {
     else {
         panic!("no weights")
     };
+    let scenario = sim::Scenario::from_toml_str(&assignment.scenario_toml, "assignment").unwrap();
+    let collector = Collector::new(&scenario, assignment.n_envs as usize, assignment.env_seed);
+    let rng = rand::rngs::StdRng::seed_from_u64(assignment.action_seed);
     Ok(Hostile {
         tx,
         inbound,
         assignment,
         policy: Policy::from_bytes(&p.weights).expect("the learner's weights load"),
         sequence: 0,
+        collector,
+        rng,
     })
 }
 
 impl Hostile {
-    /// A real batch of the newest version this client was sent.
-    fn honest_batch(&self) -> Rollout {
-        let a = &self.assignment;
-        let scenario = sim::Scenario::from_toml_str(&a.scenario_toml, "assignment").unwrap();
-        let mut c = Collector::new(&scenario, a.n_envs as usize, a.env_seed);
-        let mut rng = rand::rngs::StdRng::seed_from_u64(a.action_seed);
+    /// The next real batch, with the newest version this client was sent.
+    fn honest_batch(&mut self) -> Rollout {
+        let steps = self.assignment.rollout_steps as usize;
         let mut out = Rollout::default();
-        c.collect(&self.policy, a.rollout_steps as usize, &mut rng, &mut out)
+        self.collector
+            .collect(&self.policy, steps, &mut self.rng, &mut out)
             .unwrap();
         out
     }
@@ -252,6 +258,7 @@ async fn extreme_but_valid_batches_are_refused_and_training_goes_on() {
         learner.proc.log_tail(30)
     );
     let scenario = learner_cli::ngsim_scenario::load("shockwave").unwrap();
+    let episode_steps = scenario.episode_steps();
     let (rlo, rhi) = scenario.reward_range();
     // Class 1b's reward of -10 is refused as out of range when the scenario cannot produce it.
     let minus_ten = if (rlo..=rhi).contains(&-10.0) {
@@ -275,20 +282,35 @@ async fn extreme_but_valid_batches_are_refused_and_training_goes_on() {
                 b.rewards[3] = -10.0;
             }),
         ),
-        // Class 2: observation statistics that overflowed the normaliser.
+        // Class 2 (observation statistics that overflowed the normaliser) is gone with the
+        // statistics themselves: the learner derives them from the observations (security.rs).
+        // Episode flags and lengths that contradict the scenario's time limit (issue 26).
         (
-            "obs_stats mean 1e200, m2 0",
-            "obs_stats",
+            "a terminated flag mid-episode",
+            "episode",
+            Box::new(|b| b.terminated[3] = true),
+        ),
+        (
+            "a truncation mid-episode",
+            "episode",
             Box::new(|b| {
-                let s = b.obs_stats.as_mut().unwrap();
-                s.mean[0] = 1e200;
-                s.m2[0] = 0.0;
+                let k = b.truncated.len() - 1;
+                b.truncated[k] = true;
             }),
         ),
         (
-            "obs_stats m2 1e30",
-            "obs_stats",
-            Box::new(|b| b.obs_stats.as_mut().unwrap().m2[1] = 1e30),
+            "an episode shorter than the scenario's",
+            "episode",
+            Box::new(move |b| {
+                // Its return is one the scenario allows for that many steps: only the length
+                // is wrong.
+                let n = f64::from(episode_steps - 1);
+                b.episodes.push(v1::EpisodeMetrics {
+                    length: episode_steps - 1,
+                    episode_return: 0.5 * (rlo + rhi) * n,
+                    ..Default::default()
+                })
+            }),
         ),
         (
             "every value at 1e6",

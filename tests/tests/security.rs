@@ -2,7 +2,11 @@
 
 use std::time::Duration;
 
+use learner::{Collector, Policy, PolicyWeights, Rollout, RunningMeanStd};
+use prost::Message as _;
+use proto::convert::TaggedRollout;
 use proto::v1::{self, learner_client::LearnerClient, learner_message, worker_message};
+use rand::SeedableRng;
 use tests::*;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -112,11 +116,6 @@ fn good_batch(s: &RawSession, obs_dim: usize, act_dim: usize) -> v1::RolloutBatc
         truncation_values: vec![0.0; n],
         last_values: vec![0.0; e],
         episodes: vec![],
-        obs_stats: Some(v1::ObsStatistics {
-            count: n as f64,
-            mean: vec![0.0; obs_dim],
-            m2: vec![0.0; obs_dim],
-        }),
     }
 }
 
@@ -263,11 +262,6 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
             Box::new(|b, _| b.rewards[0] = f32::INFINITY),
         ),
         (
-            "NaN obs stats",
-            Code::InvalidArgument,
-            Box::new(|b, _| b.obs_stats.as_mut().unwrap().mean[0] = f64::NAN),
-        ),
-        (
             "action out of range",
             Code::InvalidArgument,
             Box::new(|b, _| b.actions[1] = 1.0e9),
@@ -288,11 +282,6 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
             Box::new(|b, _| b.worker_id += 1000),
         ),
         (
-            "no obs stats",
-            Code::InvalidArgument,
-            Box::new(|b, _| b.obs_stats = None),
-        ),
-        (
             "oversized",
             Code::ResourceExhausted,
             Box::new(|b, _| b.obs = vec![0.0; 400_000]),
@@ -302,6 +291,29 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
         let (code, msg) = answer_to(&url, mutate).await;
         assert_eq!(code, want, "{what}: got {code:?} ({msg})");
     }
+
+    // Bytes that do not decode as a WorkerMessage, after a good Join: INVALID_ARGUMENT (malformed).
+    let (tx, rx) = mpsc::channel(4);
+    tx.send(RawMessage(join_msg(proto::PROTOCOL_VERSION).encode_to_vec()))
+        .await
+        .unwrap();
+    let mut inbound = raw_session(&url, Some(TOKEN), rx).await.expect("join");
+    // A batch field (2) whose 3 bytes are a truncated varint.
+    tx.send(RawMessage(vec![0x12, 0x03, 0xff, 0xff, 0xff]))
+        .await
+        .unwrap();
+    let status = loop {
+        match tokio::time::timeout(Duration::from_secs(20), inbound.message())
+            .await
+            .expect("an answer within 20 s")
+        {
+            Err(status) => break status,
+            Ok(Some(_)) => continue,
+            Ok(None) => panic!("stream closed without a status"),
+        }
+    };
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    drop(tx);
 
     // Stale: wait until the learner has moved past a version, then send a batch of the old one.
     let mut s = join(&url).await;
@@ -410,7 +422,7 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     let status = read_status(&run).unwrap();
     for (reason, at_least) in [
         ("shape", 2),
-        ("non_finite", 3),
+        ("non_finite", 2),
         ("out_of_range", 2),
         ("future_version", 1),
         ("unknown_worker", 1),
@@ -422,4 +434,143 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
     ] {
         assert!(rejects(&status, reason) >= at_least, "{reason}: {status}");
     }
+}
+
+/// Protocol 1's `ObsStatistics`, which a hostile client can still append to a batch as field 18.
+#[derive(Clone, PartialEq, prost::Message)]
+struct ObsStatisticsV1 {
+    #[prost(double, tag = "1")]
+    count: f64,
+    #[prost(double, repeated, tag = "2")]
+    mean: Vec<f64>,
+    #[prost(double, repeated, tag = "3")]
+    m2: Vec<f64>,
+}
+
+/// The field 18 of a protocol-1 `RolloutBatch`, alone: appended to an encoded batch, it merges
+/// into it on the wire.
+#[derive(Clone, PartialEq, prost::Message)]
+struct Field18 {
+    #[prost(message, optional, tag = "18")]
+    obs_stats: Option<ObsStatisticsV1>,
+}
+
+/// (issue 26) Statistics that passed every bound the learner used to check (count, means in
+/// [0, 1], variances under mean(1 - mean)) but lie about the batch: the learner derives its
+/// normaliser's update from the batch's observations, so the fake ones change nothing and the
+/// normaliser lands exactly where the honest observations put it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fake_statistics_leave_the_normaliser_where_the_observations_put_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    // One batch per update, and this client the only worker: the first update is its batch's.
+    let cfg = tiny_config(0, "batches_per_update = 1", "");
+    let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
+    let (tx, rx) = mpsc::channel(4);
+    tx.send(RawMessage(join_msg(proto::PROTOCOL_VERSION).encode_to_vec()))
+        .await
+        .unwrap();
+    let mut inbound = raw_session(&learner.url(), Some(TOKEN), rx)
+        .await
+        .expect("join");
+    let mut next = async || {
+        tokio::time::timeout(Duration::from_secs(30), inbound.message())
+            .await
+            .expect("a message within 30 s")
+            .expect("the stream goes on")
+            .and_then(|m| m.kind)
+            .expect("a message")
+    };
+    let learner_message::Kind::Assignment(a) = next().await else {
+        panic!("no assignment")
+    };
+    let learner_message::Kind::Policy(p0) = next().await else {
+        panic!("no weights")
+    };
+    let w0 = PolicyWeights::from_bytes(&p0.weights).unwrap();
+    let policy = Policy::from_bytes(&p0.weights).unwrap();
+    let scenario = sim::Scenario::from_toml_str(&a.scenario_toml, "assignment").unwrap();
+    let mut collector = Collector::new(&scenario, a.n_envs as usize, a.env_seed);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(a.action_seed);
+    let mut honest = Rollout::default();
+    collector
+        .collect(&policy, a.rollout_steps as usize, &mut rng, &mut honest)
+        .unwrap();
+
+    // The lie: every mean 0.25 away from the batch's, a small variance, the right count.
+    let n = honest.samples() as f64;
+    let mean: Vec<f64> = honest
+        .obs_stats
+        .mean
+        .iter()
+        .map(|&m| if m > 0.5 { m - 0.25 } else { m + 0.25 })
+        .collect();
+    let var: Vec<f64> = mean.iter().map(|m| (m * (1.0 - m)).min(0.01)).collect();
+    let forged = RunningMeanStd {
+        mean: mean.clone(),
+        var: var.clone(),
+        count: n,
+    };
+    forged
+        .check_range(0.0, 1.0)
+        .expect("the forged statistics are inside the bounds protocol 1 checked");
+    let mut bytes = v1::RolloutBatch::from(TaggedRollout {
+        worker_id: a.worker_id,
+        sequence: 0,
+        rollout: honest.clone(),
+    })
+    .encode_to_vec();
+    Field18 {
+        obs_stats: Some(ObsStatisticsV1 {
+            count: n,
+            mean,
+            m2: var.iter().map(|v| v * n).collect(),
+        }),
+    }
+    .encode(&mut bytes)
+    .unwrap();
+    let mut msg = Vec::new();
+    prost::encoding::encode_key(2, prost::encoding::WireType::LengthDelimited, &mut msg);
+    prost::encoding::encode_varint(bytes.len() as u64, &mut msg);
+    msg.extend(bytes);
+    tx.send(RawMessage(msg)).await.unwrap();
+
+    // The update of version 0 uses that batch alone; version 1's normaliser is the merge of
+    // version 0's with the statistics of the batch's observations.
+    let w1 = loop {
+        match next().await {
+            learner_message::Kind::Policy(p) if p.version == 1 => {
+                break PolicyWeights::from_bytes(&p.weights).unwrap();
+            }
+            learner_message::Kind::Policy(_) => {}
+            other => panic!("expected version 1, got {other:?}\n{}", learner.proc.log_tail(30)),
+        }
+    };
+    let mut from_observations = RunningMeanStd::default();
+    policy
+        .observation_stats(&honest.obs, &mut from_observations)
+        .unwrap();
+    let mut expected = w0.obs_rms.clone();
+    expected.merge(&from_observations);
+    assert_eq!(
+        w1.obs_rms, expected,
+        "the normaliser is exactly where the batch's observations put it"
+    );
+    for (i, (got, lie)) in w1.obs_rms.mean.iter().zip(&forged.mean).enumerate() {
+        assert!((got - lie).abs() > 0.2, "mean[{i}] = {got} moved to the lie {lie}");
+    }
+    // What the collector reported with the batch (never sent) is that very summary too.
+    assert_eq!(honest.obs_stats, from_observations);
+    let run2 = run.clone();
+    let updates = tokio::task::block_in_place(|| {
+        wait_until(Duration::from_secs(10), || !read_updates(&run2).is_empty());
+        read_updates(&run2)
+    });
+    assert_eq!(
+        updates[0]["batches"][0]["worker_id"].as_u64(),
+        Some(a.worker_id),
+        "the update used the batch: {:?}",
+        updates.first()
+    );
+    learner.proc.kill();
 }
