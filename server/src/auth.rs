@@ -15,9 +15,11 @@
 //!   (its open stream is ended, its next one refused), an added line admits a new worker, and
 //!   nothing restarts.
 //!
-//! Mutual TLS (`--tls-client-ca`) is orthogonal: the TLS layer refuses a client without a
-//! certificate from that CA before gRPC starts, and [`certificate_names`] binds the Join's name
-//! to the certificate (it must be one of its DNS names).
+//! Mutual TLS (`--tls-client-ca`) is orthogonal: the TLS layer refuses a certificate that is not
+//! from that CA (the handshake fails), the interceptor refuses a stream without one
+//! ([`TokenCheck::requiring_client_certificates`]; health probes need none), and
+//! [`certificate_names`] binds the Join's name to the certificate (it must be one of its DNS
+//! names).
 //!
 //! The file stores hashes, not tokens: reading it does not let anyone join. A token is looked up
 //! by its hash in a map, which is not constant-time in the hash, but timing reveals at most
@@ -345,11 +347,13 @@ impl Credentials {
     }
 }
 
-/// Checks `authorization: Bearer <token>` on every request.
+/// Checks `authorization: Bearer <token>` on every request, and with mutual TLS that the
+/// connection presented a client certificate.
 #[derive(Clone)]
 pub struct TokenCheck {
     credentials: Credentials,
     counters: Arc<Counters>,
+    require_client_cert: bool,
 }
 
 /// Why a request's token is refused.
@@ -378,7 +382,17 @@ impl TokenCheck {
         TokenCheck {
             credentials,
             counters,
+            require_client_cert: false,
         }
+    }
+
+    /// Also refuses (UNAUTHENTICATED) a request whose connection presented no client
+    /// certificate. The TLS layer accepts such connections (client authentication is optional
+    /// there, so that health probes without a certificate work) but verifies every certificate
+    /// that is presented against the client CA: one from another CA fails the handshake.
+    pub fn requiring_client_certificates(mut self, required: bool) -> TokenCheck {
+        self.require_client_cert = required;
+        self
     }
 
     /// Judges the given metadata value (`Bearer <token>`): `Ok(Some(..))` with the name bound to
@@ -422,6 +436,13 @@ impl TokenCheck {
     /// bound name (if any) in its extensions.
     #[allow(clippy::result_large_err)]
     pub fn check(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        if self.require_client_cert && req.peer_certs().is_none_or(|c| c.is_empty()) {
+            self.counters.count_unauthenticated();
+            tracing::warn!(addr = ?req.remote_addr(), "refused a request without a client certificate");
+            return Err(Status::unauthenticated(
+                "no client certificate: this learner requires one signed by its client CA (worker --tls-cert, --tls-key)",
+            ));
+        }
         let header = req
             .metadata()
             .get(proto::AUTHORIZATION_HEADER)

@@ -253,7 +253,7 @@ pub async fn serve_with(
             .max_encoding_message_size(dist.max_message_bytes);
     let learner_service = tonic::service::interceptor::InterceptedService::new(
         learner_service,
-        TokenCheck::with(credentials, counters.clone()),
+        TokenCheck::with(credentials, counters.clone()).requiring_client_certificates(client_certs),
     );
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -268,9 +268,12 @@ pub async fn serve_with(
         let mut tls_config =
             ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem));
         if let Some(ca) = &tls.client_ca_pem {
-            // Required (not optional): a client without a certificate from this CA fails the
-            // handshake, before any gRPC.
-            tls_config = tls_config.client_ca_root(Certificate::from_pem(ca));
+            // A certificate that is not from this CA fails the handshake, before any gRPC. One
+            // is optional at the TLS layer, so that health probes (which have none) still work;
+            // the learner service's interceptor refuses a stream without one (UNAUTHENTICATED).
+            tls_config = tls_config
+                .client_ca_root(Certificate::from_pem(ca))
+                .client_auth_optional(true);
         }
         builder = builder.tls_config(tls_config)?;
     }

@@ -271,17 +271,37 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
         worker.log_tail(20)
     );
 
-    // No client certificate, or one from another CA: no session.
-    for (what, client) in [("no certificate", None), ("another CA", Some(&rogue))] {
-        let e = join_at(tls_endpoint(&url, &pki.ca(), client), None, "w-a")
-            .await
-            .err()
-            .unwrap_or_else(|| panic!("{what}: a session"));
-        assert!(
-            matches!(e.code(), Code::Unavailable | Code::Unauthenticated),
-            "{what}: {e:?}"
-        );
-    }
+    // No client certificate: UNAUTHENTICATED (the TLS layer lets it through so that health
+    // probes work; the learner service refuses it). One from another CA: the TLS handshake
+    // fails (the learner's alert is `UnknownCA`), so the call fails with its connection, before
+    // the learner answers any gRPC. Which code the client's tonic gives that depends on when its
+    // TLS 1.3 handshake noticed: UNAVAILABLE, CANCELLED or UNKNOWN, each with a transport error
+    // as its source, never a status sent by the learner. No session either way.
+    let e = join_at(tls_endpoint(&url, &pki.ca(), None), None, "w-a")
+        .await
+        .err()
+        .expect("no certificate: a session");
+    assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
+    assert!(e.message().contains("no client certificate"), "{}", e.message());
+    let e = join_at(tls_endpoint(&url, &pki.ca(), Some(&rogue)), None, "w-a")
+        .await
+        .err()
+        .expect("another CA: a session");
+    assert!(
+        matches!(e.code(), Code::Unavailable | Code::Cancelled | Code::Unknown)
+            && format!("{e:?}").contains("Transport"),
+        "another CA: {e:?}"
+    );
+    // A real worker without a certificate stops at once with the learner's reason.
+    let mut bare = start_worker(
+        dir.path(),
+        &url,
+        "w-a",
+        &["--tls-ca", &ca, "--tls-domain", "localhost"],
+    );
+    let exit = tokio::task::block_in_place(|| bare.wait_timeout(Duration::from_secs(20)));
+    assert_eq!(exit.and_then(|s| s.code()), Some(2), "{}", bare.log_tail(10));
+    assert!(bare.log_text().contains("no client certificate"), "{}", bare.log_tail(10));
     // A good certificate claiming another name: PERMISSION_DENIED, both ways.
     for (client, name) in [(&w_b, "w-a"), (&w_a, "w-b")] {
         let e = join_at(tls_endpoint(&url, &pki.ca(), Some(client)), None, name)
@@ -315,5 +335,14 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
         names.iter().all(|n| ["w-a", "w-b"].contains(n)),
         "only certificate holders under their own names had sessions: {status}"
     );
+    // Health probes need no certificate.
+    let channel = tls_endpoint(&url, &pki.ca(), None).connect().await.unwrap();
+    let health = tonic_health::pb::health_client::HealthClient::new(channel)
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "wavebreak.v1.Learner".into(),
+        })
+        .await
+        .expect("a health answer without a client certificate");
+    assert_eq!(health.into_inner().status, 1, "SERVING");
     assert!(learner.proc.running(), "{}", learner.proc.log_tail(30));
 }

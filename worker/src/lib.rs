@@ -106,9 +106,10 @@ pub fn default_name() -> String {
 /// Why the worker stopped for good.
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
-    /// The learner refused our token (or we sent none).
+    /// The learner refused our token (or we sent none, or it was revoked), or our missing client
+    /// certificate.
     #[error(
-        "the learner refused our token (UNAUTHENTICATED): {0}; pass --token or set WAVEBREAK_TOKEN to the learner's token"
+        "the learner refused our credential (UNAUTHENTICATED): {0}; pass the learner's token (--token, --token-file or WAVEBREAK_TOKEN), and a client certificate (--tls-cert, --tls-key) when it requires one"
     )]
     Unauthenticated(String),
     /// The learner refused our name: our credential is bound to another one.
