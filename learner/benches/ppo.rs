@@ -27,14 +27,14 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
         .act(&raw, ActMode::Stochastic, rng, &mut out)
         .unwrap();
     let mut stats = RunningMeanStd::default();
-    policy.observation_stats(&out.obs_norm, &mut stats).unwrap();
+    policy.observation_stats(&out.obs_scaled, &mut stats).unwrap();
     Rollout {
         policy_version: policy.version(),
         n_steps: STEPS,
         n_envs: ENVS,
         obs_dim: OBS,
         act_dim: ACT,
-        obs: out.obs_norm.clone(),
+        obs: out.obs_scaled.clone(),
         actions: out.actions.clone(),
         logprobs: out.logprobs.clone(),
         values: out.values.clone(),

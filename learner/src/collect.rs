@@ -117,7 +117,7 @@ impl Collector {
         for t in 0..n_steps {
             let rows = t * ne..(t + 1) * ne;
             policy.act(self.env.obs(), ActMode::Stochastic, rng, &mut self.act)?;
-            out.obs[rows.start * od..rows.end * od].copy_from_slice(&self.act.obs_norm);
+            out.obs[rows.start * od..rows.end * od].copy_from_slice(&self.act.obs_scaled);
             out.actions[rows.start * ad..rows.end * ad].copy_from_slice(&self.act.actions);
             out.logprobs[rows.clone()].copy_from_slice(&self.act.logprobs);
             out.values[rows.clone()].copy_from_slice(&self.act.values);

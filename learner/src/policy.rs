@@ -67,6 +67,11 @@ pub enum PolicyError {
 pub struct ActBatch {
     /// Normalised, clipped observations, `[n, obs_dim]`: what the networks saw.
     pub obs_norm: Vec<f32>,
+    /// Normalised observations before the clip, `[n, obs_dim]` (`obs_norm` is them clipped to
+    /// `±obs_clip`): what a rollout stores, so that the raw observations can be recovered from
+    /// it exactly ([`Policy::observation_stats`]). Filled by [`Policy::act`] and
+    /// [`Policy::values`].
+    pub obs_scaled: Vec<f32>,
     /// Raw Gaussian actions, `[n, act_dim]` (log-probs are of these).
     pub actions: Vec<f32>,
     /// Actions clipped to [0, 1], `[n, act_dim]`: what the env executes.
@@ -264,7 +269,8 @@ impl Policy {
     }
 
     /// Re-scores recorded experience: for already normalised observations `obs_norm` (`[n,
-    /// obs_dim]`, as [`ActBatch::obs_norm`] holds them) and raw actions (`[n, act_dim]`), writes
+    /// obs_dim]`, as [`ActBatch::obs_scaled`] or [`ActBatch::obs_norm`] holds them: they are
+    /// clipped to `±obs_clip` here, as [`Policy::act`] clips) and raw actions (`[n, act_dim]`), writes
     /// `log N(a; mu(s), sigma)` to `out.logprobs` and V(s) to `out.values`, with the same
     /// arithmetic as [`Policy::act`] (so an honest rollout of this version is reproduced to the
     /// bit on the same build). Returns the largest `|a - mu| / sigma` over all entries (how many
@@ -293,8 +299,10 @@ impl Policy {
         if let Some(i) = obs_norm.iter().position(|x| !x.is_finite()) {
             return Err(PolicyError::NonFinite { row: i / od });
         }
+        let clip = self.arch.obs_clip;
         out.obs_norm.clear();
-        out.obs_norm.extend_from_slice(obs_norm);
+        out.obs_norm
+            .extend(obs_norm.iter().map(|z| z.clamp(-clip, clip)));
         self.forward_value(n, out);
         let mut means = std::mem::take(&mut out.means);
         self.mlp(&self.actor, n, out, &mut means);
@@ -316,6 +324,19 @@ impl Policy {
         Ok((max_z, at))
     }
 
+    /// Per-dimension bounds `(lo, hi)` of the normalised observations before the clip
+    /// ([`ActBatch::obs_scaled`], what a rollout stores): raw entries in [`sim::OBS_RANGE`]
+    /// mapped through this policy's normaliser, in the same f32 arithmetic as [`Policy::act`]
+    /// (monotone, so every honest entry lies within). At most `1e4` in magnitude (the scale is
+    /// at most `1 / sqrt(1e-8)`).
+    pub fn obs_scaled_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        let (a, b) = sim::OBS_RANGE;
+        let map = |x: f32, i: usize| (x - self.obs_mean[i]) * self.obs_scale[i];
+        (0..self.arch.obs_dim)
+            .map(|i| (map(a, i), map(b, i)))
+            .unzip()
+    }
+
     /// Per-dimension bounds `(lo, hi)` of the normalised observations this policy can see: raw
     /// entries in [`sim::OBS_RANGE`] mapped through its normaliser and clip, in the same f32
     /// arithmetic as [`Policy::act`] (monotone, so every honest entry lies within).
@@ -330,36 +351,38 @@ impl Policy {
     }
 
     /// Statistics of the raw observations behind normalised ones, written to `out` (its buffers
-    /// are reused): every entry `z` of `obs_norm` (`[n, obs_dim]`, as [`ActBatch::obs_norm`]
-    /// holds them) is mapped back through this policy's normaliser, `x = z / scale + mean` in f64
-    /// from the same f32 mean and scale [`Policy::act`] normalised with, clamped to
-    /// [`sim::OBS_RANGE`], and the `n` rows are summarised in two passes (count, mean, population
-    /// variance), ready for [`RunningMeanStd::merge`].
+    /// are reused): every entry `z` of `obs_scaled` (`[n, obs_dim]`, normalised before the clip,
+    /// as [`ActBatch::obs_scaled`] holds them and a rollout stores them) is mapped back through
+    /// this policy's normaliser, `x = z / scale + mean` in f64 from the same f32 mean and scale
+    /// [`Policy::act`] normalised with, clamped to [`sim::OBS_RANGE`], and the `n` rows are
+    /// summarised in two passes (count, mean, population variance), ready for
+    /// [`RunningMeanStd::merge`].
     ///
     /// This is what moves the learner's normaliser: the observations a batch carries, never
-    /// statistics a worker reports. The inversion reproduces an observation the normaliser did
-    /// not clip to within the f32 rounding of normalising it (about 1e-7); an entry clipped at
-    /// `±obs_clip` (more than `obs_clip` standard deviations from the mean) comes back as the
-    /// clip's edge, `mean ± obs_clip · std`. The clamp only removes rounding (and the slack the
-    /// trust check allows) beyond [`sim::OBS_RANGE`], so the result always passes
-    /// [`RunningMeanStd::check_range`] over that range. Both the collector that acted and the
-    /// learner that re-scores a batch call this, so they agree to the bit.
+    /// statistics a worker reports. The inversion reproduces every observation to within the f32
+    /// rounding of normalising it (about 1e-7 of its distance to the mean), outliers included:
+    /// the entries are taken before the clip, which would have cut those more than `obs_clip`
+    /// standard deviations out to the clip's edge, and with them the variance of a heavy-tailed
+    /// entry. The clamp only removes rounding (and the slack the trust check allows) beyond
+    /// [`sim::OBS_RANGE`], so the result always passes [`RunningMeanStd::check_range`] over that
+    /// range. Both the collector that acted and the learner that re-scores a batch call this, so
+    /// they agree to the bit.
     pub fn observation_stats(
         &self,
-        obs_norm: &[f32],
+        obs_scaled: &[f32],
         out: &mut RunningMeanStd,
     ) -> Result<(), PolicyError> {
         let od = self.arch.obs_dim;
-        if !obs_norm.len().is_multiple_of(od) {
+        if !obs_scaled.len().is_multiple_of(od) {
             return Err(PolicyError::ObsShape {
-                len: obs_norm.len(),
+                len: obs_scaled.len(),
                 obs_dim: od,
             });
         }
-        if let Some(i) = obs_norm.iter().position(|x| !x.is_finite()) {
+        if let Some(i) = obs_scaled.iter().position(|x| !x.is_finite()) {
             return Err(PolicyError::NonFinite { row: i / od });
         }
-        let n = obs_norm.len() / od;
+        let n = obs_scaled.len() / od;
         out.mean.clear();
         out.mean.resize(od, 0.0);
         out.var.clear();
@@ -373,13 +396,13 @@ impl Policy {
         let raw = |z: f32, i: usize| {
             (z as f64 / self.obs_scale[i] as f64 + self.obs_mean[i] as f64).clamp(lo, hi)
         };
-        for row in obs_norm.chunks_exact(od) {
+        for row in obs_scaled.chunks_exact(od) {
             for (i, (m, &z)) in out.mean.iter_mut().zip(row).enumerate() {
                 *m += raw(z, i);
             }
         }
         out.mean.iter_mut().for_each(|m| *m /= n as f64);
-        for row in obs_norm.chunks_exact(od) {
+        for row in obs_scaled.chunks_exact(od) {
             for (i, ((v, &m), &z)) in out.var.iter_mut().zip(&out.mean).zip(row).enumerate() {
                 let d = raw(z, i) - m;
                 *v += d * d;
@@ -437,17 +460,20 @@ impl Policy {
         }
         let n = obs_raw.len() / od;
         out.obs_norm.resize(n * od, 0.0);
+        out.obs_scaled.resize(n * od, 0.0);
         let clip = self.arch.obs_clip;
-        for (e, (x, z)) in obs_raw
+        for (e, ((x, z), y)) in obs_raw
             .chunks_exact(od)
             .zip(out.obs_norm.chunks_exact_mut(od))
+            .zip(out.obs_scaled.chunks_exact_mut(od))
             .enumerate()
         {
             for i in 0..od {
                 if !x[i].is_finite() {
                     return Err(PolicyError::NonFinite { row: e });
                 }
-                z[i] = ((x[i] - self.obs_mean[i]) * self.obs_scale[i]).clamp(-clip, clip);
+                y[i] = (x[i] - self.obs_mean[i]) * self.obs_scale[i];
+                z[i] = y[i].clamp(-clip, clip);
             }
         }
         Ok(n)

@@ -341,7 +341,9 @@ impl PpoLearner {
                 &mut b_advantages[offset..offset + m],
                 &mut b_returns[offset..offset + m],
             );
-            b_obs.extend_from_slice(&b.obs);
+            // What the networks saw: a rollout stores its observations before the clip.
+            let clip = self.arch.obs_clip;
+            b_obs.extend(b.obs.iter().map(|z| z.clamp(-clip, clip)));
             b_actions.extend_from_slice(&b.actions);
             b_logprobs.extend_from_slice(&b.logprobs);
             b_values.extend_from_slice(&b.values);

@@ -72,7 +72,10 @@ pub struct Rollout {
     pub obs_dim: usize,
     /// Action length of one env.
     pub act_dim: usize,
-    /// `[steps, envs, obs_dim]` normalised observations, as the policy saw them.
+    /// `[steps, envs, obs_dim]` normalised observations before the clip
+    /// ([`crate::ActBatch::obs_scaled`]): the networks saw them clipped to `±obs_clip`, and the
+    /// update clips them the same way; unclipped, they give back the raw observations exactly
+    /// ([`crate::Policy::observation_stats`]).
     pub obs: Vec<f32>,
     /// `[steps, envs, act_dim]` raw Gaussian samples (log-probs are of these, not of the clipped ones).
     pub actions: Vec<f32>,

@@ -3,8 +3,8 @@
 //! A rollout is tagged with the policy version that produced it, and the learner keeps that
 //! version's weights while it still accepts the version. [`recompute`] then:
 //!
-//! 1. bounds every normalised observation by what this version's normaliser makes of raw entries
-//!    in [`sim::OBS_RANGE`] ([`Policy::obs_norm_bounds`]);
+//! 1. bounds every normalised observation (stored before the clip) by what this version's
+//!    normaliser makes of raw entries in [`sim::OBS_RANGE`] ([`Policy::obs_scaled_bounds`]);
 //! 2. re-scores every (observation, action) pair with the version's actor and critic
 //!    ([`Policy::score`]) and refuses an action more than [`MAX_ACTION_Z`] standard deviations
 //!    from the policy's mean (a Gaussian sample that far out has probability below 1e-15);
@@ -79,7 +79,7 @@ pub fn recompute(
     scratch: &mut ActBatch,
 ) -> Result<Recomputed, Distrust> {
     let od = r.obs_dim;
-    let (lo, hi) = policy.obs_norm_bounds();
+    let (lo, hi) = policy.obs_scaled_bounds();
     for (k, &x) in r.obs.iter().enumerate() {
         let i = k % od;
         let slack = 1e-4 * (1.0 + lo[i].abs().max(hi[i].abs()));

@@ -45,7 +45,7 @@ fn bandit_rollout(policy: &Policy, rng: &mut ChaCha8Rng, n_steps: usize, n_envs:
         n_envs,
         obs_dim: OBS,
         act_dim: ACT,
-        obs: out.obs_norm.clone(),
+        obs: out.obs_scaled.clone(),
         actions: out.actions.clone(),
         logprobs: out.logprobs.clone(),
         values: out.values.clone(),

@@ -45,7 +45,7 @@ fn an_honest_rollout_is_reproduced_exactly() {
             .chain(&r.last_values)
             .all(|&v| (lo..=hi).contains(&(v as f64)))
     );
-    let (olo, ohi) = policy.obs_norm_bounds();
+    let (olo, ohi) = policy.obs_scaled_bounds();
     for (k, &x) in r.obs.iter().enumerate() {
         let i = k % r.obs_dim;
         assert!(

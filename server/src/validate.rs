@@ -201,10 +201,12 @@ pub struct Expectation {
     pub steps_before: u64,
 }
 
-/// Largest |value| of a normalised observation. The learner clips at `obs_clip` (10 by
-/// default); anything far beyond is not what our policy saw. (The recomputation then bounds each
-/// entry by what the version's normaliser makes of `sim::OBS_RANGE`.)
-pub const OBS_LIMIT: f32 = 1.0e3;
+/// Largest |value| of a normalised observation. A rollout stores them before the policy's clip,
+/// and an entry of `sim::OBS_RANGE` normalised with a variance of at least 0 (a scale of at most
+/// `1 / sqrt(1e-8)`) lies within ±1e4; anything beyond is not what our policy computed. (The
+/// recomputation then bounds each entry by what the version's normaliser makes of
+/// `sim::OBS_RANGE`.)
+pub const OBS_LIMIT: f32 = 1.1e4;
 /// Largest |raw action|. Env actions are fractions of v_max in [0, 1]; a Gaussian sample a
 /// thousand units away is not one our policy drew.
 pub const ACTION_LIMIT: f32 = 1.0e3;

@@ -333,9 +333,11 @@ async fn extreme_but_valid_batches_are_refused_and_training_goes_on() {
             Box::new(|b| b.actions[0] += 900.0),
         ),
         (
-            "a normalised observation at 900",
+            // Inside the coarse limit (1.1e4) but beyond what any normaliser makes of [0, 1]
+            // (at most 1e4 from the mean): refused by the recomputation's bounds.
+            "a normalised observation at 10 500",
             "out_of_range",
-            Box::new(|b| b.obs[5] = 900.0),
+            Box::new(|b| b.obs[5] = 10_500.0),
         ),
         (
             "an episode returning 1e9",
