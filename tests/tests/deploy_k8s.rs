@@ -437,3 +437,87 @@ fn the_configmap_is_the_default_run_with_a_larger_budget() {
         );
     }
 }
+
+/// The worker-identity overlay (deploy/k8s-identity, docs/protocol.md "Security"): it renders
+/// and validates strictly; the learner reads a tokens file from a Secret instead of the shared
+/// token; every worker is a Deployment of one replica under its own name that mounts its own
+/// token and no other; and the Secret's tokens file binds each of those names to exactly the
+/// token that worker mounts (parsed by the learner's own parser).
+#[test]
+fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
+    let rendered = render(&k8s_dir().join("../k8s-identity"));
+    for version in K8S_VERSIONS {
+        let (ok, report) = validate(&rendered, version);
+        assert!(ok, "the identity overlay failed validation against {version}:\n{report}");
+    }
+    let docs = yaml_docs(&rendered);
+    let names: BTreeSet<(String, String)> = docs.iter().map(kind_name).collect();
+    assert!(
+        !names.contains(&("Deployment".into(), "worker".into()))
+            && !names.contains(&("Secret".into(), "wavebreak-token".into())),
+        "the shared-token worker and Secret are dropped: {names:?}"
+    );
+    for d in &docs {
+        if d["kind"] != "Namespace" {
+            assert_eq!(d["metadata"]["namespace"], "wavebreak", "{:?}", kind_name(d));
+        }
+    }
+    let learner = &containers(find(&docs, "StatefulSet", "learner"))[0];
+    let args: Vec<&str> = learner["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    assert!(args.contains(&"--tokens-file=/var/run/wavebreak/tokens/tokens"), "{args:?}");
+    assert!(learner["env"].is_null(), "no WAVEBREAK_TOKEN: {}", learner["env"]);
+    let secret = find(&docs, "Secret", "wavebreak-worker-tokens");
+    let table = server::auth::TokenTable::parse(
+        secret["stringData"]["tokens"].as_str().expect("a tokens key"),
+        "wavebreak-worker-tokens/tokens",
+    )
+    .expect("the learner parses the Secret's tokens file");
+    let volumes = |w: &Value| w["spec"]["template"]["spec"]["volumes"].clone();
+    let learner_volumes = volumes(find(&docs, "StatefulSet", "learner"));
+    assert!(
+        learner_volumes.as_array().unwrap().iter().any(|v| {
+            v["secret"]["secretName"] == "wavebreak-worker-tokens"
+                && v["secret"]["items"] == serde_json::json!([{"key": "tokens", "path": "tokens"}])
+        }),
+        "the learner mounts only the tokens file: {learner_volumes}"
+    );
+    let workers: Vec<&Value> = docs
+        .iter()
+        .filter(|d| d["kind"] == "Deployment")
+        .collect();
+    assert_eq!(workers.len(), table.len(), "one worker per tokens-file line");
+    for w in workers {
+        let name = w["metadata"]["name"].as_str().unwrap();
+        assert_eq!(w["spec"]["replicas"], 1, "{name}");
+        let c = &containers(w)[0];
+        let args: Vec<&str> = c["args"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a.as_str().unwrap())
+            .collect();
+        assert!(args.contains(&format!("--name={name}").as_str()), "{name}: {args:?}");
+        assert!(
+            args.contains(&"--token-file=/var/run/wavebreak/token/token"),
+            "{name}: {args:?}"
+        );
+        assert_eq!(
+            volumes(w),
+            serde_json::json!([{"name": "token", "secret": {
+                "secretName": "wavebreak-worker-tokens",
+                "items": [{"key": name, "path": "token"}]}}]),
+            "{name} mounts its own token and no other"
+        );
+        let token = secret["stringData"][name].as_str().expect("a token per worker");
+        assert_eq!(
+            table.name_of(&server::auth::token_hash(token)),
+            Some(name),
+            "the tokens file binds {name} to the token it mounts"
+        );
+    }
+}
