@@ -14,9 +14,12 @@
 //!   async lag window over the accepted batches, and the publication of each new version (the
 //!   `learner::BatchSource` of the distributed path).
 //! - [`service`]: the `wavebreak.v1.Learner` gRPC service, one session task per worker stream.
-//! - [`validate`]: the checks every batch passes before it may touch the model, reject reasons.
+//! - [`validate`]: the checks every batch passes before it may touch the model (shapes, bounds,
+//!   the episode flags against the scenario's time limit), reject reasons.
 //! - [`registry`]: the workers, their liveness and what they were sent.
-//! - [`auth`]: the bearer-token interceptor (constant-time compare).
+//! - [`auth`]: who may open a stream and under which name: the bearer-token interceptor (one
+//!   shared token, constant-time compare, or a tokens file binding each worker's name to its own
+//!   token, reloaded every second) and the client-certificate names of mutual TLS.
 //! - [`status`]: the status snapshot the dashboard reads, reject counters.
 //! - [`config`]: the run file: `TrainConfig` plus a `[distributed]` table.
 //! - [`rundir`]: the run directory: atomic writes, setting an earlier run aside, resumability.

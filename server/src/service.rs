@@ -8,6 +8,8 @@
 //! thread): its log-probabilities and values are replaced by the learner's own, and one whose
 //! numbers disagree is `inconsistent`. A worker whose batches keep being refused is quarantined:
 //! its stream is ended and a Join under its name is refused until the back-off has passed.
+//! With a tokens file or mutual TLS the Join's name must be the one the stream's credential is
+//! bound to (PERMISSION_DENIED otherwise), and a stream whose token is revoked is ended.
 //! Outgoing messages go through a bounded mpsc feeding a
 //! `ReceiverStream` (the tonic streaming example's shape): a failed send means the peer is gone,
 //! so the session logs and stops. This is the only module that builds `tonic::Status` values for

@@ -41,7 +41,8 @@ pub struct WorkerConfig {
     pub connect: String,
     /// Most environments this worker hosts (the learner may assign fewer).
     pub envs: usize,
-    /// Shared secret sent as `authorization: Bearer <token>`.
+    /// Sent as `authorization: Bearer <token>`: the learner's shared secret, or this worker's
+    /// own token when the learner has a tokens file (then `name` must be the token's name).
     pub token: Option<String>,
     /// Name shown in the learner's logs and dashboard.
     pub name: String,
