@@ -3,8 +3,8 @@
 //! A rollout is tagged with the policy version that produced it, and the learner keeps that
 //! version's weights while it still accepts the version. [`recompute`] then:
 //!
-//! 1. bounds every normalised observation by what this version's normaliser makes of raw entries
-//!    in [`sim::OBS_RANGE`] ([`Policy::obs_norm_bounds`]);
+//! 1. bounds every normalised observation (stored before the clip) by what this version's
+//!    normaliser makes of raw entries in [`sim::OBS_RANGE`] ([`Policy::obs_scaled_bounds`]);
 //! 2. re-scores every (observation, action) pair with the version's actor and critic
 //!    ([`Policy::score`]) and refuses an action more than [`MAX_ACTION_Z`] standard deviations
 //!    from the policy's mean (a Gaussian sample that far out has probability below 1e-15);
@@ -14,10 +14,16 @@
 //!    the update only ever sees the learner's own arithmetic;
 //! 4. bounds the values it cannot recompute (`truncation_values`, `last_values`: the critic on
 //!    observations the rollout does not carry) by the critic's range over every observation the
-//!    version can see ([`Policy::value_range`]).
+//!    version can see ([`Policy::value_range`]);
+//! 5. derives the observation statistics the update merges into the normaliser from the batch's
+//!    own observations, by inverting the version's normaliser ([`Policy::observation_stats`]):
+//!    a worker reports no statistics (the protocol has no such field since version 2), so there
+//!    is nothing to forge, and the normaliser moves exactly as the observations the update
+//!    trains on say.
 //!
-//! Rewards, episode metrics and observation statistics are bounded by the scenario elsewhere
-//! (`sim::Scenario::reward_range`, [`crate::RunningMeanStd::check_range`]).
+//! Rewards and episode metrics are bounded by the scenario elsewhere
+//! (`sim::Scenario::reward_range`), and the episode flags checked against its time limit (the
+//! learner service's validation).
 
 use crate::policy::{ActBatch, Policy, PolicyError};
 use crate::rollout::Rollout;
@@ -63,8 +69,9 @@ fn close(reported: f32, recomputed: f32, (abs, rel): (f32, f32)) -> bool {
     (reported - recomputed).abs() <= abs + rel * recomputed.abs()
 }
 
-/// Checks `r` against `policy` (the weights of version `r.policy_version`) and replaces its
-/// log-probabilities and values with the recomputed ones. `scratch` is reused between calls.
+/// Checks `r` against `policy` (the weights of version `r.policy_version`), replaces its
+/// log-probabilities and values with the recomputed ones and sets its observation statistics
+/// from its observations ([`Policy::observation_stats`]). `scratch` is reused between calls.
 /// Shapes must have been checked ([`Rollout::validate`]).
 pub fn recompute(
     r: &mut Rollout,
@@ -72,7 +79,7 @@ pub fn recompute(
     scratch: &mut ActBatch,
 ) -> Result<Recomputed, Distrust> {
     let od = r.obs_dim;
-    let (lo, hi) = policy.obs_norm_bounds();
+    let (lo, hi) = policy.obs_scaled_bounds();
     for (k, &x) in r.obs.iter().enumerate() {
         let i = k % od;
         let slack = 1e-4 * (1.0 + lo[i].abs().max(hi[i].abs()));
@@ -144,5 +151,6 @@ pub fn recompute(
     }
     r.logprobs.copy_from_slice(&scratch.logprobs);
     r.values.copy_from_slice(&scratch.values);
+    policy.observation_stats(&r.obs, &mut r.obs_stats)?;
     Ok(out)
 }
