@@ -96,7 +96,7 @@ fn scalars(file: &Path, tag: &str) -> Vec<(i64, f32)> {
 /// Checks one update's episode metrics against what shockwave's episodes can say: min flux in
 /// (0, f_max], average speed in (0, V_max], speed TV >= 0, and the mean return consistent with
 /// the reward, `return = sum over 40 steps of w1 min_flux + w2 ego_speed - w3 dev` with the AVs'
-/// speed in [0, V_max] and dev the scenario's deviation term, the vehicle-weighted speed std
+/// speed in [0, V_max] and dev the scenario's deviation term, the speed std across vehicles
 /// (`std`: given where the row has it; metrics.csv rows do not, and then only 0 <= std <= V_max / 2
 /// is known).
 fn assert_plausible_episode_metrics(

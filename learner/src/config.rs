@@ -361,7 +361,7 @@ pub struct TrainConfig {
     /// trained for another objective without copying its file; see [`TrainConfig::scenario_for_training`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reward_weights: Option<[f64; 3]>,
-    /// The deviation term w3 multiplies, `"std"` (vehicle-weighted standard deviation of speed)
+    /// The deviation term w3 multiplies, `"std"` (standard deviation of speed across vehicles)
     /// or `"tv"` (total variation), replacing the scenario's `[control] deviation` (None: the
     /// scenario's own, default "std").
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -3,11 +3,11 @@
 //!
 //! Prints two observations, each as measured numbers:
 //! 1. jamitons: from a 1% perturbation, travelling waves form and persist to `t_end`; their
-//!    speed, amplitude and the vehicle-weighted speed standard deviation are printed for 200,
+//!    speed, amplitude and the cell-based, density-weighted speed standard deviation are printed for 200,
 //!    400 and 800 cells, first and second order (they should not depend on the grid);
 //! 2. control: one AV that cannot be passed (alpha = 0) commanding the equilibrium speed
 //!    V_eq(0.45) (and 0.9 of it), without and with 1% persistent noise (sim::arz::noise, 4 modes, correlation
-//!    time 5), against no AV: the vehicle-weighted speed standard deviation averaged over the
+//!    time 5), against no AV: the cell-based, density-weighted speed standard deviation averaged over the
 //!    second half of the horizon.
 
 use std::f64::consts::PI;
