@@ -27,7 +27,9 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
         .act(&raw, ActMode::Stochastic, rng, &mut out)
         .unwrap();
     let mut stats = RunningMeanStd::default();
-    policy.observation_stats(&out.obs_scaled, &mut stats).unwrap();
+    policy
+        .observation_stats(&out.obs_scaled, &mut stats)
+        .unwrap();
     Rollout {
         policy_version: policy.version(),
         n_steps: STEPS,

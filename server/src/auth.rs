@@ -209,7 +209,8 @@ impl TokensFile {
     /// not start).
     pub fn load(path: &Path) -> Result<TokensFile, AuthError> {
         let text = read(path)?;
-        let table = TokenTable::parse(&String::from_utf8_lossy(&text), &path.display().to_string())?;
+        let table =
+            TokenTable::parse(&String::from_utf8_lossy(&text), &path.display().to_string())?;
         Ok(TokensFile {
             path: path.to_path_buf(),
             table: RwLock::new(Arc::new(table)),
@@ -225,10 +226,7 @@ impl TokensFile {
 
     /// The table in force.
     pub fn current(&self) -> Arc<TokenTable> {
-        self.table
-            .read()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
+        self.table.read().unwrap_or_else(|p| p.into_inner()).clone()
     }
 
     /// Changes whenever the table does.
@@ -466,9 +464,7 @@ impl TokenCheck {
                     Credentials::File(_) => {
                         "send `authorization: Bearer <token>` with this worker's own token (worker --token, --token-file or WAVEBREAK_TOKEN), one the learner's tokens file holds"
                     }
-                    _ => {
-                        "send `authorization: Bearer <token>` (worker --token or WAVEBREAK_TOKEN)"
-                    }
+                    _ => "send `authorization: Bearer <token>` (worker --token or WAVEBREAK_TOKEN)",
                 };
                 Err(Status::unauthenticated(format!("{reason}: {hint}")))
             }
@@ -557,7 +553,11 @@ mod tests {
         assert_eq!(t.name_of(&token_hash("tx")), None);
         let bad = |text: &str| TokenTable::parse(text, "f").unwrap_err().to_string();
         let h = hex(&token_hash("x"));
-        assert!(bad("a").starts_with("tokens file f, line 1: 1 fields"), "{}", bad("a"));
+        assert!(
+            bad("a").starts_with("tokens file f, line 1: 1 fields"),
+            "{}",
+            bad("a")
+        );
         assert!(bad("\na 1234").contains("line 2: `1234` is not a SHA-256"));
         let twice = format!("a {h}\nb {h}\n");
         assert!(bad(&twice).contains("line 2: the token of `b` is already the token of line 1"));
@@ -572,10 +572,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("tokens");
         let write = |lines: &[(&str, &str)]| {
-            let text: Vec<String> = lines
-                .iter()
-                .map(|(n, t)| tokens_file_line(n, t))
-                .collect();
+            let text: Vec<String> = lines.iter().map(|(n, t)| tokens_file_line(n, t)).collect();
             std::fs::write(&path, text.join("\n")).unwrap();
         };
         write(&[("a", "ta"), ("b", "tb")]);
@@ -598,7 +595,10 @@ mod tests {
         // Revoke a, add c: b's credential is untouched.
         write(&[("b", "tb"), ("c", "tc")]);
         let r = file.reload().unwrap().unwrap();
-        assert_eq!((r.added, r.revoked, r.credentials), (vec!["c".into()], vec!["a".into()], 2));
+        assert_eq!(
+            (r.added, r.revoked, r.credentials),
+            (vec!["c".into()], vec!["a".into()], 2)
+        );
         assert!(generation.has_changed().unwrap());
         generation.mark_unchanged();
         assert_eq!(check.judge(Some(b"Bearer ta")), Err(Refusal::Unknown));
@@ -607,7 +607,10 @@ mod tests {
         assert_eq!(check.judge(Some(b"Bearer tc")).unwrap().unwrap().name, "c");
         // A broken file keeps the credentials in force.
         std::fs::write(&path, "b\n").unwrap();
-        assert!(matches!(file.reload(), Err(AuthError::Line { line: 1, .. })));
+        assert!(matches!(
+            file.reload(),
+            Err(AuthError::Line { line: 1, .. })
+        ));
         assert!(check.accepts(Some(b"Bearer tb")));
         assert!(!generation.has_changed().unwrap());
         std::fs::remove_file(&path).unwrap();

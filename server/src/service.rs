@@ -269,7 +269,11 @@ impl v1::learner_server::Learner for LearnerService {
             tracing::warn!(addr = ?addr, name = %join.name.escape_debug(), "refused a Join under a name its credential does not hold");
             return Err(reject(shared, RejectReason::PermissionDenied, &detail));
         }
-        let name: String = join.name.chars().take(crate::auth::MAX_NAME_CHARS).collect();
+        let name: String = join
+            .name
+            .chars()
+            .take(crate::auth::MAX_NAME_CHARS)
+            .collect();
         let quarantined = shared.registry().quarantined(&name, Instant::now());
         if let Some(left) = quarantined {
             return Err(reject(
@@ -345,7 +349,9 @@ fn check_identity(
     }
     if shared.client_certs {
         let Some(der) = client_cert else {
-            return Err("no client certificate (the learner requires one from its client CA)".into());
+            return Err(
+                "no client certificate (the learner requires one from its client CA)".into(),
+            );
         };
         crate::auth::certificate_names(&der, name)
             .map_err(|why| format!("cannot join as `{}`: {why}", name.escape_debug()))?;

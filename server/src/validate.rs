@@ -646,7 +646,10 @@ mod tests {
             r.terminated[k] = true;
             let err = check_batch(7, 4, &r, &e).unwrap_err();
             assert_eq!(err.reason, R::Episode);
-            assert!(err.detail.starts_with(&format!("terminated[{k}] = true")), "{err}");
+            assert!(
+                err.detail.starts_with(&format!("terminated[{k}] = true")),
+                "{err}"
+            );
         }
         // A length shorter than the time limit.
         let mut r = end;

@@ -406,7 +406,8 @@ pub async fn raw_session_at(
         req.metadata_mut()
             .insert("authorization", format!("Bearer {t}").parse().unwrap());
     }
-    let path = tonic::codegen::http::uri::PathAndQuery::from_static("/wavebreak.v1.Learner/Session");
+    let path =
+        tonic::codegen::http::uri::PathAndQuery::from_static("/wavebreak.v1.Learner/Session");
     let codec = tonic_prost::ProstCodec::<RawMessage, proto::v1::LearnerMessage>::default();
     grpc.streaming(req, path, codec)
         .await

@@ -448,7 +448,10 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
     let rendered = render(&k8s_dir().join("../k8s-identity"));
     for version in K8S_VERSIONS {
         let (ok, report) = validate(&rendered, version);
-        assert!(ok, "the identity overlay failed validation against {version}:\n{report}");
+        assert!(
+            ok,
+            "the identity overlay failed validation against {version}:\n{report}"
+        );
     }
     let docs = yaml_docs(&rendered);
     let names: BTreeSet<(String, String)> = docs.iter().map(kind_name).collect();
@@ -459,7 +462,12 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
     );
     for d in &docs {
         if d["kind"] != "Namespace" {
-            assert_eq!(d["metadata"]["namespace"], "wavebreak", "{:?}", kind_name(d));
+            assert_eq!(
+                d["metadata"]["namespace"],
+                "wavebreak",
+                "{:?}",
+                kind_name(d)
+            );
         }
     }
     let learner = &containers(find(&docs, "StatefulSet", "learner"))[0];
@@ -469,11 +477,20 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
         .iter()
         .map(|a| a.as_str().unwrap())
         .collect();
-    assert!(args.contains(&"--tokens-file=/var/run/wavebreak/tokens/tokens"), "{args:?}");
-    assert!(learner["env"].is_null(), "no WAVEBREAK_TOKEN: {}", learner["env"]);
+    assert!(
+        args.contains(&"--tokens-file=/var/run/wavebreak/tokens/tokens"),
+        "{args:?}"
+    );
+    assert!(
+        learner["env"].is_null(),
+        "no WAVEBREAK_TOKEN: {}",
+        learner["env"]
+    );
     let secret = find(&docs, "Secret", "wavebreak-worker-tokens");
     let table = server::auth::TokenTable::parse(
-        secret["stringData"]["tokens"].as_str().expect("a tokens key"),
+        secret["stringData"]["tokens"]
+            .as_str()
+            .expect("a tokens key"),
         "wavebreak-worker-tokens/tokens",
     )
     .expect("the learner parses the Secret's tokens file");
@@ -486,11 +503,12 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
         }),
         "the learner mounts only the tokens file: {learner_volumes}"
     );
-    let workers: Vec<&Value> = docs
-        .iter()
-        .filter(|d| d["kind"] == "Deployment")
-        .collect();
-    assert_eq!(workers.len(), table.len(), "one worker per tokens-file line");
+    let workers: Vec<&Value> = docs.iter().filter(|d| d["kind"] == "Deployment").collect();
+    assert_eq!(
+        workers.len(),
+        table.len(),
+        "one worker per tokens-file line"
+    );
     for w in workers {
         let name = w["metadata"]["name"].as_str().unwrap();
         assert_eq!(w["spec"]["replicas"], 1, "{name}");
@@ -501,7 +519,10 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
             .iter()
             .map(|a| a.as_str().unwrap())
             .collect();
-        assert!(args.contains(&format!("--name={name}").as_str()), "{name}: {args:?}");
+        assert!(
+            args.contains(&format!("--name={name}").as_str()),
+            "{name}: {args:?}"
+        );
         assert!(
             args.contains(&"--token-file=/var/run/wavebreak/token/token"),
             "{name}: {args:?}"
@@ -513,7 +534,9 @@ fn the_identity_overlay_gives_each_worker_its_own_token_from_a_secret() {
                 "items": [{"key": name, "path": "token"}]}}]),
             "{name} mounts its own token and no other"
         );
-        let token = secret["stringData"][name].as_str().expect("a token per worker");
+        let token = secret["stringData"][name]
+            .as_str()
+            .expect("a token per worker");
         assert_eq!(
             table.name_of(&server::auth::token_hash(token)),
             Some(name),

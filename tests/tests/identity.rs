@@ -34,7 +34,11 @@ fn join_msg(name: &str) -> v1::WorkerMessage {
 
 /// Joins at `endpoint` as `name` with `token`; `Err` is the status that refused it (a
 /// connection that fails, e.g. a TLS handshake the learner refuses, is UNAVAILABLE).
-async fn join_at(endpoint: Endpoint, token: Option<&str>, name: &str) -> Result<Joined, tonic::Status> {
+async fn join_at(
+    endpoint: Endpoint,
+    token: Option<&str>,
+    name: &str,
+) -> Result<Joined, tonic::Status> {
     let channel = endpoint
         .connect()
         .await
@@ -59,7 +63,12 @@ async fn join_at(endpoint: Endpoint, token: Option<&str>, name: &str) -> Result<
 }
 
 async fn join(url: &str, token: &str, name: &str) -> Result<Joined, tonic::Status> {
-    join_at(Endpoint::from_shared(url.to_string()).unwrap(), Some(token), name).await
+    join_at(
+        Endpoint::from_shared(url.to_string()).unwrap(),
+        Some(token),
+        name,
+    )
+    .await
 }
 
 /// Sends a batch of the wrong shape on `s` and returns the status that ends the stream: one
@@ -122,7 +131,10 @@ async fn a_tokens_file_binds_names_quarantines_and_revokes_one_worker_at_a_time(
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let tokens = dir.path().join("tokens");
-    write_tokens(&tokens, &[("a", "token-a"), ("b", "token-b"), ("c", "token-c")]);
+    write_tokens(
+        &tokens,
+        &[("a", "token-a"), ("b", "token-b"), ("c", "token-c")],
+    );
     let cfg = tiny_config(0, "", "sync_timeout_secs = 3.0\nquarantine_after = 3\n");
     let tokens_arg = tokens.display().to_string();
     let mut learner = start_learner(&run, &cfg, None, &["--tokens-file", &tokens_arg]);
@@ -139,10 +151,19 @@ async fn a_tokens_file_binds_names_quarantines_and_revokes_one_worker_at_a_time(
     // exits at once with the learner's reason).
     let e = join(&url, "token-a", "b").await.err().expect("refused");
     assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
-    assert!(e.message().contains("bound to the name `a`"), "{}", e.message());
+    assert!(
+        e.message().contains("bound to the name `a`"),
+        "{}",
+        e.message()
+    );
     let mut impostor = start_worker(dir.path(), &url, "b", &["--token", "token-a"]);
     let exit = tokio::task::block_in_place(|| impostor.wait_timeout(Duration::from_secs(20)));
-    assert_eq!(exit.and_then(|s| s.code()), Some(2), "{}", impostor.log_tail(10));
+    assert_eq!(
+        exit.and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        impostor.log_tail(10)
+    );
     assert!(
         impostor.log_text().contains("PERMISSION_DENIED"),
         "{}",
@@ -182,11 +203,19 @@ async fn a_tokens_file_binds_names_quarantines_and_revokes_one_worker_at_a_time(
         .collect();
     assert_eq!(quarantined, ["a"], "{status}");
     assert!(rejects(&status, "permission_denied") >= 3, "{status}");
-    assert!(b.running() && c.running(), "{}\n{}", b.log_tail(10), c.log_tail(10));
+    assert!(
+        b.running() && c.running(),
+        "{}\n{}",
+        b.log_tail(10),
+        c.log_tail(10)
+    );
 
     // Revoke C and admit D, without a restart: C's stream ends and C exits with the reason; its
     // token is refused on the next stream; B trains on, and D joins.
-    write_tokens(&tokens, &[("a", "token-a"), ("b", "token-b"), ("d", "token-d")]);
+    write_tokens(
+        &tokens,
+        &[("a", "token-a"), ("b", "token-b"), ("d", "token-d")],
+    );
     let exit = tokio::task::block_in_place(|| c.wait_timeout(Duration::from_secs(20)));
     assert_eq!(exit.and_then(|s| s.code()), Some(2), "{}", c.log_tail(10));
     assert!(c.log_text().contains("revoked"), "{}", c.log_tail(10));
@@ -251,16 +280,32 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
         &run,
         &cfg,
         None,
-        &["--tls-cert", &cert, "--tls-key", &key, "--tls-client-ca", &ca],
+        &[
+            "--tls-cert",
+            &cert,
+            "--tls-key",
+            &key,
+            "--tls-client-ca",
+            &ca,
+        ],
     );
     let url = format!("https://{}", learner.addr);
-    let (wa_cert, wa_key) = (w_a.cert.display().to_string(), w_a.key.display().to_string());
+    let (wa_cert, wa_key) = (
+        w_a.cert.display().to_string(),
+        w_a.key.display().to_string(),
+    );
     let worker = start_worker(
         dir.path(),
         &url,
         "w-a",
         &[
-            "--tls-ca", &ca, "--tls-domain", "localhost", "--tls-cert", &wa_cert, "--tls-key",
+            "--tls-ca",
+            &ca,
+            "--tls-domain",
+            "localhost",
+            "--tls-cert",
+            &wa_cert,
+            "--tls-key",
             &wa_key,
         ],
     );
@@ -282,14 +327,20 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
         .err()
         .expect("no certificate: a session");
     assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
-    assert!(e.message().contains("no client certificate"), "{}", e.message());
+    assert!(
+        e.message().contains("no client certificate"),
+        "{}",
+        e.message()
+    );
     let e = join_at(tls_endpoint(&url, &pki.ca(), Some(&rogue)), None, "w-a")
         .await
         .err()
         .expect("another CA: a session");
     assert!(
-        matches!(e.code(), Code::Unavailable | Code::Cancelled | Code::Unknown)
-            && format!("{e:?}").contains("Transport"),
+        matches!(
+            e.code(),
+            Code::Unavailable | Code::Cancelled | Code::Unknown
+        ) && format!("{e:?}").contains("Transport"),
         "another CA: {e:?}"
     );
     // A real worker without a certificate stops at once with the learner's reason.
@@ -300,8 +351,17 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
         &["--tls-ca", &ca, "--tls-domain", "localhost"],
     );
     let exit = tokio::task::block_in_place(|| bare.wait_timeout(Duration::from_secs(20)));
-    assert_eq!(exit.and_then(|s| s.code()), Some(2), "{}", bare.log_tail(10));
-    assert!(bare.log_text().contains("no client certificate"), "{}", bare.log_tail(10));
+    assert_eq!(
+        exit.and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        bare.log_tail(10)
+    );
+    assert!(
+        bare.log_text().contains("no client certificate"),
+        "{}",
+        bare.log_tail(10)
+    );
     // A good certificate claiming another name: PERMISSION_DENIED, both ways.
     for (client, name) in [(&w_b, "w-a"), (&w_a, "w-b")] {
         let e = join_at(tls_endpoint(&url, &pki.ca(), Some(client)), None, name)
@@ -309,7 +369,11 @@ async fn mutual_tls_admits_only_the_client_ca_and_binds_the_name_to_the_certific
             .err()
             .expect("refused");
         assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
-        assert!(e.message().contains("the client certificate is for"), "{}", e.message());
+        assert!(
+            e.message().contains("the client certificate is for"),
+            "{}",
+            e.message()
+        );
     }
     // w-b's own name is fine: its certificate is a credential like w-a's.
     let s = join_at(tls_endpoint(&url, &pki.ca(), Some(&w_b)), None, "w-b")

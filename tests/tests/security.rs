@@ -294,9 +294,11 @@ async fn hostile_batches_get_fitting_codes_and_training_goes_on() {
 
     // Bytes that do not decode as a WorkerMessage, after a good Join: INVALID_ARGUMENT (malformed).
     let (tx, rx) = mpsc::channel(4);
-    tx.send(RawMessage(join_msg(proto::PROTOCOL_VERSION).encode_to_vec()))
-        .await
-        .unwrap();
+    tx.send(RawMessage(
+        join_msg(proto::PROTOCOL_VERSION).encode_to_vec(),
+    ))
+    .await
+    .unwrap();
     let mut inbound = raw_session(&url, Some(TOKEN), rx).await.expect("join");
     // A batch field (2) whose 3 bytes are a truncated varint.
     tx.send(RawMessage(vec![0x12, 0x03, 0xff, 0xff, 0xff]))
@@ -467,9 +469,11 @@ async fn fake_statistics_leave_the_normaliser_where_the_observations_put_it() {
     let cfg = tiny_config(0, "batches_per_update = 1", "");
     let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
     let (tx, rx) = mpsc::channel(4);
-    tx.send(RawMessage(join_msg(proto::PROTOCOL_VERSION).encode_to_vec()))
-        .await
-        .unwrap();
+    tx.send(RawMessage(
+        join_msg(proto::PROTOCOL_VERSION).encode_to_vec(),
+    ))
+    .await
+    .unwrap();
     let mut inbound = raw_session(&learner.url(), Some(TOKEN), rx)
         .await
         .expect("join");
@@ -543,7 +547,10 @@ async fn fake_statistics_leave_the_normaliser_where_the_observations_put_it() {
                 break PolicyWeights::from_bytes(&p.weights).unwrap();
             }
             learner_message::Kind::Policy(_) => {}
-            other => panic!("expected version 1, got {other:?}\n{}", learner.proc.log_tail(30)),
+            other => panic!(
+                "expected version 1, got {other:?}\n{}",
+                learner.proc.log_tail(30)
+            ),
         }
     };
     let mut from_observations = RunningMeanStd::default();
@@ -557,7 +564,10 @@ async fn fake_statistics_leave_the_normaliser_where_the_observations_put_it() {
         "the normaliser is exactly where the batch's observations put it"
     );
     for (i, (got, lie)) in w1.obs_rms.mean.iter().zip(&forged.mean).enumerate() {
-        assert!((got - lie).abs() > 0.2, "mean[{i}] = {got} moved to the lie {lie}");
+        assert!(
+            (got - lie).abs() > 0.2,
+            "mean[{i}] = {got} moved to the lie {lie}"
+        );
     }
     // What the collector reported with the batch (never sent) is that very summary too.
     assert_eq!(honest.obs_stats, from_observations);

@@ -23,7 +23,12 @@ struct Args {
     envs: usize,
     /// The learner's shared secret, or this worker's own token when the learner has a tokens
     /// file (then --name must be the name the token is bound to).
-    #[arg(long, env = "WAVEBREAK_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
+    #[arg(
+        long,
+        env = "WAVEBREAK_TOKEN",
+        hide_env_values = true,
+        conflicts_with = "token_file"
+    )]
     token: Option<String>,
     /// Read the token from this file (surrounding whitespace ignored), e.g. a Kubernetes Secret
     /// mounted as a volume.
@@ -117,7 +122,11 @@ fn main() -> ExitCode {
         match std::fs::read_to_string(path) {
             Ok(t) if !t.trim().is_empty() => config.token = Some(t.trim().to_string()),
             Ok(_) => {
-                return fatal(json, &format!("--token-file {}: the file is empty", path.display()), 2);
+                return fatal(
+                    json,
+                    &format!("--token-file {}: the file is empty", path.display()),
+                    2,
+                );
             }
             Err(e) => return fatal(json, &format!("--token-file {}: {e}", path.display()), 2),
         }
