@@ -79,9 +79,10 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
     rate
 }
 
-/// A real batch of the default shape, collected with fresh weights; the size of those weights
-/// as bytes, and the policy (to re-score the batch with).
-fn real_batch(cfg: &TrainConfig) -> (Rollout, usize, Arc<Policy>) {
+/// `n` real batches of the default shape, collected one after the other by one collector with
+/// fresh weights (what one worker's stream sends: the learner checks that their episodes follow
+/// each other); the size of those weights as bytes, and the policy (to re-score them with).
+fn real_batches(cfg: &TrainConfig, n: usize) -> (Vec<Rollout>, usize, Arc<Policy>) {
     let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
     let ppo = PpoLearner::new(
         cfg.resolved_ppo(),
@@ -94,17 +95,23 @@ fn real_batch(cfg: &TrainConfig) -> (Rollout, usize, Arc<Policy>) {
     let policy = Policy::from_weights(&weights).unwrap();
     let mut collector = Collector::new(&scenario, cfg.n_envs, 3);
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
-    let mut out = Rollout::default();
-    collector
-        .collect(&policy, cfg.rollout_steps, &mut rng, &mut out)
-        .unwrap();
-    (out, weights.to_bytes().len(), Arc::new(policy))
+    let batches = (0..n)
+        .map(|_| {
+            let mut out = Rollout::default();
+            collector
+                .collect(&policy, cfg.rollout_steps, &mut rng, &mut out)
+                .unwrap();
+            out
+        })
+        .collect();
+    (batches, weights.to_bytes().len(), Arc::new(policy))
 }
 
 async fn ingest(
-    batch: &Rollout,
+    batches: &Arc<Vec<Rollout>>,
     policy: &Arc<Policy>,
     reward_range: (f64, f64),
+    episode_steps: u32,
     clients: usize,
     batches_per_client: u64,
 ) -> f64 {
@@ -118,6 +125,7 @@ async fn ingest(
     let (stop_tx, stop_rx) = watch::channel(false);
     let (batch_tx, mut batch_rx) = mpsc::channel(64);
     let dist = DistributedConfig::default();
+    let batch = &batches[0];
     let shared = Arc::new(Shared {
         dist: dist.clone(),
         template: AssignmentTemplate {
@@ -130,7 +138,7 @@ async fn ingest(
             seed: 1,
             start_version: 0,
             reward_range,
-            episode_steps: u32::MAX,
+            episode_steps,
         },
         counters: Arc::new(Counters::default()),
         registry: Mutex::new(Registry::new(1024)),
@@ -142,6 +150,8 @@ async fn ingest(
             h.insert(0, policy.clone());
             h
         }),
+        credentials: server::auth::Credentials::Open,
+        client_certs: false,
     });
     let svc = v1::learner_server::LearnerServer::new(LearnerService::new(shared.clone()))
         .max_decoding_message_size(dist.max_message_bytes);
@@ -174,7 +184,7 @@ async fn ingest(
     let t0 = Instant::now();
     let mut senders = Vec::new();
     for _ in 0..clients {
-        let template = batch.clone();
+        let batches = batches.clone();
         senders.push(tokio::spawn(async move {
             let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
                 .unwrap()
@@ -210,7 +220,7 @@ async fn ingest(
                 let msg = v1::RolloutBatch::from(TaggedRollout {
                     worker_id: a.worker_id,
                     sequence: seq,
-                    rollout: template.clone(),
+                    rollout: batches[seq as usize].clone(),
                 });
                 if tx
                     .send(v1::WorkerMessage {
@@ -259,8 +269,12 @@ fn main() {
         cfg.scenario, cfg.n_envs, cfg.rollout_steps, updates
     );
 
-    let (batch, weight_bytes, policy) = real_batch(&cfg);
-    let reward_range = sim::Scenario::load(&cfg.scenario).unwrap().reward_range();
+    // The most batches one synthetic client sends below (60 / clients, one client).
+    let (batches, weight_bytes, policy) = real_batches(&cfg, 60);
+    let batches = Arc::new(batches);
+    let batch = batches[0].clone();
+    let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
+    let (reward_range, episode_steps) = (scenario.reward_range(), scenario.episode_steps());
     let samples = batch.samples();
     let wire = v1::RolloutBatch::from(TaggedRollout {
         worker_id: 1,
@@ -315,7 +329,9 @@ fn main() {
             sent_version: Some(0),
             max_lag: 0,
             reward_range,
-            episode_steps: u32::MAX,
+            episode_steps,
+            // The same first batch each time: its episodes start with the stream.
+            steps_before: 0,
         };
         server::validate::check_batch(1, seq, &t.rollout, &e).unwrap();
         t.rollout.validate().unwrap();
@@ -337,9 +353,10 @@ fn main() {
     );
     for clients in [1usize, 4] {
         let rate = rt.block_on(ingest(
-            &batch,
+            &batches,
             &policy,
             reward_range,
+            episode_steps,
             clients,
             60 / clients as u64,
         ));
