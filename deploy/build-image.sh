@@ -1,18 +1,19 @@
 #!/usr/bin/env bash
 # Builds the wavebreak runtime image offline: no registry, no base image to pull.
 #
-#   deploy/build-image.sh [--tag wavebreak:latest] [--base scratch|IMAGE] [--profile release|dev]
-#                         [--bin-dir DIR]
+#   deploy/build-image.sh [--tag wavebreak:latest] [--base scratch|IMAGE]
+#                         [--profile image|release|dev] [--bin-dir DIR]
 #
-# It builds the `learner` and `worker` binaries with cargo (or takes them from --bin-dir, as the
-# tests do), stages them with the shared libraries `ldd` lists (for a scratch base), and runs
-# `docker build` on deploy/Dockerfile.
+# It builds the `learner` and `worker` binaries with cargo (default: the `image` profile, the
+# release build without debug info and symbols; or takes them from --bin-dir, as the tests do),
+# stages them stripped of debug info with the shared libraries `ldd` lists (for a scratch base),
+# and runs `docker build` on deploy/Dockerfile. Its size is in docs/benchmarks.md ("The runtime image").
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 top=$(cd "$here/.." && pwd)
 tag=wavebreak:latest
 base=scratch
-profile=release
+profile=image
 bin_dir=
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -31,9 +32,9 @@ if [ -n "$bin_dir" ]; then
     for b in learner worker; do
         [ -x "$out/$b" ] || { echo "build-image.sh: $out/$b is missing or not executable" >&2; exit 2; }
     done
-elif [ "$profile" = release ]; then
-    cargo build --release -p learner-cli -p worker --bins
-    out=target/release
+elif [ "$profile" = release ] || [ "$profile" = image ]; then
+    cargo build --profile "$profile" -p learner-cli -p worker --bins
+    out=target/$profile
 else
     cargo build -p learner-cli -p worker --bins
     out=target/debug
@@ -43,6 +44,13 @@ ctx=$(mktemp -d)
 trap 'rm -rf "$ctx"' EXIT
 mkdir -p "$ctx/bin" "$ctx/rootfs/etc/ssl/certs" "$ctx/rootfs/tmp" "$ctx/rootfs/runs"
 cp "$out/learner" "$out/worker" "$ctx/bin/"
+# Line tables and symbols are most of a binary built with debug info (the release and dev
+# profiles keep line tables for backtraces): the image carries the code alone.
+if command -v strip >/dev/null; then
+    strip --strip-debug "$ctx/bin/learner" "$ctx/bin/worker"
+else
+    echo "build-image.sh: warning: no strip on this host; the binaries keep their debug info" >&2
+fi
 chmod 1777 "$ctx/rootfs/tmp"
 chmod 0777 "$ctx/rootfs/runs"
 if [ "$base" = scratch ]; then

@@ -4,7 +4,7 @@
 //!    Table 1's reward weights on the benchmark (`--seeds` training seeds each, seeds 1..=N), and
 //!    one policy (seed 1, the scenario's own weights) on each of the other scenarios.
 //! 2. Evaluates every final policy deterministically on the held-out seeds of [`crate::eval`],
-//!    beside the baselines of [`crate::eval::baselines`].
+//!    beside the baselines of [`run::eval::baselines`].
 //! 3. Writes the report folder:
 //!
 //! ```text
@@ -35,10 +35,11 @@ use learner::{ActMode, Policy, PolicyWeights, TrainConfig, UpdateReport};
 use sim::{EpisodeRecord, Scenario};
 
 use crate::UsageError;
-use crate::eval::report::{self, TableEntry};
-use crate::eval::{self, BaselineArgs, ControllerEval, Metric};
-use crate::plot::{self, Line};
-use crate::progress::Progress;
+use run::eval::report::{self, TableEntry};
+use crate::eval::BaselineArgs;
+use run::eval::{self, ControllerEval, Metric};
+use run::plot::{self, Line};
+use run::progress::Progress;
 
 /// Table 1's reward weights [w1, w2, w3], in the paper's order.
 pub const TABLE1_WEIGHTS: [[f64; 3]; 4] = [
@@ -145,10 +146,10 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     }
     let list = args.baselines.baselines()?;
     // Every input is checked before any training starts.
-    let benchmark = crate::ngsim_scenario::load(&args.benchmark)?;
+    let benchmark = run::scenario::load(&args.benchmark)?;
     let others: Vec<Scenario> = parse_scenarios(&args.scenarios)
         .iter()
-        .map(|s| crate::ngsim_scenario::load(s))
+        .map(|s| run::scenario::load(s))
         .collect::<Result<_, _>>()?;
     let mut base = match &args.train_config {
         Some(p) => TrainConfig::load(p)?,
@@ -240,7 +241,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
         let scenario = benchmark.with_reward_weights(*w);
         let nc_w = eval::evaluate_baselines_with_progress(
             &scenario,
-            &[crate::eval::baselines::Baseline::NoControl],
+            &[run::eval::baselines::Baseline::NoControl],
             &seeds,
             &eval_progress,
         )?
@@ -350,7 +351,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     let fig_started = Instant::now();
     let mut figure_notes = Vec::new();
     let first_seed = seeds[0];
-    let nc = crate::eval::baselines::Baseline::NoControl;
+    let nc = run::eval::baselines::Baseline::NoControl;
     diagram(
         &out,
         &benchmark,
@@ -360,7 +361,7 @@ pub fn run(args: &PaperArgs) -> anyhow::Result<()> {
     )?;
     if let Some(rule) = list
         .iter()
-        .find(|b| matches!(b, crate::eval::baselines::Baseline::Rule(_)))
+        .find(|b| matches!(b, run::eval::baselines::Baseline::Rule(_)))
     {
         diagram(
             &out,
@@ -631,7 +632,7 @@ fn train_one(
             write_error.get_or_insert(e);
         }
     };
-    let scenario = crate::ngsim_scenario::load(&cfg.scenario)?;
+    let scenario = run::scenario::load(&cfg.scenario)?;
     let outcome = learner::train_local_with(
         &cfg,
         scenario,
@@ -741,7 +742,7 @@ fn diagram(
     let record = sim::run_episode(scenario, seed, controller)
         .with_context(|| format!("simulating {name}"))?;
     let dir = out.join("diagrams").join(name);
-    crate::simulate::write_outputs(&dir, scenario, &record, seed, name)?;
+    run::render::write_outputs(&dir, scenario, &record, seed, name)?;
     let png = out.join("figures").join(format!("time_space_{name}.png"));
     std::fs::copy(dir.join("time_space.png"), &png)
         .with_context(|| format!("copying to {}", png.display()))?;
@@ -897,7 +898,7 @@ struct ReadmeInputs<'a> {
     specs: &'a [RunSpec],
     results: &'a [RunResult],
     seeds: &'a [u64],
-    baselines: &'a [crate::eval::baselines::Baseline],
+    baselines: &'a [run::eval::baselines::Baseline],
     table_md: &'a str,
     other_md: &'a str,
     notes: &'a [String],
@@ -970,7 +971,7 @@ fn readme(r: &ReadmeInputs<'_>) -> String {
     );
     let _ = writeln!(
         s,
-        "- Evaluation: deterministic policy (the Gaussian's mean), {} held-out episodes, seeds {}..={} (disjoint from training, see `server/src/eval.rs`).",
+        "- Evaluation: deterministic policy (the Gaussian's mean), {} held-out episodes, seeds {}..={} (disjoint from training, see `run/src/eval/mod.rs`).",
         r.seeds.len(),
         r.seeds[0],
         r.seeds[r.seeds.len() - 1]

@@ -25,8 +25,8 @@ use serde::Serialize;
 use sim::Simulation;
 
 use crate::UsageError;
-use crate::ngsim_scenario::{self, DataScenarioFile, Resolved};
-use crate::plot::{self, TimeSpace};
+use run::scenario::{self, DataScenarioFile, Resolved};
+use run::plot::{self, TimeSpace};
 
 /// Flags of `learner replay`.
 #[derive(clap::Args, Debug, Clone)]
@@ -180,7 +180,7 @@ fn errors(pred_rho: &[Vec<f64>], pred_v: &[Vec<f64>], rho: &[Vec<f64>], v: &[Vec
 /// Replays a data scenario (see the module documentation).
 pub fn replay(file: &DataScenarioFile, origin: &str, window: Window) -> anyhow::Result<Replay> {
     let mut f = file.clone();
-    let spec = ngsim_scenario::site_spec(&f.data.site, origin)?;
+    let spec = scenario::site_spec(&f.data.site, origin)?;
     if let Window::Span { start, horizon } = window {
         f.data.start = start;
         f.data.horizon = match horizon {
@@ -196,7 +196,7 @@ pub fn replay(file: &DataScenarioFile, origin: &str, window: Window) -> anyhow::
     f.data.interval = Some(spec.dt_s);
     f.data.save_every = None;
     f.av.clear();
-    let r: Resolved = ngsim_scenario::resolve(&f, origin)?;
+    let r: Resolved = scenario::resolve(&f, origin)?;
     let sc = r.scenario.without_avs();
     let (rho_jam, v_f) = (r.jam_density_veh_per_km(), r.free_speed_km_per_h());
     let (r0, r1) = r.rows;
@@ -359,7 +359,7 @@ pub fn write_outputs<'a>(out: &Path, r: &'a Replay) -> anyhow::Result<()> {
 
 /// Runs `learner replay`.
 pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
-    let Some(source) = ngsim_scenario::data_source(&args.scenario) else {
+    let Some(source) = scenario::data_source(&args.scenario) else {
         return Err(UsageError(format!(
             "--scenario {}: expected a data scenario (ngsim-us101, ngsim-i80 or a TOML file with a [data] table)",
             args.scenario
@@ -367,7 +367,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         .into());
     };
     let (text, origin) = source?;
-    let file = ngsim_scenario::parse(&text, &origin)?;
+    let file = scenario::parse(&text, &origin)?;
     let window = if args.scenario_window {
         Window::Scenario
     } else {

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use learner::{PpoConfig, PpoLearner};
-use learner_cli::eval::baselines::Baseline;
-use learner_cli::eval::{self, Metric};
+use run::eval::baselines::Baseline;
+use run::eval::{self, Metric};
 
 mod common;
 use common::TINY_TRAIN;

@@ -337,7 +337,7 @@ fn local_training_serves_the_dashboard_and_writes_the_run_directory() {
 
     // The resolved run: the config file with the flags applied.
     let text = std::fs::read_to_string(run_dir.join("config.toml")).expect("config.toml");
-    let resolved = server::config::RunConfig::from_toml_str(&text, "config.toml").unwrap();
+    let resolved = run::config::RunConfig::from_toml_str(&text, "config.toml").unwrap();
     assert_eq!(resolved.train.total_env_steps, updates * STEPS_PER_UPDATE);
     assert_eq!(
         (resolved.train.n_envs, resolved.train.rollout_steps),

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use learner_cli::ngsim_scenario;
+use run::scenario as ngsim_scenario;
 use sim::Simulation;
 
 fn learner() -> Command {

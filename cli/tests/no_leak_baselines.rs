@@ -4,7 +4,7 @@
 //! fluxes (the same two counts as sim/tests/no_leak.rs: the face-only bracket at every face the
 //! AV crosses, and the AV's exact label N(right face of its cell) + its ahead mass).
 
-use learner_cli::eval::baselines::{Baseline, PiParams};
+use run::eval::baselines::{Baseline, PiParams};
 use sim::{Scenario, Simulation};
 
 fn count_at_face(sim: &Simulation, k: i64) -> f64 {

@@ -230,7 +230,7 @@ fn no_av_leaves_uniform_traffic_uniform_and_the_av_shows_in_the_figure() {
 
     // The figure of the uniform field is mostly the colour map's colour for 0.35.
     let (_, _, px_free, bpp) = read_png(&free.join("time_space.png"));
-    let c = learner_cli::plot::colormap(0.35);
+    let c = run::plot::colormap(0.35);
     assert_eq!(dominant_colour(&px_free, bpp), [c.0, c.1, c.2]);
 
     // With an AV at --av-speed 0.1, it drives at 0.1 and the figure differs.

@@ -179,7 +179,7 @@ impl EnvCore {
             &self.history
         };
         let rgb = py
-            .detach(|| learner_cli::simulate::time_space_rgb(record, &title, (width, height)))
+            .detach(|| run::render::time_space_rgb(record, &title, (width, height)))
             .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
         let flat = PyArray1::from_vec(py, rgb);
         flat.reshape([height as usize, width as usize, 3])

@@ -6,7 +6,7 @@
 //! - [`vec_env::VecEnvCore`]: one `sim::VecEnv`, stepped by one call for all environments with
 //!   the GIL released; its observations, rewards and flags are NumPy views of the VecEnv's own
 //!   buffers (no copy per step);
-//! - [`policy::PolicyCore`]: a policy loaded from a checkpoint by `learner_cli::eval::load_policy`
+//! - [`policy::PolicyCore`]: a policy loaded from a checkpoint by `run::eval::load_policy`
 //!   (the loader of `learner eval` / `learner simulate --policy checkpoint:DIR`), run by
 //!   `learner::Policy`.
 //!

@@ -1,6 +1,6 @@
 //! [`PolicyCore`]: a trained policy from a checkpoint or run directory, for `wavebreak.Policy`.
 //!
-//! Loading goes through `learner_cli::eval::load_policy`, the loader of `learner eval --checkpoint`
+//! Loading goes through `run::eval::load_policy`, the loader of `learner eval --checkpoint`
 //! and `learner simulate --policy checkpoint:DIR` (digests verified, damaged checkpoints
 //! skipped), and inference through `learner::Policy`, the code the workers and the CLI run, so
 //! the actions are the Rust policy's bit for bit.
@@ -8,7 +8,7 @@
 use std::path::Path;
 
 use learner::{ActBatch, ActMode};
-use learner_cli::eval::{Select, load_policy};
+use run::eval::{Select, load_policy};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rand::SeedableRng;

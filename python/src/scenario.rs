@@ -19,7 +19,7 @@ fn is_toml_text(spec: &str) -> bool {
 }
 
 /// Loads `spec` (built-in name, path or TOML text; data-driven scenarios included, through
-/// `learner_cli::ngsim_scenario::load` as the `learner` tool does), then applies `overrides_json`, a JSON
+/// `run::scenario::load` as the `learner` tool does), then applies `overrides_json`, a JSON
 /// object of scenario keys: a table (`road`, `time`, `control`, ...) given as an object is merged
 /// key by key into the scenario's table, anything else replaces the key. The result is validated
 /// again, so an override out of range gets the same message a file would.
@@ -30,12 +30,12 @@ pub fn load(spec: &str, overrides_json: Option<&str>) -> PyResult<Scenario> {
             .map(|t| t.contains_key("data"))
             .unwrap_or(false);
         if is_data {
-            learner_cli::ngsim_scenario::resolve_str(spec, TEXT_ORIGIN).map(|r| r.scenario)
+            run::scenario::resolve_str(spec, TEXT_ORIGIN).map(|r| r.scenario)
         } else {
             Scenario::from_toml_str(spec, TEXT_ORIGIN)
         }
     } else {
-        learner_cli::ngsim_scenario::load(spec)
+        run::scenario::load(spec)
     }
     .map_err(scenario_err)?;
     match overrides_json {
@@ -105,7 +105,7 @@ pub fn builtin_scenarios() -> Vec<String> {
         .iter()
         .copied()
         .chain(
-            learner_cli::ngsim_scenario::BUILTINS
+            run::scenario::BUILTINS
                 .iter()
                 .map(|(n, _)| *n),
         )

@@ -1,7 +1,7 @@
 //! Distributed-training benchmark (a bench binary that prints figures; it asserts nothing).
 //!
 //! `cargo bench -p server --bench distributed` measures, on this machine:
-//! 1. end-to-end env-steps/s of training: `learner::train_local` (one process, no network)
+//! 1. end-to-end env-steps/s of training: `run::local::train` (one process, no network)
 //!    against `server::serve::serve` with 1 and 2 in-process workers over loopback gRPC, same
 //!    per-collector shape and the same number of updates;
 //! 2. the learner's ingest rate: synthetic workers stream pre-built valid batches as fast as
@@ -19,7 +19,7 @@ use prost::Message;
 use proto::convert::TaggedRollout;
 use proto::v1::{self, learner_client::LearnerClient, learner_message, worker_message};
 use rand::SeedableRng;
-use server::config::{DistributedConfig, RunConfig};
+use run::config::{DistributedConfig, RunConfig};
 use server::registry::Registry;
 use server::serve::{ServeConfig, serve};
 use server::service::{AssignmentTemplate, LearnerService, PolicyHistory, Published, Shared};
@@ -39,7 +39,14 @@ fn local(updates: u64) -> f64 {
     let cfg = train_config(updates, 1);
     let dir = tempfile::tempdir().unwrap();
     let t0 = Instant::now();
-    let out = learner::train_local(&cfg, Some(dir.path()), &mut |_| {}).expect("train_local");
+    let run = RunConfig {
+        train: cfg.clone(),
+        distributed: DistributedConfig::default(),
+    };
+    let checkpoints = run::rundir::prepare(dir.path(), &run, false, false).expect("run dir");
+    let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
+    let mut observer = run::observer::RunObserver::without_dashboard(dir.path());
+    let out = run::local::train(&run, scenario, checkpoints, false, &mut observer).expect("train");
     out.env_steps as f64 / t0.elapsed().as_secs_f64()
 }
 
@@ -55,7 +62,7 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
     let config = ServeConfig {
         scenario: sim::Scenario::load(&run.train.scenario).unwrap(),
         run: run.clone(),
-        run_dir: dir.path().to_path_buf(),
+        checkpoints: run::rundir::prepare(dir.path(), &run, false, false).expect("run dir"),
         resume: false,
         token: None,
         tokens_file: None,
@@ -69,7 +76,8 @@ async fn distributed(updates: u64, workers: usize) -> f64 {
         handles.push(tokio::spawn(worker::run(wc, std::future::pending::<()>())));
     }
     let t0 = Instant::now();
-    let out = serve(listener, config, std::future::pending::<()>())
+    let observer = run::observer::RunObserver::without_dashboard(dir.path());
+    let out = serve(listener, config, observer, std::future::pending::<()>())
         .await
         .expect("serve");
     let rate = out.env_steps as f64 / t0.elapsed().as_secs_f64();
@@ -369,7 +377,7 @@ fn main() {
     println!();
     println!("## end-to-end training (env-steps/s, including PPO updates)");
     let base = local(updates);
-    println!("single process (train_local): {base:.0} env-steps/s");
+    println!("single process (run::local::train): {base:.0} env-steps/s");
     for workers in [1usize, 2] {
         let rate = rt.block_on(distributed(updates, workers));
         println!(

@@ -4,12 +4,13 @@
 //! stream rollout batches back. This crate owns everything that touches the network on the
 //! learner's side and nothing else: the PPO maths and the training loop live in `learner`, the
 //! model in `sim`, the wire types and their conversions in `proto`, the command line in
-//! `learner-cli`. Read it like mini-redis: [`serve`] is the entry point, one function over a
+//! `learner-cli` and the run itself in `run`. Read it like mini-redis: [`serve`] is the entry point, one function over a
 //! bound listener and a shutdown future.
 //!
 //! # Layout
-//! - [`serve`]: `serve(listener, config, shutdown)`: starts the gRPC server and runs
-//!   `learner`'s training loop over the workers' batches; the run directory it writes.
+//! - [`serve`]: `serve(listener, config, observer, shutdown)`: starts the gRPC server and runs
+//!   `learner`'s training loop over the workers' batches, watched by the run's observer
+//!   (`run::observer::RunObserver`, the same as in process).
 //! - [`gather`]: where an update's batches come from on this path: the sync barrier and the
 //!   async lag window over the accepted batches, and the publication of each new version (the
 //!   `learner::BatchSource` of the distributed path).
@@ -20,16 +21,18 @@
 //! - [`auth`]: who may open a stream and under which name: the bearer-token interceptor (one
 //!   shared token, constant-time compare, or a tokens file binding each worker's name to its own
 //!   token, reloaded every second) and the client-certificate names of mutual TLS.
-//! - [`status`]: the status snapshot the dashboard reads, reject counters.
-//! - [`config`]: the run file: `TrainConfig` plus a `[distributed]` table.
-//! - [`rundir`]: the run directory: atomic writes, setting an earlier run aside, resumability.
+//! - [`status`]: the reject counters (the status snapshot itself is `run::status`).
+//!
+//! The run file, the run directory, the observer and the status are the `run` crate's: this
+//! crate takes a prepared run (`run::rundir::prepare`) and keeps only the service.
 
 pub mod auth;
-pub mod config;
 pub mod gather;
 pub mod registry;
-pub mod rundir;
 pub mod serve;
 pub mod service;
 pub mod status;
 pub mod validate;
+
+// The run file is `run::config`; the sessions name it through this path.
+use run::config;

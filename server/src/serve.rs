@@ -6,20 +6,22 @@
 //! worker) and the training loop (`learner::Trainer::run`, on a blocking thread so the streams
 //! keep flowing) over a [`RemoteSource`] ([`crate::gather`]): the sync barrier or the async lag
 //! window over the accepted batches, each new version published through a watch channel. The
-//! loop's observer here ([`ServiceObserver`]) keeps the status, writes status.json and
-//! updates.jsonl, and calls the caller's hook. When training is over `serve` publishes
+//! loop's observer is the caller's `run::observer::RunObserver`, the same as in process
+//! (status.json, updates.jsonl, the dashboard feed, the progress hook); `serve` attaches the
+//! service's view to it ([`ServiceStatus`]: workers, rejects, quarantine, the failed updates'
+//! batches). The caller prepares the run directory (`run::rundir::prepare`) and hands over its
+//! checkpoint store. When training is over `serve` publishes
 //! `finished`, gives the sessions a moment to say so, and stops the server; on the shutdown
 //! signal the loop returns at its next gather with a checkpoint and the server stops the same
 //! way (workers then reconnect to the next learner by themselves).
 
 use std::future::Future;
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use learner::{
-    CheckpointStore, FailedUpdate, Limits, Observer, PolicyWeights, TrainError, Trainer,
-};
+use learner::{CheckpointStore, FailedUpdate, Limits, PolicyWeights, TrainError, Trainer};
+use run::config::RunConfig;
+use run::observer::{RunObserver, ServiceView};
 use prost::bytes::Bytes;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
@@ -29,10 +31,8 @@ use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 pub use learner::{BatchRecord, UpdateReport};
 
 use crate::auth::{Credentials, TOKENS_RELOAD_INTERVAL, TokenCheck, TokensFile, watch_tokens_file};
-use crate::config::RunConfig;
 use crate::gather::{RemoteSource, publishable};
 use crate::registry::Registry;
-use crate::rundir::{self, RunDirError};
 use crate::service::{
     Accepted, AssignmentTemplate, LearnerService, PolicyHistory, Published, Shared,
 };
@@ -53,24 +53,23 @@ pub struct TlsIdentity {
     pub client_ca_pem: Option<Vec<u8>>,
 }
 
-/// Everything `serve` needs besides the listener.
+/// Everything `serve` needs besides the listener and the observer.
 #[derive(Clone, Debug)]
 pub struct ServeConfig {
     /// Training run and distributed settings.
     pub run: RunConfig,
-    /// The run's scenario, already loaded (`run.train.scenario` resolved by the caller: a
-    /// built-in, a file, or a data scenario). The run's reward is applied to it here.
+    /// The run's scenario, already loaded with the run's reward (`run::scenario::load_for_run`).
     pub scenario: sim::Scenario,
-    /// Where checkpoints, config.toml, updates.jsonl and status.json go.
-    pub run_dir: PathBuf,
-    /// Continue from the newest good checkpoint in `run_dir/checkpoints` if there is one.
+    /// The run's checkpoint store (`run::rundir::prepare` opened it).
+    pub checkpoints: CheckpointStore,
+    /// Continue from the newest good checkpoint in `checkpoints` if there is one.
     pub resume: bool,
     /// Shared secret workers must present (`None`: no authentication, unless `tokens_file`).
     pub token: Option<String>,
     /// A tokens file (`NAME SHA256-HEX` per line, [`crate::auth::TokenTable::parse`]): every
     /// worker presents its own token and joins under the name bound to it; the file is read again
     /// every second, so a line removed revokes that worker. Exclusive with `token`.
-    pub tokens_file: Option<PathBuf>,
+    pub tokens_file: Option<std::path::PathBuf>,
     /// Serve TLS with this identity.
     pub tls: Option<TlsIdentity>,
 }
@@ -89,7 +88,7 @@ pub enum ServeError {
     Checkpoint(#[from] learner::CheckpointError),
     /// Writing the run directory failed.
     #[error(transparent)]
-    RunDir(#[from] RunDirError),
+    RunDir(#[from] run::rundir::RunDirError),
     /// The gRPC server failed (TLS identity, accept loop).
     #[error("gRPC server: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -110,18 +109,6 @@ pub enum ServeError {
     },
 }
 
-/// A progress callback, called after every update (on the training thread).
-pub type OnUpdate = Box<dyn FnMut(&UpdateReport) + Send>;
-
-/// Ways to watch a running service.
-#[derive(Default)]
-pub struct Hooks {
-    /// Kept current (the dashboard reads it).
-    pub status: StatusHandle,
-    /// Called after every update (the CLI prints a progress line).
-    pub on_update: Option<OnUpdate>,
-}
-
 /// How a service ended.
 #[derive(Clone, Debug)]
 pub struct ServeOutcome {
@@ -133,47 +120,27 @@ pub struct ServeOutcome {
     pub updates: u64,
     /// Training reached its budget (false: stopped by the shutdown signal).
     pub finished: bool,
-    /// The status at the end.
+    /// The status at the end (also written to status.json).
     pub status: StatusSnapshot,
 }
 
-/// Runs the learner on `listener` until training completes or `shutdown` resolves.
+/// Runs the learner on `listener` until training completes or `shutdown` resolves, reporting
+/// to `observer` (its status is kept current for the dashboard; the final status.json is
+/// written before this returns).
 pub async fn serve(
     listener: TcpListener,
     config: ServeConfig,
+    mut observer: RunObserver,
     shutdown: impl Future<Output = ()> + Send,
-) -> Result<ServeOutcome, ServeError> {
-    serve_with(listener, config, shutdown, Hooks::default()).await
-}
-
-/// [`serve`] with status and progress hooks.
-pub async fn serve_with(
-    listener: TcpListener,
-    config: ServeConfig,
-    shutdown: impl Future<Output = ()> + Send,
-    hooks: Hooks,
 ) -> Result<ServeOutcome, ServeError> {
     let started = Instant::now();
     let train = config.run.train.clone();
-    let credentials = match (&config.token, &config.tokens_file) {
-        (Some(_), Some(_)) => {
-            return Err(ServeError::Config(
-                "a shared token and a tokens file exclude each other: with a tokens file every worker presents its own token".into(),
-            ));
-        }
-        (Some(t), None) => Credentials::Shared(Arc::from(t.as_bytes())),
-        (None, Some(path)) => {
-            let file = TokensFile::load(path).map_err(|e| ServeError::Config(e.to_string()))?;
-            tracing::info!(file = %path.display(), credentials = file.current().len(), "worker tokens loaded; each worker joins under the name its token is bound to");
-            Credentials::File(Arc::new(file))
-        }
-        (None, None) => Credentials::Open,
-    };
+    let dist = config.run.distributed.clone();
+    let credentials = credentials(&config)?;
     let client_certs = config
         .tls
         .as_ref()
         .is_some_and(|t| t.client_ca_pem.is_some());
-    let dist = config.run.distributed.clone();
     let needed = 2 * train.ppo.n_minibatches;
     if train.n_envs * train.rollout_steps < needed {
         return Err(ServeError::Config(format!(
@@ -181,63 +148,17 @@ pub async fn serve_with(
             train.n_envs * train.rollout_steps
         )));
     }
-    std::fs::create_dir_all(&config.run_dir).map_err(rundir::io(&config.run_dir))?;
-    if !config.resume {
-        rundir::set_aside_previous_run(&config.run_dir)?;
-    }
-    rundir::write_atomic(
-        &config.run_dir.join("config.toml"),
-        config.run.to_toml_string().as_bytes(),
-    )?;
-    let store = CheckpointStore::new(config.run_dir.join("checkpoints"), train.keep_checkpoints)?;
     // Unreadable checkpoints only: an error naming them (`check_resumable` handles --fresh).
     let trainer = tokio::task::spawn_blocking({
         let (train, scenario, resume) = (train.clone(), config.scenario.clone(), config.resume);
+        let store = config.checkpoints.clone();
         move || Trainer::new(&train, scenario, Some(store), resume)
     })
     .await
     .map_err(|_| ServeError::UpdatePanicked)??;
-    let scenario = trainer.scenario().clone();
-    let (obs_dim, act_dim) = (scenario.obs_dim(), scenario.act_dim());
-    let start_version = trainer.learner().version();
-    let env_steps = trainer.learner().env_steps();
-
-    let counters = Arc::new(Counters::default());
-    let weights = trainer.learner().weights();
-    let bytes = Bytes::from(weights.to_bytes());
-    let mut policies = PolicyHistory::new(dist.effective_max_lag() as usize + 1);
-    policies.insert(start_version, Arc::new(publishable(&bytes)?));
-    let (published_tx, _) = watch::channel(Published {
-        version: start_version,
-        weights: bytes,
-        finished: false,
-    });
     let (stop_tx, stop_rx) = watch::channel(false);
     let (batch_tx, batch_rx) = mpsc::channel::<Accepted>(64);
-    let min_envs = needed.div_ceil(train.rollout_steps);
-    let shared = Arc::new(Shared {
-        dist: dist.clone(),
-        template: AssignmentTemplate {
-            scenario_toml: scenario.to_toml_string(),
-            n_envs: train.n_envs,
-            rollout_steps: train.rollout_steps,
-            min_envs,
-            obs_dim,
-            act_dim,
-            seed: train.seed,
-            start_version,
-            reward_range: scenario.reward_range(),
-            episode_steps: scenario.episode_steps(),
-        },
-        counters: counters.clone(),
-        registry: Mutex::new(Registry::new(dist.max_workers)),
-        published: published_tx,
-        batches: batch_tx,
-        shutdown: stop_rx.clone(),
-        policies: Mutex::new(policies),
-        credentials: credentials.clone(),
-        client_certs,
-    });
+    let shared = shared_state(&trainer, &config, credentials.clone(), client_certs, batch_tx, stop_rx.clone())?;
     if let Credentials::File(file) = &credentials {
         tokio::spawn(watch_tokens_file(
             file.clone(),
@@ -245,56 +166,12 @@ pub async fn serve_with(
             stop_rx.clone(),
         ));
     }
-
-    // The gRPC server.
-    let learner_service =
-        proto::v1::learner_server::LearnerServer::new(LearnerService::new(shared.clone()))
-            .max_decoding_message_size(dist.max_message_bytes)
-            .max_encoding_message_size(dist.max_message_bytes);
-    let learner_service = tonic::service::interceptor::InterceptedService::new(
-        learner_service,
-        TokenCheck::with(credentials, counters.clone()).requiring_client_certificates(client_certs),
-    );
-    let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<proto::v1::learner_server::LearnerServer<LearnerService>>()
-        .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServeError::Config(format!("reflection: {e}")))?;
-    let mut builder = server_builder();
-    if let Some(tls) = &config.tls {
-        let mut tls_config =
-            ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem));
-        if let Some(ca) = &tls.client_ca_pem {
-            // A certificate that is not from this CA fails the handshake, before any gRPC. One
-            // is optional at the TLS layer, so that health probes (which have none) still work;
-            // the learner service's interceptor refuses a stream without one (UNAUTHENTICATED).
-            tls_config = tls_config
-                .client_ca_root(Certificate::from_pem(ca))
-                .client_auth_optional(true);
-        }
-        builder = builder.tls_config(tls_config)?;
-    }
-    let server_stop = {
-        let mut rx = stop_rx.clone();
-        async move {
-            let _ = rx.wait_for(|stop| *stop).await;
-        }
-    };
-    let server = tokio::spawn(
-        builder
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(learner_service)
-            .serve_with_incoming_shutdown(accepted_without_nagle(listener), server_stop),
-    );
+    let (health_reporter, server) = start_grpc(listener, &config, &shared, credentials, client_certs, stop_rx.clone()).await?;
 
     // Keeps the status fresh between updates (worker last-seen, rejects).
+    let status = observer.status();
     let refresher = {
-        let shared = shared.clone();
-        let status = hooks.status.clone();
+        let (shared, status) = (shared.clone(), status.clone());
         let mut stop = stop_rx.clone();
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs(1));
@@ -306,25 +183,21 @@ pub async fn serve_with(
             }
         })
     };
-
-    hooks.status.update(|s| {
+    let (start_version, env_steps) = (trainer.learner().version(), trainer.learner().env_steps());
+    status.update(|s| {
         s.policy_version = start_version;
         s.env_steps = env_steps;
         s.mode = Some(dist.mode);
     });
     tracing::info!(version = start_version, env_steps, mode = ?dist.mode, batches_per_update = train.batches_per_update, "learner ready");
+    observer.attach_service(Box::new(ServiceStatus {
+        shared: shared.clone(),
+        started,
+    }));
 
     // The loop runs on a blocking thread; its source blocks on this runtime for batches. It is
     // never dropped mid-update (that would lose the learner): on the signal the stop flag is
     // raised and the loop returns at its next gather, after a checkpoint.
-    let status = hooks.status.clone();
-    let mut observer = ServiceObserver {
-        shared: shared.clone(),
-        status: hooks.status.clone(),
-        run_dir: config.run_dir.clone(),
-        started,
-        on_update: hooks.on_update,
-    };
     let mut source = RemoteSource::new(
         shared.clone(),
         batch_rx,
@@ -336,7 +209,10 @@ pub async fn serve_with(
         max_updates: dist.max_updates,
         max_failed_updates: dist.max_failed_updates,
     };
-    let run = tokio::task::spawn_blocking(move || trainer.run(&mut source, limits, &mut observer));
+    let run = tokio::task::spawn_blocking(move || {
+        let outcome = trainer.run(&mut source, limits, &mut observer);
+        (outcome, observer)
+    });
     let mut shutdown = std::pin::pin!(shutdown);
     let mut run = std::pin::pin!(run);
     let result = tokio::select! {
@@ -347,7 +223,8 @@ pub async fn serve_with(
             run.await
         }
     };
-    let outcome = match result.map_err(|_| ServeError::UpdatePanicked)? {
+    let (result, observer) = result.map_err(|_| ServeError::UpdatePanicked)?;
+    let outcome = match result {
         Ok(outcome) => outcome,
         Err(e) => {
             let _ = stop_tx.send(true);
@@ -382,10 +259,7 @@ pub async fn serve_with(
         Err(_) => tracing::warn!("gRPC server did not drain within 5 s"),
     }
     let _ = refresher.await;
-    refresh_status(&shared, &status, started);
-    status.update(|s| s.finished = outcome.finished);
-    let snapshot = status.snapshot();
-    rundir::write_json(&config.run_dir.join("status.json"), &snapshot)?;
+    let snapshot = observer.finish(outcome.finished)?;
     Ok(ServeOutcome {
         weights: outcome.weights,
         env_steps: outcome.env_steps,
@@ -395,54 +269,148 @@ pub async fn serve_with(
     })
 }
 
-/// The training loop's observer on the distributed path: the status (what the dashboard and
-/// status.json show), updates.jsonl, and the caller's hook.
-struct ServiceObserver {
-    shared: Arc<Shared>,
-    status: StatusHandle,
-    run_dir: PathBuf,
-    started: Instant,
-    on_update: Option<OnUpdate>,
-}
-
-impl ServiceObserver {
-    fn write_status(&self) -> Result<(), TrainError> {
-        refresh_status(&self.shared, &self.status, self.started);
-        rundir::write_json(&self.run_dir.join("status.json"), &self.status.snapshot())
-            .map_err(|e| TrainError::Observer(e.to_string()))
-    }
-}
-
-impl Observer for ServiceObserver {
-    fn on_update(&mut self, r: &UpdateReport) -> Result<(), TrainError> {
-        let steps_here: u64 = r.batches.iter().map(|b| b.env_steps).sum();
-        let elapsed = self.started.elapsed().as_secs_f64();
-        self.status.update(|s| {
-            s.policy_version = r.version;
-            s.env_steps = r.env_steps;
-            s.updates = r.updates;
-            s.batches_used += r.batches.len() as u64;
-            s.steps_this_process += steps_here;
-            s.env_steps_per_sec = if elapsed > 0.0 {
-                s.steps_this_process as f64 / elapsed
-            } else {
-                0.0
-            };
-            s.last_update = Some(r.stats);
-            if let Some(m) = r.finished_episodes() {
-                s.last_episodes = Some(m.clone());
-            }
-        });
-        self.write_status()?;
-        rundir::append_jsonl(&self.run_dir.join("updates.jsonl"), r)
-            .map_err(|e| TrainError::Observer(e.to_string()))?;
-        if let Some(f) = self.on_update.as_mut() {
-            f(r);
+/// Who may open a stream: a shared token, a tokens file, or anyone.
+fn credentials(config: &ServeConfig) -> Result<Credentials, ServeError> {
+    Ok(match (&config.token, &config.tokens_file) {
+        (Some(_), Some(_)) => {
+            return Err(ServeError::Config(
+                "a shared token and a tokens file exclude each other: with a tokens file every worker presents its own token".into(),
+            ));
         }
-        Ok(())
+        (Some(t), None) => Credentials::Shared(Arc::from(t.as_bytes())),
+        (None, Some(path)) => {
+            let file = TokensFile::load(path).map_err(|e| ServeError::Config(e.to_string()))?;
+            tracing::info!(file = %path.display(), credentials = file.current().len(), "worker tokens loaded; each worker joins under the name its token is bound to");
+            Credentials::File(Arc::new(file))
+        }
+        (None, None) => Credentials::Open,
+    })
+}
+
+/// The sessions' shared state at the start: the assignment every worker gets, the first
+/// published policy, the registry.
+fn shared_state(
+    trainer: &Trainer,
+    config: &ServeConfig,
+    credentials: Credentials,
+    client_certs: bool,
+    batches: mpsc::Sender<Accepted>,
+    shutdown: watch::Receiver<bool>,
+) -> Result<Arc<Shared>, ServeError> {
+    let (train, dist) = (&config.run.train, &config.run.distributed);
+    let scenario = trainer.scenario();
+    let start_version = trainer.learner().version();
+    let bytes = Bytes::from(trainer.learner().weights().to_bytes());
+    let mut policies = PolicyHistory::new(dist.effective_max_lag() as usize + 1);
+    policies.insert(start_version, Arc::new(publishable(&bytes)?));
+    let (published, _) = watch::channel(Published {
+        version: start_version,
+        weights: bytes,
+        finished: false,
+    });
+    let needed = 2 * train.ppo.n_minibatches;
+    Ok(Arc::new(Shared {
+        dist: dist.clone(),
+        template: AssignmentTemplate {
+            scenario_toml: scenario.to_toml_string(),
+            n_envs: train.n_envs,
+            rollout_steps: train.rollout_steps,
+            min_envs: needed.div_ceil(train.rollout_steps),
+            obs_dim: scenario.obs_dim(),
+            act_dim: scenario.act_dim(),
+            seed: train.seed,
+            start_version,
+            reward_range: scenario.reward_range(),
+            episode_steps: scenario.episode_steps(),
+        },
+        counters: Arc::new(Counters::default()),
+        registry: Mutex::new(Registry::new(dist.max_workers)),
+        published,
+        batches,
+        shutdown,
+        policies: Mutex::new(policies),
+        credentials,
+        client_certs,
+    }))
+}
+
+/// The gRPC server half: the learner service behind the token interceptor, health and
+/// reflection, TLS when configured; it stops when `stop` is raised.
+async fn start_grpc(
+    listener: TcpListener,
+    config: &ServeConfig,
+    shared: &Arc<Shared>,
+    credentials: Credentials,
+    client_certs: bool,
+    stop: watch::Receiver<bool>,
+) -> Result<
+    (
+        tonic_health::server::HealthReporter,
+        tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    ),
+    ServeError,
+> {
+    let dist = &config.run.distributed;
+    let learner_service =
+        proto::v1::learner_server::LearnerServer::new(LearnerService::new(shared.clone()))
+            .max_decoding_message_size(dist.max_message_bytes)
+            .max_encoding_message_size(dist.max_message_bytes);
+    let learner_service = tonic::service::interceptor::InterceptedService::new(
+        learner_service,
+        TokenCheck::with(credentials, shared.counters.clone())
+            .requiring_client_certificates(client_certs),
+    );
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter
+        .set_serving::<proto::v1::learner_server::LearnerServer<LearnerService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServeError::Config(format!("reflection: {e}")))?;
+    let mut builder = server_builder();
+    if let Some(tls) = &config.tls {
+        let mut tls_config =
+            ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem));
+        if let Some(ca) = &tls.client_ca_pem {
+            // A certificate that is not from this CA fails the handshake, before any gRPC. One
+            // is optional at the TLS layer, so that health probes (which have none) still work;
+            // the learner service's interceptor refuses a stream without one (UNAUTHENTICATED).
+            tls_config = tls_config
+                .client_ca_root(Certificate::from_pem(ca))
+                .client_auth_optional(true);
+        }
+        builder = builder.tls_config(tls_config)?;
+    }
+    let server_stop = {
+        let mut rx = stop;
+        async move {
+            let _ = rx.wait_for(|stop| *stop).await;
+        }
+    };
+    let server = tokio::spawn(
+        builder
+            .add_service(health_service)
+            .add_service(reflection)
+            .add_service(learner_service)
+            .serve_with_incoming_shutdown(accepted_without_nagle(listener), server_stop),
+    );
+    Ok((health_reporter, server))
+}
+
+/// What the service adds to the run's status and does on a failed update (the observer's
+/// [`ServiceView`]).
+struct ServiceStatus {
+    shared: Arc<Shared>,
+    started: Instant,
+}
+
+impl ServiceView for ServiceStatus {
+    fn refresh(&self, status: &mut StatusSnapshot) {
+        fill_status(&self.shared, status, self.started);
     }
 
-    fn on_failed_update(&mut self, failure: &FailedUpdate) -> Result<(), TrainError> {
+    fn on_failed_update(&self, failure: &FailedUpdate) {
         self.shared.counters.count(RejectReason::UpdateFailed);
         let involved: Vec<String> = {
             let reg = self.shared.registry();
@@ -459,7 +427,6 @@ impl Observer for ServiceObserver {
                 .collect()
         };
         tracing::warn!(version = failure.version, batches = ?involved, "the failed update's batches");
-        self.write_status()
     }
 }
 
@@ -490,21 +457,32 @@ pub fn server_builder() -> Server {
 }
 
 fn refresh_status(shared: &Shared, status: &StatusHandle, started: Instant) {
+    status.update(|s| fill_status(shared, s, started));
+}
+
+/// The service's workers, quarantine and rejects, and the time since it started.
+fn fill_status(shared: &Shared, s: &mut StatusSnapshot, started: Instant) {
     let now = Instant::now();
-    let workers = shared.registry().statuses(now);
-    let quarantined = shared.registry().quarantine_statuses(now);
-    let rejects = shared
+    s.workers = shared.registry().statuses(now);
+    s.quarantined = shared.registry().quarantine_statuses(now);
+    s.rejects = shared
         .counters
         .rejects()
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-    status.update(|s| {
-        s.workers = workers;
-        s.quarantined = quarantined;
-        s.rejects = rejects;
-        s.elapsed_secs = started.elapsed().as_secs_f64();
-    });
+    s.elapsed_secs = started.elapsed().as_secs_f64();
+}
+
+#[cfg(test)]
+mod config_tests {
+    #[test]
+    fn the_run_files_message_limit_is_the_protocols() {
+        assert_eq!(
+            run::config::DEFAULT_MAX_MESSAGE_BYTES,
+            proto::DEFAULT_MAX_MESSAGE_BYTES
+        );
+    }
 }
 
 #[cfg(test)]

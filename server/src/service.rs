@@ -185,12 +185,10 @@ pub const JOIN_TIMEOUT: Duration = Duration::from_secs(10);
 const OUTBOUND_CAPACITY: usize = 4;
 
 /// The run's collection mode as the assignment announces it.
-impl From<Mode> for CollectMode {
-    fn from(m: Mode) -> Self {
-        match m {
-            Mode::Sync => CollectMode::Sync,
-            Mode::Async => CollectMode::Async,
-        }
+fn collect_mode(m: Mode) -> CollectMode {
+    match m {
+        Mode::Sync => CollectMode::Sync,
+        Mode::Async => CollectMode::Async,
     }
 }
 
@@ -307,7 +305,7 @@ impl v1::learner_server::Learner for LearnerService {
             rollout_steps: t.rollout_steps,
             env_seed,
             action_seed,
-            mode: shared.dist.mode.into(),
+            mode: collect_mode(shared.dist.mode),
             heartbeat_secs: shared.dist.heartbeat_secs,
             max_message_bytes: shared.dist.max_message_bytes,
         };

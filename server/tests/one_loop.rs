@@ -1,9 +1,15 @@
-//! The training loop is written once: the learner service with two workers (real gRPC over
-//! loopback, the `worker` library) and `learner::train_local_with` with two in-process
-//! collectors train the same run file to the same weights, bit for bit.
+//! The training loop is written once and a run is kept once: the learner service with two
+//! workers (real gRPC over loopback, the `worker` library) and `run::local::train` with two
+//! in-process collectors train the same run file to the same weights, bit for bit, and keep the
+//! run directory the same way (`run::rundir::prepare` and `run::observer::RunObserver` on both:
+//! config.toml, status.json, updates.jsonl, checkpoints; a fresh start sets the earlier run
+//! aside, `--resume` continues it, an updates.jsonl that cannot be written stops the run).
 
-use learner::{Limits, TrainConfig, UpdateReport};
-use server::config::{DistributedConfig, RunConfig};
+use std::path::Path;
+
+use learner::{TrainConfig, UpdateReport};
+use run::config::{DistributedConfig, RunConfig};
+use run::observer::RunObserver;
 use server::serve::{ServeConfig, serve};
 
 fn run_file() -> TrainConfig {
@@ -30,24 +36,41 @@ fn run_file() -> TrainConfig {
 /// The sync barrier's time-out of these runs.
 const SYNC_TIMEOUT_SECS: f64 = 2.0;
 
-/// Trains `cfg` with the service and `n_workers` workers; every update must have used exactly
-/// `batches_per_update` batches without a barrier time-out. Returns the weights and the
-/// updates' `wait_secs`.
-async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWeights, Vec<f64>) {
-    let dir = tempfile::tempdir().unwrap();
+fn run_config(cfg: &TrainConfig) -> RunConfig {
+    RunConfig {
+        train: cfg.clone(),
+        distributed: DistributedConfig {
+            sync_timeout_secs: SYNC_TIMEOUT_SECS,
+            ..DistributedConfig::default()
+        },
+    }
+}
+
+/// How one path's run ended.
+struct Ran {
+    weights: Result<learner::PolicyWeights, String>,
+    status: Option<run::status::StatusSnapshot>,
+}
+
+/// Trains `cfg` in `dir` with the service and `n_workers` workers (`resume` as `--resume`).
+async fn distributed_in(dir: &Path, cfg: &TrainConfig, n_workers: usize, resume: bool) -> Ran {
+    let run = run_config(cfg);
+    let checkpoints = match run::rundir::prepare(dir, &run, resume, false) {
+        Ok(c) => c,
+        Err(e) => {
+            return Ran {
+                weights: Err(e.to_string()),
+                status: None,
+            };
+        }
+    };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let config = ServeConfig {
         scenario: sim::Scenario::load(&cfg.scenario).unwrap(),
-        run: RunConfig {
-            train: cfg.clone(),
-            distributed: DistributedConfig {
-                sync_timeout_secs: SYNC_TIMEOUT_SECS,
-                ..DistributedConfig::default()
-            },
-        },
-        run_dir: dir.path().to_path_buf(),
-        resume: false,
+        run,
+        checkpoints,
+        resume,
         token: None,
         tokens_file: None,
         tls: None,
@@ -63,20 +86,70 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWei
             let _ = rx.wait_for(|s| *s).await;
         })));
     }
-    let out = serve(listener, config, std::future::pending::<()>())
-        .await
-        .expect("serve");
+    let observer = RunObserver::without_dashboard(dir);
+    let out = serve(listener, config, observer, std::future::pending::<()>()).await;
     let _ = stop_tx.send(true);
     for w in workers {
         let _ = w.await;
     }
-    assert!(out.finished);
-    assert_eq!(
-        out.status.rejects.values().sum::<u64>(),
-        0,
-        "{:?}",
-        out.status.rejects
-    );
+    match out {
+        Ok(out) => {
+            assert!(out.finished);
+            Ran {
+                weights: Ok(out.weights),
+                status: Some(out.status),
+            }
+        }
+        Err(e) => Ran {
+            weights: Err(e.to_string()),
+            status: None,
+        },
+    }
+}
+
+/// Trains `cfg` in `dir` in this process (`resume` as `--resume`); the reports it observed.
+fn local_in(dir: &Path, cfg: &TrainConfig, resume: bool) -> (Ran, Vec<UpdateReport>) {
+    let run = run_config(cfg);
+    let checkpoints = match run::rundir::prepare(dir, &run, resume, false) {
+        Ok(c) => c,
+        Err(e) => {
+            let ran = Ran {
+                weights: Err(e.to_string()),
+                status: None,
+            };
+            return (ran, Vec::new());
+        }
+    };
+    let reports = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let mut observer = RunObserver::without_dashboard(dir).with_hook(Box::new({
+        let reports = reports.clone();
+        move |r: &UpdateReport| reports.lock().unwrap().push(r.clone())
+    }));
+    let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
+    let out = run::local::train(&run, scenario, checkpoints, resume, &mut observer);
+    let status = observer.status().snapshot();
+    let reports = reports.lock().unwrap().clone();
+    let ran = match out {
+        Ok(o) => Ran {
+            weights: Ok(o.weights),
+            status: Some(status),
+        },
+        Err(e) => Ran {
+            weights: Err(e.to_string()),
+            status: None,
+        },
+    };
+    (ran, reports)
+}
+
+/// Trains `cfg` with the service and `n_workers` workers; every update must have used exactly
+/// `batches_per_update` batches without a barrier time-out. Returns the weights and the
+/// updates' `wait_secs`.
+async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWeights, Vec<f64>) {
+    let dir = tempfile::tempdir().unwrap();
+    let ran = distributed_in(dir.path(), cfg, n_workers, false).await;
+    let status = ran.status.unwrap();
+    assert_eq!(status.rejects.values().sum::<u64>(), 0, "{:?}", status.rejects);
     // Every update used the run's batch (updates.jsonl, the loop's own report).
     let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 4, "{lines}");
@@ -98,7 +171,7 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWei
         );
         waits.push(v["wait_secs"].as_f64().unwrap());
     }
-    (out.weights, waits)
+    (ran.weights.unwrap(), waits)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -108,16 +181,7 @@ async fn local_and_distributed_training_give_the_same_weights() {
     let local_cfg = cfg.clone();
     let (local, reports) = tokio::task::spawn_blocking(move || {
         let dir = tempfile::tempdir().unwrap();
-        let mut reports: Vec<UpdateReport> = Vec::new();
-        let out = learner::train_local_with(
-            &local_cfg,
-            sim::Scenario::load(&local_cfg.scenario).unwrap(),
-            Some(dir.path()),
-            Limits::default(),
-            &mut |r: &UpdateReport| reports.push(r.clone()),
-        )
-        .unwrap();
-        (out, reports)
+        local_in(dir.path(), &local_cfg, false)
     })
     .await
     .unwrap();
@@ -127,9 +191,10 @@ async fn local_and_distributed_training_give_the_same_weights() {
             .iter()
             .all(|r| r.batches.len() == 2 && r.stats.samples == 96)
     );
-    assert_eq!((local.updates, remote.version), (4, 4));
+    let local = local.weights.unwrap();
+    assert_eq!((local.version, remote.version), (4, 4));
     assert_eq!(
-        local.weights.to_bytes(),
+        local.to_bytes(),
         remote.to_bytes(),
         "the same run file trains the same policy on both paths"
     );
@@ -149,4 +214,78 @@ async fn a_lone_worker_collects_the_whole_batch() {
         waits[1..].iter().all(|&w| w < SYNC_TIMEOUT_SECS),
         "{waits:?}"
     );
+}
+
+/// What a run directory holds after a run: the sorted names of its files and folders, those of
+/// `previous/`, and the number of lines of updates.jsonl.
+fn layout(dir: &Path) -> (Vec<String>, Vec<String>, usize) {
+    let names = |d: &Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    let lines = std::fs::read_to_string(dir.join("updates.jsonl"))
+        .map(|t| t.lines().count())
+        .unwrap_or(0);
+    (names(dir), names(&dir.join("previous")), lines)
+}
+
+/// Both paths keep a run identically: the same files after a run, after a second run without
+/// `--resume` (the first set aside into previous/), after a resumed run (it continues from the
+/// checkpoint: no new updates when the budget is spent, updates.jsonl kept), and the same status
+/// fields; an updates.jsonl that cannot be written stops both with an error naming it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn both_paths_keep_a_run_identically() {
+    let mut cfg = run_file();
+    cfg.total_env_steps = 2 * 2 * 3 * 16;
+    let (remote_dir, local_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let local = |resume: bool| {
+        let (dir, cfg) = (local_dir.path().to_path_buf(), cfg.clone());
+        tokio::task::spawn_blocking(move || local_in(&dir, &cfg, resume).0)
+    };
+    for (step, resume) in [("first run", false), ("fresh start", false), ("resume", true)] {
+        let remote = distributed_in(remote_dir.path(), &cfg, 2, resume).await;
+        let here = local(resume).await.unwrap();
+        let (r, l) = (layout(remote_dir.path()), layout(local_dir.path()));
+        assert_eq!(r, l, "{step}: the run directories differ");
+        assert_eq!(r.2, 2, "{step}: updates.jsonl has this run's two updates");
+        assert!(r.0.contains(&"status.json".to_string()), "{step}: {r:?}");
+        assert!(r.0.contains(&"config.toml".to_string()), "{step}: {r:?}");
+        assert!(r.0.contains(&"checkpoints".to_string()), "{step}: {r:?}");
+        if step == "first run" {
+            assert!(r.1.is_empty(), "nothing set aside yet: {r:?}");
+        } else {
+            assert!(r.1.contains(&"updates.jsonl".to_string()), "{step}: {r:?}");
+        }
+        let (rs, ls) = (remote.status.unwrap(), here.status.unwrap());
+        assert_eq!(
+            (rs.policy_version, rs.env_steps, rs.finished),
+            (ls.policy_version, ls.env_steps, ls.finished),
+            "{step}"
+        );
+        let on_disk: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(local_dir.path().join("status.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(on_disk["finished"], true, "{step}: {on_disk}");
+        assert_eq!(on_disk["policy_version"], 2, "{step}: {on_disk}");
+    }
+    // updates.jsonl as a directory cannot be appended to: both paths stop at the first update,
+    // naming it (the run is resumed over no checkpoints, so `prepare` leaves the directory).
+    for dir in [remote_dir.path(), local_dir.path()] {
+        run::rundir::set_aside_previous_run(dir).unwrap();
+        std::fs::create_dir_all(dir.join("updates.jsonl")).unwrap();
+    }
+    let remote = distributed_in(remote_dir.path(), &cfg, 2, true).await;
+    let here = local(true).await.unwrap();
+    for (path, ran) in [("service", remote), ("in process", here)] {
+        let err = ran.weights.expect_err(path);
+        assert!(err.contains("updates.jsonl"), "{path}: {err}");
+    }
 }

@@ -408,7 +408,7 @@ fn configmap_train_toml() -> String {
 
 #[test]
 fn the_configmap_is_the_default_run_with_a_larger_budget() {
-    use server::config::RunConfig;
+    use run::config::RunConfig;
     let toml = configmap_train_toml();
     // The learner's own loader (the one `learner train --config` uses): unknown keys fail.
     let cfg = RunConfig::from_toml_str(&toml, "deploy/k8s/configmap.yaml")

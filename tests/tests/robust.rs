@@ -257,7 +257,7 @@ async fn extreme_but_valid_batches_are_refused_and_training_goes_on() {
         "no training\n{}",
         learner.proc.log_tail(30)
     );
-    let scenario = learner_cli::ngsim_scenario::load("shockwave").unwrap();
+    let scenario = run::scenario::load("shockwave").unwrap();
     let episode_steps = scenario.episode_steps();
     let (rlo, rhi) = scenario.reward_range();
     // Class 1b's reward of -10 is refused as out of range when the scenario cannot produce it.

@@ -6,29 +6,28 @@
 //! mode, the fields in JSON; see [`crate::logging`]), then a deterministic evaluation of "no
 //! control" (every AV drives at V_max, action 1.0) against the trained policy on fixed seeds,
 //! printed and written to `<run-dir>/summary.json`. `--local` runs the same training loop
-//! (`learner::Trainer::run`) over `batches_per_update` collectors in this process, no network,
-//! with the same reports feeding the same progress events, config.toml, updates.jsonl, dashboard
-//! (episode metrics, periodic evaluations) and run log (`live::UpdateFeed::in_process`). Both
-//! paths serve the dashboard through `start_dashboard`, and a resumed run starts its charts from
-//! metrics.csv (`live::restore_history`).
+//! (`learner::Trainer::run`, through `run::local::train`) over `batches_per_update` collectors
+//! in this process, no network. Both paths keep the run through the `run` library, identically:
+//! `run::rundir::prepare` (resume only with `--resume`, else the earlier run set aside;
+//! config.toml), the one observer `run::observer::RunObserver` (status.json, updates.jsonl, the
+//! dashboard feed and run log, the progress events), the dashboard server
+//! (`run::live::start_dashboard`), charts restored on resume (`run::live::restore_history`) and
+//! summary.json (`run::summary`).
 
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
 use anyhow::Context;
-use learner::{Policy, PolicyWeights};
-use serde::Serialize;
-
-pub mod live;
+use learner::{CheckpointStore, UpdateReport};
+use run::config::{Mode, RunConfig};
+use run::live::{self, UpdateFeed};
+use run::observer::RunObserver;
+use server::serve::{ServeConfig, TlsIdentity};
 
 use crate::UsageError;
 use crate::logging::LogFormat;
-use learner::UpdateReport;
-use server::config::{Mode, RunConfig};
-use server::serve::{Hooks, ServeConfig, TlsIdentity, serve_with};
-use server::status::StatusHandle;
 
 /// Flags of `learner train`.
 #[derive(clap::Args, Debug)]
@@ -50,11 +49,12 @@ pub struct TrainArgs {
     /// error naming them, unless `--fresh` is given.
     #[arg(long)]
     pub resume: bool,
-    /// With `--resume` (or `--local` over existing checkpoints): when no checkpoint loads, move
-    /// the unreadable run to `<run-dir>/previous/` and start over instead of stopping.
+    /// With `--resume`: when no checkpoint loads, move the unreadable run to
+    /// `<run-dir>/previous/` and start over instead of stopping.
     #[arg(long)]
     pub fresh: bool,
-    /// Train in this process without the network (learner::train_local).
+    /// Train in this process without the network (`run::local::train`: the same loop, run
+    /// directory and dashboard).
     #[arg(long)]
     pub local: bool,
     /// Shared secret workers must present.
@@ -92,7 +92,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Override the collection mode.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = parse_mode, value_name = "sync|async")]
     pub mode: Option<Mode>,
     /// Stop after this many updates.
     #[arg(long)]
@@ -116,28 +116,6 @@ pub struct TrainArgs {
     /// 0: only after training).
     #[arg(long, default_value_t = 60.0, value_name = "SECS")]
     pub eval_every_secs: f64,
-}
-
-/// summary.json.
-#[derive(Clone, Debug, Serialize)]
-pub struct Summary {
-    /// Scenario name.
-    pub scenario: String,
-    /// Evaluation seeds: the held-out window of `learner eval` (7 000 000 000 + i, i < 32).
-    pub seeds: Vec<u64>,
-    /// The reward weights [w1, w2, w3] the policy was trained for (`episode_return` uses them).
-    pub reward_weights: [f64; 3],
-    /// The whole reward the policy was trained for and `episode_return` uses: the weights, the
-    /// deviation term and the delay/fuel weights.
-    pub reward: sim::RewardSpec,
-    /// Final policy version.
-    pub policy_version: u64,
-    /// Env steps trained.
-    pub env_steps: u64,
-    /// Every AV at V_max (action 1.0): the means over the evaluation episodes.
-    pub no_control: learner::EpisodeMeans,
-    /// The trained policy, deterministic: the means over the evaluation episodes.
-    pub trained: learner::EpisodeMeans,
 }
 
 fn usage(msg: impl Into<String>) -> anyhow::Error {
@@ -169,22 +147,20 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     Ok(cfg)
 }
 
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    s.parse()
+}
+
 /// Runs `learner train`.
 pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     crate::logging::init(args.log_format);
     let isa = sim::simd::check_env()?;
     tracing::debug!(simd = %isa, "PDE loops compiled for {isa}");
     let mut cfg = run_config(&args)?;
-    let scenario = cfg
-        .train
-        .scenario_for_training(crate::ngsim_scenario::load(&cfg.train.scenario)?);
-    // The run's config.toml (and every checkpoint's TrainConfig) states the whole reward it
-    // trains on, including what the scenario left to defaults (the deviation form).
-    cfg.train.pin_reward(&scenario.reward());
-    // Before anything starts: a resume that cannot resume stops here, naming the files.
-    if args.resume || (args.local && args.run_dir.join("checkpoints").exists()) {
-        server::rundir::check_resumable(&args.run_dir, cfg.train.keep_checkpoints, args.fresh)?;
-    }
+    // Loaded once, with the run's reward applied and pinned into cfg (config.toml and every
+    // checkpoint state the whole reward the run trains on).
+    let scenario = run::scenario::load_for_run(&mut cfg.train)?;
     if args.local {
         return train_in_process(&cfg, &scenario, &args);
     }
@@ -196,40 +172,71 @@ pub fn run_cli(args: TrainArgs) -> anyhow::Result<()> {
     result
 }
 
-fn write_summary(
-    scenario: &sim::Scenario,
-    args: &TrainArgs,
-    weights: &PolicyWeights,
-    env_steps: u64,
-) -> anyhow::Result<()> {
-    let summary = compare(scenario, weights, env_steps)?;
-    print_summary(&summary);
-    let path = args.run_dir.join("summary.json");
-    std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
-    std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
-        .with_context(|| path.display().to_string())?;
-    println!("wrote {}", path.display());
-    Ok(())
+/// What both paths open before training starts, once the ports are bound: the prepared run
+/// directory and its checkpoint store, the dashboard (served when a listener is given) and the
+/// observer with the run log and the progress events.
+struct Opened {
+    checkpoints: CheckpointStore,
+    observer: RunObserver,
+    dash: dashboard::StatusSender,
+    dashboard_task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
 
-/// `--local`: the training loop over in-process collectors (`learner::train_local_with`) on
-/// this thread, with the dashboard (on a small runtime of its own) and the run log fed from its
-/// reports.
+/// Prepares the run directory (`run::rundir::prepare`: a resume that cannot resume stops here,
+/// naming the files; a fresh run sets the earlier one aside before the run log opens), then the
+/// dashboard and the observer. Must be called within a Tokio runtime.
+fn open_run(
+    cfg: &RunConfig,
+    scenario: &sim::Scenario,
+    args: &TrainArgs,
+    dashboard_listener: Option<tokio::net::TcpListener>,
+    stop: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<Opened> {
+    let checkpoints = run::rundir::prepare(&args.run_dir, cfg, args.resume, args.fresh)?;
+    let mut initial = if args.local {
+        live::initial_local_status(&args.run_dir, cfg)
+    } else {
+        live::initial_status(&args.run_dir, cfg)
+    };
+    if args.resume {
+        live::restore_history(&mut initial, &args.run_dir);
+    }
+    let run_name = initial.run_name.clone();
+    let (dash, dash_rx) = dashboard::channel(initial);
+    let dashboard_task = match dashboard_listener {
+        Some(l) => Some(live::start_dashboard(l, &args.run_dir, dash_rx, stop)?),
+        None => None,
+    };
+    let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
+        .with_context(|| format!("run log in {}", args.run_dir.display()))?;
+    let periodic = periodic_eval(args, cfg, scenario);
+    let feed = if args.local {
+        UpdateFeed::in_process(dash.clone(), Some(run_log), live::local_envs(cfg), periodic)
+    } else {
+        UpdateFeed::new(dash.clone(), Some(run_log), periodic)
+    };
+    let workers = !args.local;
+    let observer = RunObserver::new(&args.run_dir, feed)
+        .with_hook(Box::new(move |r: &UpdateReport| log_progress(r, workers)));
+    Ok(Opened {
+        checkpoints,
+        observer,
+        dash,
+        dashboard_task,
+    })
+}
+
+/// `--local`: the training loop over in-process collectors (`run::local::train`) on this
+/// thread, with the dashboard on a small runtime of its own.
 ///
 /// No signal handler is installed: Ctrl-C ends the process at once, as it always has for
-/// `--local` (train_local cannot be interrupted; every metrics.csv row is already flushed and
-/// `--resume` continues from the newest checkpoint).
+/// `--local` (the loop cannot be interrupted; every metrics.csv row and updates.jsonl line is
+/// already flushed and `--resume` continues from the newest checkpoint).
 fn train_in_process(
     cfg: &RunConfig,
     scenario: &sim::Scenario,
     args: &TrainArgs,
 ) -> anyhow::Result<()> {
-    let resuming = args.resume || args.run_dir.join("checkpoints").exists();
-    if !args.resume && resuming {
-        tracing::info!(
-            "--local without --resume still continues from existing checkpoints (train_local's behaviour)"
-        );
-    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("dashboard")
@@ -239,57 +246,27 @@ fn train_in_process(
     let dashboard_listener = if args.no_dashboard {
         None
     } else {
-        Some(runtime.block_on(bind_dashboard(&args.dashboard))?)
+        Some(runtime.block_on(live::bind_dashboard(&args.dashboard))?)
     };
-    std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
-    // The resolved run (file, flags and defaults), as the distributed path writes it.
-    write_config(&args.run_dir, cfg)?;
-    let mut initial = crate::train::live::initial_local_status(&args.run_dir, cfg);
-    if resuming {
-        crate::train::live::restore_history(&mut initial, &args.run_dir);
-    }
-    let run_name = initial.run_name.clone();
-    let (dash_tx, dash_rx) = dashboard::channel(initial);
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let dashboard_task = match dashboard_listener {
-        Some(l) => {
-            let _guard = runtime.enter();
-            Some(start_dashboard(l, &args.run_dir, dash_rx, stop_rx)?)
-        }
-        None => None,
+    let opened = {
+        let _guard = runtime.enter();
+        open_run(cfg, scenario, args, dashboard_listener, stop_rx)?
     };
-    let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
-        .with_context(|| format!("run log in {}", args.run_dir.display()))?;
-    let mut feed = crate::train::live::UpdateFeed::in_process(
-        dash_tx,
-        Some(run_log),
-        crate::train::live::local_envs(cfg),
-        periodic_eval(args, cfg, scenario),
-    );
-    // The same loop as the service's, over collectors in this process, with the same report
-    // feeding the same progress line, dashboard and updates.jsonl.
-    let updates_jsonl = args.run_dir.join("updates.jsonl");
-    let mut on_update = |r: &UpdateReport| {
-        log_progress(r, false);
-        feed.on_update(r);
-        if let Err(e) = server::rundir::append_jsonl(&updates_jsonl, r) {
-            tracing::warn!(error = %e, "cannot append to updates.jsonl");
-        }
-    };
-    let limits = learner::Limits {
-        max_updates: cfg.distributed.max_updates,
-        max_failed_updates: cfg.distributed.max_failed_updates,
-    };
-    let trained = learner::train_local_with(
-        &cfg.train,
-        scenario.clone(),
-        Some(&args.run_dir),
-        limits,
-        &mut on_update,
-    );
-    feed.local_finished();
-    // The last periodic evaluation writes eval/ too: let it finish first.
-    feed.wait_for_evaluations(std::time::Duration::from_secs(30));
+    let Opened {
+        checkpoints,
+        mut observer,
+        dashboard_task,
+        ..
+    } = opened;
+    let feed = observer.feed();
+    let trained = run::local::train(cfg, scenario.clone(), checkpoints, args.resume, &mut observer);
+    {
+        let mut feed = feed.lock().unwrap_or_else(|p| p.into_inner());
+        feed.local_finished();
+        // The last periodic evaluation writes eval/ too: let it finish first.
+        feed.wait_for_evaluations(std::time::Duration::from_secs(30));
+    }
     let result = trained.map_err(anyhow::Error::from).and_then(|outcome| {
         println!(
             "trained {} updates, {} env steps in {:.1} s ({:.0} env steps/s)",
@@ -298,55 +275,39 @@ fn train_in_process(
             outcome.wall_time_s,
             outcome.env_steps as f64 / outcome.wall_time_s.max(1e-9)
         );
-        if args.no_eval {
+        if args.no_eval || !outcome.finished {
             return Ok(());
         }
-        // As the distributed path does: the final policy's diagram on the dashboard and eval/*
-        // in TensorBoard, then summary.json.
-        final_dashboard_eval(
-            &mut feed,
-            scenario,
-            &outcome.weights,
-            cfg.train.eval_seed,
-            outcome.env_steps,
-            &args.run_dir,
-        );
-        write_summary(scenario, args, &outcome.weights, outcome.env_steps)
+        final_evaluation(&feed, scenario, cfg, args, &outcome.weights, outcome.env_steps)
     });
     let _ = stop_tx.send(true);
     if let Some(task) = dashboard_task {
-        runtime.block_on(stop_dashboard(task));
+        runtime.block_on(live::stop_dashboard(task));
     }
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));
     result
 }
 
-/// The final policy's evaluation episode on the dashboard (its time-space diagram, `eval/*` in
-/// TensorBoard), both training paths. A failure is logged, not fatal: summary.json follows.
-fn final_dashboard_eval(
-    feed: &mut crate::train::live::UpdateFeed,
+/// As both paths end a finished run: the final policy's diagram on the dashboard and eval/* in
+/// TensorBoard, then summary.json.
+fn final_evaluation(
+    feed: &Mutex<UpdateFeed>,
     scenario: &sim::Scenario,
-    weights: &PolicyWeights,
-    seed: u64,
+    cfg: &RunConfig,
+    args: &TrainArgs,
+    weights: &learner::PolicyWeights,
     env_steps: u64,
-    run_dir: &Path,
-) {
-    match crate::train::live::evaluate_for_dashboard(scenario, weights, seed, env_steps, run_dir) {
-        Ok((row, png)) => {
-            let version = row.version;
-            feed.on_eval(row, Some(png));
-            tracing::info!(version, "evaluation diagram on the dashboard");
-        }
-        Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
-    }
-}
-
-/// Writes `<run_dir>/config.toml`: the resolved run (write then rename).
-fn write_config(run_dir: &Path, cfg: &RunConfig) -> anyhow::Result<()> {
-    Ok(server::rundir::write_atomic(
-        &run_dir.join("config.toml"),
-        cfg.to_toml_string().as_bytes(),
-    )?)
+) -> anyhow::Result<()> {
+    live::final_dashboard_eval(
+        &mut feed.lock().unwrap_or_else(|p| p.into_inner()),
+        scenario,
+        weights,
+        cfg.train.eval_seed,
+        env_steps,
+        &args.run_dir,
+    );
+    run::summary::write_summary(scenario, &args.run_dir, weights, env_steps)?;
+    Ok(())
 }
 
 /// The dashboard's evaluations during training (`--eval-every-secs`; none without a dashboard).
@@ -354,49 +315,15 @@ fn periodic_eval(
     args: &TrainArgs,
     cfg: &RunConfig,
     scenario: &sim::Scenario,
-) -> Option<crate::train::live::PeriodicEval> {
+) -> Option<live::PeriodicEval> {
     (args.eval_every_secs.is_finite() && args.eval_every_secs > 0.0 && !args.no_dashboard).then(
-        || crate::train::live::PeriodicEval {
+        || live::PeriodicEval {
             scenario: scenario.clone(),
             seed: cfg.train.eval_seed,
             run_dir: args.run_dir.clone(),
             every: std::time::Duration::from_secs_f64(args.eval_every_secs),
         },
     )
-}
-
-/// Serves the dashboard on `listener` until `stop` is raised: writes `<run_dir>/dashboard.addr`,
-/// prints `dashboard on http://HOST:PORT/` and logs it. Must be called within a Tokio runtime.
-fn start_dashboard(
-    listener: tokio::net::TcpListener,
-    run_dir: &Path,
-    rx: dashboard::StatusReceiver,
-    mut stop: tokio::sync::watch::Receiver<bool>,
-) -> anyhow::Result<tokio::task::JoinHandle<std::io::Result<()>>> {
-    let dash_bound = listener.local_addr()?;
-    let path = run_dir.join("dashboard.addr");
-    std::fs::write(&path, dash_bound.to_string()).with_context(|| path.display().to_string())?;
-    let host = if dash_bound.ip().is_unspecified() {
-        "127.0.0.1".to_string()
-    } else {
-        dash_bound.ip().to_string()
-    };
-    println!("dashboard on http://{host}:{}/", dash_bound.port());
-    let _ = std::io::stdout().flush();
-    tracing::info!(addr = %dash_bound, url = %format!("http://{host}:{}/", dash_bound.port()), "dashboard");
-    Ok(tokio::spawn(dashboard::serve(listener, rx, async move {
-        let _ = stop.wait_for(|s| *s).await;
-    })))
-}
-
-/// Waits (at most 5 s) for the dashboard server to drain after its stop was raised.
-async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
-    match tokio::time::timeout(std::time::Duration::from_secs(5), task).await {
-        Ok(Ok(Ok(()))) => {}
-        Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the dashboard server failed"),
-        Ok(Err(e)) => tracing::warn!(error = %e, "the dashboard task panicked"),
-        Err(_) => tracing::warn!("the dashboard did not drain within 5 s"),
-    }
 }
 
 /// The progress line of one update (both paths); `workers` shows how many batches (one per
@@ -482,17 +409,16 @@ fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| usage(format!("{}: {e}", path.display())))
 }
 
-/// Binds the dashboard's listener, or fails naming the address and the flags.
-async fn bind_dashboard(addr: &str) -> anyhow::Result<tokio::net::TcpListener> {
-    let parsed: SocketAddr = addr.parse().map_err(|e| {
-        usage(format!(
-            "--dashboard {addr}: {e} (expected HOST:PORT, e.g. 127.0.0.1:8080)"
-        ))
-    })?;
-    tokio::net::TcpListener::bind(parsed).await.map_err(|e| {
-        anyhow::anyhow!(
-            "cannot serve the dashboard on {parsed}: {e} (is another learner running? choose another address with --dashboard ADDR, e.g. --dashboard 127.0.0.1:0, or turn it off with --no-dashboard)"
-        )
+
+/// The service's TLS identity from the flags, if any.
+fn tls_identity(args: &TrainArgs) -> anyhow::Result<Option<TlsIdentity>> {
+    Ok(match (&args.tls_cert, &args.tls_key) {
+        (Some(c), Some(k)) => Some(TlsIdentity {
+            cert_pem: read(c)?,
+            key_pem: read(k)?,
+            client_ca_pem: args.tls_client_ca.as_deref().map(read).transpose()?,
+        }),
+        _ => None,
     })
 }
 
@@ -507,24 +433,13 @@ async fn train_distributed(
             args.listen
         ))
     })?;
-    let tls = match (&args.tls_cert, &args.tls_key) {
-        (Some(c), Some(k)) => Some(TlsIdentity {
-            cert_pem: read(c)?,
-            key_pem: read(k)?,
-            client_ca_pem: args.tls_client_ca.as_deref().map(read).transpose()?,
-        }),
-        _ => None,
-    };
+    let tls = tls_identity(args)?;
     if args.local_workers > 0 && (args.tokens_file.is_some() || args.tls_client_ca.is_some()) {
         return Err(usage(format!(
             "--tokens-file and --tls-client-ca give every worker a credential of its own, which the {} in-process workers do not have: add --local-workers 0 and start the workers with theirs",
             args.local_workers
         )));
     }
-    let local_ca = match &args.tls_ca {
-        Some(path) => Some(read(path)?),
-        None => tls.as_ref().map(|t| t.cert_pem.clone()),
-    };
     let token = args.token.clone().filter(|t| !t.is_empty());
     if token.is_none()
         && args.tokens_file.is_none()
@@ -537,7 +452,7 @@ async fn train_distributed(
     let dashboard_listener = if args.no_dashboard {
         None
     } else {
-        Some(bind_dashboard(&args.dashboard).await?)
+        Some(live::bind_dashboard(&args.dashboard).await?)
     };
     let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| {
         format!("cannot listen on {addr} (choose another address with --listen ADDR)")
@@ -559,28 +474,74 @@ async fn train_distributed(
             let _ = stop_tx.send(true);
         })
     };
-
-    // A fresh run moves an earlier run's files (metrics.csv and event files included) aside
-    // before the run log opens them; serve's own call then finds nothing more to move.
-    if !args.resume {
-        server::rundir::set_aside_previous_run(&args.run_dir)?;
-    }
-    // The dashboard, on its own listener; a resumed run starts with its charts' history.
-    let mut initial = crate::train::live::initial_status(&args.run_dir, &cfg);
-    if args.resume {
-        crate::train::live::restore_history(&mut initial, &args.run_dir);
-    }
-    let run_name = initial.run_name.clone();
-    let (dash_tx, dash_rx) = dashboard::channel(initial);
-    let dashboard_task = match dashboard_listener {
-        Some(l) => Some(start_dashboard(l, &args.run_dir, dash_rx, stop_rx.clone())?),
-        None => None,
-    };
+    let opened = open_run(&cfg, &scenario, args, dashboard_listener, stop_rx.clone())?;
     let _ = std::io::stdout().flush();
-    let run_log = dashboard::RunLog::create(&args.run_dir, &run_name)
-        .with_context(|| format!("run log in {}", args.run_dir.display()))?;
+    let (stop_workers, workers) = spawn_local_workers(&cfg, args, bound, tls.as_ref(), token.clone())?;
+    let config = ServeConfig {
+        scenario: scenario.clone(),
+        run: cfg.clone(),
+        checkpoints: opened.checkpoints,
+        resume: args.resume,
+        token,
+        tokens_file: args.tokens_file.clone(),
+        tls,
+    };
+    let feed = opened.observer.feed();
+    let (refresh_stop, refresh_stop_rx) = tokio::sync::watch::channel(false);
+    let refresher = tokio::spawn(live::refresh_loop(
+        opened.observer.status(),
+        opened.dash.clone(),
+        refresh_stop_rx,
+    ));
+    let mut stop = stop_rx.clone();
+    let stopped = async move {
+        let _ = stop.wait_for(|s| *s).await;
+    };
+    let outcome = server::serve::serve(listener, config, opened.observer, stopped).await;
+    let _ = stop_workers.send(true);
+    for w in workers {
+        match w.await {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => tracing::warn!(error = %e, "a local worker failed"),
+            Err(e) => tracing::warn!(error = %e, "a local worker panicked"),
+        }
+    }
+    let _ = refresh_stop.send(true);
+    let _ = refresher.await;
+    let result = match outcome {
+        Ok(outcome) => {
+            opened.dash.send_modify(|s| {
+                live::apply_snapshot(std::sync::Arc::make_mut(s), &outcome.status);
+            });
+            finish(&scenario, &cfg, args, outcome, &feed)
+        }
+        Err(e) => Err(e.into()),
+    };
+    let _ = stop_tx.send(true);
+    signal_task.abort();
+    if let Some(task) = opened.dashboard_task {
+        live::stop_dashboard(task).await;
+    }
+    result
+}
 
-    // Local workers: the worker library as tasks of this runtime, over real loopback gRPC.
+/// The in-process workers (`--local-workers`): the worker library as tasks of this runtime, over
+/// real loopback gRPC; they stop when the returned flag is raised.
+#[allow(clippy::type_complexity)]
+fn spawn_local_workers(
+    cfg: &RunConfig,
+    args: &TrainArgs,
+    bound: SocketAddr,
+    tls: Option<&TlsIdentity>,
+    token: Option<String>,
+) -> anyhow::Result<(
+    tokio::sync::watch::Sender<bool>,
+    Vec<tokio::task::JoinHandle<Result<worker::Outcome, worker::WorkerError>>>,
+)> {
+    let local_ca = match &args.tls_ca {
+        Some(path) => Some(read(path)?),
+        None => tls.map(|t| t.cert_pem.clone()),
+    };
     let (stop_workers, workers_stop_rx) = tokio::sync::watch::channel(false);
     let mut workers = Vec::new();
     for i in 0..args.local_workers {
@@ -595,7 +556,7 @@ async fn train_distributed(
         wc.token = token.clone();
         wc.name = format!("local-{i}");
         wc.tls_ca = local_ca.clone();
-        wc.tls_domain = tls.as_ref().map(|_| "localhost".to_string());
+        wc.tls_domain = tls.map(|_| "localhost".to_string());
         wc.max_message_bytes = cfg.distributed.max_message_bytes;
         let mut rx = workers_stop_rx.clone();
         workers.push(tokio::spawn(async move {
@@ -605,70 +566,7 @@ async fn train_distributed(
             .await
         }));
     }
-
-    let config = ServeConfig {
-        scenario: scenario.clone(),
-        run: cfg.clone(),
-        run_dir: args.run_dir.clone(),
-        resume: args.resume,
-        token,
-        tokens_file: args.tokens_file.clone(),
-        tls,
-    };
-    let service_status = StatusHandle::new();
-    let periodic = periodic_eval(args, &cfg, &scenario);
-    let feed = Arc::new(Mutex::new(crate::train::live::UpdateFeed::new(
-        dash_tx.clone(),
-        service_status.clone(),
-        Some(run_log),
-        periodic,
-    )));
-    let (refresh_stop, refresh_stop_rx) = tokio::sync::watch::channel(false);
-    let refresher = tokio::spawn(crate::train::live::refresh_loop(
-        service_status.clone(),
-        dash_tx.clone(),
-        refresh_stop_rx,
-    ));
-    let hooks = Hooks {
-        status: service_status,
-        on_update: Some(Box::new({
-            let feed = feed.clone();
-            move |r: &UpdateReport| {
-                log_progress(r, true);
-                feed.lock().unwrap_or_else(|p| p.into_inner()).on_update(r);
-            }
-        })),
-    };
-    let mut stop = stop_rx.clone();
-    let stopped = async move {
-        let _ = stop.wait_for(|s| *s).await;
-    };
-    let outcome = serve_with(listener, config, stopped, hooks).await;
-    let _ = stop_workers.send(true);
-    for w in workers {
-        match w.await {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => tracing::warn!(error = %e, "a local worker failed"),
-            Err(e) => tracing::warn!(error = %e, "a local worker panicked"),
-        }
-    }
-    let _ = refresh_stop.send(true);
-    let _ = refresher.await;
-    let result = match outcome {
-        Ok(outcome) => {
-            dash_tx.send_modify(|s| {
-                crate::train::live::apply_snapshot(Arc::make_mut(s), &outcome.status);
-            });
-            finish(&scenario, &cfg, args, outcome, &feed)
-        }
-        Err(e) => Err(e.into()),
-    };
-    let _ = stop_tx.send(true);
-    signal_task.abort();
-    if let Some(task) = dashboard_task {
-        stop_dashboard(task).await;
-    }
-    result
+    Ok((stop_workers, workers))
 }
 
 /// After the service: the final line, and for a finished run the dashboard's evaluation and
@@ -678,7 +576,7 @@ fn finish(
     cfg: &RunConfig,
     args: &TrainArgs,
     outcome: server::serve::ServeOutcome,
-    feed: &Mutex<crate::train::live::UpdateFeed>,
+    feed: &Mutex<UpdateFeed>,
 ) -> anyhow::Result<()> {
     let rejects: u64 = outcome.status.rejects.values().sum();
     println!(
@@ -700,113 +598,5 @@ fn finish(
     if !outcome.finished || args.no_eval {
         return Ok(());
     }
-    // One deterministic episode for the dashboard's time-space diagram; the PPO evaluation
-    // threads are not needed by anyone else now, so this runs right here.
-    final_dashboard_eval(
-        &mut feed.lock().unwrap_or_else(|p| p.into_inner()),
-        scenario,
-        &outcome.weights,
-        cfg.train.eval_seed,
-        outcome.env_steps,
-        &args.run_dir,
-    );
-    write_summary(scenario, args, &outcome.weights, outcome.env_steps)
-}
-
-/// Episodes of the final comparison in summary.json (held-out seeds 7 000 000 000 + i).
-pub const SUMMARY_EPISODES: usize = 32;
-
-/// Evaluates no control and the trained policy on the same fixed held-out seeds.
-pub fn compare(
-    scenario: &sim::Scenario,
-    weights: &PolicyWeights,
-    env_steps: u64,
-) -> anyhow::Result<Summary> {
-    // Held-out seeds, disjoint from training episodes and checkpoint evaluations (eval.rs).
-    let seeds = crate::eval::held_out_seeds(crate::eval::HELD_OUT_SEED_BASE, SUMMARY_EPISODES);
-    let mut full_speed = |_: &[f32], actions: &mut [f32]| actions.fill(1.0);
-    let baseline = learner::evaluate(scenario, &mut full_speed, &seeds)?;
-    let policy = Policy::from_weights(weights)?;
-    let mut controller = learner::deterministic_controller(&policy);
-    let trained = learner::evaluate(scenario, &mut controller, &seeds)?;
-    Ok(Summary {
-        scenario: scenario.name().to_string(),
-        seeds,
-        reward_weights: scenario.reward_weights(),
-        reward: scenario.reward(),
-        policy_version: weights.version,
-        env_steps,
-        no_control: learner::EpisodeMeans::of(&baseline),
-        trained: learner::EpisodeMeans::of(&trained),
-    })
-}
-
-fn print_summary(s: &Summary) {
-    println!();
-    println!(
-        "evaluation on {} seeds ({}), {} after {} env steps:",
-        s.seeds.len(),
-        s.scenario,
-        s.policy_version,
-        s.env_steps
-    );
-    println!(
-        "(deterministic policy, mean over episodes; return under {})",
-        s.reward
-    );
-    println!(
-        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "",
-        "avg_flux",
-        "min_flux",
-        "ego_speed",
-        "avg_speed",
-        "speed_std",
-        "speed_tv",
-        "throughput",
-        "travel_t",
-        "delay",
-        "fuel_L",
-        "return"
-    );
-    let (a, b) = (&s.no_control, &s.trained);
-    for (name, m) in [("no control", a), ("trained", b)] {
-        println!(
-            "{:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.3} {:>10.4}",
-            name,
-            m.avg_flux,
-            m.min_flux,
-            m.ego_speed,
-            m.avg_speed,
-            m.speed_std,
-            m.speed_tv,
-            m.throughput,
-            m.travel_time,
-            m.delay,
-            m.fuel,
-            m.episode_return
-        );
-    }
-    let pct = |t: f64, n: f64| {
-        if n.abs() > 1e-12 {
-            format!("{:+.1}%", 100.0 * (t - n) / n.abs())
-        } else {
-            "-".into()
-        }
-    };
-    println!(
-        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "change",
-        pct(b.avg_flux, a.avg_flux),
-        pct(b.min_flux, a.min_flux),
-        pct(b.ego_speed, a.ego_speed),
-        pct(b.avg_speed, a.avg_speed),
-        pct(b.speed_std, a.speed_std),
-        pct(b.speed_tv, a.speed_tv),
-        pct(b.throughput, a.throughput),
-        pct(b.travel_time, a.travel_time),
-        pct(b.delay, a.delay),
-        pct(b.fuel, a.fuel),
-        pct(b.episode_return, a.episode_return)
-    );
+    final_evaluation(feed, scenario, cfg, args, &outcome.weights, outcome.env_steps)
 }

@@ -4,18 +4,24 @@
 //! <run-dir>/config.toml       the resolved run (file, flags and defaults)
 //! <run-dir>/checkpoints/      learner::CheckpointStore
 //! <run-dir>/updates.jsonl     one learner::UpdateReport per update
-//! <run-dir>/status.json       the newest status snapshot (distributed path)
+//! <run-dir>/status.json       the newest status snapshot (both paths)
 //! <run-dir>/metrics.csv, events.out.tfevents.*   the dashboard's run log
 //! <run-dir>/previous/         an earlier run set aside by a fresh start
 //! ```
 //!
 //! Every whole-file write goes through [`write_atomic`] (write a sibling, then rename), so a
 //! reader or a kill never sees half a file.
+//!
+//! Both training paths start a run with [`prepare`], so they keep a run identically: a resume
+//! that cannot resume stops before anything starts, a fresh start sets the earlier run aside,
+//! config.toml is the resolved run.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use learner::{CheckpointError, CheckpointStore, PpoLearner};
+
+use crate::config::RunConfig;
 use serde::Serialize;
 
 /// A file of the run directory that could not be written or read.
@@ -138,4 +144,29 @@ pub fn check_resumable(run_dir: &Path, keep: usize, fresh: bool) -> Result<(), R
         }
         Err(e) => Err(e.into()),
     }
+}
+
+/// Prepares `run_dir` for a run, the same on both paths (`learner train`, `--local` or the
+/// service, and the Python package): creates it; with `resume`, checks that its checkpoints can
+/// be resumed ([`check_resumable`]: an error naming each unreadable one, or with `fresh` the run
+/// set aside); without, sets an earlier run aside ([`set_aside_previous_run`]); then writes
+/// `config.toml` (the resolved run) and opens the checkpoint store. Call it before the run log
+/// (metrics.csv) is opened, so that a fresh run's log starts empty.
+pub fn prepare(
+    run_dir: &Path,
+    cfg: &RunConfig,
+    resume: bool,
+    fresh: bool,
+) -> Result<CheckpointStore, RunDirError> {
+    std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
+    if resume {
+        check_resumable(run_dir, cfg.train.keep_checkpoints, fresh)?;
+    } else {
+        set_aside_previous_run(run_dir)?;
+    }
+    write_atomic(&run_dir.join("config.toml"), cfg.to_toml_string().as_bytes())?;
+    Ok(CheckpointStore::new(
+        run_dir.join("checkpoints"),
+        cfg.train.keep_checkpoints,
+    )?)
 }

@@ -61,13 +61,24 @@ pub fn repo_root() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
-/// The one entry point the `learner` tools load scenarios through, once, before anything
-/// starts: a data scenario (a built-in such as `ngsim-us101`, or a file with a `[data]` table)
+/// The one entry point scenarios are loaded through (the `learner` tools, the Python package),
+/// once, before anything starts: a data scenario (a built-in such as `ngsim-us101`, or a file with a `[data]` table)
 /// is resolved here into a plain sim scenario; any other name or path is `sim::Scenario::load`'s.
 /// Everything downstream (the training loop, the service, the workers) takes the loaded
 /// scenario.
 pub fn load(name_or_path: &str) -> Result<Scenario, ConfigError> {
     resolve_name(name_or_path).unwrap_or_else(|| Scenario::load(name_or_path))
+}
+
+/// The scenario of a run, loaded once: [`load`] of `train.scenario` with the run's reward
+/// applied (`TrainConfig::scenario_for_training`) and pinned into `train`, so the run's
+/// config.toml and every checkpoint's TrainConfig state the whole reward it trains on, including
+/// what the scenario left to defaults. Both training paths and the Python package start here;
+/// `learner::Trainer::new` applies the same reward again, which a pinned config makes a no-op.
+pub fn load_for_run(train: &mut learner::TrainConfig) -> Result<Scenario, ConfigError> {
+    let scenario = train.scenario_for_training(load(&train.scenario)?);
+    train.pin_reward(&scenario.reward());
+    Ok(scenario)
 }
 
 /// A data scenario resolved: `None` unless `name_or_path` is one.

@@ -33,8 +33,9 @@ pub enum PlotError {
     },
 }
 
-/// Registers the embedded font (once); every figure of this crate calls it before drawing.
-pub(crate) fn register_font() {
+/// Registers the embedded font (once); every figure calls it before drawing (this crate's, and
+/// those drawn with plotters elsewhere, such as `learner fit-fd`'s).
+pub fn register_font() {
     REGISTER.call_once(|| {
         // The font is compiled in, so failing to parse it is a build defect, not a user error;
         // plotters then falls back to drawing no text, which keeps the figure usable.
@@ -426,7 +427,7 @@ pub struct Line<'a> {
 }
 
 /// A few distinguishable colours for lines.
-pub(crate) const PALETTE: [RGBColor; 8] = [
+pub const PALETTE: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),

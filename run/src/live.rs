@@ -1,11 +1,12 @@
-//! Feeds the learner's dashboard (crate `dashboard`) from the training service: one
+//! Feeds the learner's dashboard (crate `dashboard`) from the training loop, both paths: one
 //! [`dashboard::UpdateRow`] per update (pushed to the page and appended to the run directory's
 //! metrics.csv and TensorBoard events through [`dashboard::RunLog`]), the workers table and the
-//! rejects refreshed about once a second from the service's [`StatusHandle`], and the newest
+//! rejects refreshed about once a second from the run's [`StatusHandle`], and the newest
 //! evaluation's time-space diagram.
 //!
 //! Both paths report the same `learner::UpdateReport` (the training loop is written once) and
-//! feed it to the same [`UpdateFeed::on_update`]; `learner train --local` has no service, so its
+//! [`crate::observer::RunObserver`] feeds it to the same [`UpdateFeed::on_update`];
+//! `learner train --local` has no service, so its
 //! feed ([`UpdateFeed::in_process`]) shows one worker row, `in-process`, for the collectors.
 //!
 //! A resumed run starts its charts from the run directory's metrics.csv ([`restore_history`]).
@@ -23,8 +24,9 @@ use std::time::{Duration, Instant};
 use dashboard::{EvalRow, LagStats, RunLog, Status, UpdateRow, WorkerRow, unix_now};
 
 use learner::UpdateReport;
-use server::config::{Mode, RunConfig};
-use server::status::{StatusHandle, StatusSnapshot, WorkerState};
+
+use crate::config::{Mode, RunConfig};
+use crate::status::{StatusHandle, StatusSnapshot, WorkerState};
 
 /// Batches over which the mean and max batch lag are taken.
 const LAG_WINDOW: usize = 256;
@@ -245,8 +247,6 @@ pub struct PeriodicEval {
 /// The per-update half of the feed: owns the run log and the lag window.
 pub struct UpdateFeed {
     dash: dashboard::StatusSender,
-    /// The service's status (workers, rejects); `None` for `--local`.
-    service: Option<StatusHandle>,
     /// Environments of the in-process worker row (`--local`).
     local_envs: usize,
     /// Batches this feed has recorded (the in-process worker's).
@@ -265,14 +265,21 @@ pub struct UpdateFeed {
 }
 
 impl UpdateFeed {
-    /// A feed into `dash`; `log` records every row (metrics.csv, TensorBoard).
+    /// A feed into `dash` for the service (its workers come with every update's status);
+    /// `log` records every row (metrics.csv, TensorBoard).
     pub fn new(
         dash: dashboard::StatusSender,
-        service: StatusHandle,
         log: Option<RunLog>,
         periodic: Option<PeriodicEval>,
     ) -> Self {
-        UpdateFeed::with(dash, Some(service), 0, log, periodic)
+        UpdateFeed::with(dash, 0, log, periodic)
+    }
+
+    /// A feed that shows nothing and records nothing but the periodic evaluations' files: for a
+    /// run without a dashboard or run log (tests, library callers).
+    pub fn detached() -> Self {
+        let (dash, _) = dashboard::channel(Status::default());
+        UpdateFeed::with(dash, 0, None, None)
     }
 
     /// A feed for `learner train --local` (no service: the worker table is the one
@@ -283,12 +290,11 @@ impl UpdateFeed {
         envs: usize,
         periodic: Option<PeriodicEval>,
     ) -> Self {
-        UpdateFeed::with(dash, None, envs, log, periodic)
+        UpdateFeed::with(dash, envs, log, periodic)
     }
 
     fn with(
         dash: dashboard::StatusSender,
-        service: Option<StatusHandle>,
         local_envs: usize,
         log: Option<RunLog>,
         periodic: Option<PeriodicEval>,
@@ -296,7 +302,6 @@ impl UpdateFeed {
         let (evals_tx, evals_rx) = mpsc::channel();
         UpdateFeed {
             dash,
-            service,
             local_envs,
             updates_here: 0,
             log,
@@ -396,7 +401,9 @@ impl UpdateFeed {
     }
 
     /// Records one update: a metrics.csv row, TensorBoard scalars, a point on every chart.
-    pub fn on_update(&mut self, r: &UpdateReport) {
+    /// `service` is the service's status after the update (workers, rejects); `None` in
+    /// process, where the worker table is the one `in-process` row.
+    pub fn on_update(&mut self, r: &UpdateReport, service: Option<&StatusSnapshot>) {
         let steps_here: u64 = r.batches.iter().map(|b| b.env_steps).sum();
         let interval = match self.prev_elapsed {
             Some(prev) => r.elapsed_secs - prev,
@@ -441,7 +448,6 @@ impl UpdateFeed {
             },
             max: self.lags.iter().copied().max().unwrap_or(0),
         };
-        let snapshot = self.service.as_ref().map(StatusHandle::snapshot);
         self.updates_here += r.batches.len() as u64;
         let local_worker = in_process_worker(
             self.local_envs,
@@ -451,7 +457,7 @@ impl UpdateFeed {
         );
         self.dash.send_modify(|s| {
             let s = Arc::make_mut(s);
-            match &snapshot {
+            match service {
                 Some(snapshot) => apply_snapshot(s, snapshot),
                 None => {
                     s.snapshot_unix = unix_now();
@@ -501,7 +507,7 @@ pub fn evaluate_for_dashboard(
     let record = sim::run_episode(scenario, seed, &mut controller)?;
     let out = run_dir.join("eval");
     let name = format!("policy v{}", weights.version);
-    crate::simulate::write_outputs(&out, scenario, &record, seed, &name)?;
+    crate::render::write_outputs(&out, scenario, &record, seed, &name)?;
     let png_path = out.join("time_space.png");
     let png =
         std::fs::read(&png_path).map_err(|e| anyhow::anyhow!("{}: {e}", png_path.display()))?;
@@ -521,6 +527,76 @@ pub fn evaluate_for_dashboard(
         fuel: e.fuel,
     };
     Ok((row, png))
+}
+
+/// Binds the dashboard's listener, or fails naming the address and the flags.
+pub async fn bind_dashboard(addr: &str) -> Result<tokio::net::TcpListener, crate::UsageError> {
+    let parsed: std::net::SocketAddr = addr.parse().map_err(|e| {
+        crate::UsageError(format!(
+            "--dashboard {addr}: {e} (expected HOST:PORT, e.g. 127.0.0.1:8080)"
+        ))
+    })?;
+    tokio::net::TcpListener::bind(parsed).await.map_err(|e| {
+        crate::UsageError(format!(
+            "cannot serve the dashboard on {parsed}: {e} (is another learner running? choose another address with --dashboard ADDR, e.g. --dashboard 127.0.0.1:0, or turn it off with --no-dashboard)"
+        ))
+    })
+}
+
+/// Serves the dashboard on `listener` until `stop` is raised: writes `<run_dir>/dashboard.addr`,
+/// prints `dashboard on http://HOST:PORT/` and logs it. Must be called within a Tokio runtime.
+pub fn start_dashboard(
+    listener: tokio::net::TcpListener,
+    run_dir: &Path,
+    rx: dashboard::StatusReceiver,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> std::io::Result<tokio::task::JoinHandle<std::io::Result<()>>> {
+    use std::io::Write as _;
+    let dash_bound = listener.local_addr()?;
+    let path = run_dir.join("dashboard.addr");
+    std::fs::write(&path, dash_bound.to_string())
+        .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+    let host = if dash_bound.ip().is_unspecified() {
+        "127.0.0.1".to_string()
+    } else {
+        dash_bound.ip().to_string()
+    };
+    println!("dashboard on http://{host}:{}/", dash_bound.port());
+    let _ = std::io::stdout().flush();
+    tracing::info!(addr = %dash_bound, url = %format!("http://{host}:{}/", dash_bound.port()), "dashboard");
+    Ok(tokio::spawn(dashboard::serve(listener, rx, async move {
+        let _ = stop.wait_for(|s| *s).await;
+    })))
+}
+
+/// Waits (at most 5 s) for the dashboard server to drain after its stop was raised.
+pub async fn stop_dashboard(task: tokio::task::JoinHandle<std::io::Result<()>>) {
+    match tokio::time::timeout(Duration::from_secs(5), task).await {
+        Ok(Ok(Ok(()))) => {}
+        Ok(Ok(Err(e))) => tracing::warn!(error = %e, "the dashboard server failed"),
+        Ok(Err(e)) => tracing::warn!(error = %e, "the dashboard task panicked"),
+        Err(_) => tracing::warn!("the dashboard did not drain within 5 s"),
+    }
+}
+
+/// The final policy's evaluation episode on the dashboard (its time-space diagram, `eval/*` in
+/// TensorBoard), both training paths. A failure is logged, not fatal: summary.json follows.
+pub fn final_dashboard_eval(
+    feed: &mut UpdateFeed,
+    scenario: &sim::Scenario,
+    weights: &learner::PolicyWeights,
+    seed: u64,
+    env_steps: u64,
+    run_dir: &Path,
+) {
+    match evaluate_for_dashboard(scenario, weights, seed, env_steps, run_dir) {
+        Ok((row, png)) => {
+            let version = row.version;
+            feed.on_eval(row, Some(png));
+            tracing::info!(version, "evaluation diagram on the dashboard");
+        }
+        Err(e) => tracing::warn!(error = %e, "the dashboard's evaluation episode failed"),
+    }
 }
 
 #[cfg(test)]
@@ -578,7 +654,7 @@ mod tests {
         let (dash, rx) = dashboard::channel(Status::default());
         let mut feed = UpdateFeed::in_process(dash, None, 4, None);
         let mut r = report(7, 700);
-        feed.on_update(&r);
+        feed.on_update(&r, None);
         let row = *rx.borrow().last_update().unwrap();
         assert_eq!((row.version, row.env_steps, row.mean_lag), (7, 700, 0.0));
         for x in [row.mean_return, row.min_flux, row.avg_speed, row.speed_tv] {
@@ -593,7 +669,7 @@ mod tests {
             speed_tv: 0.85,
             ..Default::default()
         };
-        feed.on_update(&r);
+        feed.on_update(&r, None);
         let row = *rx.borrow().last_update().unwrap();
         assert_eq!(
             (row.mean_return, row.min_flux, row.avg_speed, row.speed_tv),

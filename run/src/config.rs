@@ -1,5 +1,6 @@
-//! Configuration of the learner service: the training run ([`TrainConfig`], shared with the
-//! single-process path) plus the distributed settings of a `[distributed]` table.
+//! The run file: the training run ([`TrainConfig`], the same on both paths) plus the
+//! distributed settings of a `[distributed]` table (read by the service; `--local` takes
+//! `max_updates` and `max_failed_updates` from it too).
 //!
 //! A `--config` file is a `TrainConfig` TOML that may carry one extra `[distributed]` table:
 //!
@@ -17,8 +18,12 @@ use std::time::Duration;
 use learner::TrainConfig;
 use serde::{Deserialize, Serialize};
 
+/// The default `max_message_bytes`: the protocol's limit, `proto::DEFAULT_MAX_MESSAGE_BYTES`
+/// (64 MiB; this crate knows nothing of the wire, a test of the service checks the two agree).
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
 /// How the learner turns batches into updates.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Synchronous on-policy PPO: every worker collects one batch with version k, the learner
@@ -28,6 +33,37 @@ pub enum Mode {
     /// Asynchronous: workers collect back to back; the learner updates whenever it holds
     /// `batches_per_update` batches no older than `max_policy_lag` versions.
     Async,
+}
+
+impl Mode {
+    /// The names `--mode` and the run file accept.
+    pub const NAMES: [&'static str; 2] = ["sync", "async"];
+
+    /// The name of the mode (`sync`, `async`), as the run file spells it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Sync => "sync",
+            Mode::Async => "async",
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Mode, String> {
+        match s {
+            "sync" => Ok(Mode::Sync),
+            "async" => Ok(Mode::Async),
+            _ => Err(format!("`{s}`: expected sync or async")),
+        }
+    }
 }
 
 /// The `[distributed]` table: settings that only the networked path has.
@@ -77,7 +113,7 @@ impl Default for DistributedConfig {
             min_workers: None,
             heartbeat_secs: 5,
             worker_timeout_secs: 30.0,
-            max_message_bytes: proto::DEFAULT_MAX_MESSAGE_BYTES,
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             max_updates: 0,
             max_workers: 256,
             max_failed_updates: 5,
@@ -203,7 +239,7 @@ impl DistributedConfig {
 }
 
 /// The text of `server/default-run.toml`, the run of `learner train` with no `--config`.
-pub const DEFAULT_RUN: &str = include_str!("../default-run.toml");
+pub const DEFAULT_RUN: &str = include_str!("../../server/default-run.toml");
 
 /// A training run file: TrainConfig fields at the top level plus an optional `[distributed]`.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -286,7 +322,7 @@ mod tests {
     #[test]
     fn the_shipped_run_files_are_valid() {
         let lwr = RunConfig::from_toml_str(
-            include_str!("../lwr-min-flux.toml"),
+            include_str!("../../server/lwr-min-flux.toml"),
             "server/lwr-min-flux.toml",
         )
         .unwrap();
@@ -294,7 +330,7 @@ mod tests {
         assert_eq!(lwr.train.reward_weights, Some([1.0, 0.0, 0.0]));
         lwr.train.validate().unwrap();
         let paper = RunConfig::from_toml_str(
-            include_str!("../paper-ring-stopgo.toml"),
+            include_str!("../../server/paper-ring-stopgo.toml"),
             "server/paper-ring-stopgo.toml",
         )
         .unwrap();
