@@ -8,10 +8,16 @@
 //! Episodes end only by the time limit (`truncated = true, terminated = false`): the road has no
 //! terminal state, and the value should be bootstrapped at a truncation.
 
-use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
-use crate::scenario::{Config, Scenario};
-use crate::solver::{self, Batch, EnvMut};
-use crate::vehicles::{self, Vehicles};
+use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
+use crate::metrics::measure::{self, Field, StepInputs};
+use crate::metrics::observe::observe;
+use crate::metrics::step::StepMetrics;
+use crate::scenario::config::Config;
+use crate::scenario::validated::Scenario;
+use crate::solver;
+use crate::state::{Batch, EnvMut};
+use crate::vehicles::curve::State;
+use crate::vehicles::labels::Vehicles;
 
 /// An action that cannot be applied.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -89,16 +95,16 @@ pub(crate) fn control_step(
     let count = |s: &EnvMut<'_>| m0 + (*s.mass_in - in0) - (*s.mass_out - out0) + *s.queue;
     let mut n_prev = count(s);
     let mut vehicle_time = 0.0;
-    veh.begin_step(cfg, &vehicles::State::of(s));
+    veh.begin_step(cfg, &State::of(s));
     for i in 1..=cfg.substeps {
         solver::substep(cfg, s);
         let n_now = count(s);
         vehicle_time += 0.5 * cfg.dt * (n_prev + n_now);
         n_prev = n_now;
-        veh.after_substep_in(cfg, &vehicles::State::of(s), i);
+        veh.after_substep_in(cfg, &State::of(s), i);
         hook(cfg, s);
     }
-    let per_vehicle = veh.end_step(cfg, &vehicles::State::of(s));
+    let per_vehicle = veh.end_step(cfg, &State::of(s));
     let cdt = cfg.control_dt;
     let na = cfg.avs.len();
     let mut ego = 0.0;
@@ -109,7 +115,7 @@ pub(crate) fn control_step(
         ego += v / v_max;
     }
     let veh_unit = cfg.fd.rho_max * cfg.length;
-    let inputs = metrics::StepInputs {
+    let inputs = StepInputs {
         ego: if na > 0 { Some(ego / na as f64) } else { None },
         throughput: (*s.mass_out - out0) / cdt / (v_max * cfg.fd.rho_max),
         vehicle_count: vehicle_time / cdt / veh_unit,
@@ -117,13 +123,13 @@ pub(crate) fn control_step(
         vehicles: per_vehicle,
     };
     solver::speed_field(cfg, s.rho, s.cap, s.y, s.vel_new);
-    let field = metrics::Field {
+    let field = Field {
         rho: s.rho,
         inv_rho_max: 1.0 / cfg.fd.rho_max,
         v: s.vel_new,
         v_prev: s.vel,
     };
-    let m = metrics::measure(cfg, &field, &inputs);
+    let m = measure::measure(cfg, &field, &inputs);
     s.vel.copy_from_slice(s.vel_new);
     m
 }
@@ -205,15 +211,6 @@ impl Simulation {
         self.batch.y.iter().sum::<f64>() * self.scenario.config().dx
     }
 
-    /// Capacity factor of each cell at the current time (all 1 without capacity zones).
-    pub fn capacity_factors(&self) -> Vec<f64> {
-        if self.batch.cap.is_empty() {
-            vec![1.0; self.scenario.cells()]
-        } else {
-            self.batch.cap.clone()
-        }
-    }
-
     /// AV positions (on a ring: unwrapped, i.e. they keep growing past L).
     pub fn av_positions(&self) -> &[f64] {
         &self.batch.av_y
@@ -238,7 +235,7 @@ impl Simulation {
     pub fn observation(&self) -> Vec<f32> {
         let cfg = self.scenario.config();
         let mut out = vec![0.0; self.scenario.obs_dim()];
-        metrics::observe(
+        observe(
             cfg,
             &self.batch.rho,
             &self.batch.av_y,
@@ -286,9 +283,9 @@ impl Simulation {
 
     /// The state the vehicle labels read ([`Vehicles::on_simulation`]).
     #[inline]
-    pub(crate) fn label_state(&self) -> vehicles::State<'_> {
+    pub(crate) fn label_state(&self) -> State<'_> {
         let b = &self.batch;
-        vehicles::State {
+        State {
             rho: &b.rho,
             av_y: &b.av_y,
             av_ahead: &b.av_ahead,
@@ -346,10 +343,10 @@ impl Env {
         let cfg = self.scenario.config();
         let s = &mut self.batch.env(cfg, 0);
         solver::reset(cfg, s, seed);
-        self.vehicles.reset(cfg, &vehicles::State::of(s));
+        self.vehicles.reset(cfg, &State::of(s));
         self.acc = EpisodeAcc::default();
         self.steps = 0;
-        metrics::observe(
+        observe(
             cfg,
             &self.batch.rho,
             &self.batch.av_y,
@@ -385,7 +382,7 @@ impl Env {
         let reward = m.reward(&cfg.reward);
         self.acc.add(&m, reward);
         self.steps += 1;
-        metrics::observe(
+        observe(
             cfg,
             &self.batch.rho,
             &self.batch.av_y,
@@ -482,5 +479,38 @@ impl Env {
     /// Action length (one per AV).
     pub fn act_dim(&self) -> usize {
         self.scenario.act_dim()
+    }
+}
+
+/// Driving the vehicle labels of a raw [`Simulation`] by hand.
+impl Vehicles {
+    /// Labels for a raw [`Simulation`] stepped by hand, started on its current state as an
+    /// episode's reset would. Drive them like [`crate::Env`] does: per control step,
+    /// [`Vehicles::begin_control_step`], then after each of the scenario's
+    /// [`crate::Scenario::substeps`] calls of [`Simulation::substep`]
+    /// [`Vehicles::after_substep`] with its 1-based index, then [`Vehicles::end_control_step`].
+    pub fn on_simulation(sim: &Simulation) -> Vehicles {
+        let cfg = sim.scenario().config();
+        let mut v = Vehicles::new(cfg);
+        v.reset(cfg, &sim.label_state());
+        v
+    }
+
+    /// Before the first PDE step of a control step of `sim`.
+    pub fn begin_control_step(&mut self, sim: &Simulation) {
+        self.begin_step(sim.scenario().config(), &sim.label_state());
+    }
+
+    /// After PDE step `substep` (1-based) of a control step of `sim`.
+    pub fn after_substep(&mut self, sim: &Simulation, substep: usize) {
+        self.after_substep_in(sim.scenario().config(), &sim.label_state(), substep);
+    }
+
+    /// After the last PDE step of a control step of `sim`: every label's speed and
+    /// acceleration; returns the standard deviation of speed across vehicles, / V_max (the
+    /// step's `speed_std`).
+    pub fn end_control_step(&mut self, sim: &Simulation) -> f64 {
+        self.end_step(sim.scenario().config(), &sim.label_state())
+            .speed_std
     }
 }

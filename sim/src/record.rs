@@ -2,10 +2,12 @@
 //! every vehicle's trajectory (the labels of [`crate::vehicles`]).
 
 use crate::env::{ActionError, Env};
-use crate::metrics::EpisodeSummary;
-use crate::scenario::{Config, Scenario};
-use crate::solver::EnvMut;
-use crate::vehicles::{Lattice, Snapshot, State};
+use crate::metrics::episode::EpisodeSummary;
+use crate::scenario::config::Config;
+use crate::scenario::validated::Scenario;
+use crate::state::EnvMut;
+use crate::vehicles::curve::State;
+use crate::vehicles::lattice::{Lattice, Snapshot};
 
 /// One AV sample of an [`EpisodeRecord`].
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,6 +1,6 @@
 //! [`VecEnv`]: many environments of one scenario, stepped together, with auto-reset.
 //!
-//! All state is struct-of-arrays (see [`crate::solver::Batch`]) and every output buffer
+//! All state is struct-of-arrays (see [`crate::state::Batch`]) and every output buffer
 //! (`obs`, `final_obs`, `rewards`, `terminated`, `truncated`, `finished`) is allocated once in
 //! [`VecEnv::new`]; [`VecEnv::step`] allocates nothing (tested with a counting allocator).
 //!
@@ -8,10 +8,14 @@
 //! `VecEnv` built with the same seed and fed the same actions is bit-identical.
 
 use crate::env::{self, ActionError};
-use crate::metrics::{self, EpisodeAcc, EpisodeSummary, StepMetrics};
-use crate::scenario::Scenario;
-use crate::solver::{self, Batch};
-use crate::vehicles::{self, Vehicles};
+use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
+use crate::metrics::observe::observe;
+use crate::metrics::step::StepMetrics;
+use crate::scenario::validated::Scenario;
+use crate::solver;
+use crate::state::Batch;
+use crate::vehicles::curve::State;
+use crate::vehicles::labels::Vehicles;
 
 /// The golden-ratio increment of SplitMix64 (Steele, Lea & Flood, "Fast splittable
 /// pseudorandom number generators", OOPSLA 2014).
@@ -104,8 +108,8 @@ impl VecEnv {
         let seed = episode_seed(self.seed, e, self.episode[e]);
         let mut s = self.batch.env(cfg, e);
         solver::reset(cfg, &mut s, seed);
-        self.vehicles[e].reset(cfg, &vehicles::State::of(&s));
-        metrics::observe(
+        self.vehicles[e].reset(cfg, &State::of(&s));
+        observe(
             cfg,
             s.rho,
             s.av_y,
@@ -188,7 +192,7 @@ impl VecEnv {
             self.steps[e] += 1;
             self.terminated[e] = false;
             let obs = &mut self.obs[e * od..(e + 1) * od];
-            metrics::observe(cfg, s.rho, s.av_y, s.av_speed, obs);
+            observe(cfg, s.rho, s.av_y, s.av_speed, obs);
             if self.steps[e] >= cfg.episode_steps {
                 self.truncated[e] = true;
                 self.final_obs[e * od..(e + 1) * od].copy_from_slice(obs);

@@ -16,8 +16,8 @@
 //! - [`scheme`]: the state layout, [`step`] (Godunov / MUSCL-RK2, exact relaxation, AVs),
 //!   boundaries, CFL.
 //! - [`noise`]: the seeded persistent forcing of the relaxation target.
-//! - `road`: the model as a scenario's road (the `[model]` configuration, per-env noise state,
-//!   demand boundary with the entrance queue), what `Env` and `VecEnv` step.
+//! - `road`: the model as a scenario's road (reset, demand boundary with the entrance queue,
+//!   the substep), what `Env` and `VecEnv` step; `state`: its per-env state (the noise).
 //! - [`lwr`]: a Godunov solver of rho_t + Q(rho)_x = 0, the relaxation limit (test reference).
 
 pub mod bottleneck;
@@ -27,6 +27,7 @@ pub mod params;
 pub mod riemann;
 pub(crate) mod road;
 pub mod scheme;
+pub(crate) mod state;
 
 pub use params::{ArzError, ArzParams, ArzSpec, Band};
 pub use riemann::Prim;

@@ -1,7 +1,7 @@
-//! The ARZ model as the road of a scenario: the validated `[model]` configuration
-//! ([`ArzModel`]), the per-environment state the LWR path does not have (the noise field and its
-//! RNG; y = rho w itself lives in the batch beside rho), and the PDE substep that
-//! `solver::substep` dispatches to for `[model] kind = "arz"`.
+//! The ARZ model as the road of a scenario: the reset of the per-environment state the LWR path
+//! does not have (`super::state`: the noise field and its RNG; y = rho w itself lives in the
+//! batch beside rho; the validated `[model]` configuration is `crate::scenario::config::ArzModel`),
+//! and the PDE substep that `solver::substep` dispatches to for `[model] kind = "arz"`.
 //!
 //! Boundaries: a ring is periodic; an open road has a free outflow downstream (the ghost copies
 //! the last cell) and upstream either a transparent end (the ghost copies the first cell) or,
@@ -16,89 +16,14 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::noise::{NoiseSpec, PersistentNoise};
 use super::params::ArzParams;
 use super::riemann::{Prim, speed};
-use super::scheme::{self, Av, Boundary, Ghost, Grid, Order, Scratch};
-use crate::scenario::Config;
-
-/// `[model] kind = "arz"`, validated.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct ArzModel {
-    /// The model's parameters (beta, tau, the equilibrium diagram, CFL).
-    pub params: ArzParams,
-    /// Spatial order of the scheme.
-    pub order: Order,
-    /// The persistent forcing of the relaxation target, if any.
-    pub noise: Option<NoiseSpec>,
-}
-
-/// ARZ state of a batch of environments beyond `rho` and `y`.
-#[derive(Clone, Debug)]
-pub(crate) struct ArzBatch {
-    /// `[env]` the noise field (empty without `[model.noise]`).
-    pub noise: Vec<PersistentNoise>,
-    /// `[env]` the noise's RNG, reseeded from the episode seed at every reset.
-    pub rng: Vec<ChaCha8Rng>,
-    /// Scratch of the scheme, shared by the envs (they are stepped one after the other).
-    pub scratch: Scratch,
-    /// Scratch: the AVs of the env being stepped.
-    pub avs: Vec<Av>,
-}
-
-/// One environment's view of an [`ArzBatch`].
-pub(crate) struct ArzEnvMut<'a> {
-    pub noise: Option<&'a mut PersistentNoise>,
-    pub rng: &'a mut ChaCha8Rng,
-    pub scratch: &'a mut Scratch,
-    pub avs: &'a mut Vec<Av>,
-}
+use super::scheme::{self, Av, Boundary, Ghost, Grid};
+use super::state::ArzEnvMut;
+use crate::scenario::config::{ArzModel, Config, cell_of};
 
 /// Stream of the noise RNG, so that the noise never shares draws with the road's initial data.
 const NOISE_STREAM: u64 = 0x6e6f_6973_6521_a22a;
-
-impl ArzBatch {
-    /// Buffers for `n` environments of `cfg` (all allocated once).
-    pub fn new(cfg: &Config, m: &ArzModel, n: usize) -> ArzBatch {
-        let mut seed_rng = ChaCha8Rng::seed_from_u64(0);
-        ArzBatch {
-            noise: match m.noise {
-                None => Vec::new(),
-                Some(spec) => (0..n)
-                    .map(|_| PersistentNoise::new(spec, cfg.cells, cfg.length, &mut seed_rng))
-                    .collect(),
-            },
-            rng: (0..n).map(|_| ChaCha8Rng::seed_from_u64(0)).collect(),
-            scratch: Scratch::new(cfg.cells, cfg.avs.len()),
-            avs: Vec::with_capacity(cfg.avs.len()),
-        }
-    }
-
-    /// Heap bytes held (for the memory benchmark).
-    pub fn heap_bytes(&self, cells: usize) -> usize {
-        let f = std::mem::size_of::<f64>();
-        // The noise: basis, field, coefficients.
-        let noise: usize = self
-            .noise
-            .iter()
-            .map(|n| (2 * n.spec().modes * (cells + 1) + cells) * f)
-            .sum();
-        noise
-            + self.rng.capacity() * std::mem::size_of::<ChaCha8Rng>()
-            + self.scratch.heap_bytes()
-            + self.avs.capacity() * std::mem::size_of::<Av>()
-    }
-
-    /// The view of environment `e`.
-    pub fn env(&mut self, e: usize) -> ArzEnvMut<'_> {
-        ArzEnvMut {
-            noise: self.noise.get_mut(e),
-            rng: &mut self.rng[e],
-            scratch: &mut self.scratch,
-            avs: &mut self.avs,
-        }
-    }
-}
 
 /// Starts an episode: y at equilibrium speed (v = V_eq(rho), so y = rho (V_eq(rho) + p(rho))),
 /// the noise reseeded from `seed` (its own stream) and drawn from its stationary law.
@@ -144,7 +69,7 @@ pub(crate) fn cell_speed(m: &ArzModel, rho: f64, y: f64) -> f64 {
 /// The speed just downstream of position `x` (the next cell; on an open road the ghost copies
 /// the last cell), which bounds the AV's speed.
 pub(crate) fn downstream_speed(cfg: &Config, m: &ArzModel, rho: &[f64], y: &[f64], x: f64) -> f64 {
-    let k = crate::solver::cell_of(cfg, x);
+    let k = cell_of(cfg, x);
     let j = if k + 1 < cfg.cells {
         k + 1
     } else if cfg.ring {

@@ -7,6 +7,7 @@
 //! - [`flux`]: the Greenshields diagram, demand/supply, capacity scaling, the AV constraint
 //!   (F_alpha, rho_check, rho_hat).
 //! - [`riemann`]: exact Riemann solvers, classical and constrained by an AV (the test reference).
+//! - `speed`: the LWR speed field v_j = V_max (1 - rho_j / (c_j rho_max)) of a state.
 //! - `step`: the PDE step of one environment, Godunov (supply/demand) with capacity zones and the
 //!   AV's cell cut at the AV ([`crate::avcell`]: the constrained flux through the cut).
 //!
@@ -15,4 +16,5 @@
 
 pub mod flux;
 pub mod riemann;
+pub(crate) mod speed;
 pub(crate) mod step;

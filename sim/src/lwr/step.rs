@@ -1,6 +1,6 @@
 //! The LWR step: Godunov (supply/demand) with a space/time capacity profile, and each AV as a
 //! cut in its cell ([`crate::avcell`]). [`substep`] advances one
-//! environment (the state of [`crate::solver::Batch`], through an [`EnvMut`] view) by one PDE time
+//! environment (the state of [`crate::state::Batch`], through an [`EnvMut`] view) by one PDE time
 //! step and allocates nothing.
 //!
 //! Per time step (dt fixed by the validated configuration, V_max dt / dx <= cfl < 1):
@@ -22,8 +22,8 @@
 
 use super::flux::Greenshields;
 use crate::avcell::{self, AvIn, AvRoad, Geometry, U};
-use crate::scenario::Config;
-use crate::solver::{EnvMut, cell_of, update_capacity};
+use crate::scenario::config::{Config, cell_of};
+use crate::state::{EnvMut, update_capacity};
 
 /// rho_{m+1}: the density of the cell downstream of the one containing `y` (the ghost cell copies
 /// the last cell on an open road).

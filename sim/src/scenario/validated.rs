@@ -1,0 +1,304 @@
+//! [`Scenario`]: a validated scenario, the raw file it was read from (for round trips) and its
+//! runtime configuration, with the variants a caller derives from it and what it tells about
+//! itself.
+
+use std::sync::Arc;
+
+use crate::arz::params::ArzParams;
+use crate::metrics::observation::ObsFrame;
+use crate::metrics::reward::RewardSpec;
+use crate::metrics::units::Physical;
+use crate::scenario::config::{Config, Model};
+use crate::scenario::error::ConfigError;
+use crate::scenario::schema::{ModelKind, RawControl, RawScenario};
+use crate::scenario::validate::validate;
+
+/// A validated scenario (cheap to clone: the configuration is shared).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    raw: RawScenario,
+    origin: String,
+    cfg: Arc<Config>,
+}
+
+impl Scenario {
+    pub(super) fn from_raw(raw: RawScenario, origin: &str) -> Result<Scenario, ConfigError> {
+        let cfg = validate(&raw, origin)?;
+        Ok(Scenario {
+            raw,
+            origin: origin.to_string(),
+            cfg: Arc::new(cfg),
+        })
+    }
+
+    /// Serializes the scenario; [`Scenario::from_toml_str`] reads it back to an equal scenario.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(&self.raw).unwrap_or_else(|e| format!("# cannot serialize scenario: {e}\n"))
+    }
+
+    /// The scenario's name.
+    pub fn name(&self) -> &str {
+        &self.cfg.name
+    }
+
+    /// Where it was read from (a path or `scenarios/<name>.toml (built-in)`).
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// Number of AVs.
+    pub fn n_avs(&self) -> usize {
+        self.cfg.avs.len()
+    }
+
+    /// The same road, initial data and time settings, without any AV (the `--no-av` case).
+    pub fn without_avs(&self) -> Scenario {
+        let mut raw = self.raw.clone();
+        raw.av.clear();
+        self.rebuilt(raw)
+    }
+
+    /// The same scenario with reward weights [w1, w2, w3].
+    pub fn with_reward_weights(&self, w: [f64; 3]) -> Scenario {
+        let mut raw = self.raw.clone();
+        raw.control
+            .get_or_insert_with(RawControl::default)
+            .reward_weights = Some(w);
+        self.rebuilt(raw)
+    }
+
+    /// The same scenario with the whole reward `spec` (weights, deviation form, delay and fuel
+    /// weights).
+    pub fn with_reward(&self, spec: &RewardSpec) -> Scenario {
+        let mut raw = self.raw.clone();
+        let ctl = raw.control.get_or_insert_with(RawControl::default);
+        ctl.reward_weights = Some(spec.weights);
+        ctl.deviation = Some(spec.deviation);
+        ctl.delay_weight = (spec.delay != 0.0).then_some(spec.delay);
+        ctl.fuel_weight = (spec.fuel != 0.0).then_some(spec.fuel);
+        self.rebuilt(raw)
+    }
+
+    fn rebuilt(&self, raw: RawScenario) -> Scenario {
+        match validate(&raw, &self.origin) {
+            Ok(cfg) => Scenario {
+                raw,
+                origin: self.origin.clone(),
+                cfg: Arc::new(cfg),
+            },
+            // Removing AVs or changing finite weights cannot invalidate a valid scenario; a
+            // non-finite weight keeps the previous configuration.
+            Err(_) => self.clone(),
+        }
+    }
+
+    /// Observation length of one env: sensor bins + 2 per AV.
+    pub fn obs_dim(&self) -> usize {
+        self.cfg.sensors + 2 * self.cfg.avs.len()
+    }
+
+    /// Action length of one env: one desired speed per AV.
+    pub fn act_dim(&self) -> usize {
+        self.cfg.avs.len()
+    }
+
+    /// Free-flow speed V_max in the scenario's units.
+    pub fn v_max(&self) -> f64 {
+        self.cfg.fd.v_max
+    }
+
+    /// Jam density rho_max in the scenario's units.
+    pub fn rho_max(&self) -> f64 {
+        self.cfg.fd.rho_max
+    }
+
+    /// Road length.
+    pub fn length(&self) -> f64 {
+        self.cfg.length
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.cfg.cells
+    }
+
+    /// True on a ring road.
+    pub fn is_ring(&self) -> bool {
+        self.cfg.ring
+    }
+
+    /// Each AV's configured desired speed as a fraction of V_max (the "no policy" action).
+    pub fn av_speeds(&self) -> Vec<f64> {
+        self.cfg
+            .avs
+            .iter()
+            .map(|a| a.speed / self.cfg.fd.v_max)
+            .collect()
+    }
+
+    /// Reward weights [w1, w2, w3].
+    pub fn reward_weights(&self) -> [f64; 3] {
+        self.cfg.weights
+    }
+
+    /// The whole reward: weights, deviation form, delay and fuel weights.
+    pub fn reward(&self) -> RewardSpec {
+        self.cfg.reward
+    }
+
+    /// SI scales of the scenario's units (used by the fuel model).
+    pub fn physical(&self) -> Physical {
+        self.cfg.physical
+    }
+
+    /// True on an open road whose upstream boundary is a demand (`[inflow]`), i.e. with an
+    /// entrance queue.
+    pub fn has_entrance_queue(&self) -> bool {
+        !self.cfg.ring && self.cfg.inflow.is_some()
+    }
+
+    /// `[vehicles] count`, validated: M, the number of vehicle labels (ring: over the road's
+    /// mass; open road: over the nominal initial road's, see `sim::vehicles`).
+    pub fn vehicle_count(&self) -> usize {
+        self.cfg.vehicles.count
+    }
+
+    /// `[vehicles] speed_interval`, validated: h, the interval a vehicle's speed is measured
+    /// over, a whole number of PDE steps (scenario time units).
+    pub fn speed_interval(&self) -> f64 {
+        self.cfg.vehicles.speed_steps as f64 * self.cfg.dt
+    }
+
+    /// Control steps per episode (the time limit).
+    pub fn episode_steps(&self) -> u32 {
+        self.cfg.episode_steps
+    }
+
+    /// Simulated time per control step.
+    pub fn control_interval(&self) -> f64 {
+        self.cfg.control_dt
+    }
+
+    /// PDE substeps per control step.
+    pub fn substeps(&self) -> usize {
+        self.cfg.substeps
+    }
+
+    /// PDE time step.
+    pub fn dt(&self) -> f64 {
+        self.cfg.dt
+    }
+
+    /// Simulated episode length (`episode_steps * control_interval`).
+    pub fn horizon(&self) -> f64 {
+        self.cfg.horizon
+    }
+
+    /// Number of observation sensor bins.
+    pub fn sensors(&self) -> usize {
+        self.cfg.sensors
+    }
+
+    /// PDE steps simulated at every reset before the episode starts (`[time] warmup` / dt).
+    pub fn warmup_steps(&self) -> usize {
+        self.cfg.warmup_steps
+    }
+
+    /// The frame the observation's density bins are measured in (`[control] frame`).
+    pub fn obs_frame(&self) -> ObsFrame {
+        self.cfg.frame
+    }
+
+    /// The equilibrium speed of a uniform road at density `rho` (both normalized: rho / rho_max
+    /// in [0, 1], speed / V_max): the Greenshields speed 1 - rho for LWR. This is the speed
+    /// the FollowerStopper baseline commands.
+    pub fn equilibrium_speed(&self, rho: f64) -> f64 {
+        let r = rho.clamp(0.0, 1.0);
+        match &self.cfg.model {
+            Model::Lwr => 1.0 - r,
+            Model::Arz(m) => m.params.v_eq(r * m.params.rho_max) / m.params.v_max,
+        }
+        .clamp(0.0, 1.0)
+    }
+
+    /// The traffic model: `[model] kind`.
+    pub fn model_kind(&self) -> ModelKind {
+        match self.cfg.model {
+            Model::Lwr => ModelKind::Lwr,
+            Model::Arz(_) => ModelKind::Arz,
+        }
+    }
+
+    /// The validated ARZ parameters, for an ARZ scenario.
+    pub fn arz_params(&self) -> Option<&ArzParams> {
+        match &self.cfg.model {
+            Model::Lwr => None,
+            Model::Arz(m) => Some(&m.params),
+        }
+    }
+
+    pub(crate) fn config(&self) -> &Config {
+        &self.cfg
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load_and_round_trip() {
+        for name in Scenario::builtin_names() {
+            let s = Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(s.name(), *name);
+            let back = Scenario::from_toml_str(&s.to_toml_string(), "round-trip").unwrap();
+            assert_eq!(back.cfg, s.cfg, "{name}");
+        }
+        assert_eq!(Scenario::builtin_names()[0], "shockwave");
+    }
+
+    /// `[vehicles]` defaults: about the vehicles on the road at reset, h the whole PDE steps
+    /// nearest 0.3 s, and on open roads buffers for every label that can be live at once.
+    #[test]
+    fn vehicle_label_defaults_of_the_builtins() {
+        for name in Scenario::builtin_names() {
+            let s = Scenario::load(name).unwrap();
+            let v = s.cfg.vehicles;
+            assert!((crate::vehicles::MIN_LABELS..=crate::vehicles::MAX_LABELS).contains(&v.count));
+            assert!(
+                v.speed_steps >= 1 && 2 * v.speed_steps <= s.cfg.substeps,
+                "{name}"
+            );
+            assert!(v.trip_capacity < 100_000, "{name}: {v:?}");
+        }
+        let r = Scenario::load("ring-stopgo").unwrap();
+        // 0.45 of a 1 km ring of 7.5 m vehicles: 60; dt = 0.1 s, so h = 3 steps.
+        assert_eq!((r.vehicle_count(), r.cfg.vehicles.speed_steps), (60, 3));
+        assert_eq!(r.cfg.vehicles.road_capacity, 60);
+    }
+
+    #[test]
+    fn shockwave_defaults() {
+        let s = Scenario::load("shockwave").unwrap();
+        assert_eq!(s.cells(), 200);
+        assert_eq!(s.n_avs(), 1);
+        assert_eq!(s.obs_dim(), 52);
+        assert_eq!(s.act_dim(), 1);
+        assert_eq!(s.substeps(), 10);
+        assert_eq!(s.reward_weights(), [0.2, 0.3, 0.5]);
+        assert!(s.v_max() * s.dt() / (s.length() / s.cells() as f64) <= s.cfg.cfl + 1e-12);
+    }
+
+    #[test]
+    fn without_avs_and_weights() {
+        let s = Scenario::load("shockwave").unwrap();
+        let n = s.without_avs();
+        assert_eq!(n.n_avs(), 0);
+        assert_eq!(n.obs_dim(), 50);
+        assert_eq!(n.act_dim(), 0);
+        let w = s.with_reward_weights([0.9, 0.0, 0.1]);
+        assert_eq!(w.reward_weights(), [0.9, 0.0, 0.1]);
+        let back = Scenario::from_toml_str(&w.to_toml_string(), "x").unwrap();
+        assert_eq!(back.reward_weights(), [0.9, 0.0, 0.1]);
+    }
+}
