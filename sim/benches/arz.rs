@@ -153,6 +153,13 @@ fn main() {
         profile_one(&p, &which, budget);
         return;
     }
+    scheme_table(&p, budget);
+    vec_env_table(budget);
+}
+
+/// The first table: the scheme's step per order, with an AV and with noise, per instruction
+/// set and road size, beside the bench's raw step loop.
+fn scheme_table(p: &ArzParams, budget: Duration) {
     println!(
         "ARZ step benchmark (one core, best of 10 rounds in {} ms per figure; cell updates/s)",
         budget.as_millis()
@@ -199,7 +206,7 @@ fn main() {
                         corr_time: 5.0,
                     };
                     let noise = PersistentNoise::new(spec, cells, 1.0, &mut rng);
-                    (road(&p, cells, order, av), rng, noise, noisy)
+                    (road(p, cells, order, av), rng, noise, noisy)
                 })
                 .collect();
             let mut fs: Vec<Box<dyn FnMut() + '_>> = roads
@@ -216,7 +223,7 @@ fn main() {
                                     None
                                 };
                                 step(
-                                    &p, &r.grid, r.dt, &mut r.rho, &mut r.y, &mut r.avs, forcing,
+                                    p, &r.grid, r.dt, &mut r.rho, &mut r.y, &mut r.avs, forcing,
                                     &mut r.scr,
                                 );
                             }
@@ -250,7 +257,11 @@ fn main() {
             );
         }
     }
+}
 
+/// The second table: `VecEnv` on ring-stopgo, both orders, per decision interval and
+/// instruction set.
+fn vec_env_table(budget: Duration) {
     println!();
     println!(
         "| VecEnv, ring-stopgo (200 cells, 1 AV, noise), 16 envs, one core | instruction set | decision | substeps | env-steps/s | PDE cell updates/s (warm-ups included) |"

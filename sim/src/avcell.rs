@@ -363,7 +363,8 @@ pub(crate) fn plan<R: AvRoad>(
     }
 }
 
-/// One cluster of [`plan`].
+/// One cluster of [`plan`]: its regions' start masses, the AVs' speeds, the fluxes, the AVs'
+/// motion, then the cluster's cells and the AVs' new states (the numbered steps below).
 ///
 /// With capacity zones (LWR) a region may span cells of different capacity factors c_j; it is
 /// then read as uniform *relative to capacity*: rho_j = theta c_j, so that no cell of it goes
@@ -387,34 +388,93 @@ fn plan_cluster<R: AvRoad>(
     let k = c.count; // AVs in the cluster; regions 0..=k
     let ncells = c.k1 - c.k0 + 1;
     let width = ncells as f64 * dx;
+    let v = ClusterView {
+        g,
+        c,
+        capf,
+        n,
+        dx,
+        nact,
+        k,
+        ncells,
+        width,
+    };
+    v.start(rho, y, avs, ws);
+    v.speeds(road, avs, ws);
+    let (f_left, f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
+    let f_left_used = v.motion(road, f_left, dt, ws);
+    v.write_cells(rho, y, f_left_used, f_right_used, dt, ws);
+    v.write_avs(avs, dt, ws);
+}
+
+/// What every step of [`plan_cluster`] reads of its cluster: the geometry, the capacity
+/// factors, and the cluster's extent in local coordinates (x = 0 at the left face of cell
+/// `c.k0`).
+struct ClusterView<'a, C: Fn(usize) -> f64> {
+    g: Geometry,
+    c: Cluster,
+    capf: &'a C,
+    n: i64,
+    dx: f64,
+    nact: usize,
+    k: usize,
+    ncells: i64,
+    width: f64,
+}
+
+/// theta of region `r` (as a state) read in a cell of capacity factor `cf`.
+#[inline]
+fn theta(ws: &AvCells, r: usize, cf: f64) -> U {
+    let t = ws.new_mass[r];
+    [t[0] * cf, t[1] * cf]
+}
+
+impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
     // Ranks past the end of the active AVs are one lap further (a cluster that wraps a ring).
-    let rank = |j: usize| (c.first + j) % nact;
-    let lap = |j: usize| if c.first + j >= nact { n } else { 0 };
-    let cell_cap = |lc: i64| capf(g.wrap(c.k0 + lc.clamp(0, ncells - 1)));
-    ws.xi.clear();
-    for j in 0..k {
-        let q = rank(j);
-        let cell = ws.cell[q] + lap(j);
-        ws.xi.push((cell - c.k0) as f64 * dx + ws.offset[q]);
+    #[inline]
+    fn rank(&self, j: usize) -> usize {
+        (self.c.first + j) % self.nact
     }
+
+    #[inline]
+    fn lap(&self, j: usize) -> i64 {
+        if self.c.first + j >= self.nact {
+            self.n
+        } else {
+            0
+        }
+    }
+
+    #[inline]
+    fn cell_cap(&self, lc: i64) -> f64 {
+        (self.capf)(self.g.wrap(self.c.k0 + lc.clamp(0, self.ncells - 1)))
+    }
+
     // The local cell of each AV, from the same integer cell as everywhere else.
-    let local_cell = |j: usize, ws: &AvCells| ws.cell[rank(j)] + lap(j) - c.k0;
+    #[inline]
+    fn local_cell(&self, j: usize, ws: &AvCells) -> i64 {
+        ws.cell[self.rank(j)] + self.lap(j) - self.c.k0
+    }
+
     // The extent [a, b] of region r (local coordinates), before or after the step.
-    let extent = |ws: &AvCells, r: usize, new: bool| -> (f64, f64) {
+    #[inline]
+    fn extent(&self, ws: &AvCells, r: usize, new: bool) -> (f64, f64) {
         let p = if new { &ws.xi_new } else { &ws.xi };
         let a = if r == 0 { 0.0 } else { p[r - 1] };
-        let b = if r == k { width } else { p[r] };
+        let b = if r == self.k { self.width } else { p[r] };
         (a, b.max(a))
-    };
+    }
+
     // The capacity-weighted width of [a, b], and the smallest capacity factor it touches.
-    let weighted = |a: f64, b: f64| -> (f64, f64) {
+    fn weighted(&self, a: f64, b: f64) -> (f64, f64) {
+        let (dx, ncells) = (self.dx, self.ncells);
         let (mut w, mut cmin) = (0.0, f64::INFINITY);
         let lo = ((a / dx).floor() as i64).clamp(0, ncells - 1);
         let hi = ((b / dx).ceil() as i64).clamp(lo + 1, ncells);
         for lc in lo..hi {
             let (x0, x1) = (lc as f64 * dx, (lc + 1) as f64 * dx);
             let o = b.min(x1) - a.max(x0);
-            let cf = cell_cap(lc);
+            let cf = self.cell_cap(lc);
             if o > 0.0 {
                 w += cf * o;
             }
@@ -422,243 +482,305 @@ fn plan_cluster<R: AvRoad>(
                 cmin = cmin.min(cf);
             }
         }
-        (w, if cmin.is_finite() { cmin } else { cell_cap(lo) })
-    };
-    // Start masses of the regions.
-    ws.mass.clear();
-    ws.cap.clear();
-    for _ in 0..=k {
-        ws.mass.push([0.0, 0.0]);
-        ws.cap.push(0.0);
-    }
-    let mut j = 0;
-    for lc in 0..ncells {
-        let cell = g.wrap(c.k0 + lc);
-        let u = cell_state(rho, y, cell);
-        let mut rest = [u[0] * dx, u[1] * dx];
-        let start_region = j;
-        while j < k && local_cell(j, ws) == lc {
-            let a = avs[ws.index[rank(j)]].ahead;
-            ws.mass[j + 1][0] += a[0];
-            ws.mass[j + 1][1] += a[1];
-            rest[0] -= a[0];
-            rest[1] -= a[1];
-            j += 1;
-        }
-        ws.mass[start_region][0] += rest[0];
-        ws.mass[start_region][1] += rest[1];
-    }
-    // theta of each region at the start (mass per capacity-weighted width); the region's
-    // density in a cell of capacity factor cf is theta cf.
-    ws.new_mass.clear();
-    for r in 0..=k {
-        let (a, b) = extent(ws, r, false);
-        let (w, cmin) = weighted(a, b);
-        ws.cap[r] = cmin;
-        // Kept in `new_mass` for now: theta (as a state) of region r.
-        ws.new_mass.push(density(ws.mass[r], w));
-    }
-    let theta = |ws: &AvCells, r: usize, cf: f64| -> U {
-        let t = ws.new_mass[r];
-        [t[0] * cf, t[1] * cf]
-    };
-    // 1. Speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
-    ws.speed.clear();
-    for j in 0..k {
-        let a = &avs[ws.index[rank(j)]];
-        let cf = cell_cap(local_cell(j, ws));
-        let v = road.speed(theta(ws, j + 1, cf), cf);
-        ws.speed.push(a.v_cmd.min(v).max(0.0));
-    }
-    // 2. Fluxes from the start states: the boundary faces, and through each AV.
-    let open_left = !g.ring && c.k0 == 0;
-    let open_right = !g.ring && c.k1 == n - 1;
-    let (cf0, cf1) = (cell_cap(0), cell_cap(ncells - 1));
-    let f_left = if open_left {
-        road.upstream(theta(ws, 0, cf0), cf0)
-    } else {
-        let lc = g.wrap(c.k0 - 1);
-        road.face(cell_state(rho, y, lc), capf(lc), theta(ws, 0, cf0), cf0)
-    };
-    let f_right = if open_right {
-        road.downstream(theta(ws, k, cf1), cf1)
-    } else {
-        let rc = g.wrap(c.k1 + 1);
-        road.face(theta(ws, k, cf1), cf1, cell_state(rho, y, rc), capf(rc))
-    };
-    // Region r gains `inflow` (through its upstream side: f_left for region 0, the flux through
-    // AV r - 1 otherwise) and loses `out` (through AV r, or f_right for the last region); an
-    // outflow that would leave the region negative is cut to what it holds, so that it empties
-    // exactly (upstream to downstream: a cut outflow is the next region's inflow).
-    let mut inflow = f_left;
-    let mut f_right_used = f_right;
-    for r in 0..=k {
-        let mut out = if r < k {
-            let a = &avs[ws.index[rank(r)]];
-            if a.alpha > 0.0 {
-                let cf = cell_cap(local_cell(r, ws));
-                road.through(
-                    theta(ws, r, cf),
-                    theta(ws, r + 1, cf),
-                    ws.speed[r],
-                    a.alpha,
-                    cf,
-                )
+        (
+            w,
+            if cmin.is_finite() {
+                cmin
             } else {
-                [0.0, 0.0]
+                self.cell_cap(lo)
+            },
+        )
+    }
+
+    /// The AVs' local positions, the start masses of the regions and their theta.
+    fn start(&self, rho: &[f64], y: &[f64], avs: &[AvIn], ws: &mut AvCells) {
+        let (c, g, k, dx, ncells) = (self.c, self.g, self.k, self.dx, self.ncells);
+        ws.xi.clear();
+        for j in 0..k {
+            let q = self.rank(j);
+            let cell = ws.cell[q] + self.lap(j);
+            ws.xi.push((cell - c.k0) as f64 * dx + ws.offset[q]);
+        }
+        // Start masses of the regions.
+        ws.mass.clear();
+        ws.cap.clear();
+        for _ in 0..=k {
+            ws.mass.push([0.0, 0.0]);
+            ws.cap.push(0.0);
+        }
+        let mut j = 0;
+        for lc in 0..ncells {
+            let cell = g.wrap(c.k0 + lc);
+            let u = cell_state(rho, y, cell);
+            let mut rest = [u[0] * dx, u[1] * dx];
+            let start_region = j;
+            while j < k && self.local_cell(j, ws) == lc {
+                let a = avs[ws.index[self.rank(j)]].ahead;
+                ws.mass[j + 1][0] += a[0];
+                ws.mass[j + 1][1] += a[1];
+                rest[0] -= a[0];
+                rest[1] -= a[1];
+                j += 1;
             }
-        } else {
-            f_right
-        };
-        let m = ws.mass[r];
-        let avail = [m[0] + dt * inflow[0], m[1] + dt * inflow[1]];
-        let nm = if dt * out[0] >= avail[0] && out[0] > 0.0 {
-            out = [avail[0].max(0.0) / dt, avail[1] / dt];
-            [0.0, 0.0]
-        } else {
-            [avail[0] - dt * out[0], avail[1] - dt * out[1]]
-        };
-        // `mass` now holds the new mass (the start mass is no longer needed).
-        ws.mass[r] = nm;
-        if r == k {
-            f_right_used = out;
+            ws.mass[start_region][0] += rest[0];
+            ws.mass[start_region][1] += rest[1];
         }
-        inflow = out;
-    }
-    // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the vehicles
-    // ahead beyond jam (they need at least mass / (jam c_min) of road).
-    ws.xi_new.clear();
-    ws.xi_new.extend(ws.xi.iter().copied());
-    let mut limit = width;
-    for j in (0..k).rev() {
-        let ahead = ws.mass[j + 1];
-        let x0 = ws.xi[j];
-        let mut x1 = x0 + dt * ws.speed[j];
-        let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
-        if ahead[0] > 0.0 {
-            x1 = x1.min(limit - ahead[0] / jam.max(1e-300));
-        } else {
-            x1 = x1.min(limit);
-        }
-        x1 = x1.max(x0);
-        ws.xi_new[j] = x1;
-        limit = x1;
-    }
-    // The region behind the first AV must not fill beyond jam: the inflow through the
-    // cluster's upstream face is cut to the room left (the supply of a full region).
-    let mut f_left_used = f_left;
-    {
-        let (a, b) = extent(ws, 0, true);
-        let (w0, _) = weighted(a, b);
-        let room = road.jam(density(ws.mass[0], 1.0), 1.0) * w0;
-        if ws.mass[0][0] > room && f_left[0] > 0.0 {
-            let cut = ((ws.mass[0][0] - room) / dt).min(f_left[0]);
-            let fy = f_left[1] * cut / f_left[0];
-            ws.mass[0][0] -= dt * cut;
-            ws.mass[0][1] -= dt * fy;
-            f_left_used = [f_left[0] - cut, f_left[1] - fy];
-        }
-    }
-    // theta of each region after the step.
-    for r in 0..=k {
-        let (a, b) = extent(ws, r, true);
-        let (w, _) = weighted(a, b);
-        ws.new_mass[r] = density(ws.mass[r], w);
-    }
-    // Overrides of the boundary faces.
-    let face_l = if open_left { 0 } else { g.wrap(c.k0) };
-    let face_r = if open_right {
-        g.cells
-    } else {
-        g.wrap(c.k1 + 1)
-    };
-    ws.overrides.push((face_l, f_left_used));
-    ws.overrides.push((face_r, f_right_used));
-    // 4. The cluster's cells from the new regions.
-    let mut old_left = [0.0, 0.0]; // for the flux through face 0 inside a ring cluster
-    let mut new_left = [0.0, 0.0];
-    for lc in 0..ncells {
-        let cell = g.wrap(c.k0 + lc);
-        if g.ring && cell == 0 && lc > 0 {
-            // Face 0 lies inside the cluster: what crossed it is what entered the cluster
-            // minus what stayed upstream of it.
-            let f = [
-                f_left_used[0] - (new_left[0] - old_left[0]) / dt,
-                f_left_used[1] - (new_left[1] - old_left[1]) / dt,
-            ];
-            ws.overrides.push((0, f));
-        }
-        let (x0, x1) = (lc as f64 * dx, (lc + 1) as f64 * dx);
-        let cf = cell_cap(lc);
-        let start = ws.pieces.len();
-        let mut sum = [0.0, 0.0];
+        // theta of each region at the start (mass per capacity-weighted width); the region's
+        // density in a cell of capacity factor cf is theta cf.
+        ws.new_mass.clear();
         for r in 0..=k {
-            let (a, b) = extent(ws, r, true);
-            let m = ws.mass[r];
-            let piece = if b > a {
-                let o = b.min(x1) - a.max(x0);
-                if o <= 0.0 {
-                    continue;
-                }
-                let u = theta(ws, r, cf);
-                Piece {
-                    content: [u[0] * o, u[1] * o],
-                    state: u,
-                }
-            } else if m[0] > 0.0 && a >= x0 && a < x1 {
-                // A region of no width that still holds vehicles (two AVs at one point, with
-                // round-off between them): its content stays in the cell where it is.
-                Piece {
-                    content: m,
-                    state: density(m, dx),
+            let (a, b) = self.extent(ws, r, false);
+            let (w, cmin) = self.weighted(a, b);
+            ws.cap[r] = cmin;
+            // Kept in `new_mass` for now: theta (as a state) of region r.
+            ws.new_mass.push(density(ws.mass[r], w));
+        }
+    }
+
+    /// 1. Speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
+    fn speeds<R: AvRoad>(&self, road: &R, avs: &[AvIn], ws: &mut AvCells) {
+        ws.speed.clear();
+        for j in 0..self.k {
+            let a = &avs[ws.index[self.rank(j)]];
+            let cf = self.cell_cap(self.local_cell(j, ws));
+            let v = road.speed(theta(ws, j + 1, cf), cf);
+            ws.speed.push(a.v_cmd.min(v).max(0.0));
+        }
+    }
+
+    /// 2. Fluxes from the start states: the boundary faces, and through each AV; the regions'
+    /// new masses. Returns the flux through the cluster's upstream face and the one through its
+    /// downstream face as used.
+    fn fluxes<R: AvRoad>(
+        &self,
+        road: &R,
+        rho: &[f64],
+        y: &[f64],
+        avs: &[AvIn],
+        dt: f64,
+        ws: &mut AvCells,
+    ) -> (U, U) {
+        let (c, g, k, n, ncells) = (self.c, self.g, self.k, self.n, self.ncells);
+        let capf = self.capf;
+        let open_left = !g.ring && c.k0 == 0;
+        let open_right = !g.ring && c.k1 == n - 1;
+        let (cf0, cf1) = (self.cell_cap(0), self.cell_cap(ncells - 1));
+        let f_left = if open_left {
+            road.upstream(theta(ws, 0, cf0), cf0)
+        } else {
+            let lc = g.wrap(c.k0 - 1);
+            road.face(cell_state(rho, y, lc), capf(lc), theta(ws, 0, cf0), cf0)
+        };
+        let f_right = if open_right {
+            road.downstream(theta(ws, k, cf1), cf1)
+        } else {
+            let rc = g.wrap(c.k1 + 1);
+            road.face(theta(ws, k, cf1), cf1, cell_state(rho, y, rc), capf(rc))
+        };
+        // Region r gains `inflow` (through its upstream side: f_left for region 0, the flux
+        // through AV r - 1 otherwise) and loses `out` (through AV r, or f_right for the last
+        // region); an outflow that would leave the region negative is cut to what it holds, so
+        // that it empties exactly (upstream to downstream: a cut outflow is the next region's
+        // inflow).
+        let mut inflow = f_left;
+        let mut f_right_used = f_right;
+        for r in 0..=k {
+            let mut out = if r < k {
+                let a = &avs[ws.index[self.rank(r)]];
+                if a.alpha > 0.0 {
+                    let cf = self.cell_cap(self.local_cell(r, ws));
+                    road.through(
+                        theta(ws, r, cf),
+                        theta(ws, r + 1, cf),
+                        ws.speed[r],
+                        a.alpha,
+                        cf,
+                    )
+                } else {
+                    [0.0, 0.0]
                 }
             } else {
-                continue;
+                f_right
             };
-            sum[0] += piece.content[0];
-            sum[1] += piece.content[1];
-            ws.pieces.push(piece);
+            let m = ws.mass[r];
+            let avail = [m[0] + dt * inflow[0], m[1] + dt * inflow[1]];
+            let nm = if dt * out[0] >= avail[0] && out[0] > 0.0 {
+                out = [avail[0].max(0.0) / dt, avail[1] / dt];
+                [0.0, 0.0]
+            } else {
+                [avail[0] - dt * out[0], avail[1] - dt * out[1]]
+            };
+            // `mass` now holds the new mass (the start mass is no longer needed).
+            ws.mass[r] = nm;
+            if r == k {
+                f_right_used = out;
+            }
+            inflow = out;
         }
-        let old = cell_state(rho, y, cell);
-        old_left[0] += old[0] * dx;
-        old_left[1] += old[1] * dx;
-        new_left[0] += sum[0];
-        new_left[1] += sum[1];
-        ws.write_pieces.push((start, ws.pieces.len() - start));
-        ws.writes.push((cell, [sum[0] / dx, sum[1] / dx]));
+        (f_left, f_right_used)
     }
-    // 5. The AVs' new positions, speeds and ahead parts.
-    for j in 0..k {
-        let i = ws.index[rank(j)];
-        let dy = ws.xi_new[j] - ws.xi[j];
-        let y_new = avs[i].y + dy;
-        if !g.active(y_new) {
+
+    /// 3. AV motion, and the cut of the cluster's inflow to the room left behind the first AV;
+    /// the regions' theta after the step. Returns the flux through the upstream face as used.
+    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> U {
+        let k = self.k;
+        // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the
+        // vehicles ahead beyond jam (they need at least mass / (jam c_min) of road).
+        ws.xi_new.clear();
+        ws.xi_new.extend(ws.xi.iter().copied());
+        let mut limit = self.width;
+        for j in (0..k).rev() {
+            let ahead = ws.mass[j + 1];
+            let x0 = ws.xi[j];
+            let mut x1 = x0 + dt * ws.speed[j];
+            let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
+            if ahead[0] > 0.0 {
+                x1 = x1.min(limit - ahead[0] / jam.max(1e-300));
+            } else {
+                x1 = x1.min(limit);
+            }
+            x1 = x1.max(x0);
+            ws.xi_new[j] = x1;
+            limit = x1;
+        }
+        // The region behind the first AV must not fill beyond jam: the inflow through the
+        // cluster's upstream face is cut to the room left (the supply of a full region).
+        let mut f_left_used = f_left;
+        {
+            let (a, b) = self.extent(ws, 0, true);
+            let (w0, _) = self.weighted(a, b);
+            let room = road.jam(density(ws.mass[0], 1.0), 1.0) * w0;
+            if ws.mass[0][0] > room && f_left[0] > 0.0 {
+                let cut = ((ws.mass[0][0] - room) / dt).min(f_left[0]);
+                let fy = f_left[1] * cut / f_left[0];
+                ws.mass[0][0] -= dt * cut;
+                ws.mass[0][1] -= dt * fy;
+                f_left_used = [f_left[0] - cut, f_left[1] - fy];
+            }
+        }
+        // theta of each region after the step.
+        for r in 0..=k {
+            let (a, b) = self.extent(ws, r, true);
+            let (w, _) = self.weighted(a, b);
+            ws.new_mass[r] = density(ws.mass[r], w);
+        }
+        f_left_used
+    }
+
+    /// The overrides of the cluster's boundary faces, and 4. the cluster's cells from the new
+    /// regions.
+    fn write_cells(
+        &self,
+        rho: &[f64],
+        y: &[f64],
+        f_left_used: U,
+        f_right_used: U,
+        dt: f64,
+        ws: &mut AvCells,
+    ) {
+        let (c, g, k, n, dx, ncells) = (self.c, self.g, self.k, self.n, self.dx, self.ncells);
+        let open_left = !g.ring && c.k0 == 0;
+        let open_right = !g.ring && c.k1 == n - 1;
+        // Overrides of the boundary faces.
+        let face_l = if open_left { 0 } else { g.wrap(c.k0) };
+        let face_r = if open_right {
+            g.cells
+        } else {
+            g.wrap(c.k1 + 1)
+        };
+        ws.overrides.push((face_l, f_left_used));
+        ws.overrides.push((face_r, f_right_used));
+        // 4. The cluster's cells from the new regions.
+        let mut old_left = [0.0, 0.0]; // for the flux through face 0 inside a ring cluster
+        let mut new_left = [0.0, 0.0];
+        for lc in 0..ncells {
+            let cell = g.wrap(c.k0 + lc);
+            if g.ring && cell == 0 && lc > 0 {
+                // Face 0 lies inside the cluster: what crossed it is what entered the cluster
+                // minus what stayed upstream of it.
+                let f = [
+                    f_left_used[0] - (new_left[0] - old_left[0]) / dt,
+                    f_left_used[1] - (new_left[1] - old_left[1]) / dt,
+                ];
+                ws.overrides.push((0, f));
+            }
+            let (x0, x1) = (lc as f64 * dx, (lc + 1) as f64 * dx);
+            let cf = self.cell_cap(lc);
+            let start = ws.pieces.len();
+            let mut sum = [0.0, 0.0];
+            for r in 0..=k {
+                let (a, b) = self.extent(ws, r, true);
+                let m = ws.mass[r];
+                let piece = if b > a {
+                    let o = b.min(x1) - a.max(x0);
+                    if o <= 0.0 {
+                        continue;
+                    }
+                    let u = theta(ws, r, cf);
+                    Piece {
+                        content: [u[0] * o, u[1] * o],
+                        state: u,
+                    }
+                } else if m[0] > 0.0 && a >= x0 && a < x1 {
+                    // A region of no width that still holds vehicles (two AVs at one point,
+                    // with round-off between them): its content stays in the cell where it is.
+                    Piece {
+                        content: m,
+                        state: density(m, dx),
+                    }
+                } else {
+                    continue;
+                };
+                sum[0] += piece.content[0];
+                sum[1] += piece.content[1];
+                ws.pieces.push(piece);
+            }
+            let old = cell_state(rho, y, cell);
+            old_left[0] += old[0] * dx;
+            old_left[1] += old[1] * dx;
+            new_left[0] += sum[0];
+            new_left[1] += sum[1];
+            ws.write_pieces.push((start, ws.pieces.len() - start));
+            ws.writes.push((cell, [sum[0] / dx, sum[1] / dx]));
+        }
+    }
+
+    /// 5. The AVs' new positions, speeds and ahead parts.
+    fn write_avs(&self, avs: &[AvIn], dt: f64, ws: &mut AvCells) {
+        let (c, g, k, dx, ncells, width) =
+            (self.c, self.g, self.k, self.dx, self.ncells, self.width);
+        for j in 0..k {
+            let i = ws.index[self.rank(j)];
+            let dy = ws.xi_new[j] - ws.xi[j];
+            let y_new = avs[i].y + dy;
+            if !g.active(y_new) {
+                ws.out[i] = AvOut {
+                    y: y_new,
+                    speed: dy / dt,
+                    ahead: [0.0, 0.0],
+                    cell: g.cells - 1,
+                };
+                continue;
+            }
+            // The AV's new cell, from its own position, the way every other part of the
+            // simulator finds it.
+            let lc = (((y_new / dx).floor() as i64) + self.lap(j) - c.k0).clamp(0, ncells - 1);
+            let next = if j + 1 < k { ws.xi_new[j + 1] } else { width };
+            let x_end = ((lc + 1) as f64 * dx).min(next);
+            let u = theta(ws, j + 1, self.cell_cap(lc));
+            let wdt = (x_end - ws.xi_new[j]).max(0.0);
+            let ahead = [u[0] * wdt, u[1] * wdt];
             ws.out[i] = AvOut {
                 y: y_new,
                 speed: dy / dt,
-                ahead: [0.0, 0.0],
-                cell: g.cells - 1,
+                ahead,
+                cell: g.wrap(c.k0 + lc),
             };
-            continue;
+            ws.ahead_piece[i] = Some(ws.pieces.len());
+            ws.pieces.push(Piece {
+                content: ahead,
+                state: u,
+            });
         }
-        // The AV's new cell, from its own position, the way every other part of the simulator
-        // finds it.
-        let lc = (((y_new / dx).floor() as i64) + lap(j) - c.k0).clamp(0, ncells - 1);
-        let next = if j + 1 < k { ws.xi_new[j + 1] } else { width };
-        let x_end = ((lc + 1) as f64 * dx).min(next);
-        let u = theta(ws, j + 1, cell_cap(lc));
-        let wdt = (x_end - ws.xi_new[j]).max(0.0);
-        let ahead = [u[0] * wdt, u[1] * wdt];
-        ws.out[i] = AvOut {
-            y: y_new,
-            speed: dy / dt,
-            ahead,
-            cell: g.wrap(c.k0 + lc),
-        };
-        ws.ahead_piece[i] = Some(ws.pieces.len());
-        ws.pieces.push(Piece {
-            content: ahead,
-            state: u,
-        });
     }
 }

@@ -236,27 +236,7 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
     }
 
     // 3'. AV corrections: the face flux becomes F_o instead of F_c.
-    let (mut f0, mut fnn) = (f_first, f_last);
-    for &(k, fo, fc) in s.overrides.iter() {
-        let q = lam * (fo - fc);
-        if k > 0 {
-            rho[k - 1] -= q;
-        } else if cfg.ring {
-            rho[n - 1] -= q;
-        }
-        if k < n {
-            rho[k] += q;
-        }
-        if k == 0 {
-            f0 += fo - fc;
-            if cfg.ring {
-                fnn += fo - fc;
-            }
-        }
-        if k == n {
-            fnn += fo - fc;
-        }
-    }
+    let (f0, fnn) = correct_av_faces(cfg.ring, s.overrides, rho, f_first, f_last, lam);
     *s.mass_in += dt * f0;
     *s.mass_out += dt * fnn;
     if cfg.inflow.is_some() {
@@ -281,6 +261,43 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
         }
     }
     *s.t = t + dt;
+}
+
+/// Step 3' of [`substep`]: each AV face's flux becomes F_o instead of F_c, as a correction of
+/// dt / dx (F_o - F_c) moved from the face's left cell to its right cell (`overrides` holds
+/// (face, F_o, F_c)). Returns the fluxes through the upstream and downstream ends, corrected.
+#[inline(always)]
+fn correct_av_faces(
+    ring: bool,
+    overrides: &[(usize, f64, f64)],
+    rho: &mut [f64],
+    f_first: f64,
+    f_last: f64,
+    lam: f64,
+) -> (f64, f64) {
+    let n = rho.len();
+    let (mut f0, mut fnn) = (f_first, f_last);
+    for &(k, fo, fc) in overrides.iter() {
+        let q = lam * (fo - fc);
+        if k > 0 {
+            rho[k - 1] -= q;
+        } else if ring {
+            rho[n - 1] -= q;
+        }
+        if k < n {
+            rho[k] += q;
+        }
+        if k == 0 {
+            f0 += fo - fc;
+            if ring {
+                fnn += fo - fc;
+            }
+        }
+        if k == n {
+            fnn += fo - fc;
+        }
+    }
+    (f0, fnn)
 }
 
 /// Steps 1 and 4 without capacity zones, fused in one pass over the cells.
