@@ -173,7 +173,7 @@ fn start_avs(cfg: &Config, s: &mut EnvMut<'_>) {
     }
 }
 
-/// The mass ahead of each AV in its cell ([`Batch::av_ahead`]) when the AVs are placed on a
+/// The mass ahead of each AV in its cell ([`crate::state::Batch::av_ahead`]) when the AVs are placed on a
 /// road of cell averages: the cell is read as uniform, so AV i holds rho_m times the distance
 /// to the nearer of its cell's downstream face and the next AV in the same cell. An AV beyond
 /// the exit of an open road holds nothing.

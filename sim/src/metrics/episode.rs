@@ -49,7 +49,7 @@ pub struct EpisodeSummary {
     #[serde(default)]
     pub queue_end: f64,
     /// Fuel burnt over the episode, per vehicle ([`StepMetrics::fuel`]), litres
-    /// ([`FuelModel`], `[physical]` scales).
+    /// ([`super::FuelModel`], `[physical]` scales).
     #[serde(default)]
     pub fuel: f64,
     /// `fuel` per distance travelled, litres per 100 vehicle-km.

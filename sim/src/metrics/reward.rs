@@ -11,7 +11,7 @@ pub const DEFAULT_REWARD_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Deviation {
-    /// The standard deviation of speed across vehicles ([`StepMetrics::speed_std`], from the
+    /// The standard deviation of speed across vehicles ([`super::StepMetrics::speed_std`], from the
     /// vehicle labels of [`crate::vehicles`]), the reading Stern et al. (2018) report.
     #[default]
     Std,
@@ -58,10 +58,10 @@ pub struct RewardSpec {
     /// What w3 multiplies.
     #[serde(default)]
     pub deviation: Deviation,
-    /// Weight of the normalized delay rate [`StepMetrics::delay`].
+    /// Weight of the normalized delay rate [`super::StepMetrics::delay`].
     #[serde(default)]
     pub delay: f64,
-    /// Weight of the normalized fuel rate [`StepMetrics::fuel`].
+    /// Weight of the normalized fuel rate [`super::StepMetrics::fuel`].
     #[serde(default)]
     pub fuel: f64,
 }

@@ -46,7 +46,7 @@ pub struct StepMetrics {
     #[serde(default)]
     pub delay: f64,
     /// Fuel rate of all vehicles, per vehicle: sum_k Delta f(v_k, a_k) over the live vehicle
-    /// labels of [`crate::vehicles`] (Biggs & Akcelik, [`FuelModel`], on each label's own speed
+    /// labels of [`crate::vehicles`] (Biggs & Akcelik, [`super::FuelModel`], on each label's own speed
     /// and acceleration; queued labels idle at alpha), divided by rho_max L f(V_max, 0), the
     /// rate of a jam-full road cruising at V_max.
     #[serde(default)]

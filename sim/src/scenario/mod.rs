@@ -1,7 +1,7 @@
 //! Scenario files: the TOML schema, its validation into [`Scenario`], and the built-in scenarios.
 //!
 //! A scenario is parsed with serde (`deny_unknown_fields` everywhere) into a raw mirror of the
-//! file, then validated once into a [`Config`] whose fields the solver uses without re-checking.
+//! file, then validated once into a [`Config`](config::Config) whose fields the solver uses without re-checking.
 //! The raw mirror is kept so that [`Scenario::to_toml_string`] round-trips. Every validation
 //! error names the file, the field path, the offending value and what was expected. The schema
 //! is documented field by field in `docs/scenarios.md`.
@@ -9,8 +9,8 @@
 //! # Layout
 //! - `schema`: the raw mirror of the file (the `Raw*` structs), [`BoundaryKind`], [`ModelKind`]
 //!   and the defaults of optional keys.
-//! - `validate`: the raw file into a [`Config`], one function per table.
-//! - `config`: the runtime configuration the solver reads ([`Config`]: plain data, at the
+//! - `validate`: the raw file into a [`Config`](config::Config), one function per table.
+//! - `config`: the runtime configuration the solver reads ([`Config`](config::Config): plain data, at the
 //!   bottom of the crate's module graph).
 //! - `profile`: the boundary time profiles (`[inflow]`, `[outflow]`).
 //! - `validated`: [`Scenario`], its variants and accessors; `reward_range`: the bounds of one

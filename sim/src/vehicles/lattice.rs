@@ -164,7 +164,7 @@ impl Snapshot {
     }
 
     /// The positions of the live labels of `st` under `lat` into `out`: those on the road (as
-    /// [`Vehicles::positions`], the AVs' labels at the AVs), then on an open road one 0 per
+    /// [`super::Vehicles::positions`], the AVs' labels at the AVs), then on an open road one 0 per
     /// queued label. Returns (lattice index of `out[0]`, how many are on the road).
     pub fn take(
         &mut self,

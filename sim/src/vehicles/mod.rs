@@ -32,7 +32,7 @@
 //!   the first AV's label at reset (so that the AV is vehicle 0; without AVs N(0) at reset).
 //! - Open road: Delta = m_nom / M with m_nom the road mass of the initial data at the middle of
 //!   every range (no shift, no noise; one `[physical]` vehicle per label when it is 0), fixed
-//!   per scenario so that the live labels are bounded once ([`VehicleSpec`]); k_0 as on a ring,
+//!   per scenario so that the live labels are bounded once (`VehicleSpec`); k_0 as on a ring,
 //!   with N(0) = 0 at reset. With A(t) = mass_in + queue the arrivals counted at the entrance
 //!   and E(t) = N(L, t) = mass_out - m_0 the exits (m_0 the road mass at reset), label k is
 //!   live while E < k <= A: on the road while k <= mass_in, queued (position 0, speed 0) while
@@ -64,7 +64,7 @@
 //! configuration.
 //!
 //! # Layout
-//! - `spec`: `[vehicles]` validated ([`VehicleSpec`]) and the bounds on the labels;
+//! - `spec`: `[vehicles]` validated (`VehicleSpec`) and the bounds on the labels;
 //! - `curve`: the count curve N(., t) of a state;
 //! - `lattice`: the label lattice, the labels' positions and their samples (`Snapshot` for
 //!   recordings);

@@ -10,7 +10,7 @@ use crate::arz::riemann::{ArzRiemann, Prim, VACUUM};
 use crate::avcell::{self, AvCells, AvIn, AvRoad, Geometry, Piece, U};
 
 /// The ARZ road as the AV cells ([`crate::avcell`]) see it: the exact Godunov flux, the
-/// y-conserving constrained flux through an AV ([`super::bottleneck`]) and the road's ghosts.
+/// y-conserving constrained flux through an AV ([`crate::arz::bottleneck`]) and the road's ghosts.
 pub(super) struct ArzRoad<'a> {
     pub(super) p: &'a ArzParams,
     /// The ghosts beyond an open road's ends as (rho, w, v), or None for a copy of the edge
@@ -49,7 +49,7 @@ impl AvRoad for ArzRoad<'_> {
     /// The classical Riemann solution between the regions sampled at xi = s (the AV's speed,
     /// <= the speed of the region ahead, so the sample is on the behind side of the contact:
     /// w = w_behind), its relative flux rho* (v* - s) capped by F_alpha(s); the y-flux is
-    /// w_behind times it (the solver that conserves y across the AV, [`super::bottleneck`]).
+    /// w_behind times it (the solver that conserves y across the AV, [`crate::arz::bottleneck`]).
     #[inline]
     fn through(&self, behind: U, ahead: U, s: f64, alpha: f64, _cap: f64) -> U {
         let (rb, wb, vb) = self.prim(behind);

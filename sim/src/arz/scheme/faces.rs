@@ -87,7 +87,7 @@ pub(super) fn ghost(p: &ArzParams, g: Ghost, rho: f64, y: f64) -> (f64, f64, f64
 }
 
 /// The Godunov flux (q, w_l q) of one face from its left state (rho, w) and right state
-/// (rho, v) ([`super::riemann::godunov_q`], with 1 / kp precomputed), branch-free.
+/// (rho, v) ([`crate::arz::riemann::godunov_q`], with 1 / kp precomputed), branch-free.
 #[inline(always)]
 pub(super) fn face(
     kp: f64,

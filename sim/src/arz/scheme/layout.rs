@@ -98,7 +98,7 @@ pub struct BoundaryFlux {
     pub y_out: f64,
 }
 
-/// Reusable buffers of [`step`].
+/// Reusable buffers of [`step`](fn@super::step).
 #[derive(Clone, Debug)]
 pub struct Scratch {
     /// The buffers of one stage of the hyperbolic part.

@@ -1,7 +1,7 @@
 //! The finite volume scheme for ARZ with relaxation and moving bottlenecks.
 //!
 //! State: struct-of-arrays `rho`, `y = rho w` over the cells of one road (ring or open with
-//! ghost states). One call of [`step`] advances it by dt and allocates nothing (all buffers live
+//! ghost states). One call of [`step`](fn@step) advances it by dt and allocates nothing (all buffers live
 //! in [`Scratch`]).
 //!
 //! - Hyperbolic part: Godunov with the exact ARZ Riemann solver
@@ -34,7 +34,7 @@
 //!
 //! Implementation. Every pass over the cells is a loop over slices without a branch (data
 //! dependent choices are selects on the bits, `select`), which LLVM vectorises on the baseline
-//! x86-64 build (SSE2, two f64 lanes) and, in the AVX2 and AVX-512 versions of [`step`] that
+//! x86-64 build (SSE2, two f64 lanes) and, in the AVX2 and AVX-512 versions of [`step`](fn@step) that
 //! [`crate::simd`] chooses at run time, on four and eight lanes. A second-order step makes
 //! seven passes: the leading half relaxation with the primitives (1 / rho, w, v) of its
 //! result; the reconstruction, then the face fluxes, of stage 1; U1 = U0 + dt L(U0) with the primitives of U1; the
@@ -48,7 +48,7 @@
 //!
 //! # Layout
 //! - `layout`: the state layout, the grid and boundaries, the AVs, the scratch buffers;
-//! - `step`: [`step`], the time step (the splitting, the stages, the fused passes);
+//! - `step`: [`step`](fn@step), the time step (the splitting, the stages, the fused passes);
 //! - `faces`: the reconstruction and flux pieces (limiters, primitives, ghosts, the Godunov flux
 //!   of a face, MUSCL, the face fluxes of a stage);
 //! - `relax`: the exact relaxation of a cell;

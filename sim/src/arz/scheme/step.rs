@@ -1,4 +1,4 @@
-//! [`step`]: one time step of the scheme (module docs of [`super`]).
+//! [`step`](fn@step): one time step of the scheme (module docs of [`super`]).
 
 use super::cut::{init_ahead, plan_avs, relax_cut_cells, write_avs};
 use super::faces::{boundary_flux, fluxes, primitive, primitives};
@@ -24,7 +24,7 @@ crate::simd::multiversion! {
     ) -> BoundaryFlux => step_body;
 }
 
-/// [`step`]'s body, inlined into each of its instruction-set versions.
+/// [`step`](fn@step)'s body, inlined into each of its instruction-set versions.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn step_body(
