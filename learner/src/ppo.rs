@@ -323,32 +323,14 @@ impl PpoLearner {
         let cfg = self.cfg.clone();
 
         // 1-2. Rewards (scaled), GAE per rollout, and the flat batch [N, ...].
-        let mut b_obs = Vec::with_capacity(n * od); // [N, obs_dim]
-        let mut b_actions = Vec::with_capacity(n * ad); // [N, act_dim]
-        let mut b_logprobs = Vec::with_capacity(n); // [N]
-        let mut b_values = Vec::with_capacity(n); // [N]
-        let mut b_advantages = vec![0.0f32; n]; // [N]
-        let mut b_returns = vec![0.0f32; n]; // [N]
-        let mut offset = 0;
-        for b in batches {
-            let rewards = self.scale_rewards(b);
-            let m = b.samples();
-            compute_gae(
-                b,
-                &rewards,
-                cfg.gamma,
-                cfg.gae_lambda,
-                &mut b_advantages[offset..offset + m],
-                &mut b_returns[offset..offset + m],
-            );
-            // What the networks saw: a rollout stores its observations before the clip.
-            let clip = self.arch.obs_clip;
-            b_obs.extend(b.obs.iter().map(|z| z.clamp(-clip, clip)));
-            b_actions.extend_from_slice(&b.actions);
-            b_logprobs.extend_from_slice(&b.logprobs);
-            b_values.extend_from_slice(&b.values);
-            offset += m;
-        }
+        let FlatBatch {
+            obs: b_obs,
+            actions: b_actions,
+            logprobs: b_logprobs,
+            values: b_values,
+            advantages: b_advantages,
+            returns: b_returns,
+        } = self.flat_batch(batches, n);
         let explained_variance = explained_variance(&b_values, &b_returns);
 
         // 3. Learning rate for this update.
@@ -406,16 +388,11 @@ impl PpoLearner {
                         minibatch: mb,
                     });
                 }
-                let grads = losses.total.backward()?;
-                for (buf, var) in self.grads.iter_mut().zip(self.model.vars()) {
-                    match grads.get(var) {
-                        Some(g) => {
-                            buf.clear();
-                            buf.extend(g.flatten_all()?.to_vec1::<f32>()?);
-                        }
-                        None => buf.iter_mut().for_each(|x| *x = 0.0),
-                    }
-                }
+                copy_grads(
+                    &mut self.grads,
+                    self.model.vars(),
+                    &losses.total.backward()?,
+                )?;
                 let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
                 if !grad_norm.is_finite() {
                     return Err(LearnerError::NonFinite {
@@ -429,12 +406,7 @@ impl PpoLearner {
 
                 // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
                 let log_ratio = losses.log_ratio.to_vec1::<f32>()?;
-                let (mut kl, mut clipped) = (0.0f64, 0usize);
-                for &lr_i in &log_ratio {
-                    let r = (lr_i as f64).exp();
-                    kl += (r - 1.0) - lr_i as f64;
-                    clipped += usize::from((r - 1.0).abs() > cfg.clip_coef);
-                }
+                let (mut kl, clipped) = kl_and_clipped(&log_ratio, cfg.clip_coef);
                 kl /= size as f64;
                 epoch_kl += kl;
                 sums[0] += losses.pg_loss.to_scalar::<f32>()? as f64;
@@ -485,6 +457,47 @@ impl PpoLearner {
         })
     }
 
+    /// Steps 1-2 of the update: the rewards (scaled), GAE per rollout, and the batches laid end
+    /// to end ([`FlatBatch`], `n` samples).
+    fn flat_batch(&mut self, batches: &[Rollout], n: usize) -> FlatBatch {
+        let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
+        let (gamma, gae_lambda) = (self.cfg.gamma, self.cfg.gae_lambda);
+        let mut b_obs = Vec::with_capacity(n * od); // [N, obs_dim]
+        let mut b_actions = Vec::with_capacity(n * ad); // [N, act_dim]
+        let mut b_logprobs = Vec::with_capacity(n); // [N]
+        let mut b_values = Vec::with_capacity(n); // [N]
+        let mut b_advantages = vec![0.0f32; n]; // [N]
+        let mut b_returns = vec![0.0f32; n]; // [N]
+        let mut offset = 0;
+        for b in batches {
+            let rewards = self.scale_rewards(b);
+            let m = b.samples();
+            compute_gae(
+                b,
+                &rewards,
+                gamma,
+                gae_lambda,
+                &mut b_advantages[offset..offset + m],
+                &mut b_returns[offset..offset + m],
+            );
+            // What the networks saw: a rollout stores its observations before the clip.
+            let clip = self.arch.obs_clip;
+            b_obs.extend(b.obs.iter().map(|z| z.clamp(-clip, clip)));
+            b_actions.extend_from_slice(&b.actions);
+            b_logprobs.extend_from_slice(&b.logprobs);
+            b_values.extend_from_slice(&b.values);
+            offset += m;
+        }
+        FlatBatch {
+            obs: b_obs,
+            actions: b_actions,
+            logprobs: b_logprobs,
+            values: b_values,
+            advantages: b_advantages,
+            returns: b_returns,
+        }
+    }
+
     /// Rewards as the update sees them, `[steps, envs]`.
     ///
     /// With `normalize_rewards`, CleanRL's `NormalizeReward`: a discounted return
@@ -527,6 +540,54 @@ impl PpoLearner {
             1.0
         }
     }
+}
+
+/// Copies the gradient of each of `vars` into its buffer of `bufs` (zeros for a variable the loss
+/// does not depend on).
+fn copy_grads(
+    bufs: &mut [Vec<f32>],
+    vars: &[candle_core::Var],
+    grads: &candle_core::backprop::GradStore,
+) -> Result<(), LearnerError> {
+    for (buf, var) in bufs.iter_mut().zip(vars) {
+        match grads.get(var) {
+            Some(g) => {
+                buf.clear();
+                buf.extend(g.flatten_all()?.to_vec1::<f32>()?);
+            }
+            None => buf.iter_mut().for_each(|x| *x = 0.0),
+        }
+    }
+    Ok(())
+}
+
+/// CleanRL's diagnostics of one minibatch from its log probability ratios `ln r`: the sum of
+/// `(r - 1) - ln r` (the approximate KL times the minibatch size) and how many samples have
+/// `|r - 1| > clip_coef`.
+fn kl_and_clipped(log_ratio: &[f32], clip_coef: f64) -> (f64, usize) {
+    let (mut kl, mut clipped) = (0.0f64, 0usize);
+    for &lr_i in log_ratio {
+        let r = (lr_i as f64).exp();
+        kl += (r - 1.0) - lr_i as f64;
+        clipped += usize::from((r - 1.0).abs() > clip_coef);
+    }
+    (kl, clipped)
+}
+
+/// One update's batches laid end to end, `N` samples: what the epochs draw minibatches from.
+struct FlatBatch {
+    /// `[N, obs_dim]`, clipped as the networks saw them.
+    obs: Vec<f32>,
+    /// `[N, act_dim]`.
+    actions: Vec<f32>,
+    /// `[N]`, the behaviour policy's.
+    logprobs: Vec<f32>,
+    /// `[N]`, the critic's at collection.
+    values: Vec<f32>,
+    /// `[N]`, GAE.
+    advantages: Vec<f32>,
+    /// `[N]`, the value targets (advantages + values).
+    returns: Vec<f32>,
 }
 
 /// `1 - Var(y - y_pred) / Var(y)` (population variances), NaN when `Var(y) = 0`.
