@@ -56,7 +56,15 @@ fn main() {
         cfg.total_env_steps = steps;
         cfg.eval_episodes = 0;
         cfg.ppo = ppo;
-        let out = train_local(&cfg, None, &mut |_| {}).unwrap();
+        let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
+        let out = train_local_with(
+            &cfg,
+            scenario,
+            None,
+            Limits::default(),
+            &mut |_: &UpdateReport| {},
+        )
+        .unwrap();
         let policy = Policy::from_weights(&out.weights).unwrap();
         let ep = evaluate(&sc, &mut deterministic_controller(&policy), &eval_seeds).unwrap();
         let t = mean_return(&ep);

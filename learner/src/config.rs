@@ -563,7 +563,7 @@ impl TrainConfig {
     }
 
     /// The PPO configuration the learner must be built with: `anneal_env_steps` = 0 resolved to
-    /// `total_env_steps`. The server and [`crate::train_local`] both use this.
+    /// `total_env_steps`. The server and [`crate::train_local_with`] both use this.
     pub fn resolved_ppo(&self) -> PpoConfig {
         let mut ppo = self.ppo.clone();
         if ppo.anneal_env_steps == 0 {

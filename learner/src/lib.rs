@@ -29,7 +29,9 @@
 //! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
 //! - [`collect`]: [`Collector`], `VecEnv` + `Policy` -> `Rollout` with reused buffers.
 //! - [`train`]: the training loop, once ([`Trainer::run`] over a [`BatchSource`]); the
-//!   in-process source [`LocalSource`]; [`train_local`], [`evaluate`], [`EpisodeMeans`].
+//!   in-process source [`LocalSource`] and [`train_local_with`]; seed derivation
+//!   ([`stream_seeds`]); fixed-seed evaluation ([`evaluate`]); the per-episode metric vocabulary
+//!   ([`Metric`], [`EPISODE_METRICS`]) and [`EpisodeMeans`].
 
 pub mod checkpoint;
 pub mod collect;
@@ -56,8 +58,8 @@ pub use policy::{ActBatch, ActMode, Policy, PolicyError};
 pub use ppo::{LearnerError, PpoLearner, UpdateStats};
 pub use rollout::{Rollout, RolloutError, compute_gae};
 pub use train::{
-    Batch, BatchRecord, BatchSource, EpisodeMeans, FailedUpdate, Gathered, Limits, LocalSource,
-    Observer, TrainError, TrainOutcome, Trainer, UpdateReport, deterministic_controller, evaluate,
-    mean_return, stream_seeds, train_local, train_local_with,
+    Batch, BatchRecord, BatchSource, Better, EPISODE_METRICS, EpisodeMeans, FailedUpdate, Gathered,
+    Limits, LocalSource, Metric, Observer, TrainError, TrainOutcome, Trainer, Unit, UpdateReport,
+    deterministic_controller, evaluate, mean_return, stream_seeds, train_local_with,
 };
 pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

@@ -1,10 +1,29 @@
-//! End-to-end tests on the real simulator: the collector's rollouts, train_local's checkpoints and
-//! resume, and "it learns" on the shockwave scenario (LWR) and on the ARZ ring.
+//! End-to-end tests on the real simulator: the collector's rollouts, the local loop's
+//! (`train_local_with`'s) checkpoints and resume, and "it learns" on the shockwave scenario (LWR) and on the ARZ ring.
 
 use learner::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim::EpisodeSummary;
+use std::path::Path;
+
+/// The loop over a [`LocalSource`] on `cfg.scenario` (loaded here, as a caller of
+/// [`train_local_with`] does), with default limits and `on_update` as the observer.
+fn train(
+    cfg: &TrainConfig,
+    run_dir: Option<&Path>,
+    on_update: &mut dyn FnMut(&UpdateReport),
+) -> Result<TrainOutcome, TrainError> {
+    let scenario =
+        sim::Scenario::load(&cfg.scenario).map_err(|e| TrainError::Sim(e.to_string()))?;
+    train_local_with(
+        cfg,
+        scenario,
+        run_dir,
+        Limits::default(),
+        &mut |r: &UpdateReport| on_update(r),
+    )
+}
 
 #[test]
 fn collector_fills_a_valid_rollout_with_truncations_bootstrapped() {
@@ -53,7 +72,7 @@ fn collector_fills_a_valid_rollout_with_truncations_bootstrapped() {
 }
 
 #[test]
-fn train_local_checkpoints_and_resumes() {
+fn local_training_checkpoints_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = TrainConfig {
         n_envs: 4,
@@ -65,7 +84,7 @@ fn train_local_checkpoints_and_resumes() {
         ..TrainConfig::default()
     };
     let mut versions = Vec::new();
-    let out = train_local(&cfg, Some(dir.path()), &mut |r| {
+    let out = train(&cfg, Some(dir.path()), &mut |r| {
         versions.push((r.version, r.eval_return.is_some()))
     })
     .unwrap();
@@ -78,7 +97,7 @@ fn train_local_checkpoints_and_resumes() {
     // Resume: continues from version 2 with the same learner state.
     cfg.total_env_steps = 1024;
     let mut first = None;
-    let out2 = train_local(&cfg, Some(dir.path()), &mut |r| {
+    let out2 = train(&cfg, Some(dir.path()), &mut |r| {
         first.get_or_insert(r.version);
     })
     .unwrap();
@@ -184,7 +203,7 @@ fn it_learns_on_the_shockwave_scenario() {
                     let p0 = Policy::from_weights(&first.weights()).unwrap();
                     let initial =
                         evaluate(sc, &mut deterministic_controller(&p0), eval_seeds).unwrap();
-                    let out = train_local(&cfg, None, &mut |_| {}).unwrap();
+                    let out = train(&cfg, None, &mut |_| {}).unwrap();
                     let policy = Policy::from_weights(&out.weights).unwrap();
                     let trained =
                         evaluate(sc, &mut deterministic_controller(&policy), eval_seeds).unwrap();
@@ -290,7 +309,7 @@ fn it_learns_to_dissolve_stop_and_go_on_the_arz_ring() {
             .map(|seed| {
                 let (sc, eval_seeds) = (&sc, &eval_seeds);
                 scope.spawn(move || {
-                    let out = train_local(&ring_tuned(seed, 163_840), None, &mut |_| {}).unwrap();
+                    let out = train(&ring_tuned(seed, 163_840), None, &mut |_| {}).unwrap();
                     let policy = Policy::from_weights(&out.weights).unwrap();
                     evaluate(sc, &mut deterministic_controller(&policy), eval_seeds).unwrap()
                 })

@@ -1,7 +1,7 @@
 //! Distributed-training benchmark (a bench binary that prints figures; it asserts nothing).
 //!
 //! `cargo bench -p server --bench distributed` measures, on this machine:
-//! 1. end-to-end env-steps/s of training: `learner::train_local` (one process, no network)
+//! 1. end-to-end env-steps/s of training: `learner::train_local_with` (one process, no network)
 //!    against `server::serve::serve` with 1 and 2 in-process workers over loopback gRPC, same
 //!    per-collector shape and the same number of updates;
 //! 2. the learner's ingest rate: synthetic workers stream pre-built valid batches as fast as
@@ -39,7 +39,15 @@ fn local(updates: u64) -> f64 {
     let cfg = train_config(updates, 1);
     let dir = tempfile::tempdir().unwrap();
     let t0 = Instant::now();
-    let out = learner::train_local(&cfg, Some(dir.path()), &mut |_| {}).expect("train_local");
+    let scenario = sim::Scenario::load(&cfg.scenario).unwrap();
+    let out = learner::train_local_with(
+        &cfg,
+        scenario,
+        Some(dir.path()),
+        learner::Limits::default(),
+        &mut |_: &learner::UpdateReport| {},
+    )
+    .expect("train_local_with");
     out.env_steps as f64 / t0.elapsed().as_secs_f64()
 }
 
@@ -369,7 +377,7 @@ fn main() {
     println!();
     println!("## end-to-end training (env-steps/s, including PPO updates)");
     let base = local(updates);
-    println!("single process (train_local): {base:.0} env-steps/s");
+    println!("single process (train_local_with): {base:.0} env-steps/s");
     for workers in [1usize, 2] {
         let rate = rt.block_on(distributed(updates, workers));
         println!(
