@@ -11,11 +11,12 @@
 //!   barrier or the async lag window) and pushes each version to them over gRPC.
 //!
 //! One update uses `batches_per_update` batches of `n_envs x rollout_steps` samples on both
-//! paths ([`TrainConfig::batches_per_update`]). The loop, the update, the checkpoint score (the
-//! mean deterministic return on `eval_episodes` fixed seeds, or the recent training episodes'
-//! mean return when `eval_episodes = 0`), the failure policy (a failed update drops its batches,
-//! keeps the version and asks the source for new ones; `max_failed_updates` in a row stop the
-//! run with a checkpoint of the last good version) and the [`UpdateReport`] are the same.
+//! paths ([`TrainConfig::batches_per_update`](crate::TrainConfig::batches_per_update)). The
+//! loop, the update, the checkpoint score (the mean deterministic return on `eval_episodes` fixed
+//! seeds, or the recent training episodes' mean return when `eval_episodes = 0`), the failure
+//! policy (a failed update drops its batches, keeps the version and asks the source for new
+//! ones; `max_failed_updates` in a row stop the run with a checkpoint of the last good version)
+//! and the [`UpdateReport`] are the same.
 //!
 //! [`train_local_with`] is the loop over a [`LocalSource`] with checkpoints in
 //! `<run_dir>/checkpoints`; `learner train --local`, `learner paper`, tests and benchmarks use it.

@@ -7,8 +7,9 @@
 /// (the seeds single-process training has always used, so its results reproduce); stream
 /// `i > 0` is the SplitMix64 output function of each base seed xor `i` times the generator's
 /// gamma (`sim::splitmix64_mix`). The learner service gives the worker that joined i-th stream
-/// i, [`LocalSource`] its i-th collector; a resumed run (a later `start_version`) does not
-/// replay the episodes the run began with. Action noise is a `ChaCha8Rng` on both paths.
+/// i, [`LocalSource`](super::LocalSource) its i-th collector; a resumed run (a later
+/// `start_version`) does not replay the episodes the run began with. Action noise is a
+/// `ChaCha8Rng` on both paths.
 pub fn stream_seeds(seed: u64, start_version: u64, index: u64) -> (u64, u64) {
     let env = sim::splitmix64(seed ^ sim::splitmix64(start_version));
     let action =
