@@ -244,54 +244,6 @@ impl From<v1::Finished> for Finished {
     }
 }
 
-impl From<JoinRequest> for v1::WorkerMessage {
-    fn from(j: JoinRequest) -> Self {
-        v1::WorkerMessage {
-            kind: Some(v1::worker_message::Kind::Join(j.into())),
-        }
-    }
-}
-
-impl From<Heartbeat> for v1::WorkerMessage {
-    fn from(h: Heartbeat) -> Self {
-        v1::WorkerMessage {
-            kind: Some(v1::worker_message::Kind::Heartbeat(h.into())),
-        }
-    }
-}
-
-impl From<Assignment> for v1::LearnerMessage {
-    fn from(a: Assignment) -> Self {
-        v1::LearnerMessage {
-            kind: Some(v1::learner_message::Kind::Assignment(a.into())),
-        }
-    }
-}
-
-impl From<PolicyUpdate> for v1::LearnerMessage {
-    fn from(p: PolicyUpdate) -> Self {
-        v1::LearnerMessage {
-            kind: Some(v1::learner_message::Kind::Policy(p.into())),
-        }
-    }
-}
-
-impl From<BatchRejected> for v1::LearnerMessage {
-    fn from(r: BatchRejected) -> Self {
-        v1::LearnerMessage {
-            kind: Some(v1::learner_message::Kind::Rejected(r.into())),
-        }
-    }
-}
-
-impl From<Finished> for v1::LearnerMessage {
-    fn from(f: Finished) -> Self {
-        v1::LearnerMessage {
-            kind: Some(v1::learner_message::Kind::Finished(f.into())),
-        }
-    }
-}
-
 /// The wire number of a [`v1::CollectMode`], refusing the unset value and unknown numbers.
 fn collect_mode(field: &'static str, raw: i32) -> Result<CollectMode, ConvertError> {
     let value = match v1::CollectMode::try_from(raw) {

@@ -4,7 +4,8 @@
 //! batch is usable (shapes against the assignment, finite numbers, versions) is the learner
 //! service's decision, made on the converted [`learner::Rollout`]. The control messages (Join,
 //! Assignment, Heartbeat, PolicyUpdate, BatchRejected, Finished) have plain types of their own in
-//! [`crate::control`]; [`ConvertError`] serves both.
+//! [`crate::control`], and the envelopes that carry them all plain enums in [`crate::envelope`];
+//! [`ConvertError`] serves every one of them.
 
 use crate::v1;
 use learner::Rollout;
@@ -12,7 +13,7 @@ use learner::normalize::RunningMeanStd;
 use sim::EpisodeSummary;
 
 /// A rollout with the envelope fields of a [`v1::RolloutBatch`].
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct TaggedRollout {
     /// The sender's worker id (from its assignment).
     pub worker_id: u64,
@@ -47,6 +48,26 @@ pub enum ConvertError {
         /// The peer's.
         theirs: u32,
     },
+}
+
+impl ConvertError {
+    /// The refused field, `Message.field` as in the .proto file (`Join.protocol_version` for
+    /// [`ConvertError::ProtocolVersion`]).
+    pub fn field(&self) -> &'static str {
+        match self {
+            ConvertError::Invalid { field, .. } => field,
+            ConvertError::ProtocolVersion { .. } => "Join.protocol_version",
+        }
+    }
+
+    /// Whether the refused field belongs to the message `message` (`"Join"`, `"Assignment"`,
+    /// `"WorkerMessage"` for an empty envelope, ...): which kind of message a receiver of a
+    /// [`crate::WorkerMsg`] or [`crate::LearnerMsg`] could not read.
+    pub fn is_in(&self, message: &str) -> bool {
+        self.field()
+            .split_once('.')
+            .is_some_and(|(m, _)| m == message)
+    }
 }
 
 impl From<EpisodeSummary> for v1::EpisodeMetrics {
@@ -167,14 +188,6 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
             sequence: b.sequence,
             rollout,
         })
-    }
-}
-
-impl From<TaggedRollout> for v1::WorkerMessage {
-    fn from(t: TaggedRollout) -> Self {
-        v1::WorkerMessage {
-            kind: Some(v1::worker_message::Kind::Batch(t.into())),
-        }
     }
 }
 
