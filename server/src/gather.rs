@@ -26,7 +26,7 @@ use prost::bytes::Bytes;
 use tokio::sync::{mpsc, watch};
 
 use crate::config::Mode;
-use crate::service::{Accepted, Published, Shared};
+use crate::state::{Accepted, Published, Shared};
 use crate::validate::RejectReason;
 
 /// The distributed batch source: accepted batches in, published versions out.

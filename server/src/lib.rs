@@ -14,6 +14,11 @@
 //!   async lag window over the accepted batches, and the publication of each new version (the
 //!   `learner::BatchSource` of the distributed path).
 //! - [`service`]: the `wavebreak.v1.Learner` gRPC service, one session task per worker stream.
+//!   A session converts every envelope it receives into a plain [`proto::WorkerMsg`] and matches
+//!   on that (the Join first, then batches and heartbeats); it never touches protobuf's oneof.
+//! - [`state`]: the state the sessions, the gather and the run share, as mini-redis keeps its
+//!   `Db`: [`state::Shared`] (settings, the assignment template, counters, the registry, the
+//!   published version, the channel of accepted batches, the policy history, the credentials).
 //! - [`validate`]: the checks every batch passes before it may touch the model (shapes, bounds,
 //!   the episode flags against the scenario's time limit), reject reasons.
 //! - [`registry`]: the workers, their liveness and what they were sent.
@@ -31,5 +36,6 @@ pub mod registry;
 pub mod rundir;
 pub mod serve;
 pub mod service;
+pub mod state;
 pub mod status;
 pub mod validate;

@@ -33,9 +33,8 @@ use crate::config::RunConfig;
 use crate::gather::{RemoteSource, publishable};
 use crate::registry::Registry;
 use crate::rundir::{self, RunDirError};
-use crate::service::{
-    Accepted, AssignmentTemplate, LearnerService, PolicyHistory, Published, Shared,
-};
+use crate::service::LearnerService;
+use crate::state::{Accepted, AssignmentTemplate, PolicyHistory, Published, Shared};
 use crate::status::{Counters, StatusHandle, StatusSnapshot};
 use crate::validate::RejectReason;
 

@@ -14,156 +14,30 @@
 //! `ReceiverStream` (the tonic streaming example's shape): a failed send means the peer is gone,
 //! so the session logs and stops. This is the only module that builds `tonic::Status` values for
 //! peers; nothing a peer sends can make it panic.
+//!
+//! Every envelope a worker sends is turned into a [`WorkerMsg`] (`proto`'s `TryFrom`) and
+//! matched there: the first must be a Join, later ones are batches and heartbeats; what does not
+//! convert is refused by the kind of message its [`ConvertError`] names. The state a session
+//! reads and writes ([`Shared`]) lives in [`crate::state`].
 
 use std::net::SocketAddr;
 use std::pin::Pin;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use std::collections::VecDeque;
-
+use learner::ActBatch;
 use learner::trust::{self, Distrust};
-use learner::{ActBatch, Policy, Rollout};
-use prost::bytes::Bytes;
 use proto::convert::{ConvertError, TaggedRollout};
-use proto::v1::{self, worker_message};
-use proto::{Assignment, BatchRejected, CollectMode, Finished, JoinRequest, PolicyUpdate};
+use proto::v1;
+use proto::{Assignment, BatchRejected, CollectMode, Finished, PolicyUpdate, WorkerMsg};
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::{BoundName, Credentials};
-use crate::config::{DistributedConfig, Mode};
-use crate::registry::Registry;
-use crate::status::Counters;
+use crate::config::Mode;
+use crate::state::{Accepted, Published, Shared};
 use crate::validate::{Expectation, Reject, RejectReason, check_batch};
-
-/// A policy version as published by the trainer (watched by every session).
-#[derive(Clone, Debug)]
-pub struct Published {
-    /// The version.
-    pub version: u64,
-    /// `PolicyWeights::to_bytes`, shared by all sessions without copying.
-    pub weights: Bytes,
-    /// Training is over: sessions send `Finished` and close.
-    pub finished: bool,
-}
-
-/// A batch that passed validation, on its way to the trainer.
-#[derive(Debug)]
-pub struct Accepted {
-    /// Sender.
-    pub worker_id: u64,
-    /// The sender's sequence number.
-    pub sequence: u64,
-    /// The experience.
-    pub rollout: Rollout,
-}
-
-/// What every assignment shares.
-#[derive(Clone, Debug)]
-pub struct AssignmentTemplate {
-    /// `Scenario::to_toml_string`.
-    pub scenario_toml: String,
-    /// Environments per worker (capped by the worker's `max_envs`).
-    pub n_envs: usize,
-    /// Steps per batch.
-    pub rollout_steps: usize,
-    /// Fewest environments a worker must host for its batch to fill an update's minibatches.
-    pub min_envs: usize,
-    /// The scenario's observation length.
-    pub obs_dim: usize,
-    /// The scenario's action length.
-    pub act_dim: usize,
-    /// Master seed; worker seeds derive from it, `start_version` and the join index
-    /// (`learner::stream_seeds`, as `learner train --local` seeds its collectors).
-    pub seed: u64,
-    /// The learner's version when this process started (0, or the version resumed at).
-    pub start_version: u64,
-    /// Bounds of one step's reward in the scenario (`sim::Scenario::reward_range`).
-    pub reward_range: (f64, f64),
-    /// The scenario's episode length in control steps.
-    pub episode_steps: u32,
-}
-
-/// The weights of the versions the learner still accepts batches of (the newest
-/// `max_policy_lag + 1`), built from the published bytes by the workers' own
-/// [`Policy::from_bytes`], so a batch is re-scored with exactly the policy its worker ran.
-#[derive(Default)]
-pub struct PolicyHistory {
-    keep: usize,
-    versions: VecDeque<(u64, Arc<Policy>)>,
-}
-
-impl PolicyHistory {
-    /// Keeps the newest `keep` versions (at least one).
-    pub fn new(keep: usize) -> PolicyHistory {
-        PolicyHistory {
-            keep: keep.max(1),
-            versions: VecDeque::new(),
-        }
-    }
-
-    /// Adds (or replaces) `version`, forgetting the oldest beyond the bound.
-    pub fn insert(&mut self, version: u64, policy: Arc<Policy>) {
-        self.versions.retain(|(v, _)| *v != version);
-        self.versions.push_back((version, policy));
-        self.versions.make_contiguous().sort_by_key(|(v, _)| *v);
-        while self.versions.len() > self.keep {
-            self.versions.pop_front();
-        }
-    }
-
-    /// The weights of `version`, if still kept.
-    pub fn get(&self, version: u64) -> Option<Arc<Policy>> {
-        self.versions
-            .iter()
-            .find(|(v, _)| *v == version)
-            .map(|(_, p)| p.clone())
-    }
-
-    /// The versions kept, oldest first.
-    pub fn versions(&self) -> Vec<u64> {
-        self.versions.iter().map(|(v, _)| *v).collect()
-    }
-}
-
-/// State shared by the sessions and the trainer.
-pub struct Shared {
-    /// Distributed settings.
-    pub dist: DistributedConfig,
-    /// Assignment parameters.
-    pub template: AssignmentTemplate,
-    /// Rejects by reason.
-    pub counters: Arc<Counters>,
-    /// Workers.
-    pub registry: Mutex<Registry>,
-    /// Newest version; sessions subscribe.
-    pub published: watch::Sender<Published>,
-    /// Accepted batches to the trainer (bounded: a slow trainer back-pressures the streams).
-    pub batches: mpsc::Sender<Accepted>,
-    /// Becomes true when the service shuts down.
-    pub shutdown: watch::Receiver<bool>,
-    /// Weights of the versions batches are still accepted from.
-    pub policies: Mutex<PolicyHistory>,
-    /// What the streams authenticated with (a session watches a tokens file for revocations).
-    pub credentials: Credentials,
-    /// Mutual TLS: every stream presented a client certificate from the client CA, and a Join's
-    /// name must be one of its DNS names.
-    pub client_certs: bool,
-}
-
-impl Shared {
-    /// Locks the registry (a poisoned lock is still usable: the data is plain counters).
-    pub fn registry(&self) -> std::sync::MutexGuard<'_, Registry> {
-        self.registry.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// Locks the policy history.
-    pub fn policies(&self) -> std::sync::MutexGuard<'_, PolicyHistory> {
-        self.policies.lock().unwrap_or_else(|p| p.into_inner())
-    }
-}
 
 /// The tonic service.
 #[derive(Clone)]
@@ -236,21 +110,16 @@ impl v1::learner_server::Learner for LearnerService {
             }
             Ok(Ok(Some(m))) => m,
         };
-        let Some(worker_message::Kind::Join(join)) = first.kind else {
-            return Err(reject(
-                shared,
-                RejectReason::Protocol,
-                "the first message must be a Join",
-            ));
-        };
-        let join = match JoinRequest::try_from(join) {
-            Ok(join) => join,
-            Err(e) => {
-                let reason = match e {
-                    ConvertError::ProtocolVersion { .. } => RejectReason::ProtocolVersion,
-                    _ => RejectReason::Protocol,
-                };
-                return Err(reject(shared, reason, &e.to_string()));
+        let join = match WorkerMsg::try_from(first) {
+            Ok(WorkerMsg::Join(join)) => join,
+            Err(e) if e.is_in("Join") => return Err(refuse_join(shared, &e)),
+            // A batch, a heartbeat, an empty envelope (or a batch that does not convert).
+            Ok(WorkerMsg::Batch(_) | WorkerMsg::Heartbeat(_)) | Err(_) => {
+                return Err(reject(
+                    shared,
+                    RejectReason::Protocol,
+                    "the first message must be a Join",
+                ));
             }
         };
         let t = &shared.template;
@@ -364,6 +233,16 @@ fn check_identity(
         ));
     }
     Ok(())
+}
+
+/// Refuses a stream whose Join does not convert: another protocol version, or a field no worker
+/// may send.
+fn refuse_join(shared: &Shared, e: &ConvertError) -> Status {
+    let reason = match e {
+        ConvertError::ProtocolVersion { .. } => RejectReason::ProtocolVersion,
+        ConvertError::Invalid { .. } => RejectReason::Protocol,
+    };
+    reject(shared, reason, &e.to_string())
 }
 
 fn reject(shared: &Shared, reason: RejectReason, detail: &str) -> Status {
@@ -543,17 +422,23 @@ impl Session {
 
     async fn handle(&mut self, msg: v1::WorkerMessage) -> Result<(), End> {
         self.shared.registry().seen(self.worker_id, Instant::now());
-        match msg.kind {
-            Some(worker_message::Kind::Heartbeat(_)) => Ok(()),
-            Some(worker_message::Kind::Join(_)) => {
-                Err(self.fatal(Reject::new(RejectReason::Protocol, "a second Join")))
-            }
-            None => Err(self.fatal(Reject::new(
+        match WorkerMsg::try_from(msg) {
+            Ok(WorkerMsg::Heartbeat(_)) => Ok(()),
+            Ok(WorkerMsg::Batch(batch)) => self.handle_batch(batch).await,
+            // Whether or not it converts: a stream joins once.
+            Ok(WorkerMsg::Join(_)) => Err(self.second_join()),
+            Err(e) if e.is_in("Join") => Err(self.second_join()),
+            Err(e) if e.is_in("WorkerMessage") => Err(self.fatal(Reject::new(
                 RejectReason::Protocol,
                 "an empty WorkerMessage",
             ))),
-            Some(worker_message::Kind::Batch(batch)) => self.handle_batch(batch).await,
+            // A batch that is not even a rollout.
+            Err(e) => Err(self.fatal(Reject::new(RejectReason::Malformed, e.to_string()))),
         }
+    }
+
+    fn second_join(&self) -> End {
+        self.fatal(Reject::new(RejectReason::Protocol, "a second Join"))
     }
 
     fn fatal(&self, reject: Reject) -> End {
@@ -580,12 +465,8 @@ impl Session {
         }
     }
 
-    async fn handle_batch(&mut self, batch: v1::RolloutBatch) -> Result<(), End> {
-        let sequence = batch.sequence;
-        let tagged = match TaggedRollout::try_from(batch) {
-            Ok(t) => t,
-            Err(e) => return Err(self.fatal(Reject::new(RejectReason::Malformed, e.to_string()))),
-        };
+    async fn handle_batch(&mut self, tagged: TaggedRollout) -> Result<(), End> {
+        let sequence = tagged.sequence;
         let expectation = {
             let reg = self.shared.registry();
             let Some(w) = reg.get(self.worker_id) else {
