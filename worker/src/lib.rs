@@ -11,7 +11,8 @@
 //! - [`run`]: the reconnect loop: connect, one session, backoff with jitter, repeat; fatal
 //!   refusals (wrong token, incompatible protocol) end it with an error instead.
 //! - [`session`]: one stream: Join, Assignment, weights, collect on a blocking thread, send,
-//!   heartbeats.
+//!   heartbeats. What the learner sends is matched as a plain [`proto::LearnerMsg`], converted
+//!   from its envelope, never as protobuf's oneof.
 //! - [`backoff`]: exponential backoff with full jitter.
 //! - [`health`]: the gRPC health service of `--health-listen` (SERVING once joined).
 //! - [`logging`]: the tracing subscriber of `--log-format` (text, or one JSON object per line),

@@ -5,6 +5,12 @@
 //! collected. Outgoing messages go through a bounded mpsc behind a `ReceiverStream`: a failed send
 //! means the learner is gone and the session ends (to be retried).
 //!
+//! Every envelope the learner sends is turned into a plain [`LearnerMsg`] (`proto`'s `TryFrom`)
+//! and matched there, never as protobuf's oneof: the first must be an Assignment (`join`), later
+//! ones are policy updates, rejections and the end of training (`receive`). What does not
+//! convert is handled by the kind of message its `ConvertError` names: a bad Assignment is
+//! fatal, a bad BatchRejected only logged.
+//!
 //! Every [`WorkerConfig::progress_every`] (10 s by default, `--progress-every`) a session logs
 //! "worker progress" with `batches` and `env_steps` (totals over the worker's life) and
 //! `batches_per_sec`, `env_steps_per_sec` over the last `interval_secs`.
@@ -16,17 +22,15 @@ use std::time::{Duration, Instant};
 
 use learner::{Collector, Policy, Rollout};
 use proto::convert::TaggedRollout;
-use proto::v1::{self, learner_client::LearnerClient, learner_message};
-use proto::{
-    Assignment, BatchRejected, CollectMode, Finished, Heartbeat, JoinRequest, PolicyUpdate,
-};
+use proto::v1::{self, learner_client::LearnerClient};
+use proto::{Assignment, CollectMode, Heartbeat, JoinRequest, LearnerMsg};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::AsciiMetadataValue;
 use tonic::transport::Endpoint;
-use tonic::{Code, Request, Status};
+use tonic::{Code, Request, Status, Streaming};
 
 use crate::{Outcome, WorkerConfig, WorkerError};
 
@@ -139,17 +143,26 @@ fn join_error(status: Status) -> SessionError {
     }
 }
 
-/// Runs one session; `Ok` ends the worker, `Err(Retry)` reconnects.
-pub async fn run_session(
+/// A stream the learner has answered with an assignment.
+struct Joined {
+    /// Our half of the stream: dropping it closes the stream cleanly.
+    tx: mpsc::Sender<v1::WorkerMessage>,
+    /// The learner's half.
+    inbound: Streaming<v1::LearnerMessage>,
+    /// What to simulate.
+    assignment: Assignment,
+}
+
+/// Connects, sends the Join and reads the Assignment; `Ok(None)` when `shutdown` fired first.
+async fn join(
     config: &WorkerConfig,
     endpoint: &Endpoint,
     auth: &Auth,
-    totals: &mut Totals,
     shutdown: &mut Pin<&mut (impl Future<Output = ()> + Send)>,
-) -> Result<End, SessionError> {
+) -> Result<Option<Joined>, SessionError> {
     let channel = tokio::select! {
         c = endpoint.connect() => c.map_err(|e| retry(format!("connect {}: {}", config.connect, error_chain(&e)), false))?,
-        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+        _ = shutdown.as_mut() => return Ok(None),
     };
     let mut client = LearnerClient::with_interceptor(channel, auth.clone())
         .max_decoding_message_size(config.max_message_bytes)
@@ -163,30 +176,150 @@ pub async fn run_session(
     let _ = tx.try_send(join);
     let response = tokio::select! {
         r = client.session(ReceiverStream::new(rx)) => r.map_err(join_error)?,
-        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+        _ = shutdown.as_mut() => return Ok(None),
     };
     let mut inbound = response.into_inner();
 
     // The assignment comes first.
     let first = tokio::select! {
         m = inbound.message() => m.map_err(join_error)?,
-        _ = shutdown.as_mut() => return Ok(End::Outcome(Outcome::Stopped)),
+        _ = shutdown.as_mut() => return Ok(None),
     };
-    let assignment = match first.and_then(|m| m.kind) {
-        Some(learner_message::Kind::Assignment(a)) => Assignment::try_from(a)
-            .map_err(|e| SessionError::Fatal(WorkerError::Assignment(e.to_string())))?,
-        Some(other) => {
+    const CLOSED: &str = "the learner closed the stream before assigning work";
+    let assignment = match first.map(LearnerMsg::try_from) {
+        Some(Ok(LearnerMsg::Assignment(a))) => a,
+        Some(Err(e)) if e.is_in("Assignment") => {
+            return Err(SessionError::Fatal(WorkerError::Assignment(e.to_string())));
+        }
+        None => return Err(retry(CLOSED, false)),
+        // An empty envelope says no more than a closed stream.
+        Some(Err(e)) if e.is_in("LearnerMessage") => return Err(retry(CLOSED, false)),
+        Some(Err(e)) => {
+            return Err(retry(
+                format!("expected an Assignment first, got a message that does not convert: {e}"),
+                false,
+            ));
+        }
+        Some(Ok(other)) => {
             return Err(retry(
                 format!("expected an Assignment first, got {other:?}"),
                 false,
             ));
         }
-        None => {
-            return Err(retry(
-                "the learner closed the stream before assigning work",
-                false,
-            ));
+    };
+    Ok(Some(Joined {
+        tx,
+        inbound,
+        assignment,
+    }))
+}
+
+/// The weights a session collects with.
+#[derive(Default)]
+struct Weights {
+    /// The newest PolicyUpdate's, once one came.
+    latest: Option<Arc<Policy>>,
+    /// Sync mode: one batch per PolicyUpdate received (the learner sends the same version again
+    /// after an update it dropped); true until a batch starts with `latest`.
+    fresh: bool,
+}
+
+/// Acts on one message of the learner after the assignment: `Ok(Some(end))` ends the session.
+fn receive(
+    worker_id: u64,
+    msg: v1::LearnerMessage,
+    weights: &mut Weights,
+    totals: &Totals,
+) -> Result<Option<End>, SessionError> {
+    match LearnerMsg::try_from(msg) {
+        Ok(LearnerMsg::Policy(update)) => {
+            // The learner runs this same check before it publishes.
+            let policy = Policy::from_bytes(&update.weights).map_err(|e| {
+                SessionError::Fatal(WorkerError::Assignment(format!(
+                    "policy version {}: {e}",
+                    update.version
+                )))
+            })?;
+            tracing::debug!(worker_id, version = update.version, "new policy");
+            weights.latest = Some(Arc::new(policy));
+            weights.fresh = true;
+            Ok(None)
         }
+        Ok(LearnerMsg::Finished(f)) => {
+            tracing::info!(
+                worker_id,
+                version = f.version,
+                batches = totals.batches,
+                "the learner finished training"
+            );
+            Ok(Some(End::Outcome(Outcome::Finished(f.version))))
+        }
+        Ok(LearnerMsg::Rejected(r)) => {
+            tracing::info!(worker_id, sequence = r.sequence, reason = %r.reason, message = %r.message, "batch not used by the learner");
+            Ok(None)
+        }
+        // Still a batch the learner did not use: nothing to do but say so.
+        Err(e) if e.is_in("BatchRejected") => {
+            tracing::warn!(worker_id, error = %e, "batch not used by the learner (malformed BatchRejected)");
+            Ok(None)
+        }
+        // A second Assignment (valid or not), an empty envelope.
+        Ok(LearnerMsg::Assignment(_)) | Err(_) => {
+            Err(retry("unexpected message from the learner", true))
+        }
+    }
+}
+
+/// The "worker progress" line: rates over the time since the previous line (the session start
+/// at first).
+struct Progress {
+    since: Instant,
+    batches: u64,
+    env_steps: u64,
+}
+
+impl Progress {
+    fn new(totals: &Totals) -> Progress {
+        Progress {
+            since: Instant::now(),
+            batches: totals.batches,
+            env_steps: totals.env_steps,
+        }
+    }
+
+    fn report(&mut self, worker_id: u64, totals: &Totals) {
+        let secs = self.since.elapsed().as_secs_f64().max(1e-9);
+        self.since = Instant::now();
+        let batches = totals.batches - self.batches;
+        let steps = totals.env_steps - self.env_steps;
+        (self.batches, self.env_steps) = (totals.batches, totals.env_steps);
+        tracing::info!(
+            worker_id,
+            batches = totals.batches,
+            env_steps = totals.env_steps,
+            batches_per_sec = (batches as f64 / secs * 1000.0).round() / 1000.0,
+            env_steps_per_sec = (steps as f64 / secs).round(),
+            interval_secs = (secs * 1000.0).round() / 1000.0,
+            "worker progress"
+        );
+    }
+}
+
+/// Runs one session; `Ok` ends the worker, `Err(Retry)` reconnects.
+pub async fn run_session(
+    config: &WorkerConfig,
+    endpoint: &Endpoint,
+    auth: &Auth,
+    totals: &mut Totals,
+    shutdown: &mut Pin<&mut (impl Future<Output = ()> + Send)>,
+) -> Result<End, SessionError> {
+    let Some(Joined {
+        tx,
+        mut inbound,
+        assignment,
+    }) = join(config, endpoint, auth, shutdown).await?
+    else {
+        return Ok(End::Outcome(Outcome::Stopped));
     };
     let worker_id = assignment.worker_id;
     let scenario = sim::Scenario::from_toml_str(&assignment.scenario_toml, "assignment")
@@ -213,10 +346,7 @@ pub async fn run_session(
         out: Rollout::default(),
     });
 
-    let mut latest: Option<Arc<Policy>> = None;
-    // Sync mode: one batch per PolicyUpdate received (the learner sends the same version again
-    // after an update it dropped).
-    let mut fresh = false;
+    let mut weights = Weights::default();
     let mut job: Option<tokio::task::JoinHandle<JobResult>> = None;
     let mut sequence: u64 = 0;
     let mut beat = tokio::time::interval(heartbeat);
@@ -225,21 +355,18 @@ pub async fn run_session(
     let every = config.progress_every.max(Duration::from_millis(1));
     let mut report = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
     report.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    // Rates are over the time since the previous progress line (the session start at first).
-    let mut since = Instant::now();
-    let mut last_batches = totals.batches;
-    let mut last_steps = totals.env_steps;
+    let mut progress = Progress::new(totals);
 
     loop {
         // Start a batch when idle and there is a policy to collect with (in sync mode: a
         // PolicyUpdate this worker has not collected with yet).
         if job.is_none()
-            && let Some(policy) = &latest
-            && (!sync || fresh)
+            && let Some(policy) = &weights.latest
+            && (!sync || weights.fresh)
             && let Some(mut state) = sim.take()
         {
             let policy = policy.clone();
-            fresh = false;
+            weights.fresh = false;
             job = Some(tokio::task::spawn_blocking(move || {
                 let t0 = Instant::now();
                 let r = state
@@ -262,33 +389,8 @@ pub async fn run_session(
                     });
                 }
                 Ok(None) => return Err(retry("the learner closed the stream", true)),
-                Ok(Some(m)) => match m.kind {
-                    Some(learner_message::Kind::Policy(update)) => {
-                        let update = PolicyUpdate::from(update);
-                        // The learner runs this same check before it publishes.
-                        let policy = Policy::from_bytes(&update.weights)
-                            .map_err(|e| SessionError::Fatal(WorkerError::Assignment(format!("policy version {}: {e}", update.version))))?;
-                        tracing::debug!(worker_id, version = update.version, "new policy");
-                        latest = Some(Arc::new(policy));
-                        fresh = true;
-                    }
-                    Some(learner_message::Kind::Finished(f)) => {
-                        let f = Finished::from(f);
-                        tracing::info!(worker_id, version = f.version, batches = totals.batches, "the learner finished training");
-                        return Ok(End::Outcome(Outcome::Finished(f.version)));
-                    }
-                    Some(learner_message::Kind::Rejected(r)) => match BatchRejected::try_from(r) {
-                        Ok(r) => {
-                            tracing::info!(worker_id, sequence = r.sequence, reason = %r.reason, message = %r.message, "batch not used by the learner");
-                        }
-                        // Still a batch the learner did not use: nothing to do but say so.
-                        Err(e) => {
-                            tracing::warn!(worker_id, error = %e, "batch not used by the learner (malformed BatchRejected)");
-                        }
-                    },
-                    Some(learner_message::Kind::Assignment(_)) | None => {
-                        return Err(retry("unexpected message from the learner", true));
-                    }
+                Ok(Some(m)) => if let Some(end) = receive(worker_id, m, &mut weights, totals)? {
+                    return Ok(end);
                 },
             },
             done = async { job.as_mut().expect("guarded by the branch condition").await }, if job.is_some() => {
@@ -322,22 +424,7 @@ pub async fn run_session(
                     return Err(retry("the learner is gone (heartbeat failed)", true));
                 }
             }
-            _ = report.tick() => {
-                let secs = since.elapsed().as_secs_f64().max(1e-9);
-                since = Instant::now();
-                let batches = totals.batches - last_batches;
-                let steps = totals.env_steps - last_steps;
-                (last_batches, last_steps) = (totals.batches, totals.env_steps);
-                tracing::info!(
-                    worker_id,
-                    batches = totals.batches,
-                    env_steps = totals.env_steps,
-                    batches_per_sec = (batches as f64 / secs * 1000.0).round() / 1000.0,
-                    env_steps_per_sec = (steps as f64 / secs).round(),
-                    interval_secs = (secs * 1000.0).round() / 1000.0,
-                    "worker progress"
-                );
-            }
+            _ = report.tick() => progress.report(worker_id, totals),
         }
     }
 }
