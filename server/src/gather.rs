@@ -25,8 +25,8 @@ use learner::{Batch, BatchRecord, BatchSource, Gathered, Policy, PolicyWeights, 
 use prost::bytes::Bytes;
 use tokio::sync::{mpsc, watch};
 
-use crate::config::Mode;
-use crate::service::{Accepted, Published, Shared};
+use run::config::Mode;
+use crate::state::{Accepted, Published, Shared};
 use crate::validate::RejectReason;
 
 /// The distributed batch source: accepted batches in, published versions out.

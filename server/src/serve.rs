@@ -33,9 +33,8 @@ pub use learner::{BatchRecord, UpdateReport};
 use crate::auth::{Credentials, TOKENS_RELOAD_INTERVAL, TokenCheck, TokensFile, watch_tokens_file};
 use crate::gather::{RemoteSource, publishable};
 use crate::registry::Registry;
-use crate::service::{
-    Accepted, AssignmentTemplate, LearnerService, PolicyHistory, Published, Shared,
-};
+use crate::service::LearnerService;
+use crate::state::{Accepted, AssignmentTemplate, PolicyHistory, Published, Shared};
 use crate::status::{Counters, StatusHandle, StatusSnapshot};
 use crate::validate::RejectReason;
 
