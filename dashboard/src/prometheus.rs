@@ -14,6 +14,16 @@ pub fn prometheus_text(status: &Status) -> String {
     let mut out = String::with_capacity(4096);
     let mut m = Metrics { out: &mut out };
 
+    run_families(&mut m, status);
+    worker_families(&mut m, status);
+    lag_families(&mut m, status);
+    update_families(&mut m, status);
+    out
+}
+
+/// The run: its identity, the counters of steps, batches, rejects and updates, the policy
+/// version and the throughput.
+fn run_families(m: &mut Metrics<'_>, status: &Status) {
     m.family(
         "wavebreak_run_info",
         "gauge",
@@ -78,6 +88,10 @@ pub fn prometheus_text(status: &Status) -> String {
         "Environment-step throughput over all workers.",
         status.env_steps_per_sec,
     );
+}
+
+/// The workers: how many, by state, and each one's throughput and batches.
+fn worker_families(m: &mut Metrics<'_>, status: &Status) {
     m.simple(
         "wavebreak_workers",
         "gauge",
@@ -122,6 +136,10 @@ pub fn prometheus_text(status: &Status) -> String {
             w.batches as f64,
         );
     }
+}
+
+/// The policy-version lag of the batches.
+fn lag_families(m: &mut Metrics<'_>, status: &Status) {
     m.simple(
         "wavebreak_batch_lag_last",
         "gauge",
@@ -140,7 +158,10 @@ pub fn prometheus_text(status: &Status) -> String {
         "Largest policy-version lag of recent batches.",
         status.batch_lag.max as f64,
     );
+}
 
+/// The newest update's PPO gauges and the newest evaluation.
+fn update_families(m: &mut Metrics<'_>, status: &Status) {
     let last = status.last_update();
     for (field, help) in [
         ("mean_return", "Mean episode return of the newest update."),
@@ -188,7 +209,6 @@ pub fn prometheus_text(status: &Status) -> String {
             e.mean_return,
         );
     }
-    out
 }
 
 struct Metrics<'a> {

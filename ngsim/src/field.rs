@@ -61,19 +61,6 @@ impl fmt::Display for Units {
 }
 
 impl Quantity {
-    /// The unit label of this quantity in `units`, e.g. "veh/km".
-    pub fn unit_label(self, units: Units) -> &'static str {
-        match (self, units) {
-            (_, Units::Normalized) => "1",
-            (Quantity::Density, Units::Ngsim) => "veh/ft",
-            (Quantity::Velocity, Units::Ngsim) => "ft/s",
-            (Quantity::Flow, Units::Ngsim) => "veh/s",
-            (Quantity::Density, Units::Si) => "veh/km",
-            (Quantity::Velocity, Units::Si) => "km/h",
-            (Quantity::Flow, Units::Si) => "veh/h",
-        }
-    }
-
     /// The factor that takes a value of this quantity in `units` to SI (veh/km, km/h, veh/h).
     fn to_si_factor(self, units: Units, reference: Option<&Reference>) -> Option<f64> {
         Some(match (self, units) {

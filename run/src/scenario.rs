@@ -372,12 +372,108 @@ pub fn site_spec(site: &str, origin: &str) -> Result<SiteSpec, ConfigError> {
 }
 
 /// Resolves a parsed data scenario against its data: every `[data]` error names the field.
+///
+/// The steps, each in a function of its own: the site's files, the time window and the rows,
+/// the reference diagram (given or fitted), the grid and time settings, the measured initial
+/// profile, the boundary profiles, the AVs; then the LWR scenario they make, read back through
+/// [`Scenario::from_toml_str`] so that it is validated like any scenario file.
 pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, ConfigError> {
     let d = &file.data;
+    let spec = site_spec(&d.site, origin)?;
+    let site = load_site(d, &spec, origin)?;
+    let (n_rows, n_cols) = site.shape();
+    let (c0, c1) = window(d, &spec, n_cols, origin)?;
+    let (r0, r1) = rows(d, n_rows, origin)?;
+    let n_used = r1 - r0 + 1;
+    let length = n_used as f64 * spec.dx_m;
+    let (reference, fit) = reference_diagram(d, &site, origin)?;
+    let v_max = reference.free_speed_km_per_h / KMH_PER_MS; // m/s
+    let rho_jam = reference.jam_density_veh_per_km;
+    let settings = settings(d, n_used, spec.dt_s, origin)?;
+
+    // Initial profile: measured density at the start column, normalized, clipped to [0, 1].
+    let rho_si = site
+        .density
+        .to_si()
+        .map_err(|e| invalid(origin, "data.dir", &d.dir, format!("convertible data: {e}")))?;
+    let q_si = site
+        .flow
+        .to_si()
+        .map_err(|e| invalid(origin, "data.dir", &d.dir, format!("convertible data: {e}")))?;
+    let mut clipped = 0;
+    let profile: Vec<f64> = (r0..=r1)
+        .map(|r| {
+            let x = rho_si.get(r, c0) / rho_jam;
+            if x > 1.0 {
+                clipped += 1;
+            }
+            x.clamp(0.0, 1.0)
+        })
+        .collect();
+    let measured = Measured {
+        rho: &rho_si,
+        q: &q_si,
+        rows: (r0, r1),
+        cols: (c0, c1),
+        dt: spec.dt_s,
+        v_max,
+        rho_jam,
+    };
+    let (inflow, outflow) = boundaries(d, &measured, origin)?;
+    let avs = avs(file, v_max, origin)?;
+    let control = file.control.clone().unwrap_or_default();
+    let sim_file = SimFile {
+        name: &file.name,
+        description: file.description.as_deref(),
+        road: SimRoad {
+            length,
+            cells: settings.cells,
+            v_max,
+            rho_max: 1.0,
+            boundary: "open",
+        },
+        initial: SimInitial { profile },
+        av: avs,
+        time: SimTime {
+            horizon: d.horizon,
+            cfl: settings.cfl,
+            save_every: settings.save_every,
+        },
+        control: SimControl {
+            interval: settings.interval,
+            sensors: control.sensors,
+            reward_weights: control.reward_weights,
+        },
+        inflow: SimProfile { points: inflow },
+        outflow: SimProfile { points: outflow },
+        physical: SimPhysical {
+            v_max,
+            length,
+            rho_max: reference.jam_density_veh_per_km / 1000.0,
+        },
+    };
+    let text = toml::to_string(&sim_file).map_err(|e| ConfigError::Parse {
+        origin: origin.to_string(),
+        message: format!("cannot write the resolved scenario: {e}"),
+    })?;
+    let scenario = Scenario::from_toml_str(&text, origin)?;
+    Ok(Resolved {
+        scenario,
+        site,
+        spec,
+        reference,
+        fit,
+        rows: (r0, r1),
+        cols: (c0, c1),
+        clipped,
+    })
+}
+
+/// The site's three NGSIM files from `data.dir`.
+fn load_site(d: &DataTable, spec: &SiteSpec, origin: &str) -> Result<Site, ConfigError> {
     let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
         invalid(origin, field, value, expected)
     };
-    let spec = site_spec(&d.site, origin)?;
     let dir = data_dir(&d.dir);
     if !dir.is_dir() {
         return Err(bad(
@@ -392,18 +488,27 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             ),
         ));
     }
-    let site = Site::load(&dir, &spec).map_err(|e| {
+    Site::load(&dir, spec).map_err(|e| {
         bad(
             "data.dir",
             &format!("\"{}\"", d.dir),
             format!("NGSIM files that load: {e}"),
         )
-    })?;
-    let (n_rows, n_cols) = site.shape();
-    let dt = spec.dt_s;
-    let dx = spec.dx_m;
+    })
+}
 
-    // The window: columns c0..=c1, read as snapshots at t = (c - c0) dt.
+/// The time window `data.start`, `data.horizon`: columns c0..=c1, read as snapshots at
+/// t = (c - c0) dt.
+fn window(
+    d: &DataTable,
+    spec: &SiteSpec,
+    n_cols: usize,
+    origin: &str,
+) -> Result<(usize, usize), ConfigError> {
+    let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
+        invalid(origin, field, value, expected)
+    };
+    let dt = spec.dt_s;
     let t_last = (n_cols - 1) as f64 * dt;
     if !(d.start.is_finite() && d.start >= 0.0 && d.start <= t_last - dt) {
         return Err(bad(
@@ -432,13 +537,17 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
     }
     let steps = ((d.horizon / dt) - 1e-9).ceil().max(1.0) as usize;
     let c1 = (c0 + steps).min(n_cols - 1);
+    Ok((c0, c1))
+}
 
-    // The rows.
-    let (r0, r1) = match d.rows {
+/// The space bins `data.rows` (all of them by default).
+fn rows(d: &DataTable, n_rows: usize, origin: &str) -> Result<(usize, usize), ConfigError> {
+    Ok(match d.rows {
         None => (0, n_rows - 1),
         Some([a, b]) => {
             if !(0 <= a && a < b && (b as usize) < n_rows) {
-                return Err(bad(
+                return Err(invalid(
+                    origin,
                     "data.rows",
                     &format!("[{a}, {b}]"),
                     format!(
@@ -449,12 +558,20 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             }
             (a as usize, b as usize)
         }
-    };
-    let n_used = r1 - r0 + 1;
-    let length = n_used as f64 * dx;
+    })
+}
 
-    // The reference diagram.
-    let (reference, fit) = match (&d.fit, &d.reference) {
+/// The reference diagram: `data.reference` as given, or Greenshields fitted to the site
+/// (`data.fit`, plain by default).
+fn reference_diagram(
+    d: &DataTable,
+    site: &Site,
+    origin: &str,
+) -> Result<(Reference, Option<GreenshieldsFit>), ConfigError> {
+    let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
+        invalid(origin, field, value, expected)
+    };
+    Ok(match (&d.fit, &d.reference) {
         (Some(_), Some(_)) => {
             return Err(bad(
                 "data.reference",
@@ -503,12 +620,23 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             })?;
             (fitted.reference(), Some(fitted))
         }
-    };
-    let v_max = reference.free_speed_km_per_h / KMH_PER_MS; // m/s
-    let rho_jam = reference.jam_density_veh_per_km;
-    let capacity = v_max / 4.0; // flux units: (rho / rho_jam) m/s
+    })
+}
 
-    // Grid and time settings.
+/// The grid and time settings of a data scenario.
+struct Settings {
+    cells: i64,
+    cfl: f64,
+    interval: f64,
+    save_every: f64,
+}
+
+/// `data.cells` (one per used row by default), `data.cfl`, `data.interval` and
+/// `data.save_every` (one time bin `dt` by default).
+fn settings(d: &DataTable, n_used: usize, dt: f64, origin: &str) -> Result<Settings, ConfigError> {
+    let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
+        invalid(origin, field, value, expected)
+    };
     let cells = d.cells.unwrap_or(n_used as i64);
     if !(1..=100_000).contains(&cells) {
         return Err(bad(
@@ -537,28 +665,40 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             "a finite number of seconds > 0".into(),
         ));
     }
+    Ok(Settings {
+        cells,
+        cfl,
+        interval,
+        save_every,
+    })
+}
 
-    // Initial profile: measured density at the start column, normalized, clipped to [0, 1].
-    let rho_si = site
-        .density
-        .to_si()
-        .map_err(|e| bad("data.dir", &d.dir, format!("convertible data: {e}")))?;
-    let q_si = site
-        .flow
-        .to_si()
-        .map_err(|e| bad("data.dir", &d.dir, format!("convertible data: {e}")))?;
-    let mut clipped = 0;
-    let profile: Vec<f64> = (r0..=r1)
-        .map(|r| {
-            let x = rho_si.get(r, c0) / rho_jam;
-            if x > 1.0 {
-                clipped += 1;
-            }
-            x.clamp(0.0, 1.0)
-        })
-        .collect();
+/// The measured fields of the window, in the units the boundary profiles need.
+struct Measured<'a> {
+    rho: &'a ngsim::Field,
+    q: &'a ngsim::Field,
+    rows: (usize, usize),
+    cols: (usize, usize),
+    dt: f64,
+    /// Free speed, m/s.
+    v_max: f64,
+    /// Jam density, veh/km.
+    rho_jam: f64,
+}
 
-    // Boundary profiles, one point per time bin of the window.
+/// The inflow and outflow profiles, one point per time bin of the window (`data.demand`).
+fn boundaries(
+    d: &DataTable,
+    m: &Measured<'_>,
+    origin: &str,
+) -> Result<(Vec<SimPoint>, Vec<SimPoint>), ConfigError> {
+    let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
+        invalid(origin, field, value, expected)
+    };
+    let ((r0, r1), (c0, c1)) = (m.rows, m.cols);
+    let (dt, v_max, rho_jam) = (m.dt, m.v_max, m.rho_jam);
+    let (rho_si, q_si) = (m.rho, m.q);
+    let capacity = v_max / 4.0; // flux units: (rho / rho_jam) m/s
     let by_flow = match d.demand.as_deref().unwrap_or("density") {
         "density" => false,
         "flow" => true,
@@ -605,8 +745,14 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             }
         })
         .collect();
+    Ok((inflow, outflow))
+}
 
-    // AVs: positions in metres, speed as a fraction of V_f.
+/// The AVs: positions in metres, speed as a fraction of V_f.
+fn avs(file: &DataScenarioFile, v_max: f64, origin: &str) -> Result<Vec<SimAv>, ConfigError> {
+    let bad = |field: &str, value: &dyn std::fmt::Display, expected: String| {
+        invalid(origin, field, value, expected)
+    };
     let mut avs = Vec::with_capacity(file.av.len());
     for (i, a) in file.av.iter().enumerate() {
         let speed = a.speed.unwrap_or(1.0);
@@ -624,52 +770,7 @@ pub fn resolve(file: &DataScenarioFile, origin: &str) -> Result<Resolved, Config
             speed: speed * v_max,
         });
     }
-    let control = file.control.clone().unwrap_or_default();
-    let sim_file = SimFile {
-        name: &file.name,
-        description: file.description.as_deref(),
-        road: SimRoad {
-            length,
-            cells,
-            v_max,
-            rho_max: 1.0,
-            boundary: "open",
-        },
-        initial: SimInitial { profile },
-        av: avs,
-        time: SimTime {
-            horizon: d.horizon,
-            cfl,
-            save_every,
-        },
-        control: SimControl {
-            interval,
-            sensors: control.sensors,
-            reward_weights: control.reward_weights,
-        },
-        inflow: SimProfile { points: inflow },
-        outflow: SimProfile { points: outflow },
-        physical: SimPhysical {
-            v_max,
-            length,
-            rho_max: reference.jam_density_veh_per_km / 1000.0,
-        },
-    };
-    let text = toml::to_string(&sim_file).map_err(|e| ConfigError::Parse {
-        origin: origin.to_string(),
-        message: format!("cannot write the resolved scenario: {e}"),
-    })?;
-    let scenario = Scenario::from_toml_str(&text, origin)?;
-    Ok(Resolved {
-        scenario,
-        site,
-        spec,
-        reference,
-        fit,
-        rows: (r0, r1),
-        cols: (c0, c1),
-        clipped,
-    })
+    Ok(avs)
 }
 
 #[cfg(test)]

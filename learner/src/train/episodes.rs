@@ -289,7 +289,7 @@ episode_metrics! {
 /// Every [`Metric`] in table order: Table 1's (avg. flux, min flux, ego speed, avg. speed,
 /// deviation) first, then the other speed deviations, throughput, travel time and delay, served
 /// and queue, fuel, and the return last. Evaluation tables and CSV columns iterate this.
-pub const EPISODE_METRICS: &[Metric] = &TABLE_ORDER;
+pub const EPISODE_METRICS: [Metric; Metric::COUNT] = TABLE_ORDER;
 
 /// [`Metric::IN_FIELD_ORDER`] sorted by [`Metric::column`]; compiling it checks that the columns
 /// are 1..=COUNT, each once.
@@ -442,7 +442,7 @@ mod tests {
         let means = EpisodeMeans::of([&s, &s]);
         let json = serde_json::to_value(&means).unwrap();
         let mut seen = std::collections::HashSet::new();
-        for &m in EPISODE_METRICS {
+        for m in EPISODE_METRICS {
             assert!(
                 seen.insert(m.get(&s).to_bits()),
                 "{m:?} reads another metric's field"

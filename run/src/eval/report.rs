@@ -10,8 +10,32 @@ use anyhow::Context as _;
 
 use super::metrics::{ControllerEval, METRICS, Metric, mean_std};
 
-/// Header of `table.csv` (Table 1's layout), exactly.
-pub const TABLE_CSV_HEADER: &str = "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel";
+/// The metric columns of Table 1's layout, in order: `table.csv`, `table.md` and the other
+/// scenarios' tables of the paper pipeline all show these (from the one metric vocabulary,
+/// [`learner::Metric`]).
+pub const TABLE_COLUMNS: [Metric; 11] = [
+    Metric::AvgFlux,
+    Metric::MinFlux,
+    Metric::EgoSpeed,
+    Metric::AvgSpeed,
+    Metric::SpeedStd,
+    Metric::SpeedTv,
+    Metric::Throughput,
+    Metric::TravelTime,
+    Metric::Delay,
+    Metric::VehiclesServed,
+    Metric::Fuel,
+];
+
+/// Header of `table.csv`: the controller, the weights and the deviation it was trained on, then
+/// the [`TABLE_COLUMNS`] by their CSV keys.
+pub fn table_csv_header() -> String {
+    let mut s = String::from("controller,w1,w2,w3,deviation");
+    for m in TABLE_COLUMNS {
+        let _ = write!(s, ",{}", m.key());
+    }
+    s
+}
 
 /// One row of the paper's Table 1 (normalized units).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,6 +106,17 @@ pub fn paper_row(weights: Option<[f64; 3]>) -> Option<&'static PaperRow> {
         (Some(a), Some(b)) => a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-9),
         _ => false,
     })
+}
+
+/// The paper's value of `m` in `row`, for the metrics Table 1 has a column for.
+pub fn paper_value(row: &PaperRow, m: Metric) -> Option<f64> {
+    match m {
+        Metric::AvgFlux => Some(row.avg_flux),
+        Metric::EgoSpeed => Some(row.ego_speed),
+        Metric::AvgSpeed => Some(row.avg_speed),
+        Metric::SpeedStd => Some(row.deviation),
+        _ => None,
+    }
 }
 
 /// Writes a text file, naming it in the error.
@@ -166,6 +201,15 @@ pub fn paired(a: &ControllerEval, b: &ControllerEval, m: Metric) -> (f64, f64, u
     (mean, se, d.iter().filter(|&&x| x > 0.0).count())
 }
 
+/// The metrics an operator reads first, in the paired comparison of `metrics.md`.
+const OPERATOR_COLUMNS: [Metric; 5] = [
+    Metric::SpeedStd,
+    Metric::EgoSpeed,
+    Metric::Throughput,
+    Metric::TravelTime,
+    Metric::Fuel,
+];
+
 /// The section of `metrics.md` that compares every controller with `base` episode by episode
 /// (the same seeds): the return's paired difference and its standard error, the episodes won,
 /// and the relative change of the metrics an operator reads.
@@ -173,10 +217,17 @@ fn paired_md(base: &ControllerEval, rows: &[ControllerEval]) -> String {
     let mut s = format!(
         "\n## Against `{}`, episode by episode (the same seeds)\n\nReturn: mean paired difference ± its \
          standard error, and the episodes with a higher return. The other columns: change of the mean.\n\n\
-         | controller | Return diff | Better on | Avg. deviation (std) | Ego speed | Throughput | Travel time | Fuel [L] |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|\n",
+         | controller | Return diff | Better on |",
         base.name
     );
+    for m in OPERATOR_COLUMNS {
+        let _ = write!(s, " {} |", m.label());
+    }
+    s.push_str("\n|---|---:|---:|");
+    for _ in OPERATOR_COLUMNS {
+        s.push_str("---:|");
+    }
+    s.push('\n');
     for r in rows.iter().filter(|r| r.name != base.name) {
         let (d, se, better) = paired(r, base, Metric::Return);
         let _ = write!(
@@ -185,13 +236,7 @@ fn paired_md(base: &ControllerEval, rows: &[ControllerEval]) -> String {
             r.name,
             r.episodes.len().min(base.episodes.len())
         );
-        for m in [
-            Metric::SpeedStd,
-            Metric::EgoSpeed,
-            Metric::Throughput,
-            Metric::TravelTime,
-            Metric::Fuel,
-        ] {
+        for m in OPERATOR_COLUMNS {
             let b = base.mean(m);
             let _ = if b != 0.0 {
                 write!(s, " {:+.1}% |", 100.0 * (r.mean(m) / b - 1.0))
@@ -272,10 +317,11 @@ impl Spread {
     }
 }
 
-/// `table.csv`: [`TABLE_CSV_HEADER`], one row per controller, means over episodes and training
+/// `table.csv`: [`table_csv_header`], one row per controller, means over episodes and training
 /// seeds; the weights are empty for baselines.
 pub fn table_csv(entries: &[TableEntry]) -> String {
-    let mut s = format!("{TABLE_CSV_HEADER}\n");
+    let mut s = table_csv_header();
+    s.push('\n');
     for e in entries {
         let w = match (e.weights, e.deviation) {
             (Some(w), Some(d)) => format!("{},{},{},{d}", w[0], w[1], w[2]),
@@ -283,28 +329,13 @@ pub fn table_csv(entries: &[TableEntry]) -> String {
             (None, _) => ",,,".to_string(),
         };
         let _ = write!(s, "{},{w}", e.name);
-        for m in TABLE_CSV_METRICS {
+        for m in TABLE_COLUMNS {
             let _ = write!(s, ",{}", e.mean(m));
         }
         s.push('\n');
     }
     s
 }
-
-/// The metric columns of `table.csv` after the weights, in [`TABLE_CSV_HEADER`]'s order.
-const TABLE_CSV_METRICS: [Metric; 11] = [
-    Metric::AvgFlux,
-    Metric::MinFlux,
-    Metric::EgoSpeed,
-    Metric::AvgSpeed,
-    Metric::SpeedStd,
-    Metric::SpeedTv,
-    Metric::Throughput,
-    Metric::TravelTime,
-    Metric::Delay,
-    Metric::VehiclesServed,
-    Metric::Fuel,
-];
 
 fn pct(x: f64) -> String {
     if x.is_finite() {
@@ -325,43 +356,67 @@ pub fn table_md(entries: &[TableEntry], episodes: usize, seeds: usize) -> String
          (vehicles x time) and fuel (litres). Avg. deviation: ours is the standard deviation of \
          speed across vehicles (`speed_std`, per vehicle); the total variation beside it.\n"
     );
-    s.push_str("| controller | [w1, w2, w3] | Avg. flux (ours / paper) | Min flux (ours) | Ego speed (ours / paper) | Avg. speed (ours / paper) | Avg. deviation, std (ours / paper) | Speed TV | Throughput | Travel time | Delay | Fuel [L] |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| controller | [w1, w2, w3] |");
+    for m in TABLE_COLUMNS {
+        match m {
+            Metric::SpeedStd => s.push_str(" Avg. deviation, std (ours / paper) |"),
+            _ if paper_value(&PAPER_TABLE1[0], m).is_some() => {
+                let _ = write!(s, " {} (ours / paper) |", m.label());
+            }
+            _ => {
+                let _ = write!(s, " {} |", m.label());
+            }
+        }
+    }
+    s.push_str("\n|---|---|");
+    for _ in TABLE_COLUMNS {
+        s.push_str("---:|");
+    }
+    s.push('\n');
     for e in entries {
         let paper = if e.name == "no-control" || e.weights.is_some() {
             paper_row(e.weights)
         } else {
             None
         };
-        let cell = |ours: f64, theirs: Option<f64>| match theirs {
-            Some(t) => format!("{ours:.4} / {t:.4}"),
-            None => format!("{ours:.4} / –"),
-        };
         let w = match (e.weights, e.deviation) {
             (Some(w), Some(d)) => format!("{} {d}", weights_label(&w)),
             (Some(w), None) => weights_label(&w),
             (None, _) => "–".into(),
         };
-        let _ = writeln!(
-            s,
-            "| {} | {w} | {} | {:.4} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} |",
-            e.name,
-            cell(e.mean(Metric::AvgFlux), paper.map(|p| p.avg_flux)),
-            e.mean(Metric::MinFlux),
-            cell(e.mean(Metric::EgoSpeed), paper.map(|p| p.ego_speed)),
-            cell(e.mean(Metric::AvgSpeed), paper.map(|p| p.avg_speed)),
-            cell(e.mean(Metric::SpeedStd), paper.map(|p| p.deviation)),
-            e.mean(Metric::SpeedTv),
-            e.mean(Metric::Throughput),
-            e.mean(Metric::TravelTime),
-            e.mean(Metric::Delay),
-            e.mean(Metric::Fuel),
-        );
+        let _ = write!(s, "| {} | {w} |", e.name);
+        for m in TABLE_COLUMNS {
+            let ours = e.mean(m);
+            let digits = if m == Metric::Fuel { 3 } else { 4 };
+            if paper_value(&PAPER_TABLE1[0], m).is_some() {
+                match paper.and_then(|p| paper_value(p, m)) {
+                    Some(t) => {
+                        let _ = write!(s, " {ours:.digits$} / {t:.4} |");
+                    }
+                    None => {
+                        let _ = write!(s, " {ours:.digits$} / – |");
+                    }
+                }
+            } else {
+                let _ = write!(s, " {ours:.digits$} |");
+            }
+        }
+        s.push('\n');
     }
     s.push('\n');
     s.push_str(&relative_md(entries));
     s
 }
+
+/// The columns of the relative changes: the paper's claims ([`PAPER_CLAIMS`]), then Table 1's
+/// other columns ([`paper_value`]).
+const RELATIVE_COLUMNS: [Metric; 5] = [
+    PAPER_CLAIMS[0].0,
+    PAPER_CLAIMS[1].0,
+    PAPER_CLAIMS[2].0,
+    Metric::AvgFlux,
+    Metric::EgoSpeed,
+];
 
 /// The relative changes against the `no-control` entry, with spread over seeds, and the claims.
 pub fn relative_md(entries: &[TableEntry]) -> String {
@@ -375,19 +430,20 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
          on every row; the reproduction target is [0.2, 0.3, 0.5]). In parentheses: the change the \
          paper's Table 1 implies for the same weights (Table 1 has no min flux column).\n\n",
     );
-    s.push_str("| controller | Min flux | Avg. speed | Avg. deviation (std) | Avg. flux | Ego speed | meets the claims? |\n");
-    s.push_str("|---|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("| controller |");
+    for m in RELATIVE_COLUMNS {
+        let _ = write!(s, " {} |", m.label());
+    }
+    s.push_str(" meets the claims? |\n|---|");
+    for _ in RELATIVE_COLUMNS {
+        s.push_str("---:|");
+    }
+    s.push_str("---|\n");
     let nc_paper = paper_row(None);
     for e in entries.iter().filter(|e| e.name != "no-control") {
         let mut cells = Vec::new();
         let mut verdict = Vec::new();
-        for m in [
-            Metric::MinFlux,
-            Metric::AvgSpeed,
-            Metric::SpeedStd,
-            Metric::AvgFlux,
-            Metric::EgoSpeed,
-        ] {
+        for m in RELATIVE_COLUMNS {
             let r = e.relative_change(m, base.mean(m));
             let mut c = if e.per_seed.len() > 1 {
                 format!("{} [{}, {}]", pct(r.mean), pct(r.min), pct(r.max))
@@ -398,13 +454,9 @@ pub fn relative_md(entries: &[TableEntry]) -> String {
                 paper_row(e.weights).filter(|_| e.weights.is_some()),
                 nc_paper,
             ) {
-                (Some(p), Some(nc)) => match m {
-                    Metric::AvgSpeed => Some((p.avg_speed - nc.avg_speed) / nc.avg_speed),
-                    Metric::SpeedStd => Some((p.deviation - nc.deviation) / nc.deviation),
-                    Metric::AvgFlux => Some((p.avg_flux - nc.avg_flux) / nc.avg_flux),
-                    Metric::EgoSpeed => Some((p.ego_speed - nc.ego_speed) / nc.ego_speed),
-                    _ => None,
-                },
+                (Some(p), Some(nc)) => paper_value(p, m)
+                    .zip(paper_value(nc, m))
+                    .map(|(p, nc)| (p - nc) / nc),
                 _ => None,
             };
             if let Some(i) = implied {
@@ -482,7 +534,12 @@ mod tests {
         ];
         let csv = table_csv(&rows);
         let mut lines = csv.lines();
-        assert_eq!(lines.next(), Some(TABLE_CSV_HEADER));
+        let header = table_csv_header();
+        assert_eq!(lines.next(), Some(header.as_str()));
+        assert_eq!(
+            header,
+            "controller,w1,w2,w3,deviation,avg_flux,min_flux,ego_speed,avg_speed,speed_std,speed_tv,throughput,travel_time,delay,vehicles_served,fuel"
+        );
         assert!(lines.next().unwrap().starts_with("no-control,,,,,0.5,"));
         let ppo = lines.next().unwrap();
         assert!(
@@ -491,11 +548,11 @@ mod tests {
         );
         // Every column of the header has a value, and the operator metrics are there.
         let cols: Vec<&str> = ppo.split(',').collect();
-        assert_eq!(cols.len(), TABLE_CSV_HEADER.split(',').count(), "{ppo}");
+        assert_eq!(cols.len(), header.split(',').count(), "{ppo}");
         for key in ["speed_std", "throughput", "travel_time", "delay", "fuel"] {
-            assert!(TABLE_CSV_HEADER.split(',').any(|c| c == key), "{key}");
+            assert!(header.split(',').any(|c| c == key), "{key}");
         }
-        let k = |key: &str| TABLE_CSV_HEADER.split(',').position(|c| c == key).unwrap();
+        let k = |key: &str| header.split(',').position(|c| c == key).unwrap();
         let num = |i: usize| cols[i].parse::<f64>().unwrap();
         assert!((num(k("travel_time")) - 1.3).abs() < 1e-9, "{ppo}");
         assert!((num(k("fuel")) - 1.95).abs() < 1e-9, "{ppo}");
