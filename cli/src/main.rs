@@ -1,6 +1,6 @@
 //! The `learner` command: the central wavebreak training service and its tools.
 //!
-//! This binary is glue: it parses flags, sets up logging and calls into the `server` library,
+//! This binary is glue: it parses flags, sets up logging and calls into the `run`, `server` and `worker` libraries,
 //! mapping errors to exit codes (2 for bad input, 1 for anything else).
 
 use clap::{Parser, Subcommand};

@@ -1,6 +1,6 @@
 //! `learner replay`: the model without control against a measured NGSIM field.
 //!
-//! The data scenario is resolved as for training (`ngsim_scenario`: measured initial density,
+//! The data scenario is resolved as for training (`run::scenario`: measured initial density,
 //! measured upstream demand and downstream supply), without AVs, with one control step per data
 //! time bin (5 s), over the whole recording unless `--start`/`--horizon` say otherwise. After
 //! every 5 s the simulated density is averaged onto the measured space bins (overlap-weighted,

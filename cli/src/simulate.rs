@@ -18,7 +18,7 @@
 //!   trajectories drawn over it.
 //!
 //! Progress (one unit per control step) goes to standard error: a bar on a terminal, plain
-//! lines otherwise ([`crate::progress`]); standard output only gets the summary.
+//! lines otherwise ([`run::progress`]); standard output only gets the summary.
 
 use std::path::{Path, PathBuf};
 

@@ -329,7 +329,7 @@ fn data_scenarios_load_by_name_in_simulate_and_train() {
     assert!(out.status.success(), "{}", text(&out));
     png_size(&dir.path().join("sim/time_space.png"));
 
-    // `learner train --local` goes through learner::train_local's own Scenario::load.
+    // `learner train --local` goes through run::scenario::load_for_run, as the service does.
     let config = dir.path().join("tiny.toml");
     std::fs::write(
         &config,

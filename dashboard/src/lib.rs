@@ -2,7 +2,7 @@
 //! `/metrics`, and the run directory's `metrics.csv` and TensorBoard event files.
 //!
 //! This crate renders and records a [`Status`] it is given. It knows nothing of gRPC, PPO, the
-//! simulator or the training loop: the training service (crate `server`) fills a `Status`, publishes
+//! simulator or the training loop: the run's observer (`run::observer`, on both training paths) fills a `Status`, publishes
 //! it on a [`StatusSender`] (a `tokio::sync::watch` sender of `Arc<Status>`) and appends one
 //! [`UpdateRow`] per PPO update to a [`RunLog`]. The HTTP side only ever reads the newest snapshot,
 //! so a slow browser never holds up training.

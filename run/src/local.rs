@@ -1,4 +1,4 @@
-//! The in-process path of a run (`learner train --local`, the Python package): the training
+//! The in-process path of a run (`learner train --local`): the training
 //! loop `learner::Trainer::run` over `learner::LocalSource` (`batches_per_update` collectors in
 //! this process, seeded as that many workers would be), watched by the run's
 //! [`RunObserver`]. The service's path is `server::serve`, the same loop over its workers'

@@ -147,7 +147,7 @@ pub fn check_resumable(run_dir: &Path, keep: usize, fresh: bool) -> Result<(), R
 }
 
 /// Prepares `run_dir` for a run, the same on both paths (`learner train`, `--local` or the
-/// service, and the Python package): creates it; with `resume`, checks that its checkpoints can
+/// service): creates it; with `resume`, checks that its checkpoints can
 /// be resumed ([`check_resumable`]: an error naming each unreadable one, or with `fresh` the run
 /// set aside); without, sets an earlier run aside ([`set_aside_previous_run`]); then writes
 /// `config.toml` (the resolved run) and opens the checkpoint store. Call it before the run log

@@ -19,7 +19,9 @@
 //! and the [`UpdateReport`] are the same.
 //!
 //! [`train_local_with`] is the loop over a [`LocalSource`] with checkpoints in
-//! `<run_dir>/checkpoints`; `learner train --local`, `learner paper`, tests and benchmarks use it.
+//! `<run_dir>/checkpoints` and a callback per update (`learner paper`'s runs and tests use it);
+//! `learner train --local` and the benchmarks run the same [`Trainer::run`] over a
+//! [`LocalSource`] through `run::local::train`, with the run's observer.
 //!
 //! Resume: the learner's state (parameters, Adam, normalisers, shuffling RNG, version, env steps)
 //! is restored exactly from the newest good checkpoint ([`Trainer::new`]); the environments are
