@@ -454,17 +454,6 @@ async fn train_distributed(
     } else {
         Some(live::bind_dashboard(&args.dashboard).await?)
     };
-    let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| {
-        format!("cannot listen on {addr} (choose another address with --listen ADDR)")
-    })?;
-    let bound = listener.local_addr()?;
-    std::fs::create_dir_all(&args.run_dir).with_context(|| args.run_dir.display().to_string())?;
-    // Tests and scripts read the port from here (or from the stdout line below).
-    std::fs::write(args.run_dir.join("learner.addr"), bound.to_string())
-        .with_context(|| args.run_dir.join("learner.addr").display().to_string())?;
-    println!("listening on {bound}");
-    tracing::info!(%bound, "listening");
-
     // One shutdown for everything: the signal (or the end of the run) raises this flag.
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let signal_task = {
@@ -474,7 +463,19 @@ async fn train_distributed(
             let _ = stop_tx.send(true);
         })
     };
+    // Both ports are bound before the run directory is touched (a taken port changes nothing);
+    // the run directory is prepared before the port is announced (a run that cannot be resumed
+    // fails with its files as they were, and nothing says it listens).
+    let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| {
+        format!("cannot listen on {addr} (choose another address with --listen ADDR)")
+    })?;
+    let bound = listener.local_addr()?;
     let opened = open_run(&cfg, &scenario, args, dashboard_listener, stop_rx.clone())?;
+    // Tests and scripts read the port from here (or from the stdout line below).
+    std::fs::write(args.run_dir.join("learner.addr"), bound.to_string())
+        .with_context(|| args.run_dir.join("learner.addr").display().to_string())?;
+    println!("listening on {bound}");
+    tracing::info!(%bound, "listening");
     let _ = std::io::stdout().flush();
     let (stop_workers, workers) = spawn_local_workers(&cfg, args, bound, tls.as_ref(), token.clone())?;
     let config = ServeConfig {
