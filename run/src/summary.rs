@@ -87,59 +87,30 @@ fn print_summary(s: &Summary) {
         "(deterministic policy, mean over episodes; return under {})",
         s.reward
     );
-    println!(
-        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "",
-        "avg_flux",
-        "min_flux",
-        "ego_speed",
-        "avg_speed",
-        "speed_std",
-        "speed_tv",
-        "throughput",
-        "travel_t",
-        "delay",
-        "fuel_L",
-        "return"
-    );
+    // The columns of Table 1's layout and the return, from the one metric vocabulary.
+    let columns: Vec<learner::Metric> = crate::eval::report::TABLE_COLUMNS
+        .iter()
+        .copied()
+        .chain([learner::Metric::Return])
+        .collect();
+    let width = |m: &learner::Metric| m.key().len().max(10);
+    let row = |name: &str, cell: &dyn Fn(learner::Metric) -> String| {
+        let mut line = format!("{name:<12}");
+        for m in &columns {
+            line.push_str(&format!(" {:>w$}", cell(*m), w = width(m)));
+        }
+        println!("{line}");
+    };
+    row("", &|m| m.key().to_string());
     let (a, b) = (&s.no_control, &s.trained);
-    for (name, m) in [("no control", a), ("trained", b)] {
-        println!(
-            "{:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.3} {:>10.4}",
-            name,
-            m.avg_flux,
-            m.min_flux,
-            m.ego_speed,
-            m.avg_speed,
-            m.speed_std,
-            m.speed_tv,
-            m.throughput,
-            m.travel_time,
-            m.delay,
-            m.fuel,
-            m.episode_return
-        );
-    }
-    let pct = |t: f64, n: f64| {
+    row("no control", &|m| format!("{:.4}", m.get_mean(a)));
+    row("trained", &|m| format!("{:.4}", m.get_mean(b)));
+    row("change", &|m| {
+        let (t, n) = (m.get_mean(b), m.get_mean(a));
         if n.abs() > 1e-12 {
             format!("{:+.1}%", 100.0 * (t - n) / n.abs())
         } else {
             "-".into()
         }
-    };
-    println!(
-        "{:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "change",
-        pct(b.avg_flux, a.avg_flux),
-        pct(b.min_flux, a.min_flux),
-        pct(b.ego_speed, a.ego_speed),
-        pct(b.avg_speed, a.avg_speed),
-        pct(b.speed_std, a.speed_std),
-        pct(b.speed_tv, a.speed_tv),
-        pct(b.throughput, a.throughput),
-        pct(b.travel_time, a.travel_time),
-        pct(b.delay, a.delay),
-        pct(b.fuel, a.fuel),
-        pct(b.episode_return, a.episode_return)
-    );
+    });
 }
