@@ -8,6 +8,7 @@
 //! Episodes end only by the time limit (`truncated = true, terminated = false`): the road has no
 //! terminal state, and the value should be bootstrapped at a truncation.
 
+use crate::arrivals::Overflow;
 use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
 use crate::metrics::measure::{self, Field, StepInputs};
 use crate::metrics::observe::observe;
@@ -45,6 +46,31 @@ pub enum ActionError {
     /// `Env::step` after the episode's time limit; call `reset` first.
     #[error("the episode has ended (time limit); call reset before stepping again")]
     EpisodeOver,
+    /// More AVs arrived (`[inflow] av_share`) than `[inflow] max_avs` arriving AVs may be on the
+    /// road at once. The step stopped where the AV found no slot: reset the environment (a
+    /// `VecEnv`: `reset_with_seed`) after raising `max_avs` in the scenario.
+    #[error(
+        "env {env}: inflow.max_avs = {max_avs} exceeded at t = {time}: an AV arrived while          {max_avs} arriving AVs were on the road; raise inflow.max_avs (docs/scenarios.md,          [inflow]) and reset"
+    )]
+    MaxAvsExceeded {
+        /// Environment index.
+        env: usize,
+        /// The scenario's `[inflow] max_avs`.
+        max_avs: usize,
+        /// The episode time at which the AV arrived (negative: during the warm-up).
+        time: f64,
+    },
+}
+
+impl ActionError {
+    /// The error of an arrival overflow in env `env` of `cfg`.
+    pub(crate) fn overflow(cfg: &Config, env: usize, o: Overflow) -> ActionError {
+        ActionError::MaxAvsExceeded {
+            env,
+            max_avs: cfg.arrivals.map_or(0, |a| a.max_avs),
+            time: o.time,
+        }
+    }
 }
 
 /// Checks a joint action buffer `[n_envs * act_dim]`.
@@ -69,9 +95,11 @@ pub(crate) fn check_actions(
     Ok(())
 }
 
-/// Runs one control step of one environment (actions already checked): sets the desired speeds,
+/// Runs one control step of one environment (actions already checked): sets the fixed AVs'
+/// desired speeds (action i drives the AV with id i; the arriving AVs keep their commands),
 /// runs the PDE substeps (calling `hook` after each; the vehicle labels `veh` sample their
-/// positions and count arrivals and exits after each) and returns the step's metrics.
+/// positions and count arrivals and exits after each) and returns the step's metrics. Fails,
+/// before anything moves, when the warm-up overflowed `max_avs`, and where a substep does.
 ///
 /// The vehicle count N = on-road mass + entrance queue is linear in time within each PDE step
 /// (the face fluxes are constant over it), so its mean over the control step (the travel-time
@@ -83,13 +111,24 @@ pub(crate) fn control_step(
     veh: &mut Vehicles,
     actions: &[f32],
     mut hook: impl FnMut(&Config, &EnvMut<'_>),
-) -> StepMetrics {
+) -> Result<StepMetrics, Overflow> {
+    if s.av.overflow.is_finite() {
+        return Err(Overflow {
+            time: *s.av.overflow,
+        });
+    }
     let v_max = cfg.fd.v_max;
     for (i, &a) in actions.iter().enumerate() {
-        // Out-of-range actions are clamped to [0, 1] (documented convention).
-        s.av_v[i] = (a as f64).clamp(0.0, 1.0) * v_max;
-        s.av_y0[i] = s.av_y[i];
+        if let Some(k) = s.av.slot_of(i as u64) {
+            // Out-of-range actions are clamped to [0, 1] (documented convention).
+            s.av.live().v[k] = (a as f64).clamp(0.0, 1.0) * v_max;
+        }
     }
+    {
+        let av = s.av.live();
+        av.y0.copy_from_slice(av.y);
+    }
+    let t_start = *s.t;
     let (in0, out0) = (*s.mass_in, *s.mass_out);
     let m0 = solver::mass(cfg, s.rho);
     let count = |s: &EnvMut<'_>| m0 + (*s.mass_in - in0) - (*s.mass_out - out0) + *s.queue;
@@ -97,7 +136,7 @@ pub(crate) fn control_step(
     let mut vehicle_time = 0.0;
     veh.begin_step(cfg, &State::of(s));
     for i in 1..=cfg.substeps {
-        solver::substep(cfg, s);
+        solver::substep(cfg, s)?;
         let n_now = count(s);
         vehicle_time += 0.5 * cfg.dt * (n_prev + n_now);
         n_prev = n_now;
@@ -106,17 +145,10 @@ pub(crate) fn control_step(
     }
     let per_vehicle = veh.end_step(cfg, &State::of(s));
     let cdt = cfg.control_dt;
-    let na = cfg.avs.len();
-    let mut ego = 0.0;
-    for i in 0..na {
-        // The AV's actual speed over the control step; also what the observation reports.
-        let v = (s.av_y[i] - s.av_y0[i]) / cdt;
-        s.av_speed[i] = v;
-        ego += v / v_max;
-    }
+    let ego = av_speeds_over_step(cfg, s, t_start);
     let veh_unit = cfg.fd.rho_max * cfg.length;
     let inputs = StepInputs {
-        ego: if na > 0 { Some(ego / na as f64) } else { None },
+        ego,
         throughput: (*s.mass_out - out0) / cdt / (v_max * cfg.fd.rho_max),
         vehicle_count: vehicle_time / cdt / veh_unit,
         queue: *s.queue / veh_unit,
@@ -131,7 +163,37 @@ pub(crate) fn control_step(
     };
     let m = measure::measure(cfg, &field, &inputs);
     s.vel.copy_from_slice(s.vel_new);
-    m
+    Ok(m)
+}
+
+/// Each AV's actual speed over the control step that started at `t_start` (also what the
+/// observation reports): (y - y0) / control interval, or over the time since it entered for
+/// an AV that entered during the step. Returns the mean over the fixed AVs, / V_max (the ego
+/// speed of the reward), None without fixed AVs.
+fn av_speeds_over_step(cfg: &Config, s: &mut EnvMut<'_>, t_start: f64) -> Option<f64> {
+    let cdt = cfg.control_dt;
+    let v_max = cfg.fd.v_max;
+    let nf = s.av.n_fixed();
+    let t_end = *s.t;
+    let av = s.av.live();
+    let mut ego = 0.0;
+    for i in 0..av.y.len() {
+        let v = if av.entry[i] > t_start {
+            let span = t_end - av.entry[i];
+            if span > 0.0 {
+                (av.y[i] - av.y0[i]) / span
+            } else {
+                av.speed[i]
+            }
+        } else {
+            (av.y[i] - av.y0[i]) / cdt
+        };
+        av.speed[i] = v;
+        if (av.id[i] as usize) < nf {
+            ego += v / v_max;
+        }
+    }
+    if nf > 0 { Some(ego / nf as f64) } else { None }
 }
 
 /// One environment's raw PDE-ODE state, for tests, benchmarks and tools: step the scheme one
@@ -177,15 +239,38 @@ impl Simulation {
                     value: f as f32,
                 });
             }
-            self.batch.av_v[i] = f.clamp(0.0, 1.0) * self.scenario.v_max();
+            let cfg = self.scenario.config();
+            let mut s = self.batch.env(cfg, 0);
+            if let Some(k) = s.av.slot_of(i as u64) {
+                s.av.live().v[k] = f.clamp(0.0, 1.0) * self.scenario.v_max();
+            }
         }
         Ok(())
     }
 
-    /// Advances one PDE time step `dt`.
+    /// Advances one PDE time step `dt` ([`Simulation::try_substep`]).
+    ///
+    /// # Panics
+    /// When more than `[inflow] max_avs` arriving AVs would be on the road at once (with the
+    /// message of [`ActionError::MaxAvsExceeded`]); `try_substep` returns that error instead.
     pub fn substep(&mut self) {
+        if let Err(e) = self.try_substep() {
+            panic!("{e}");
+        }
+    }
+
+    /// Advances one PDE time step `dt`; on an open road the AVs that passed the exit leave and
+    /// the arriving AVs enter (`[inflow] av_share`). Fails, the step done but the AV that found
+    /// no slot not inserted, when more than `[inflow] max_avs` arriving AVs would be on the
+    /// road at once, or when the warm-up did (before anything moves): reset then.
+    pub fn try_substep(&mut self) -> Result<(), ActionError> {
         let cfg = self.scenario.config();
-        solver::substep(cfg, &mut self.batch.env(cfg, 0));
+        let mut s = self.batch.env(cfg, 0);
+        if s.av.overflow.is_finite() {
+            let time = *s.av.overflow;
+            return Err(ActionError::overflow(cfg, 0, Overflow { time }));
+        }
+        solver::substep(cfg, &mut s).map_err(|o| ActionError::overflow(cfg, 0, o))
     }
 
     /// Cell averages of the density, physical units.
@@ -211,14 +296,29 @@ impl Simulation {
         self.batch.y.iter().sum::<f64>() * self.scenario.config().dx
     }
 
-    /// AV positions (on a ring: unwrapped, i.e. they keep growing past L).
+    /// Positions of the AVs present, in road order (upstream first; on a ring: unwrapped, i.e.
+    /// they keep growing past L). Without AV arrivals these are the `[[av]]` AVs in their
+    /// order; with arrivals, AVs enter at index 0 and leave, and [`Simulation::av_ids`] says
+    /// which AV each entry is.
     pub fn av_positions(&self) -> &[f64] {
-        &self.batch.av_y
+        self.batch.av_ys(0)
+    }
+
+    /// The id of each AV of [`Simulation::av_positions`], unique within the episode: the
+    /// `[[av]]` AVs 0..n, the arriving ones n, n + 1, ... in the order they entered.
+    pub fn av_ids(&self) -> &[u64] {
+        self.batch.av_ids(0)
+    }
+
+    /// The time each AV of [`Simulation::av_positions`] entered the road (0 for the `[[av]]`
+    /// AVs; negative for one that entered during the warm-up).
+    pub fn av_entry_times(&self) -> &[f64] {
+        self.batch.av_entries(0)
     }
 
     /// AV speeds over the last PDE step, physical units.
     pub fn av_speeds(&self) -> &[f64] {
-        &self.batch.av_speed
+        self.batch.av_speeds(0)
     }
 
     /// The mass ahead of each AV inside its cell (between the AV and the nearer of the cell's
@@ -226,7 +326,7 @@ impl Simulation {
     /// the AV's cell at the AV and keeps this split as state, so that N at the AV is N at that
     /// face plus this mass.
     pub fn av_ahead(&self) -> &[f64] {
-        &self.batch.av_ahead
+        self.batch.av_aheads(0)
     }
 
     /// The observation of the current state (as [`Env`] writes it, `[obs_dim]`, entries in
@@ -235,11 +335,13 @@ impl Simulation {
     pub fn observation(&self) -> Vec<f32> {
         let cfg = self.scenario.config();
         let mut out = vec![0.0; self.scenario.obs_dim()];
+        let b = &self.batch;
         observe(
             cfg,
-            &self.batch.rho,
-            &self.batch.av_y,
-            &self.batch.av_speed,
+            &b.rho,
+            b.av_ys(0),
+            b.av_speeds(0),
+            b.av_ids(0),
             &mut out,
         );
         out
@@ -287,8 +389,10 @@ impl Simulation {
         let b = &self.batch;
         State {
             rho: &b.rho,
-            av_y: &b.av_y,
-            av_ahead: &b.av_ahead,
+            av_y: b.av_ys(0),
+            av_ahead: b.av_aheads(0),
+            av_id: b.av_ids(0),
+            label_base: b.arr_base[0],
             mass_in: b.mass_in[0],
             mass_out: b.mass_out[0],
             queue: b.queue[0],
@@ -346,11 +450,13 @@ impl Env {
         self.vehicles.reset(cfg, &State::of(s));
         self.acc = EpisodeAcc::default();
         self.steps = 0;
+        let b = &self.batch;
         observe(
             cfg,
-            &self.batch.rho,
-            &self.batch.av_y,
-            &self.batch.av_speed,
+            &b.rho,
+            b.av_ys(0),
+            b.av_speeds(0),
+            b.av_ids(0),
             &mut self.obs,
         );
         &self.obs
@@ -378,15 +484,18 @@ impl Env {
             &mut self.vehicles,
             actions,
             hook,
-        );
+        )
+        .map_err(|o| ActionError::overflow(cfg, 0, o))?;
         let reward = m.reward(&cfg.reward);
         self.acc.add(&m, reward);
         self.steps += 1;
+        let b = &self.batch;
         observe(
             cfg,
-            &self.batch.rho,
-            &self.batch.av_y,
-            &self.batch.av_speed,
+            &b.rho,
+            b.av_ys(0),
+            b.av_speeds(0),
+            b.av_ids(0),
             &mut self.obs,
         );
         Ok(StepOutcome {
@@ -426,9 +535,21 @@ impl Env {
         &self.batch.rho
     }
 
-    /// AV positions (unwrapped on a ring).
+    /// Positions of the AVs present, in road order (unwrapped on a ring; see
+    /// [`Simulation::av_positions`]: with AV arrivals they enter at index 0 and leave).
     pub fn av_positions(&self) -> &[f64] {
-        &self.batch.av_y
+        self.batch.av_ys(0)
+    }
+
+    /// The id of each AV of [`Env::av_positions`] ([`Simulation::av_ids`]).
+    pub fn av_ids(&self) -> &[u64] {
+        self.batch.av_ids(0)
+    }
+
+    /// The time each AV of [`Env::av_positions`] entered the road (0 for the `[[av]]` AVs,
+    /// negative during the warm-up).
+    pub fn av_entry_times(&self) -> &[f64] {
+        self.batch.av_entries(0)
     }
 
     /// Vehicles waiting in the entrance queue (density x length units; 0 without `[inflow]`).
@@ -453,7 +574,7 @@ impl Env {
 
     /// AV speeds (over the last control step after a step), physical units.
     pub fn av_speeds(&self) -> &[f64] {
-        &self.batch.av_speed
+        self.batch.av_speeds(0)
     }
 
     /// Simulated time.

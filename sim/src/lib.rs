@@ -42,6 +42,7 @@
 //! - [`simd`]: the PDE steps' hot loops compiled for baseline x86-64, AVX2 and AVX-512 and
 //!   dispatched at run time on what the CPU has, with bit-identical results.
 
+mod arrivals;
 pub mod arz;
 mod avcell;
 pub mod lwr;
@@ -57,13 +58,14 @@ mod solver;
 mod state;
 mod vec_env;
 
+pub use arrivals::ARRIVAL_STREAM;
 pub use env::{ActionError, Env, Simulation, StepOutcome};
 pub use metrics::{
     Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, Physical, RewardSpec, StepMetrics,
 };
-pub use record::{AvSample, EpisodeRecord, run_episode};
+pub use record::{AvSample, AvTrack, EpisodeRecord, run_episode};
 pub use scenario::{
-    BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
+    AvMode, BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
     MAX_PROFILE_BINS, ModelKind, Scenario,
 };
 pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};

@@ -10,20 +10,35 @@ use crate::vehicles::curve::State;
 use crate::vehicles::lattice::{Lattice, Snapshot};
 
 /// One AV sample of an [`EpisodeRecord`].
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AvSample {
     /// Time.
     pub t: f64,
-    /// AV index (upstream first).
+    /// AV index among the AVs present at `t` (upstream first).
     pub av: usize,
+    /// The AV's id, unique within the episode (the `[[av]]` AVs 0..n, then the AVs that
+    /// arrived with the traffic in the order they entered; see [`EpisodeRecord::av_tracks`]).
+    pub id: u64,
     /// Position (wrapped into [0, L) on a ring; at most L on an open road).
     pub position: f64,
     /// Actual speed over the last PDE step, scenario units.
     pub speed: f64,
 }
 
+/// One AV of an episode: its id and when it was on the road.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AvTrack {
+    /// The AV's id ([`AvSample::id`]).
+    pub id: u64,
+    /// When it entered the road: 0 for the `[[av]]` AVs, the time its label crossed the
+    /// entrance for an arriving one (negative: during the warm-up).
+    pub entry: f64,
+    /// When it passed the exit of an open road (None: still on the road at the end).
+    pub exit: Option<f64>,
+}
+
 /// What one recorded episode holds, in the scenario's physical units.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct EpisodeRecord {
     /// Saved times: 0, then every `time.save_every` (on the PDE time grid).
     pub times: Vec<f64>,
@@ -37,8 +52,10 @@ pub struct EpisodeRecord {
     /// `[saved time]` vehicles waiting in the entrance queue (density x length units; always 0
     /// without an `[inflow]` demand).
     pub queue: Vec<f64>,
-    /// Every AV at every saved time.
+    /// Every AV present at every saved time.
     pub avs: Vec<AvSample>,
+    /// Every AV that was on the road during the episode, by id: when it entered and left.
+    pub av_tracks: Vec<AvTrack>,
     /// `[saved time]` the lattice index of the first entry of that time's `vehicle_positions`:
     /// entry i is vehicle label `vehicle_first[f] + i` ([`crate::Vehicles::label`]), so one
     /// index is one vehicle across the saved times (to draw every k-th vehicle, take the
@@ -75,7 +92,48 @@ struct Frame<'a> {
     queue: f64,
     av_y: &'a [f64],
     av_speed: &'a [f64],
+    av_id: &'a [u64],
     labels: State<'a>,
+}
+
+impl<'a> Frame<'a> {
+    fn of(s: &'a EnvMut<'_>) -> Frame<'a> {
+        Frame {
+            rho: s.rho,
+            cap: s.cap,
+            y: s.y,
+            queue: *s.queue,
+            av_y: s.av.ys(),
+            av_speed: s.av.speeds(),
+            av_id: s.av.ids(),
+            labels: State::of(s),
+        }
+    }
+}
+
+/// Each AV's entry and exit, by id, as the episode runs.
+#[derive(Default)]
+struct Tracks(std::collections::BTreeMap<u64, AvTrack>);
+
+impl Tracks {
+    /// The AVs present in `s` and the exits of its last substep.
+    fn update(&mut self, s: &EnvMut<'_>) {
+        for (&id, &entry) in s.av.ids().iter().zip(s.av.entries()) {
+            self.0.entry(id).or_insert(AvTrack {
+                id,
+                entry,
+                exit: None,
+            });
+        }
+        for e in s.av.exits() {
+            let t = self.0.entry(e.id).or_insert(AvTrack {
+                id: e.id,
+                entry: e.entry,
+                exit: None,
+            });
+            t.exit = Some(e.exit);
+        }
+    }
 }
 
 /// The episode's vehicle lattice and the scratch its snapshots use.
@@ -92,6 +150,7 @@ fn save(cfg: &Config, t: f64, f: Frame<'_>, labels: &mut Labels, rec: &mut Episo
         queue,
         av_y,
         av_speed,
+        av_id,
         labels: state,
     } = f;
     let mut positions = Vec::new();
@@ -108,7 +167,7 @@ fn save(cfg: &Config, t: f64, f: Frame<'_>, labels: &mut Labels, rec: &mut Episo
     rec.speed
         .push(v.iter().map(|&s| s * cfg.fd.v_max).collect());
     rec.queue.push(queue);
-    for (i, (&y, &v)) in av_y.iter().zip(av_speed).enumerate() {
+    for (i, ((&y, &v), &id)) in av_y.iter().zip(av_speed).zip(av_id).enumerate() {
         let position = if cfg.ring {
             y.rem_euclid(cfg.length)
         } else {
@@ -117,6 +176,7 @@ fn save(cfg: &Config, t: f64, f: Frame<'_>, labels: &mut Labels, rec: &mut Episo
         rec.avs.push(AvSample {
             t,
             av: i,
+            id,
             position,
             speed: v,
         });
@@ -141,6 +201,7 @@ pub fn run_episode(
         speed: Vec::new(),
         queue: Vec::new(),
         avs: Vec::new(),
+        av_tracks: Vec::new(),
         vehicle_first: Vec::new(),
         vehicle_positions: Vec::new(),
         vehicle_on_road: Vec::new(),
@@ -155,18 +216,11 @@ pub fn run_episode(
         lattice: env.vehicles().lattice(),
         snapshot: Snapshot::new(cfg),
     };
+    let mut tracks = Tracks::default();
     {
         let s = env.label_state();
-        let frame = Frame {
-            rho: s.rho,
-            cap: s.cap,
-            y: s.y,
-            queue: *s.queue,
-            av_y: s.av_y,
-            av_speed: s.av_speed,
-            labels: State::of(&s),
-        };
-        save(cfg, 0.0, frame, &mut labels, &mut rec);
+        tracks.update(&s);
+        save(cfg, 0.0, Frame::of(&s), &mut labels, &mut rec);
     }
     let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
     let mut actions = defaults.clone();
@@ -177,17 +231,9 @@ pub fn run_episode(
         actions.copy_from_slice(&defaults);
         controller(&obs, &mut actions);
         let out = env.step_with(&actions, |cfg: &Config, s: &EnvMut<'_>| {
+            tracks.update(s);
             if *s.t >= next_save - eps {
-                let frame = Frame {
-                    rho: s.rho,
-                    cap: s.cap,
-                    y: s.y,
-                    queue: *s.queue,
-                    av_y: s.av_y,
-                    av_speed: s.av_speed,
-                    labels: State::of(s),
-                };
-                save(cfg, *s.t, frame, &mut labels, &mut rec);
+                save(cfg, *s.t, Frame::of(s), &mut labels, &mut rec);
                 while next_save <= *s.t + eps {
                     next_save += cfg.save_every;
                 }
@@ -196,5 +242,6 @@ pub fn run_episode(
         obs.copy_from_slice(&out.obs);
     }
     rec.summary = env.summary();
+    rec.av_tracks = tracks.0.into_values().collect();
     Ok(rec)
 }

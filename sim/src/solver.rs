@@ -9,9 +9,9 @@ use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::arz::road::{ArzStep, cell_speed, downstream_speed};
+use crate::arrivals::Overflow;
+use crate::arz::road::{ArzStep, cell_speed};
 use crate::lwr::speed::lwr_speed_field;
-use crate::lwr::step::downstream_density;
 use crate::scenario::config::{ArzModel, Config, Model, cell_of, local};
 use crate::scenario::profile::Profile;
 use crate::state::{EnvMut, update_capacity};
@@ -93,10 +93,15 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
         }
     }
     // AV positions last, so that removing the AVs leaves the road's draws unchanged.
-    for (i, av) in cfg.avs.iter().enumerate() {
-        s.av_y[i] = av.position.draw(&mut rng);
-        s.av_v[i] = av.speed;
+    s.av.reset_fixed(cfg.avs.iter().map(|a| a.alpha));
+    {
+        let av = s.av.live();
+        for (i, a) in cfg.avs.iter().enumerate() {
+            av.y[i] = a.position.draw(&mut rng);
+            av.v[i] = a.speed;
+        }
     }
+    crate::arrivals::reset(cfg, s, seed);
     *s.t = 0.0;
     *s.mass_in = 0.0;
     *s.mass_out = 0.0;
@@ -123,49 +128,81 @@ pub(crate) fn reset(cfg: &Config, s: &mut EnvMut<'_>, seed: u64) {
     }
     start_avs(cfg, s);
     if cfg.warmup_steps > 0 {
-        // `[time] warmup`: the road evolves, then the episode starts from that state at t = 0
-        // with fresh boundary counters (the entrance queue, part of the state, is kept). On a
-        // ring the AVs ride through the warm-up at their configured speeds. On an open road it
-        // would carry them off the road before the episode began: they wait beyond the exit,
-        // where an AV constrains nothing, and enter at their drawn positions when it ends.
-        if !cfg.ring {
-            s.av_y.fill(cfg.length);
-        }
-        for _ in 0..cfg.warmup_steps {
-            substep(cfg, s);
-        }
-        *s.t = 0.0;
-        *s.mass_in = 0.0;
-        *s.mass_out = 0.0;
-        *s.mass_demand = 0.0;
-        if cfg.ring {
-            s.av_y0.copy_from_slice(s.av_y);
-        } else {
-            s.av_y.copy_from_slice(s.av_y0);
-            start_avs(cfg, s);
-        }
+        warm_up(cfg, s);
     }
     speed_field(cfg, s.rho, s.cap, s.y, s.vel);
+}
+
+/// `[time] warmup`: the road evolves, then the episode starts from that state at t = 0 with
+/// fresh boundary counters (the entrance queue, part of the state, is kept). On a ring the AVs
+/// ride through the warm-up at their configured speeds. On an open road it would carry the
+/// fixed AVs off the road before the episode began: they wait beyond the exit, where an AV
+/// constrains nothing, and enter at their drawn positions when it ends. AVs arrive with the
+/// traffic during the warm-up (`[inflow] av_share`), so that the episode starts with them
+/// spread along the road; they keep their state (and their entry times, now before t = 0).
+/// An overflow of `max_avs` during the warm-up ends it and is reported by the first step.
+fn warm_up(cfg: &Config, s: &mut EnvMut<'_>) {
+    if !cfg.ring {
+        s.av.live().y.fill(cfg.length);
+    }
+    for _ in 0..cfg.warmup_steps {
+        if substep(cfg, s).is_err() {
+            break;
+        }
+    }
+    let (t_end, mass_in_end) = (*s.t, *s.mass_in);
+    *s.t = 0.0;
+    *s.mass_in = 0.0;
+    *s.mass_out = 0.0;
+    *s.mass_demand = 0.0;
+    if cfg.ring {
+        let av = s.av.live();
+        av.y0.copy_from_slice(av.y);
+        return;
+    }
+    crate::arrivals::end_warmup(s, t_end, mass_in_end);
+    let nf = s.av.n_fixed();
+    let arrived = s.av.len() > nf;
+    {
+        // The fixed AVs back at their drawn positions (kept in y0), on the road again.
+        let av = s.av.live();
+        for i in 0..av.y.len() {
+            if (av.id[i] as usize) < nf {
+                av.y[i] = av.y0[i];
+                av.exit[i] = f64::NAN;
+            }
+        }
+    }
+    if !arrived {
+        start_avs(cfg, s);
+    } else if nf > 0 {
+        // Among the arriving AVs: road order again, and every AV's cut read afresh from its
+        // cell (the cells' masses are unchanged).
+        s.av.sort_by_position();
+        start_avs(cfg, s);
+    } else {
+        // Only arriving AVs: their state is the warm-up's; the episode counts from here.
+        let av = s.av.live();
+        av.y0.copy_from_slice(av.y);
+    }
 }
 
 /// Each AV's speed at the start of an episode, min(V, v just downstream), and its start
 /// position (from which its distance travelled is counted).
 fn start_avs(cfg: &Config, s: &mut EnvMut<'_>) {
-    for i in 0..cfg.avs.len() {
-        let v_down = match &cfg.model {
-            Model::Lwr => cfg.fd.speed(downstream_density(cfg, s.rho, s.av_y[i])),
-            Model::Arz(m) => downstream_speed(cfg, m, s.rho, s.y, s.av_y[i]),
-        };
-        s.av_speed[i] = s.av_v[i].min(v_down).max(0.0);
-        s.av_y0[i] = s.av_y[i];
+    let av = s.av.live();
+    for i in 0..av.y.len() {
+        let v_down = crate::arrivals::speed_downstream(cfg, s.rho, s.y, av.y[i]);
+        av.speed[i] = av.v[i].min(v_down).max(0.0);
+        av.y0[i] = av.y[i];
     }
-    init_av_ahead(cfg, s.rho, s.av_y, s.av_ahead);
+    init_av_ahead(cfg, s.rho, av.y, av.ahead);
     if !s.y.is_empty() {
         // The ahead part carries its cell's w (uniform reading).
-        for i in 0..cfg.avs.len() {
-            let m = cell_of(cfg, s.av_y[i]);
-            s.av_ahead_y[i] = if s.rho[m] > 0.0 {
-                s.av_ahead[i] * s.y[m] / s.rho[m]
+        for i in 0..av.y.len() {
+            let m = cell_of(cfg, av.y[i]);
+            av.ahead_y[i] = if s.rho[m] > 0.0 {
+                av.ahead[i] * s.y[m] / s.rho[m]
             } else {
                 0.0
             };
@@ -212,12 +249,20 @@ pub(crate) fn speed_field(cfg: &Config, rho: &[f64], cap: &[f64], y: &[f64], out
     }
 }
 
-/// Advances one environment by one PDE step dt with its scenario's model. Allocates nothing.
-pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) {
+/// Advances one environment by one PDE step dt with its scenario's model, then, on an open
+/// road, lets the AVs that passed the exit leave and the arriving AVs enter
+/// (`crate::arrivals`). Allocates nothing. Fails when more than `[inflow] max_avs` arriving AVs
+/// would be on the road at once.
+pub(crate) fn substep(cfg: &Config, s: &mut EnvMut<'_>) -> Result<(), Overflow> {
+    let (t0, m0) = (*s.t, *s.mass_in);
     match &cfg.model {
         Model::Lwr => crate::lwr::step::substep(cfg, s),
         Model::Arz(m) => arz_substep(cfg, m, s),
     }
+    if cfg.ring {
+        return Ok(());
+    }
+    crate::arrivals::after_substep(cfg, s, t0, m0)
 }
 
 /// One ARZ substep of one environment (`arz::road::substep`), with the boundary counters.
@@ -225,17 +270,19 @@ fn arz_substep(cfg: &Config, m: &ArzModel, s: &mut EnvMut<'_>) {
     let Some(arz) = s.arz.as_mut() else {
         return;
     };
+    let av = s.av.live();
     let moved = crate::arz::road::substep(
         cfg,
         m,
         ArzStep {
             rho: s.rho,
             y: s.y,
-            av_y: s.av_y,
-            av_v: s.av_v,
-            av_speed: s.av_speed,
-            av_ahead: s.av_ahead,
-            av_ahead_y: s.av_ahead_y,
+            av_y: av.y,
+            av_v: av.v,
+            av_alpha: av.alpha,
+            av_speed: av.speed,
+            av_ahead: av.ahead,
+            av_ahead_y: av.ahead_y,
             queue: s.queue,
             knots_in: s.knots_in,
             t: *s.t,

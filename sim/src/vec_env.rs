@@ -7,6 +7,7 @@
 //! Seeds: episode k of env e starts from `episode_seed(seed, e, k)`, a SplitMix64 mix, so a
 //! `VecEnv` built with the same seed and fed the same actions is bit-identical.
 
+use crate::arrivals::Overflow;
 use crate::env::{self, ActionError};
 use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
 use crate::metrics::observe::observe;
@@ -112,8 +113,9 @@ impl VecEnv {
         observe(
             cfg,
             s.rho,
-            s.av_y,
-            s.av_speed,
+            s.av.ys(),
+            s.av.speeds(),
+            s.av.ids(),
             &mut self.obs[e * self.obs_dim..(e + 1) * self.obs_dim],
         );
         self.acc[e] = EpisodeAcc::default();
@@ -167,11 +169,22 @@ impl VecEnv {
     }
 
     /// Steps every env by one control step with `actions` `[n_envs * act_dim]` (fractions of
-    /// V_max; NaN/inf rejected before anything moves, out of [0, 1] clamped). Envs that reach the
-    /// time limit are truncated, their summary pushed to `finished`, their last observation
-    /// written to `final_obs`, and they are reset: `obs` holds their next episode's first obs.
+    /// V_max, one per fixed AV, `[[av]]`; NaN/inf rejected before anything moves, out of [0, 1]
+    /// clamped). Envs that reach the time limit are truncated, their summary pushed to
+    /// `finished`, their last observation written to `final_obs`, and they are reset: `obs`
+    /// holds their next episode's first obs.
+    ///
+    /// With AV arrivals (`[inflow] av_share`), more than `[inflow] max_avs` arriving AVs on the
+    /// road at once is [`ActionError::MaxAvsExceeded`]: before anything moves when a warm-up
+    /// overflowed, else in the middle of the step (the envs before the failing one have
+    /// stepped): call `reset_with_seed` after raising `max_avs`.
     pub fn step(&mut self, actions: &[f32]) -> Result<(), ActionError> {
         env::check_actions(actions, self.batch.n, self.act_dim)?;
+        let cfg = self.scenario.config();
+        if let Some(e) = (0..self.batch.n).find(|&e| self.batch.overflow[e].is_finite()) {
+            let time = self.batch.overflow[e];
+            return Err(ActionError::overflow(cfg, e, Overflow { time }));
+        }
         self.finished.clear();
         let od = self.obs_dim;
         let ad = self.act_dim;
@@ -184,7 +197,8 @@ impl VecEnv {
                 &mut self.vehicles[e],
                 &actions[e * ad..(e + 1) * ad],
                 |_, _| {},
-            );
+            )
+            .map_err(|o| ActionError::overflow(cfg, e, o))?;
             let reward = m.reward(&cfg.reward);
             self.rewards[e] = reward as f32;
             self.metrics[e] = m;
@@ -192,7 +206,7 @@ impl VecEnv {
             self.steps[e] += 1;
             self.terminated[e] = false;
             let obs = &mut self.obs[e * od..(e + 1) * od];
-            observe(cfg, s.rho, s.av_y, s.av_speed, obs);
+            observe(cfg, s.rho, s.av.ys(), s.av.speeds(), s.av.ids(), obs);
             if self.steps[e] >= cfg.episode_steps {
                 self.truncated[e] = true;
                 self.final_obs[e * od..(e + 1) * od].copy_from_slice(obs);
@@ -249,10 +263,22 @@ impl VecEnv {
         &self.batch.rho[e * n..(e + 1) * n]
     }
 
-    /// AV positions of env `e`.
+    /// Positions of the AVs present in env `e`, in road order (upstream first; see
+    /// [`crate::Simulation::av_positions`]).
     pub fn av_positions(&self, e: usize) -> &[f64] {
-        let n = self.act_dim;
-        &self.batch.av_y[e * n..(e + 1) * n]
+        self.batch.av_ys(e)
+    }
+
+    /// The id of each AV of [`VecEnv::av_positions`] (unique within the env's episode: the
+    /// `[[av]]` AVs 0..n, the arriving ones from n on in the order they entered).
+    pub fn av_ids(&self, e: usize) -> &[u64] {
+        self.batch.av_ids(e)
+    }
+
+    /// The time each AV of [`VecEnv::av_positions`] entered the road (negative: during the
+    /// warm-up).
+    pub fn av_entry_times(&self, e: usize) -> &[f64] {
+        self.batch.av_entries(e)
     }
 
     /// The vehicle labels of env `e` (`sim::vehicles`).

@@ -96,6 +96,7 @@ pub(crate) struct ArzStep<'a, 'b> {
     pub y: &'a mut [f64],
     pub av_y: &'a mut [f64],
     pub av_v: &'a [f64],
+    pub av_alpha: &'a [f64],
     pub av_speed: &'a mut [f64],
     pub av_ahead: &'a mut [f64],
     pub av_ahead_y: &'a mut [f64],
@@ -140,11 +141,12 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
     };
     let a = s.arz;
     a.avs.clear();
-    for (i, av) in cfg.avs.iter().enumerate() {
+    // The AVs present (fixed and arriving), in road order.
+    for i in 0..s.av_y.len() {
         a.avs.push(Av {
             position: s.av_y[i],
             command: s.av_v[i],
-            alpha: av.alpha,
+            alpha: s.av_alpha[i],
             speed: s.av_speed[i],
             ahead: s.av_ahead[i],
             ahead_y: s.av_ahead_y[i],

@@ -42,8 +42,8 @@ impl ArzBatch {
                     .collect(),
             },
             rng: (0..n).map(|_| ChaCha8Rng::seed_from_u64(0)).collect(),
-            scratch: Scratch::new(cfg.cells, cfg.avs.len()),
-            avs: Vec::with_capacity(cfg.avs.len()),
+            scratch: Scratch::new(cfg.cells, cfg.av_capacity),
+            avs: Vec::with_capacity(cfg.av_capacity),
         }
     }
 

@@ -184,16 +184,18 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
 
     // 3. The AV cells ([`crate::avcell`]): the cells around each AV, cut at the AV, planned
     // from the old densities; their boundary faces become overrides.
-    let na = cfg.avs.len();
+    // The AVs present (fixed and arriving), in road order.
+    let av = s.av.live();
+    let na = av.y.len();
     s.overrides.clear();
     if na > 0 {
         s.av_in.clear();
         for i in 0..na {
             s.av_in.push(AvIn {
-                y: s.av_y[i],
-                v_cmd: s.av_v[i],
-                alpha: cfg.avs[i].alpha,
-                ahead: [s.av_ahead[i], 0.0],
+                y: av.y[i],
+                v_cmd: av.v[i],
+                alpha: av.alpha[i],
+                ahead: [av.ahead[i], 0.0],
             });
         }
         let road = LwrRoad {
@@ -255,9 +257,9 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
         }
         for i in 0..na {
             let o = s.av_cells.out[i];
-            s.av_y[i] = o.y;
-            s.av_speed[i] = o.speed;
-            s.av_ahead[i] = o.ahead[0];
+            av.y[i] = o.y;
+            av.speed[i] = o.speed;
+            av.ahead[i] = o.ahead[0];
         }
     }
     *s.t = t + dt;

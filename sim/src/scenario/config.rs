@@ -11,6 +11,7 @@ use crate::lwr::flux::Greenshields;
 use crate::metrics::observation::ObsFrame;
 use crate::metrics::reward::RewardSpec;
 use crate::metrics::units::{Physical, Units};
+use crate::scenario::schema::AvMode;
 use crate::vehicles::spec::VehicleSpec;
 
 /// A value or a uniform range drawn from the reset seed.
@@ -52,6 +53,22 @@ pub(crate) struct AvConfig {
     pub root: f64,
     /// Desired speed when no policy drives the AV, physical units.
     pub speed: f64,
+}
+
+/// `[inflow] av_share` and its companions, validated: AVs that enter with the traffic
+/// (`crate::arrivals`). Present only when p > 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Arrivals {
+    /// p in (0, 1]: the share of the admitted vehicles that are AVs.
+    pub share: f64,
+    /// Which admitted vehicles are AVs.
+    pub mode: AvMode,
+    /// The arriving AVs' lane fraction alpha, in [0, 1).
+    pub alpha: f64,
+    /// The arriving AVs' desired speed (their constant command), physical units.
+    pub speed: f64,
+    /// The most arriving AVs on the road at once.
+    pub max_avs: usize,
 }
 
 /// A capacity zone: cells whose centre lies in [from, to) keep a fraction `factor` of the
@@ -106,6 +123,10 @@ pub(crate) struct Config {
     pub model: Model,
     /// The vehicle labels of the per-vehicle metrics (`[vehicles]`).
     pub vehicles: VehicleSpec,
+    /// AVs that enter with the traffic (`[inflow] av_share` > 0), if any.
+    pub arrivals: Option<Arrivals>,
+    /// AV slots per environment: the fixed AVs (`[[av]]`) plus `max_avs` arriving ones.
+    pub av_capacity: usize,
 }
 
 /// The validated traffic model of a scenario.

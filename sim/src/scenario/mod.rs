@@ -29,7 +29,7 @@ pub(crate) mod validate;
 pub(crate) mod validated;
 
 pub use error::ConfigError;
-pub use schema::{BoundaryKind, DEFAULT_SENSORS, DEFAULT_SUBSTEPS, ModelKind};
+pub use schema::{AvMode, BoundaryKind, DEFAULT_SENSORS, DEFAULT_SUBSTEPS, ModelKind};
 pub use validate::MAX_PROFILE_BINS;
 pub use validated::Scenario;
 

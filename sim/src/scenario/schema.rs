@@ -229,6 +229,43 @@ pub(super) struct RawProfile {
     /// density (the arriving traffic keeps arriving at the rate it had at t = 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) initial: Option<bool>,
+    /// `[inflow]` only: the share p of the admitted vehicles that are AVs (AV arrivals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_share: Option<f64>,
+    /// `[inflow]` only: which admitted vehicles are AVs (`random` or `regular`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_mode: Option<AvMode>,
+    /// `[inflow]` only: the arriving AVs' lane fraction alpha.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_alpha: Option<f64>,
+    /// `[inflow]` only: the arriving AVs' desired speed (as `[[av]] speed`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_speed: Option<f64>,
+    /// `[inflow]` only: the most arriving AVs on the road at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) max_avs: Option<i64>,
+}
+
+/// `[inflow] av_mode`: which admitted vehicles are AVs (`sim::arrivals`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AvMode {
+    /// Vehicle k is an AV when a hash of (episode seed, k) falls below p: each vehicle
+    /// independently with probability p, seeded per episode (the default).
+    #[default]
+    Random,
+    /// Every 1/p-th vehicle: vehicle k is an AV when floor((k + 1) p) > floor(k p).
+    Regular,
+}
+
+impl AvMode {
+    /// "random" or "regular", as written in `[inflow] av_mode`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            AvMode::Random => "random",
+            AvMode::Regular => "regular",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

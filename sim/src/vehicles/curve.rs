@@ -8,8 +8,13 @@ use crate::state::EnvMut;
 #[derive(Clone, Copy)]
 pub(crate) struct State<'a> {
     pub rho: &'a [f64],
+    /// The AVs present, in road order: positions, ahead masses, ids.
     pub av_y: &'a [f64],
     pub av_ahead: &'a [f64],
+    pub av_id: &'a [u64],
+    /// With AV arrivals: the count at which admission 0's label crosses the entrance
+    /// (`crate::arrivals`), the lattice's k_0, so that each arriving AV is its own label.
+    pub label_base: f64,
     pub mass_in: f64,
     pub mass_out: f64,
     pub queue: f64,
@@ -20,8 +25,10 @@ impl<'a> State<'a> {
     pub fn of(s: &'a EnvMut<'_>) -> State<'a> {
         State {
             rho: s.rho,
-            av_y: s.av_y,
-            av_ahead: s.av_ahead,
+            av_y: s.av.ys(),
+            av_ahead: s.av.aheads(),
+            av_id: s.av.ids(),
+            label_base: *s.av.arr_base,
             mass_in: *s.mass_in,
             mass_out: *s.mass_out,
             queue: *s.queue,

@@ -53,7 +53,8 @@ impl Vehicles {
     /// The buffers of one environment of `cfg`.
     pub(crate) fn new(cfg: &Config) -> Vehicles {
         let spec = cfg.vehicles;
-        let na = cfg.avs.len();
+        // AV slots: the fixed AVs and the arriving ones (`Config::av_capacity`).
+        let na = cfg.av_capacity;
         let road = spec.road_capacity;
         Vehicles {
             spec,
@@ -74,7 +75,7 @@ impl Vehicles {
             speed: Vec::with_capacity(road),
             accel: Vec::with_capacity(road),
             queued: 0,
-            av_label: vec![None; na],
+            av_label: Vec::with_capacity(na),
             trips: TripState {
                 arrivals: VecDeque::with_capacity(spec.trip_capacity),
                 ..TripState::default()
@@ -92,7 +93,7 @@ impl Vehicles {
             + self
                 .slots
                 .iter()
-                .map(|s| (s.pos.capacity() + s.av_y.capacity()) * f)
+                .map(|s| (s.pos.capacity() + s.av_y.capacity() + s.av_id.capacity()) * f)
                 .sum::<usize>()
             + (self.speed.capacity() + self.accel.capacity()) * f
             + self.av_label.capacity() * std::mem::size_of::<Option<i64>>()
@@ -113,9 +114,11 @@ impl Vehicles {
         } else {
             self.spec.open_spacing
         };
-        // k_0: the first AV's label (on the road), else N(0).
+        // k_0: with AV arrivals the count at which admission 0 entered (so that each arriving
+        // AV is its own label); else the first AV's label (on the road), else N(0).
         let first_av = self.curve.order.iter().copied().min();
         let anchor = match first_av {
+            _ if cfg.arrivals.is_some() && !cfg.ring => st.label_base,
             Some(i) if self.curve.av_n[i].is_finite() => {
                 let n = self.curve.av_n[i];
                 if cfg.ring {
@@ -156,9 +159,17 @@ impl Vehicles {
         self.accel.resize(n_road, 0.0);
         self.queued = self.queued_at(st, 2);
         let (first, on_road) = (self.slots[2].first, n_road);
+        self.av_labels_of(st, first, on_road);
+        self.place_avs(cfg, st);
+    }
+
+    /// The label each AV present in `st` replaces (the curve built from `st`).
+    fn av_labels_of(&mut self, st: &State<'_>, first: i64, on_road: usize) {
+        // Within the capacity reserved for every AV slot: no allocation.
+        self.av_label.clear();
+        self.av_label.resize(st.av_y.len(), None);
         self.lat
             .av_labels(&self.curve, st.av_y, first, on_road, &mut self.av_label);
-        self.place_avs(cfg, st);
     }
 
     /// Puts the labels the AVs replace at the AVs (on a ring in the label's own lap).
@@ -188,7 +199,11 @@ impl Vehicles {
     fn sample_built(&mut self, st: &State<'_>, s: usize) {
         let slot = &mut self.slots[s];
         slot.first = self.lat.positions(&self.curve, &mut slot.pos);
-        slot.av_y.copy_from_slice(st.av_y);
+        // Within the capacity reserved for every AV slot: no allocation.
+        slot.av_y.clear();
+        slot.av_y.extend_from_slice(st.av_y);
+        slot.av_id.clear();
+        slot.av_id.extend_from_slice(st.av_id);
         slot.arrived = st.mass_in + st.queue;
         slot.rho0 = st.rho[0];
     }
@@ -259,6 +274,8 @@ impl Vehicles {
         let [s0, s1, s2] = &self.slots;
         let first = s2.first;
         let n_road = s2.pos.len();
+        self.av_label.clear();
+        self.av_label.resize(st.av_y.len(), None);
         self.lat
             .av_labels(&self.curve, st.av_y, first, n_road, &mut self.av_label);
         self.queued = self.queued_at(st, 2);
@@ -268,8 +285,18 @@ impl Vehicles {
         let has_prev = !self.two_h_exceeds(cfg) || self.prev_valid;
         for q in 0..n_road {
             let j = first + q as i64;
+            // A label an AV replaces moves with the AV, found by its id at the earlier samples
+            // (an AV that entered since then was its label there: queued or upstream).
+            let label_at = |sl: &Slot| if ring { sl.pos[q] } else { sl.at(j, &self.lat) };
             let (x0, x1, x2) = match self.av_label.iter().position(|&a| a == Some(j)) {
-                Some(i) => (s0.av_y[i], s1.av_y[i], s2.av_y[i]),
+                Some(i) => {
+                    let id = s2.av_id[i];
+                    (
+                        s0.av_at(id, i).unwrap_or_else(|| label_at(s0)),
+                        s1.av_at(id, i).unwrap_or_else(|| label_at(s1)),
+                        s2.av_y[i],
+                    )
+                }
                 None if ring => (s0.pos[q], s1.pos[q], s2.pos[q]),
                 None => (s0.at(j, &self.lat), s1.at(j, &self.lat), s2.pos[q]),
             };
@@ -375,7 +402,8 @@ impl Vehicles {
         self.queued
     }
 
-    /// The lattice label each AV replaces (None: off the road, or no label near it).
+    /// The lattice label each AV present replaces (None: off the road, or no label near it),
+    /// in the order of the AVs at the end of the last control step (`Env::av_positions`).
     pub fn av_labels(&self) -> &[Option<i64>] {
         &self.av_label
     }

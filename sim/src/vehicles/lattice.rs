@@ -158,8 +158,8 @@ pub(crate) struct Snapshot {
 impl Snapshot {
     pub fn new(cfg: &Config) -> Snapshot {
         Snapshot {
-            curve: Curve::new(cfg.cells, cfg.avs.len()),
-            av: vec![None; cfg.avs.len()],
+            curve: Curve::new(cfg.cells, cfg.av_capacity),
+            av: vec![None; cfg.av_capacity],
         }
     }
 
@@ -176,8 +176,9 @@ impl Snapshot {
         self.curve.build(cfg, st);
         let first = lat.positions(&self.curve, out);
         let on_road = out.len();
-        lat.av_labels(&self.curve, st.av_y, first, on_road, &mut self.av);
-        for (i, lab) in self.av.iter().enumerate() {
+        let na = st.av_y.len();
+        lat.av_labels(&self.curve, st.av_y, first, on_road, &mut self.av[..na]);
+        for (i, lab) in self.av[..na].iter().enumerate() {
             if let Some(j) = *lab {
                 let p = &mut out[(j - first) as usize];
                 let y = st.av_y[i];
@@ -204,8 +205,9 @@ pub(super) struct Slot {
     pub(super) pos: Vec<f64>,
     /// Lattice index of `pos[0]`.
     pub(super) first: i64,
-    /// The AVs' positions.
+    /// The AVs' positions and ids (the AVs present, in road order).
     pub(super) av_y: Vec<f64>,
+    pub(super) av_id: Vec<u64>,
     /// Open road: A = mass_in + queue, and the first cell's density, at the sample.
     pub(super) arrived: f64,
     pub(super) rho0: f64,
@@ -216,10 +218,24 @@ impl Slot {
         Slot {
             pos: Vec::with_capacity(road),
             first: 0,
-            av_y: vec![0.0; avs],
+            av_y: Vec::with_capacity(avs),
+            av_id: Vec::with_capacity(avs),
             arrived: 0.0,
             rho0: 0.0,
         }
+    }
+
+    /// The position of the AV with id `id` at this sample (`hint`: its slot at a later
+    /// sample, where it usually still is), if it was present.
+    #[inline]
+    pub(super) fn av_at(&self, id: u64, hint: usize) -> Option<f64> {
+        if self.av_id.get(hint) == Some(&id) {
+            return Some(self.av_y[hint]);
+        }
+        self.av_id
+            .iter()
+            .position(|&x| x == id)
+            .map(|k| self.av_y[k])
     }
 
     /// Label j's position on an open road: L once it has left, 0 while it waits in the

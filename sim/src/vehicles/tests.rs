@@ -32,6 +32,8 @@ fn state<'a>(rho: &'a [f64], av_y: &'a [f64], ahead: &'a [f64], mass_in: f64) ->
         rho,
         av_y,
         av_ahead: ahead,
+        av_id: &[0, 1, 2, 3][..av_y.len()],
+        label_base: 0.0,
         mass_in,
         mass_out: 0.0,
         queue: 0.0,

@@ -8,8 +8,11 @@
 //! - `time`: `[time]`, `[control]`, `[physical]`;
 //! - `model`: `[model]` (LWR, or ARZ and its parameters);
 //! - `boundary`: `[inflow]`, `[outflow]`, and what ARZ does not define;
+//! - `arrivals`: `[inflow]`'s AV arrival keys (`av_share`, `av_mode`, `av_alpha`, `av_speed`,
+//!   `max_avs`);
 //! - `vehicles`: `[vehicles]`.
 
+pub(crate) mod arrivals;
 mod av;
 mod boundary;
 pub(crate) mod check;
@@ -92,6 +95,9 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
     // [physical]
     let physical = time::physical(&c, raw.physical.as_ref(), length)?;
 
+    // [inflow]'s AV arrivals (before the profiles: on a ring they are refused by name)
+    let pending = arrivals::check(&c, raw, v_max)?;
+
     // [inflow], [outflow]
     let inflow = boundary::profile(&c, "inflow", &raw.inflow, ring, horizon)?;
     let outflow = boundary::profile(&c, "outflow", &raw.outflow, ring, horizon)?;
@@ -119,6 +125,9 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
             inflow: inflow.as_ref(),
         },
     )?;
+
+    let arrivals = arrivals::finish(pending, vehicles.road_capacity);
+    let av_capacity = avs.len() + arrivals.map_or(0, |a| a.max_avs);
 
     Ok(Config {
         name: raw.name.clone(),
@@ -150,5 +159,7 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
         zones,
         model,
         vehicles,
+        arrivals,
+        av_capacity,
     })
 }
