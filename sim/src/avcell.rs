@@ -64,8 +64,12 @@ pub(crate) trait AvRoad {
     fn jam(&self, u: U, cap: f64) -> f64;
     /// The flux through the road's upstream end given the first region's state (open roads).
     fn upstream(&self, first: U, cap: f64) -> U;
-    /// The flux through the road's downstream end given the last region's state (open roads).
-    fn downstream(&self, last: U, cap: f64) -> U;
+    /// The flux through the road's downstream end given the last region's state and the last
+    /// cell's average at the start of the step (open roads). A transparent end's ghost copies
+    /// the last region, or with [`Geometry::leave_at_exit`] the last *cell*: a thin last region
+    /// that the AV behind compressed to jam while its leader left has speed 0, and a copy of it
+    /// would block the exit for good.
+    fn downstream(&self, last: U, last_cell: U, cap: f64) -> U;
 }
 
 /// One AV as the cluster computation reads it.
@@ -109,6 +113,14 @@ pub(crate) struct Geometry {
     pub cells: usize,
     pub dx: f64,
     pub ring: bool,
+    /// AVs leave at the exit of an open road (AV arrivals, `crate::arrivals`): the last AV of
+    /// a cluster at the exit drives on past it, the vehicles still ahead of it leaving with it
+    /// (their mass joins the outflow), instead of waiting at the exit until they have drained;
+    /// and the road's `downstream` flux takes its ghost from the last cell (see
+    /// [`AvRoad::downstream`]). Without it (the fixed-AV scenarios, kept bit for bit), an AV
+    /// waits at the exit, which an AV following closely can turn into a standstill: the F_alpha
+    /// flux through the waiting AV refills the sliver ahead of it at every step.
+    pub leave_at_exit: bool,
 }
 
 impl Geometry {
@@ -401,8 +413,10 @@ fn plan_cluster<R: AvRoad>(
     };
     v.start(rho, y, avs, ws);
     v.speeds(road, avs, ws);
-    let (f_left, f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
-    let f_left_used = v.motion(road, f_left, dt, ws);
+    let (f_left, mut f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
+    let (f_left_used, left_road) = v.motion(road, f_left, dt, ws);
+    f_right_used[0] += left_road[0];
+    f_right_used[1] += left_road[1];
     v.write_cells(rho, y, f_left_used, f_right_used, dt, ws);
     v.write_avs(avs, dt, ws);
 }
@@ -537,7 +551,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 1. Speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
+    /// Step 1, speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
     fn speeds<R: AvRoad>(&self, road: &R, avs: &[AvIn], ws: &mut AvCells) {
         ws.speed.clear();
         for j in 0..self.k {
@@ -548,7 +562,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 2. Fluxes from the start states: the boundary faces, and through each AV; the regions'
+    /// Step 2, fluxes from the start states: the boundary faces, and through each AV; the regions'
     /// new masses. Returns the flux through the cluster's upstream face and the one through its
     /// downstream face as used.
     fn fluxes<R: AvRoad>(
@@ -572,7 +586,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             road.face(cell_state(rho, y, lc), capf(lc), theta(ws, 0, cf0), cf0)
         };
         let f_right = if open_right {
-            road.downstream(theta(ws, k, cf1), cf1)
+            road.downstream(theta(ws, k, cf1), cell_state(rho, y, g.cells - 1), cf1)
         } else {
             let rc = g.wrap(c.k1 + 1);
             road.face(theta(ws, k, cf1), cf1, cell_state(rho, y, rc), capf(rc))
@@ -620,19 +634,31 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         (f_left, f_right_used)
     }
 
-    /// 3. AV motion, and the cut of the cluster's inflow to the room left behind the first AV;
-    /// the regions' theta after the step. Returns the flux through the upstream face as used.
-    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> U {
+    /// Step 3, AV motion, and the cut of the cluster's inflow to the room left behind the first AV;
+    /// the regions' theta after the step. Returns the flux through the upstream face as used,
+    /// and the extra flux out through the exit (the vehicles ahead of an AV that left the road
+    /// with [`Geometry::leave_at_exit`]; 0 otherwise).
+    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> (U, U) {
         let k = self.k;
         // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the
         // vehicles ahead beyond jam (they need at least mass / (jam c_min) of road).
         ws.xi_new.clear();
         ws.xi_new.extend(ws.xi.iter().copied());
         let mut limit = self.width;
+        let mut left_road = [0.0, 0.0];
+        let at_exit = self.g.leave_at_exit && !self.g.ring && self.c.k1 == self.n - 1;
         for j in (0..k).rev() {
             let ahead = ws.mass[j + 1];
             let x0 = ws.xi[j];
             let mut x1 = x0 + dt * ws.speed[j];
+            if at_exit && j + 1 == k && x1 >= self.width {
+                // The leader passes the exit at its speed: the vehicles still ahead of it
+                // passed it too, so they leave through the exit face (flux mass / dt).
+                left_road = [ahead[0] / dt, ahead[1] / dt];
+                ws.mass[k] = [0.0, 0.0];
+                ws.xi_new[j] = x1;
+                continue;
+            }
             let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
             if ahead[0] > 0.0 {
                 x1 = x1.min(limit - ahead[0] / jam.max(1e-300));
@@ -664,7 +690,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             let (w, _) = self.weighted(a, b);
             ws.new_mass[r] = density(ws.mass[r], w);
         }
-        f_left_used
+        (f_left_used, left_road)
     }
 
     /// The overrides of the cluster's boundary faces, and 4. the cluster's cells from the new
@@ -745,7 +771,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 5. The AVs' new positions, speeds and ahead parts.
+    /// Step 5, the AVs' new positions, speeds and ahead parts.
     fn write_avs(&self, avs: &[AvIn], dt: f64, ws: &mut AvCells) {
         let (c, g, k, dx, ncells, width) =
             (self.c, self.g, self.k, self.dx, self.ncells, self.width);

@@ -321,6 +321,18 @@ impl Simulation {
         self.batch.av_speeds(0)
     }
 
+    /// With AV arrivals (`[inflow] av_share`): (vehicles admitted, AVs among them) since the
+    /// reset, the warm-up included: labels that crossed the entrance face, counted in queue
+    /// order (`sim::arrivals`). (0, 0) without arrivals.
+    pub fn admissions(&self) -> (u64, u64) {
+        let cfg = self.scenario.config();
+        if cfg.arrivals.is_none() {
+            return (0, 0);
+        }
+        let b = &self.batch;
+        (b.arr_next[0], b.av_next_id[0] - cfg.avs.len() as u64)
+    }
+
     /// The mass ahead of each AV inside its cell (between the AV and the nearer of the cell's
     /// downstream face and the next AV in the cell), density x length units: the scheme cuts
     /// the AV's cell at the AV and keeps this split as state, so that N at the AV is N at that

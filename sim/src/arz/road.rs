@@ -140,6 +140,8 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
         order: m.order,
     };
     let a = s.arz;
+    // With AV arrivals, AVs follow each other out of the road (`Geometry::leave_at_exit`).
+    a.scratch.set_leave_at_exit(cfg.arrivals.is_some());
     a.avs.clear();
     // The AVs present (fixed and arriving), in road order.
     for i in 0..s.av_y.len() {

@@ -46,9 +46,11 @@ struct LwrRoad {
     /// The upstream demand D(t) + q / dt with an `[inflow]` table (else the first region's
     /// own demand, a transparent end).
     d_in: Option<f64>,
-    /// The downstream supply S_out(t) with an `[outflow]` table (else the last region's own
-    /// supply).
+    /// The downstream supply S_out(t) with an `[outflow]` table (else the supply of the last
+    /// region, or with `exit_cell` of the last cell: [`AvRoad::downstream`]).
     s_out: Option<f64>,
+    /// [`Geometry::leave_at_exit`].
+    exit_cell: bool,
 }
 
 impl AvRoad for LwrRoad {
@@ -96,10 +98,13 @@ impl AvRoad for LwrRoad {
     }
 
     #[inline]
-    fn downstream(&self, last: U, cap: f64) -> U {
+    fn downstream(&self, last: U, last_cell: U, cap: f64) -> U {
+        // A transparent end: the ghost copies the last region, or the last cell (S_out =
+        // S(rho_N), as the classical face N + 1/2 of `substep`).
+        let ghost = if self.exit_cell { last_cell } else { last };
         let s = self
             .s_out
-            .unwrap_or_else(|| self.fd.supply_scaled(last[0], cap));
+            .unwrap_or_else(|| self.fd.supply_scaled(ghost[0], cap));
         [self.fd.demand_scaled(last[0], cap).min(s), 0.0]
     }
 }
@@ -210,11 +215,14 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
             } else {
                 Some(s_out)
             },
+            exit_cell: cfg.arrivals.is_some(),
         };
         let g = Geometry {
             cells: n,
             dx,
             ring: cfg.ring,
+            // With AV arrivals, AVs follow each other out of the road.
+            leave_at_exit: cfg.arrivals.is_some(),
         };
         avcell::plan(&road, g, rho, &[], cap, s.av_in, dt, s.av_cells);
         for &(k, f) in s.av_cells.overrides.iter() {

@@ -46,16 +46,64 @@ impl Scenario {
         &self.origin
     }
 
-    /// Number of AVs.
+    /// Number of fixed AVs (`[[av]]`, the ones the action drives; AVs that arrive with the
+    /// traffic are not counted: [`Scenario::av_share`]).
     pub fn n_avs(&self) -> usize {
         self.cfg.avs.len()
     }
 
-    /// The same road, initial data and time settings, without any AV (the `--no-av` case).
+    /// The same road, initial data and time settings, without any AV (the `--no-av` case):
+    /// no `[[av]]` and no AV arrivals (`[inflow] av_share` removed).
     pub fn without_avs(&self) -> Scenario {
         let mut raw = self.raw.clone();
         raw.av.clear();
+        if let Some(p) = raw.inflow.as_mut() {
+            p.av_share = None;
+        }
         self.rebuilt(raw)
+    }
+
+    /// The same scenario with AV arrivals at share `p` (`[inflow] av_share`; 0: none), the
+    /// other arrival keys kept; an invalid share (or no `[inflow]`) keeps the scenario.
+    pub fn with_av_share(&self, p: f64) -> Scenario {
+        let mut raw = self.raw.clone();
+        match raw.inflow.as_mut() {
+            Some(inflow) => inflow.av_share = Some(p),
+            None => return self.clone(),
+        }
+        self.rebuilt(raw)
+    }
+
+    /// `[inflow] av_share`: the share p of the admitted vehicles that are AVs (0: no arrivals).
+    pub fn av_share(&self) -> f64 {
+        self.cfg.arrivals.map_or(0.0, |a| a.share)
+    }
+
+    /// `[inflow] av_mode` (the default, random, without arrivals).
+    pub fn av_mode(&self) -> crate::AvMode {
+        self.cfg.arrivals.map_or_else(Default::default, |a| a.mode)
+    }
+
+    /// `[inflow] av_alpha`: the arriving AVs' lane fraction (None without arrivals).
+    pub fn arrival_alpha(&self) -> Option<f64> {
+        self.cfg.arrivals.map(|a| a.alpha)
+    }
+
+    /// `[inflow] av_speed` as a fraction of V_max: the arriving AVs' constant command (None
+    /// without arrivals).
+    pub fn arrival_speed(&self) -> Option<f64> {
+        self.cfg.arrivals.map(|a| a.speed / self.cfg.fd.v_max)
+    }
+
+    /// `[inflow] max_avs`, validated (its default filled in): the most arriving AVs on the road
+    /// at once (0 without arrivals).
+    pub fn max_avs(&self) -> usize {
+        self.cfg.arrivals.map_or(0, |a| a.max_avs)
+    }
+
+    /// AV slots per environment: the `[[av]]` AVs plus `max_avs` (the most AVs present at once).
+    pub fn av_capacity(&self) -> usize {
+        self.cfg.av_capacity
     }
 
     /// The same scenario with reward weights [w1, w2, w3].

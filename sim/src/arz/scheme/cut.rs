@@ -85,7 +85,9 @@ impl AvRoad for ArzRoad<'_> {
     }
 
     #[inline]
-    fn downstream(&self, last: U, _cap: f64) -> U {
+    fn downstream(&self, last: U, _last_cell: U, _cap: f64) -> U {
+        // The exact Godunov flux between the last region and the ghost: `right` (a given state,
+        // or the last cell's with `Scratch::leave_at_exit`), else a copy of the region.
         let l = self.prim(last);
         self.godunov(l, self.right.unwrap_or(l))
     }
@@ -114,11 +116,13 @@ pub(super) fn init_ahead(grid: &Grid, rho: &[f64], y: &[f64], avs: &mut [Av]) {
     }
 }
 
-/// Plans the AV cells of one step ([`avcell::plan`]) from the state (rho, y).
+/// Plans the AV cells of one step ([`avcell::plan`]) from the state (rho, y); `exit_cell`:
+/// `Scratch::leave_at_exit` ([`Geometry::leave_at_exit`]).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn plan_avs(
     p: &ArzParams,
     grid: &Grid,
+    exit_cell: bool,
     dt: f64,
     rho: &[f64],
     y: &[f64],
@@ -130,11 +134,12 @@ pub(super) fn plan_avs(
     let (left, right) = match grid.boundary {
         Boundary::Ring => (None, None),
         Boundary::Open { left, right } => {
-            let g = |gh: Ghost, j: usize| match gh {
-                Ghost::Copy => None,
-                Ghost::State(_) => Some(ghost(p, gh, rho[j], y[j])),
+            // None: the ghost copies the cluster's edge region.
+            let g = |gh: Ghost, j: usize, cell: bool| match gh {
+                Ghost::Copy if !cell => None,
+                _ => Some(ghost(p, gh, rho[j], y[j])),
             };
-            (g(left, 0), g(right, n - 1))
+            (g(left, 0, false), g(right, n - 1, exit_cell))
         }
     };
     let road = ArzRoad { p, left, right };
@@ -151,6 +156,7 @@ pub(super) fn plan_avs(
         cells: n,
         dx: grid.dx,
         ring: matches!(grid.boundary, Boundary::Ring),
+        leave_at_exit: exit_cell,
     };
     avcell::plan(&road, g, rho, y, &[], av_in, dt, cells);
 }

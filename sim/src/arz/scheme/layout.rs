@@ -114,6 +114,12 @@ pub struct Scratch {
     pub(super) av_in: Vec<AvIn>,
     /// (cell, y) of the AV cells after a per-part relaxation (second order's leading half).
     pub(super) relaxed_y: Vec<(usize, f64)>,
+    /// AVs leave at the exit of an open road (`crate::avcell::Geometry::leave_at_exit`: the last
+    /// AV of a cluster at the exit drives on past it, and the flux out of the cluster takes
+    /// its ghost from the last cell, when the downstream ghost copies the edge). Set by
+    /// `crate::arz::road` with AV arrivals; false (the default) keeps the fixed-AV scenarios'
+    /// results bit for bit.
+    pub(super) leave_at_exit: bool,
 }
 
 /// The buffers of one forward Euler stage: primitives, face states, face fluxes, AV faces.
@@ -230,7 +236,13 @@ impl Scratch {
             cells: AvCells::new(avs),
             av_in: Vec::with_capacity(avs),
             relaxed_y: Vec::with_capacity(avs),
+            leave_at_exit: false,
         }
+    }
+
+    /// Sets whether AVs leave at the exit of an open road (see the field `leave_at_exit`).
+    pub(crate) fn set_leave_at_exit(&mut self, leave: bool) {
+        self.leave_at_exit = leave;
     }
 
     /// Heap bytes held.

@@ -49,7 +49,9 @@ pub(super) fn step_body(
         cells,
         av_in,
         relaxed_y,
+        leave_at_exit,
     } = scr;
+    let exit_cell = *leave_at_exit;
     let has_avs = !avs.is_empty();
     if has_avs {
         init_ahead(grid, rho, y, avs);
@@ -60,7 +62,7 @@ pub(super) fn step_body(
         Order::First => {
             primitives(p, rho, y, wk);
             if has_avs {
-                plan_avs(p, grid, dt, rho, y, avs, av_in, cells);
+                plan_avs(p, grid, exit_cell, dt, rho, y, avs, av_in, cells);
             }
             fluxes(p, grid, rho, y, &cells.overrides, has_avs, wk, false);
             let (q, fy) = (&wk.q[..n + 1], &wk.fy[..n + 1]);
@@ -107,7 +109,7 @@ pub(super) fn step_body(
                 primitives(p, rho, y, wk);
             }
             if has_avs {
-                plan_avs(p, grid, dt, rho, y, avs, av_in, cells);
+                plan_avs(p, grid, exit_cell, dt, rho, y, avs, av_in, cells);
             }
             fluxes(p, grid, rho, y, &cells.overrides, has_avs, wk, true);
             // U1 = U0 + dt L(U0), fused with the primitives of U1.
