@@ -64,12 +64,8 @@ pub(crate) trait AvRoad {
     fn jam(&self, u: U, cap: f64) -> f64;
     /// The flux through the road's upstream end given the first region's state (open roads).
     fn upstream(&self, first: U, cap: f64) -> U;
-    /// The flux through the road's downstream end given the last region's state and the last
-    /// cell's average at the start of the step (open roads). A transparent end's ghost copies
-    /// the last region, or with [`Geometry::leave_at_exit`] the last *cell*: a thin last region
-    /// that the AV behind compressed to jam while its leader left has speed 0, and a copy of it
-    /// would block the exit for good.
-    fn downstream(&self, last: U, last_cell: U, cap: f64) -> U;
+    /// The flux through the road's downstream end given the last region's state (open roads).
+    fn downstream(&self, last: U, cap: f64) -> U;
 }
 
 /// One AV as the cluster computation reads it.
@@ -113,13 +109,19 @@ pub(crate) struct Geometry {
     pub cells: usize,
     pub dx: f64,
     pub ring: bool,
-    /// AVs leave at the exit of an open road (AV arrivals, `crate::arrivals`): the last AV of
-    /// a cluster at the exit drives on past it, the vehicles still ahead of it leaving with it
-    /// (their mass joins the outflow), instead of waiting at the exit until they have drained;
-    /// and the road's `downstream` flux takes its ghost from the last cell (see
-    /// [`AvRoad::downstream`]). Without it (the fixed-AV scenarios, kept bit for bit), an AV
-    /// waits at the exit, which an AV following closely can turn into a standstill: the F_alpha
-    /// flux through the waiting AV refills the sliver ahead of it at every step.
+    /// AVs leave at the exit of an open road (AV arrivals, `crate::arrivals`): a cluster at the
+    /// exit does not end there, the road goes on beyond it. Its AVs drive on past the exit at
+    /// their speeds, the part of each region that lies beyond the exit after the step leaves
+    /// through the exit face (all the vehicles still ahead of an AV that passed it, and the
+    /// downstream part of a region between an AV that passed and one that did not), and the
+    /// exit face is a free outflow (the road's `downstream` with an empty road beyond: the
+    /// last region's demand, its own flux when it is free). Without it (the fixed-AV
+    /// scenarios, kept bit for bit) the cluster ends at the exit with a transparent end (the
+    /// ghost copies its last region): its last AV stops at the exit until the vehicles ahead of
+    /// it have drained, and as it closes in on the exit it squeezes the sliver ahead of it,
+    /// which the vehicles passing it keep filling, into congestion, where the copy passes
+    /// less. With AVs following each other out that ends in a standstill: a jam-full sliver at
+    /// the exit that passes nothing, the AVs behind it waiting for good.
     pub leave_at_exit: bool,
 }
 
@@ -586,7 +588,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             road.face(cell_state(rho, y, lc), capf(lc), theta(ws, 0, cf0), cf0)
         };
         let f_right = if open_right {
-            road.downstream(theta(ws, k, cf1), cell_state(rho, y, g.cells - 1), cf1)
+            road.downstream(theta(ws, k, cf1), cf1)
         } else {
             let rc = g.wrap(c.k1 + 1);
             road.face(theta(ws, k, cf1), cf1, cell_state(rho, y, rc), capf(rc))
@@ -645,18 +647,19 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         ws.xi_new.clear();
         ws.xi_new.extend(ws.xi.iter().copied());
         let mut limit = self.width;
-        let mut left_road = [0.0, 0.0];
+        // With `leave_at_exit`, a cluster at the exit of an open road does not end there: the
+        // road goes on outside it.
         let at_exit = self.g.leave_at_exit && !self.g.ring && self.c.k1 == self.n - 1;
         for j in (0..k).rev() {
             let ahead = ws.mass[j + 1];
             let x0 = ws.xi[j];
             let mut x1 = x0 + dt * ws.speed[j];
             if at_exit && j + 1 == k && x1 >= self.width {
-                // The leader passes the exit at its speed: the vehicles still ahead of it
-                // passed it too, so they leave through the exit face (flux mass / dt).
-                left_road = [ahead[0] / dt, ahead[1] / dt];
-                ws.mass[k] = [0.0, 0.0];
+                // The cluster's last AV passes the exit at its speed (the vehicles ahead of it
+                // leave with it, below); the room the vehicles ahead of the AV behind it need
+                // is then counted up to its new position, beyond the exit.
                 ws.xi_new[j] = x1;
+                limit = x1;
                 continue;
             }
             let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
@@ -668,6 +671,30 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             x1 = x1.max(x0);
             ws.xi_new[j] = x1;
             limit = x1;
+        }
+        // With `leave_at_exit`, the part of each region beyond the exit after the motion has
+        // left through the exit face: a region read as uniform over [a, b] loses the fraction
+        // (b - L) / (b - a) of its content when a < L < b (behind an AV that passed the exit:
+        // the vehicles that followed it out during the rest of the step, rho (y_new - L)), all
+        // of it when a >= L (the vehicles ahead of an AV that passed the exit).
+        let mut left_road = [0.0, 0.0];
+        if at_exit {
+            let l = self.width;
+            for r in 0..=k {
+                let a = if r == 0 { 0.0 } else { ws.xi_new[r - 1] };
+                let b = if r == k { l } else { ws.xi_new[r] };
+                let f = if a >= l {
+                    1.0
+                } else if b > l {
+                    (b - l) / (b - a)
+                } else {
+                    continue;
+                };
+                let m = ws.mass[r];
+                left_road[0] += f * m[0] / dt;
+                left_road[1] += f * m[1] / dt;
+                ws.mass[r] = [m[0] - f * m[0], m[1] - f * m[1]];
+            }
         }
         // The region behind the first AV must not fill beyond jam: the inflow through the
         // cluster's upstream face is cut to the room left (the supply of a full region).

@@ -56,7 +56,9 @@ fn main() {
 fn vec_env_step_allocates_nothing() {
     for name in sim::Scenario::builtin_names() {
         let sc = sim::Scenario::load(name).unwrap();
-        let n_envs = 8;
+        // Two envs on the long roads (highway-waves: 2 000 cells, AVs arriving and leaving),
+        // whose episodes and warm-ups cost 10x the others'.
+        let n_envs = if sc.cells() > 1000 { 2 } else { 8 };
         let mut v = sim::VecEnv::new(&sc, n_envs, 0);
         let mut actions = vec![0.5f32; n_envs * sc.act_dim()];
         let steps = 2 * sc.episode_steps() as usize + 3; // crosses two auto-resets

@@ -3,8 +3,12 @@
 //! batch beside rho; the validated `[model]` configuration is `crate::scenario::config::ArzModel`),
 //! and the PDE substep that `solver::substep` dispatches to for `[model] kind = "arz"`.
 //!
-//! Boundaries: a ring is periodic; an open road has a free outflow downstream (the ghost copies
-//! the last cell) and upstream either a transparent end (the ghost copies the first cell) or,
+//! Boundaries: a ring is periodic; an open road has downstream a transparent end (the ghost
+//! copies the last cell: a free state leaves freely, but a congested state that reaches the exit
+//! passes only its own flux and stays, a standing jam that grows upstream) or, with `[model]
+//! exit = "free"`, an empty road beyond (the ghost is vacuum, so the exit passes the last cell's
+//! demand on its own w-curve: the same flux for a free state, and a congested one discharges at
+//! its curve's capacity w^2 / (4 p')), and upstream either a transparent end (the ghost copies the first cell) or,
 //! with an `[inflow]` demand D(t), a demand boundary with the entrance point queue q of the LWR
 //! path: the ghost is the equilibrium state on the free branch whose flux is
 //! min(D(t) + q / dt, Q_max), so the Godunov flux through the first face is
@@ -129,10 +133,17 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
                 })
             }
         };
-        Boundary::Open {
-            left,
-            right: Ghost::Copy,
-        }
+        // Downstream: the ghost copies the last cell, or with `[model] exit = "free"` the road
+        // beyond is empty (vacuum: the exit passes the last cell's demand on its w-curve).
+        let right = if m.free_exit {
+            Ghost::State(Prim {
+                rho: 0.0,
+                v: p.v_max,
+            })
+        } else {
+            Ghost::Copy
+        };
+        Boundary::Open { left, right }
     };
     let grid = Grid {
         dx: cfg.dx,

@@ -46,11 +46,12 @@ struct LwrRoad {
     /// The upstream demand D(t) + q / dt with an `[inflow]` table (else the first region's
     /// own demand, a transparent end).
     d_in: Option<f64>,
-    /// The downstream supply S_out(t) with an `[outflow]` table (else the supply of the last
-    /// region, or with `exit_cell` of the last cell: [`AvRoad::downstream`]).
+    /// The downstream supply S_out(t) with an `[outflow]` table (else the last region's own
+    /// supply, or with `free_exit` the maximum flux).
     s_out: Option<f64>,
-    /// [`Geometry::leave_at_exit`].
-    exit_cell: bool,
+    /// [`Geometry::leave_at_exit`]: without `[outflow]`, the exit of a cluster is a free
+    /// outflow, S_out = f_max (the maximum flux, DESIGN.md section 1).
+    free_exit: bool,
 }
 
 impl AvRoad for LwrRoad {
@@ -98,13 +99,17 @@ impl AvRoad for LwrRoad {
     }
 
     #[inline]
-    fn downstream(&self, last: U, last_cell: U, cap: f64) -> U {
-        // A transparent end: the ghost copies the last region, or the last cell (S_out =
-        // S(rho_N), as the classical face N + 1/2 of `substep`).
-        let ghost = if self.exit_cell { last_cell } else { last };
+    fn downstream(&self, last: U, cap: f64) -> U {
+        // S_out: `[outflow]`, else a free outflow (f_max = S(rho_c)) or a transparent end
+        // (the ghost copies the region: S(rho)).
+        let ghost = if self.free_exit {
+            self.fd.critical() * cap
+        } else {
+            last[0]
+        };
         let s = self
             .s_out
-            .unwrap_or_else(|| self.fd.supply_scaled(ghost[0], cap));
+            .unwrap_or_else(|| self.fd.supply_scaled(ghost, cap));
         [self.fd.demand_scaled(last[0], cap).min(s), 0.0]
     }
 }
@@ -215,7 +220,7 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
             } else {
                 Some(s_out)
             },
-            exit_cell: cfg.arrivals.is_some(),
+            free_exit: cfg.arrivals.is_some(),
         };
         let g = Geometry {
             cells: n,

@@ -30,6 +30,34 @@ pub(super) const BUILTINS: &[(&str, &str)] = &[
         "highway-stopgo",
         include_str!("../../../scenarios/highway-stopgo.toml"),
     ),
+    (
+        "highway-waves",
+        include_str!("../../../scenarios/highway-waves.toml"),
+    ),
+    (
+        "highway-waves-2",
+        include_str!("../../../scenarios/highway-waves-2.toml"),
+    ),
+    (
+        "highway-waves-10",
+        include_str!("../../../scenarios/highway-waves-10.toml"),
+    ),
+    (
+        "highway-waves-2-single",
+        include_str!("../../../scenarios/highway-waves-2-single.toml"),
+    ),
+    (
+        "highway-waves-5-single",
+        include_str!("../../../scenarios/highway-waves-5-single.toml"),
+    ),
+    (
+        "highway-waves-10-single",
+        include_str!("../../../scenarios/highway-waves-10-single.toml"),
+    ),
+    (
+        "highway-waves-smooth",
+        include_str!("../../../scenarios/highway-waves-smooth.toml"),
+    ),
 ];
 
 /// The built-in names, in the order of [`BUILTINS`].
@@ -42,6 +70,13 @@ pub(super) const BUILTIN_NAMES: &[&str] = &[
     "variable-demand",
     "ring-stopgo",
     "highway-stopgo",
+    "highway-waves",
+    "highway-waves-2",
+    "highway-waves-10",
+    "highway-waves-2-single",
+    "highway-waves-5-single",
+    "highway-waves-10-single",
+    "highway-waves-smooth",
 ];
 
 impl Scenario {

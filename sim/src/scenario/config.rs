@@ -147,6 +147,9 @@ pub(crate) struct ArzModel {
     pub order: Order,
     /// The persistent forcing of the relaxation target, if any.
     pub noise: Option<NoiseSpec>,
+    /// `[model] exit = "free"`: the road beyond the exit of an open road is empty (else its
+    /// ghost copies the last cell).
+    pub free_exit: bool,
 }
 
 /// Position `y` on the road: wrapped into [0, L) on a ring, as is on an open road.

@@ -107,6 +107,32 @@ pub(super) struct RawModel {
     pub(super) order: Option<i64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) noise: Option<RawNoise>,
+    /// The downstream end of an open road (`transparent` or `free`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) exit: Option<ArzExit>,
+}
+
+/// `[model] exit`: the downstream end of an open ARZ road.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ArzExit {
+    /// The ghost beyond the exit copies the last cell (the default): a congested state that
+    /// reaches the exit passes only its own flux, and stays.
+    #[default]
+    Transparent,
+    /// The road beyond the exit is empty: the exit passes the last cell's demand on its own
+    /// w-curve (its flux when free; a congested state discharges at its curve's capacity).
+    Free,
+}
+
+impl ArzExit {
+    /// "transparent" or "free", as written in `[model] exit`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ArzExit::Transparent => "transparent",
+            ArzExit::Free => "free",
+        }
+    }
 }
 
 /// `[model.noise]`: the persistent forcing of the ARZ relaxation target (`sim::arz::noise`).

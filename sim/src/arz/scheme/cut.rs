@@ -85,9 +85,7 @@ impl AvRoad for ArzRoad<'_> {
     }
 
     #[inline]
-    fn downstream(&self, last: U, _last_cell: U, _cap: f64) -> U {
-        // The exact Godunov flux between the last region and the ghost: `right` (a given state,
-        // or the last cell's with `Scratch::leave_at_exit`), else a copy of the region.
+    fn downstream(&self, last: U, _cap: f64) -> U {
         let l = self.prim(last);
         self.godunov(l, self.right.unwrap_or(l))
     }
@@ -134,12 +132,18 @@ pub(super) fn plan_avs(
     let (left, right) = match grid.boundary {
         Boundary::Ring => (None, None),
         Boundary::Open { left, right } => {
-            // None: the ghost copies the cluster's edge region.
-            let g = |gh: Ghost, j: usize, cell: bool| match gh {
-                Ghost::Copy if !cell => None,
-                _ => Some(ghost(p, gh, rho[j], y[j])),
+            let g = |gh: Ghost, j: usize| match gh {
+                Ghost::Copy => None,
+                Ghost::State(_) => Some(ghost(p, gh, rho[j], y[j])),
             };
-            (g(left, 0, false), g(right, n - 1, exit_cell))
+            let right = match right {
+                // `Geometry::leave_at_exit`: the cluster's exit is a free outflow, the road
+                // beyond empty (vacuum, (rho, w, v) = (0, v_max, v_max)), so that the Godunov
+                // flux is the last region's demand on its own w-curve (its flux when free).
+                Ghost::Copy if exit_cell => Some((0.0, p.v_max, p.v_max)),
+                gh => g(gh, n - 1),
+            };
+            (g(left, 0), right)
         }
     };
     let road = ArzRoad { p, left, right };

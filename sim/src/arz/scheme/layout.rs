@@ -114,11 +114,9 @@ pub struct Scratch {
     pub(super) av_in: Vec<AvIn>,
     /// (cell, y) of the AV cells after a per-part relaxation (second order's leading half).
     pub(super) relaxed_y: Vec<(usize, f64)>,
-    /// AVs leave at the exit of an open road (`crate::avcell::Geometry::leave_at_exit`: the last
-    /// AV of a cluster at the exit drives on past it, and the flux out of the cluster takes
-    /// its ghost from the last cell, when the downstream ghost copies the edge). Set by
-    /// `crate::arz::road` with AV arrivals; false (the default) keeps the fixed-AV scenarios'
-    /// results bit for bit.
+    /// AVs leave at the exit of an open road (`crate::avcell::Geometry::leave_at_exit`: in an
+    /// AV cluster at the exit the AVs drive on past it). Set by `crate::arz::road` with AV
+    /// arrivals; false (the default) keeps the fixed-AV scenarios' results bit for bit.
     pub(super) leave_at_exit: bool,
 }
 

@@ -64,6 +64,13 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
     let t = &raw.time;
     let (horizon_req, cfl) = time::bounds(&c, t)?;
     let model = model::validate_model(&c, raw.model.as_ref(), v_max, rho_max, cfl)?;
+    if ring && let Some(e) = raw.model.as_ref().and_then(|m| m.exit) {
+        return Err(c.err(
+            "model.exit",
+            format!("\"{}\"", e.as_str()),
+            "no `exit` on a ring road (road.boundary = \"ring\" has no downstream end)",
+        ));
+    }
     let ctl = raw.control.clone().unwrap_or_default();
     let time::Timing {
         horizon,

@@ -5,7 +5,7 @@ use crate::arz::params::ArzSpec;
 use crate::arz::scheme::Order;
 use crate::scenario::config::{ArzModel, Model};
 use crate::scenario::error::ConfigError;
-use crate::scenario::schema::{ModelKind, RawModel};
+use crate::scenario::schema::{ArzExit, ModelKind, RawModel};
 
 use super::check::Check;
 
@@ -28,6 +28,7 @@ pub(super) fn validate_model(
             ("lambda", m.lambda.is_some()),
             ("order", m.order.is_some()),
             ("noise", m.noise.is_some()),
+            ("exit", m.exit.is_some()),
         ];
         if let Some((k, _)) = extra.iter().find(|(_, set)| *set) {
             return Err(c.err(
@@ -79,5 +80,6 @@ pub(super) fn validate_model(
         params,
         order,
         noise,
+        free_exit: m.exit == Some(ArzExit::Free),
     }))
 }

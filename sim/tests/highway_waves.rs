@@ -1,0 +1,228 @@
+//! The `highway-waves` built-ins: they load, their variants differ only where they say, and
+//! (ignored, for docs/arz.md) the measurements of the warm-up and of the constant-command
+//! baseline at 0/2/5/10% AVs.
+
+use sim::{Env, Scenario};
+
+/// The standard deviation of v / V_max across the vehicles on the road (the labels of
+/// `sim::vehicles` on the road, without the queue).
+fn road_speed_std(env: &Env) -> f64 {
+    let v = env.vehicles().speeds();
+    if v.is_empty() {
+        return 0.0;
+    }
+    let n = v.len() as f64;
+    let vm = env.scenario().v_max();
+    let mean = v.iter().sum::<f64>() / n / vm;
+    (v.iter().map(|x| (x / vm - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+fn text_of(name: &str) -> String {
+    Scenario::load(name).unwrap().to_toml_string()
+}
+
+#[test]
+fn the_highway_waves_builtins_are_one_road_with_their_av_share_and_alpha() {
+    let base = Scenario::load("highway-waves").unwrap();
+    assert_eq!((base.length(), base.cells()), (20.0, 2000));
+    assert_eq!((base.n_avs(), base.act_dim(), base.obs_dim()), (0, 0, 50));
+    assert_eq!((base.episode_steps(), base.control_interval()), (140, 0.5));
+    assert!((base.warmup_steps() as f64 * base.dt() - 50.0).abs() < base.dt());
+    assert_eq!(base.model_kind(), sim::ModelKind::Arz);
+    assert_eq!((base.av_share(), base.arrival_alpha()), (0.05, Some(0.6)));
+    assert_eq!(base.arrival_speed(), Some(0.9));
+    assert_eq!(base.av_mode(), sim::AvMode::Random);
+    // max_avs: the default, ceil(p C) + 2 with C = ceil(L / Delta) + 2.
+    assert!(
+        base.max_avs() > 100 && base.max_avs() < 200,
+        "{}",
+        base.max_avs()
+    );
+    for (name, share, alpha) in [
+        ("highway-waves-2", 0.02, 0.6),
+        ("highway-waves-10", 0.10, 0.6),
+        ("highway-waves-2-single", 0.02, 0.0),
+        ("highway-waves-5-single", 0.05, 0.0),
+        ("highway-waves-10-single", 0.10, 0.0),
+        ("highway-waves-smooth", 0.05, 0.6),
+    ] {
+        let v = Scenario::load(name).unwrap();
+        assert_eq!(
+            (v.av_share(), v.arrival_alpha()),
+            (share, Some(alpha)),
+            "{name}"
+        );
+        // The same road otherwise: the base with the variant's keys changed is the variant.
+        let description = |t: &str| {
+            t.lines()
+                .find(|l| l.starts_with("description"))
+                .unwrap()
+                .to_string()
+        };
+        let mut want = text_of("highway-waves")
+            .replace("name = \"highway-waves\"", &format!("name = \"{name}\""))
+            .replace("av_share = 0.05", &format!("av_share = {share}"))
+            .replace("av_alpha = 0.6", &format!("av_alpha = {alpha:?}"));
+        want = want.replace(&description(&want), &description(&text_of(name)));
+        if name.ends_with("smooth") {
+            want = want
+                .replace(
+                    "[inflow.random]\nevery = 1000000.0\nmin = 0.275\nmax = 0.282\n",
+                    "[[inflow.points]]\nt = 0.0\nflux = 0.27\n",
+                )
+                .replace("rho = 0.33\n", "rho = 0.31\n");
+        }
+        let want = Scenario::from_toml_str(&want, "want")
+            .unwrap()
+            .to_toml_string();
+        assert_eq!(want, text_of(name), "{name}");
+    }
+}
+
+/// The speed spread, throughput and queue of one long run without warm-up, in windows.
+#[test]
+#[ignore]
+fn measure_warmup() {
+    let base = std::env::var("HW_SCENARIO").unwrap_or("highway-waves".into());
+    let text = text_of(&base)
+        .replace("warmup = 50.0", "warmup = 0.0")
+        .replace("horizon = 70.0", "horizon = 300.0");
+    let share: f64 = std::env::var("HW_SHARE").map_or(0.05, |s| s.parse().unwrap());
+    let text = text.replace("av_share = 0.05", &format!("av_share = {share}"));
+    let sc = Scenario::from_toml_str(&text, "measure").unwrap();
+    let seeds: Vec<u64> =
+        (1..=std::env::var("HW_SEEDS").map_or(3, |s| s.parse().unwrap())).collect();
+    let window = 20usize; // control steps (10 time units)
+    for seed in seeds {
+        let mut env = Env::new(&sc);
+        env.reset(seed);
+        let (mut std, mut thr, mut fuel, mut road) = (0.0, 0.0, 0.0, 0.0);
+        for k in 0..sc.episode_steps() as usize {
+            let m = env.step(&vec![0.9; sc.act_dim()]).unwrap().metrics;
+            std += m.speed_std;
+            thr += m.throughput;
+            fuel += m.fuel;
+            road += road_speed_std(&env);
+            if (k + 1) % window == 0 {
+                let w = window as f64;
+                eprintln!(
+                    "seed {seed} t {:6.1}: speed std {:.4} (road {:.4}) throughput {:.4} fuel {:.4} queue {:.3} AVs {}",
+                    env.time(),
+                    std / w,
+                    road / w,
+                    thr / w,
+                    fuel / w,
+                    env.queue(),
+                    env.av_positions().len()
+                );
+                if std::env::var("HW_AVS").is_ok() {
+                    let y: Vec<String> = env
+                        .av_positions()
+                        .iter()
+                        .map(|y| format!("{y:.2}"))
+                        .collect();
+                    eprintln!("  AVs at {}", y.join(" "));
+                }
+                (std, thr, fuel, road) = (0.0, 0.0, 0.0, 0.0);
+            }
+        }
+    }
+}
+
+/// One episode's figures: (throughput, per-vehicle speed std, on-road speed std, fuel L/100 km,
+/// queue at the end (mass units), mean AVs on the road).
+fn episode(sc: &Scenario, seed: u64) -> [f64; 6] {
+    let mut env = Env::new(sc);
+    env.reset(seed);
+    let (mut road, mut avs) = (0.0, 0.0);
+    let n = sc.episode_steps() as usize;
+    for _ in 0..n {
+        env.step(&vec![0.9; sc.act_dim()]).unwrap();
+        road += road_speed_std(&env);
+        avs += env.av_positions().len() as f64;
+    }
+    let s = env.summary();
+    [
+        s.throughput,
+        s.speed_std,
+        road / n as f64,
+        s.fuel_per_100km,
+        env.queue(),
+        avs / n as f64,
+    ]
+}
+
+/// The constant-command baseline (every arriving AV at `av_speed`) at 0/2/5/10% AVs, paired by
+/// seed (the road's draws do not depend on the AVs), for docs/arz.md:
+/// `cargo test -p sim --release --test highway_waves measure_baselines -- --ignored --nocapture`
+/// (HW_SCENARIO, HW_SEEDS, HW_SPEED, HW_ALPHA to vary).
+#[test]
+#[ignore]
+fn measure_baselines() {
+    let base = std::env::var("HW_SCENARIO").unwrap_or("highway-waves".into());
+    let seeds: u64 = std::env::var("HW_SEEDS").map_or(8, |s| s.parse().unwrap());
+    let speed = std::env::var("HW_SPEED").unwrap_or("0.9".into());
+    let alpha = std::env::var("HW_ALPHA").unwrap_or("0.6".into());
+    let text = text_of(&base)
+        .replace("av_speed = 0.9", &format!("av_speed = {speed}"))
+        .replace("av_alpha = 0.6", &format!("av_alpha = {alpha}"))
+        .replace("av_alpha = 0.0", &format!("av_alpha = {alpha}"));
+    let sc = Scenario::from_toml_str(&text, "measure").unwrap();
+    let t0 = std::time::Instant::now();
+    let mut rows = Vec::new();
+    for share in [0.0, 0.02, 0.05, 0.10] {
+        let s = sc.with_av_share(share);
+        assert_eq!(s.av_share(), share);
+        let runs: Vec<[f64; 6]> = (1..=seeds).map(|seed| episode(&s, seed)).collect();
+        let mean = |k: usize| runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64;
+        let sd = |k: usize| {
+            let m = mean(k);
+            (runs.iter().map(|r| (r[k] - m).powi(2)).sum::<f64>() / (runs.len() as f64 - 1.0))
+                .sqrt()
+                / (runs.len() as f64).sqrt()
+        };
+        rows.push((
+            share,
+            runs.clone(),
+            (0..6).map(|k| (mean(k), sd(k))).collect::<Vec<_>>(),
+        ));
+    }
+    let base_row = rows[0].2.clone();
+    eprintln!(
+        "{base}, av_speed {speed}, alpha {alpha}, {seeds} seeds ({:.0} s)",
+        t0.elapsed().as_secs_f64()
+    );
+    eprintln!(
+        "| AVs | throughput | speed std (all, queue at 0) | speed std (on the road) | fuel L/100 km | queue at end (vehicles) | AVs on the road |"
+    );
+    eprintln!("|---|---|---|---|---|---|---|");
+    for (share, runs, m) in &rows {
+        // The paired change of each seed against the same seed without AVs.
+        let cut = |k: usize| {
+            let c: Vec<f64> = runs
+                .iter()
+                .zip(&rows[0].1)
+                .map(|(r, b)| 1.0 - r[k] / b[k])
+                .collect();
+            c.iter().sum::<f64>() / c.len() as f64
+        };
+        eprintln!(
+            "| {:.0}% | {:.4} ± {:.4} | {:.4} ± {:.4} ({:+.0}%) | {:.4} ± {:.4} ({:+.0}%) | {:.2} ± {:.2} | {:.0} ± {:.0} | {:.0} |",
+            share * 100.0,
+            m[0].0,
+            m[0].1,
+            m[1].0,
+            m[1].1,
+            -100.0 * cut(1),
+            m[2].0,
+            m[2].1,
+            -100.0 * cut(2),
+            m[3].0,
+            m[3].1,
+            m[4].0 * 400.0 / 3.0,
+            m[4].1 * 400.0 / 3.0,
+            m[5].0
+        );
+    }
+    let _ = base_row;
+}
