@@ -1,9 +1,10 @@
 //! The RL environment: [`Simulation`] (raw PDE access), [`Env`] (one Gymnasium-like
 //! environment) and the control step they share with [`crate::VecEnv`].
 //!
-//! Action convention: one desired speed per AV as a fraction of V_max, held for one control
-//! interval. NaN or infinite entries are rejected with [`ActionError::NotFinite`] before anything
-//! moves; finite entries outside [0, 1] are clamped to [0, 1].
+//! Action convention: one desired speed per `[[av]]` AV (action i drives the AV with id i; AVs
+//! that arrive with the traffic drive at `[inflow] av_speed`) as a fraction of V_max, held for
+//! one control interval. NaN or infinite entries are rejected with [`ActionError::NotFinite`]
+//! before anything moves; finite entries outside [0, 1] are clamped to [0, 1].
 //!
 //! Episodes end only by the time limit (`truncated = true, terminated = false`): the road has no
 //! terminal state, and the value should be bootstrapped at a truncation.
@@ -50,7 +51,9 @@ pub enum ActionError {
     /// road at once. The step stopped where the AV found no slot: reset the environment (a
     /// `VecEnv`: `reset_with_seed`) after raising `max_avs` in the scenario.
     #[error(
-        "env {env}: inflow.max_avs = {max_avs} exceeded at t = {time}: an AV arrived while          {max_avs} arriving AVs were on the road; raise inflow.max_avs (docs/scenarios.md,          [inflow]) and reset"
+        "env {env}: inflow.max_avs = {max_avs} exceeded at t = {time}: an AV arrived while \
+         {max_avs} arriving AVs were on the road; raise inflow.max_avs (docs/scenarios.md, \
+         [inflow]) and reset"
     )]
     MaxAvsExceeded {
         /// Environment index.
@@ -221,8 +224,9 @@ impl Simulation {
         solver::reset(cfg, &mut self.batch.env(cfg, 0), seed);
     }
 
-    /// Sets each AV's desired speed, as a fraction of V_max (clamped to [0, 1]; non-finite values
-    /// are rejected).
+    /// Sets each `[[av]]` AV's desired speed (entry i: the AV with id i), as a fraction of V_max
+    /// (clamped to [0, 1]; non-finite values are rejected). AVs that arrive with the traffic keep
+    /// `[inflow] av_speed`.
     pub fn set_desired_speeds(&mut self, fractions: &[f64]) -> Result<(), ActionError> {
         let n = self.scenario.n_avs();
         if fractions.len() != n {

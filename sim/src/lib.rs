@@ -30,8 +30,10 @@
 //! - [`arz`]: the second-order Aw-Rascle-Zhang model with relaxation, its exact Riemann solvers
 //!   (classical and with AVs as moving bottlenecks), scheme and persistent noise; `arz::road`
 //!   is its step as a scenario's road.
+//! - `arrivals`: AVs that enter with the traffic (`[inflow] av_share`) and AVs that leave at
+//!   the exit: which admitted vehicle labels are AVs, where they enter, the AV slots' ids.
 //! - `solver`: what the models share: reset, the speed field, and the PDE step dispatched to the
-//!   scenario's model (a third model is a new module folder).
+//!   scenario's model (a third model is a new module folder), then the arrivals.
 //! - `metrics`: [`StepMetrics`] and the reward, the observation row, [`EpisodeSummary`].
 //! - [`vehicles`]: vehicle labels from Newell's cumulative counts N(x, t): every vehicle's
 //!   trajectory, speed and fuel, and travel times ([`Vehicles`]), for the per-vehicle metrics.

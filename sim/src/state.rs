@@ -1,8 +1,15 @@
 //! The state of many environments of one scenario ([`Batch`], struct-of-arrays: `[env][cell]`
-//! densities in one buffer, `[env][av]` AV arrays, `[env]` scalars), the borrowed view of one
+//! densities in one buffer, `[env][slot]` AV arrays, `[env]` scalars), the borrowed view of one
 //! environment that the models step ([`EnvMut`]), and its capacity factors
 //! ([`update_capacity`]). Plain data below the models: `crate::lwr::step` and
 //! `crate::arz::road` advance it, `crate::solver` resets it and dispatches the step.
+//!
+//! AV slots: each env has `Config::av_capacity` slots (the `[[av]]` AVs plus `[inflow]
+//! max_avs` arriving ones), of which the first `av_n[e]` hold the AVs present, in road order
+//! (slot i + 1 is the AV ahead of slot i), each with its id, entry and exit times. The models see
+//! the AVs present through [`AvSlots::live`] and never change which are present; AVs enter at
+//! slot 0 and leave ([`AvSlots::insert_front`], [`AvSlots::remove`]) only in `crate::arrivals`,
+//! between PDE steps, by shifting the slots (no allocation).
 
 use crate::arz::state::{ArzBatch, ArzEnvMut};
 use crate::avcell::{AvCells, AvIn};

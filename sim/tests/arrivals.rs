@@ -494,7 +494,7 @@ fn more_arriving_avs_than_max_avs_is_an_error_of_the_step() {
     );
     let m = e.to_string();
     assert!(
-        m.contains("inflow.max_avs = 3") && m.contains("t = "),
+        m.contains("inflow.max_avs = 3") && m.contains("t = ") && !m.contains("  "),
         "{m}"
     );
     // VecEnv and Simulation report it too.

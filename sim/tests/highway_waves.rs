@@ -173,7 +173,13 @@ fn measure_baselines() {
     for share in [0.0, 0.02, 0.05, 0.10] {
         let s = sc.with_av_share(share);
         assert_eq!(s.av_share(), share);
+        let t = std::time::Instant::now();
         let runs: Vec<[f64; 6]> = (1..=seeds).map(|seed| episode(&s, seed)).collect();
+        eprintln!(
+            "{:.0}% AVs: {:.2} s per episode (warm-up included)",
+            share * 100.0,
+            t.elapsed().as_secs_f64() / seeds as f64
+        );
         let mean = |k: usize| runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64;
         let sd = |k: usize| {
             let m = mean(k);

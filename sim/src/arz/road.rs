@@ -8,8 +8,8 @@
 //! passes only its own flux and stays, a standing jam that grows upstream) or, with `[model]
 //! exit = "free"`, an empty road beyond (the ghost is vacuum, so the exit passes the last cell's
 //! demand on its own w-curve: the same flux for a free state, and a congested one discharges at
-//! its curve's capacity w^2 / (4 p')), and upstream either a transparent end (the ghost copies the first cell) or,
-//! with an `[inflow]` demand D(t), a demand boundary with the entrance point queue q of the LWR
+//! its curve's capacity w^2 / (4 p')), and upstream either a transparent end (the ghost copies
+//! the first cell) or, with an `[inflow]` demand D(t), a demand boundary with the entrance point queue q of the LWR
 //! path: the ghost is the equilibrium state on the free branch whose flux is
 //! min(D(t) + q / dt, Q_max), so the Godunov flux through the first face is
 //! min(D(t) + q / dt, Q_max, supply of the first cell along the ghost's w-curve), and q changes
