@@ -109,6 +109,20 @@ pub(crate) struct Geometry {
     pub cells: usize,
     pub dx: f64,
     pub ring: bool,
+    /// AVs leave at the exit of an open road (AV arrivals, `crate::arrivals`): a cluster at the
+    /// exit does not end there, the road goes on beyond it. Its AVs drive on past the exit at
+    /// their speeds, the part of each region that lies beyond the exit after the step leaves
+    /// through the exit face (all the vehicles still ahead of an AV that passed it, and the
+    /// downstream part of a region between an AV that passed and one that did not), and the
+    /// exit face is a free outflow (the road's `downstream` with an empty road beyond: the
+    /// last region's demand, its own flux when it is free). Without it (the fixed-AV
+    /// scenarios, kept bit for bit) the cluster ends at the exit with a transparent end (the
+    /// ghost copies its last region): its last AV stops at the exit until the vehicles ahead of
+    /// it have drained, and as it closes in on the exit it squeezes the sliver ahead of it,
+    /// which the vehicles passing it keep filling, into congestion, where the copy passes
+    /// less. With AVs following each other out that ends in a standstill: a jam-full sliver at
+    /// the exit that passes nothing, the AVs behind it waiting for good.
+    pub leave_at_exit: bool,
 }
 
 impl Geometry {
@@ -401,8 +415,10 @@ fn plan_cluster<R: AvRoad>(
     };
     v.start(rho, y, avs, ws);
     v.speeds(road, avs, ws);
-    let (f_left, f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
-    let f_left_used = v.motion(road, f_left, dt, ws);
+    let (f_left, mut f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
+    let (f_left_used, left_road) = v.motion(road, f_left, dt, ws);
+    f_right_used[0] += left_road[0];
+    f_right_used[1] += left_road[1];
     v.write_cells(rho, y, f_left_used, f_right_used, dt, ws);
     v.write_avs(avs, dt, ws);
 }
@@ -537,7 +553,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 1. Speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
+    /// Step 1, speeds: s = min(V, v(region just ahead)), read in the AV's own cell.
     fn speeds<R: AvRoad>(&self, road: &R, avs: &[AvIn], ws: &mut AvCells) {
         ws.speed.clear();
         for j in 0..self.k {
@@ -548,7 +564,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 2. Fluxes from the start states: the boundary faces, and through each AV; the regions'
+    /// Step 2, fluxes from the start states: the boundary faces, and through each AV; the regions'
     /// new masses. Returns the flux through the cluster's upstream face and the one through its
     /// downstream face as used.
     fn fluxes<R: AvRoad>(
@@ -620,19 +636,32 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         (f_left, f_right_used)
     }
 
-    /// 3. AV motion, and the cut of the cluster's inflow to the room left behind the first AV;
-    /// the regions' theta after the step. Returns the flux through the upstream face as used.
-    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> U {
+    /// Step 3, AV motion, and the cut of the cluster's inflow to the room left behind the first AV;
+    /// the regions' theta after the step. Returns the flux through the upstream face as used,
+    /// and the extra flux out through the exit (the vehicles ahead of an AV that left the road
+    /// with [`Geometry::leave_at_exit`]; 0 otherwise).
+    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> (U, U) {
         let k = self.k;
         // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the
         // vehicles ahead beyond jam (they need at least mass / (jam c_min) of road).
         ws.xi_new.clear();
         ws.xi_new.extend(ws.xi.iter().copied());
         let mut limit = self.width;
+        // With `leave_at_exit`, a cluster at the exit of an open road does not end there: the
+        // road goes on outside it.
+        let at_exit = self.g.leave_at_exit && !self.g.ring && self.c.k1 == self.n - 1;
         for j in (0..k).rev() {
             let ahead = ws.mass[j + 1];
             let x0 = ws.xi[j];
             let mut x1 = x0 + dt * ws.speed[j];
+            if at_exit && j + 1 == k && x1 >= self.width {
+                // The cluster's last AV passes the exit at its speed (the vehicles ahead of it
+                // leave with it, below); the room the vehicles ahead of the AV behind it need
+                // is then counted up to its new position, beyond the exit.
+                ws.xi_new[j] = x1;
+                limit = x1;
+                continue;
+            }
             let jam = road.jam(density(ahead, 1.0), 1.0) * ws.cap[j + 1];
             if ahead[0] > 0.0 {
                 x1 = x1.min(limit - ahead[0] / jam.max(1e-300));
@@ -642,6 +671,30 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             x1 = x1.max(x0);
             ws.xi_new[j] = x1;
             limit = x1;
+        }
+        // With `leave_at_exit`, the part of each region beyond the exit after the motion has
+        // left through the exit face: a region read as uniform over [a, b] loses the fraction
+        // (b - L) / (b - a) of its content when a < L < b (behind an AV that passed the exit:
+        // the vehicles that followed it out during the rest of the step, rho (y_new - L)), all
+        // of it when a >= L (the vehicles ahead of an AV that passed the exit).
+        let mut left_road = [0.0, 0.0];
+        if at_exit {
+            let l = self.width;
+            for r in 0..=k {
+                let a = if r == 0 { 0.0 } else { ws.xi_new[r - 1] };
+                let b = if r == k { l } else { ws.xi_new[r] };
+                let f = if a >= l {
+                    1.0
+                } else if b > l {
+                    (b - l) / (b - a)
+                } else {
+                    continue;
+                };
+                let m = ws.mass[r];
+                left_road[0] += f * m[0] / dt;
+                left_road[1] += f * m[1] / dt;
+                ws.mass[r] = [m[0] - f * m[0], m[1] - f * m[1]];
+            }
         }
         // The region behind the first AV must not fill beyond jam: the inflow through the
         // cluster's upstream face is cut to the room left (the supply of a full region).
@@ -664,7 +717,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             let (w, _) = self.weighted(a, b);
             ws.new_mass[r] = density(ws.mass[r], w);
         }
-        f_left_used
+        (f_left_used, left_road)
     }
 
     /// The overrides of the cluster's boundary faces, and 4. the cluster's cells from the new
@@ -745,7 +798,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         }
     }
 
-    /// 5. The AVs' new positions, speeds and ahead parts.
+    /// Step 5, the AVs' new positions, speeds and ahead parts.
     fn write_avs(&self, avs: &[AvIn], dt: f64, ws: &mut AvCells) {
         let (c, g, k, dx, ncells, width) =
             (self.c, self.g, self.k, self.dx, self.ncells, self.width);

@@ -30,8 +30,10 @@
 //! - [`arz`]: the second-order Aw-Rascle-Zhang model with relaxation, its exact Riemann solvers
 //!   (classical and with AVs as moving bottlenecks), scheme and persistent noise; `arz::road`
 //!   is its step as a scenario's road.
+//! - `arrivals`: AVs that enter with the traffic (`[inflow] av_share`) and AVs that leave at
+//!   the exit: which admitted vehicle labels are AVs, where they enter, the AV slots' ids.
 //! - `solver`: what the models share: reset, the speed field, and the PDE step dispatched to the
-//!   scenario's model (a third model is a new module folder).
+//!   scenario's model (a third model is a new module folder), then the arrivals.
 //! - `metrics`: [`StepMetrics`] and the reward, the observation row, [`EpisodeSummary`].
 //! - [`vehicles`]: vehicle labels from Newell's cumulative counts N(x, t): every vehicle's
 //!   trajectory, speed and fuel, and travel times ([`Vehicles`]), for the per-vehicle metrics.
@@ -42,6 +44,7 @@
 //! - [`simd`]: the PDE steps' hot loops compiled for baseline x86-64, AVX2 and AVX-512 and
 //!   dispatched at run time on what the CPU has, with bit-identical results.
 
+mod arrivals;
 pub mod arz;
 mod avcell;
 pub mod lwr;
@@ -57,13 +60,14 @@ mod solver;
 mod state;
 mod vec_env;
 
+pub use arrivals::ARRIVAL_STREAM;
 pub use env::{ActionError, Env, Simulation, StepOutcome};
 pub use metrics::{
     Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, Physical, RewardSpec, StepMetrics,
 };
-pub use record::{AvSample, EpisodeRecord, run_episode};
+pub use record::{AvSample, AvTrack, EpisodeRecord, run_episode};
 pub use scenario::{
-    BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
+    AvMode, BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
     MAX_PROFILE_BINS, ModelKind, Scenario,
 };
 pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};

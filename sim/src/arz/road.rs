@@ -3,9 +3,13 @@
 //! batch beside rho; the validated `[model]` configuration is `crate::scenario::config::ArzModel`),
 //! and the PDE substep that `solver::substep` dispatches to for `[model] kind = "arz"`.
 //!
-//! Boundaries: a ring is periodic; an open road has a free outflow downstream (the ghost copies
-//! the last cell) and upstream either a transparent end (the ghost copies the first cell) or,
-//! with an `[inflow]` demand D(t), a demand boundary with the entrance point queue q of the LWR
+//! Boundaries: a ring is periodic; an open road has downstream a transparent end (the ghost
+//! copies the last cell: a free state leaves freely, but a congested state that reaches the exit
+//! passes only its own flux and stays, a standing jam that grows upstream) or, with `[model]
+//! exit = "free"`, an empty road beyond (the ghost is vacuum, so the exit passes the last cell's
+//! demand on its own w-curve: the same flux for a free state, and a congested one discharges at
+//! its curve's capacity w^2 / (4 p')), and upstream either a transparent end (the ghost copies
+//! the first cell) or, with an `[inflow]` demand D(t), a demand boundary with the entrance point queue q of the LWR
 //! path: the ghost is the equilibrium state on the free branch whose flux is
 //! min(D(t) + q / dt, Q_max), so the Godunov flux through the first face is
 //! min(D(t) + q / dt, Q_max, supply of the first cell along the ghost's w-curve), and q changes
@@ -96,6 +100,7 @@ pub(crate) struct ArzStep<'a, 'b> {
     pub y: &'a mut [f64],
     pub av_y: &'a mut [f64],
     pub av_v: &'a [f64],
+    pub av_alpha: &'a [f64],
     pub av_speed: &'a mut [f64],
     pub av_ahead: &'a mut [f64],
     pub av_ahead_y: &'a mut [f64],
@@ -128,10 +133,17 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
                 })
             }
         };
-        Boundary::Open {
-            left,
-            right: Ghost::Copy,
-        }
+        // Downstream: the ghost copies the last cell, or with `[model] exit = "free"` the road
+        // beyond is empty (vacuum: the exit passes the last cell's demand on its w-curve).
+        let right = if m.free_exit {
+            Ghost::State(Prim {
+                rho: 0.0,
+                v: p.v_max,
+            })
+        } else {
+            Ghost::Copy
+        };
+        Boundary::Open { left, right }
     };
     let grid = Grid {
         dx: cfg.dx,
@@ -139,12 +151,15 @@ pub(crate) fn substep(cfg: &Config, m: &ArzModel, s: ArzStep<'_, '_>) -> Moved {
         order: m.order,
     };
     let a = s.arz;
+    // With AV arrivals, AVs follow each other out of the road (`Geometry::leave_at_exit`).
+    a.scratch.set_leave_at_exit(cfg.arrivals.is_some());
     a.avs.clear();
-    for (i, av) in cfg.avs.iter().enumerate() {
+    // The AVs present (fixed and arriving), in road order.
+    for i in 0..s.av_y.len() {
         a.avs.push(Av {
             position: s.av_y[i],
             command: s.av_v[i],
-            alpha: av.alpha,
+            alpha: s.av_alpha[i],
             speed: s.av_speed[i],
             ahead: s.av_ahead[i],
             ahead_y: s.av_ahead_y[i],

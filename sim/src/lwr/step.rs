@@ -47,8 +47,11 @@ struct LwrRoad {
     /// own demand, a transparent end).
     d_in: Option<f64>,
     /// The downstream supply S_out(t) with an `[outflow]` table (else the last region's own
-    /// supply).
+    /// supply, or with `free_exit` the maximum flux).
     s_out: Option<f64>,
+    /// [`Geometry::leave_at_exit`]: without `[outflow]`, the exit of a cluster is a free
+    /// outflow, S_out = f_max (the maximum flux, DESIGN.md section 1).
+    free_exit: bool,
 }
 
 impl AvRoad for LwrRoad {
@@ -97,9 +100,16 @@ impl AvRoad for LwrRoad {
 
     #[inline]
     fn downstream(&self, last: U, cap: f64) -> U {
+        // S_out: `[outflow]`, else a free outflow (f_max = S(rho_c)) or a transparent end
+        // (the ghost copies the region: S(rho)).
+        let ghost = if self.free_exit {
+            self.fd.critical() * cap
+        } else {
+            last[0]
+        };
         let s = self
             .s_out
-            .unwrap_or_else(|| self.fd.supply_scaled(last[0], cap));
+            .unwrap_or_else(|| self.fd.supply_scaled(ghost, cap));
         [self.fd.demand_scaled(last[0], cap).min(s), 0.0]
     }
 }
@@ -184,16 +194,18 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
 
     // 3. The AV cells ([`crate::avcell`]): the cells around each AV, cut at the AV, planned
     // from the old densities; their boundary faces become overrides.
-    let na = cfg.avs.len();
+    // The AVs present (fixed and arriving), in road order.
+    let av = s.av.live();
+    let na = av.y.len();
     s.overrides.clear();
     if na > 0 {
         s.av_in.clear();
         for i in 0..na {
             s.av_in.push(AvIn {
-                y: s.av_y[i],
-                v_cmd: s.av_v[i],
-                alpha: cfg.avs[i].alpha,
-                ahead: [s.av_ahead[i], 0.0],
+                y: av.y[i],
+                v_cmd: av.v[i],
+                alpha: av.alpha[i],
+                ahead: [av.ahead[i], 0.0],
             });
         }
         let road = LwrRoad {
@@ -208,11 +220,14 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
             } else {
                 Some(s_out)
             },
+            free_exit: cfg.arrivals.is_some(),
         };
         let g = Geometry {
             cells: n,
             dx,
             ring: cfg.ring,
+            // With AV arrivals, AVs follow each other out of the road.
+            leave_at_exit: cfg.arrivals.is_some(),
         };
         avcell::plan(&road, g, rho, &[], cap, s.av_in, dt, s.av_cells);
         for &(k, f) in s.av_cells.overrides.iter() {
@@ -255,9 +270,9 @@ fn substep_body(cfg: &Config, s: &mut EnvMut<'_>) {
         }
         for i in 0..na {
             let o = s.av_cells.out[i];
-            s.av_y[i] = o.y;
-            s.av_speed[i] = o.speed;
-            s.av_ahead[i] = o.ahead[0];
+            av.y[i] = o.y;
+            av.speed[i] = o.speed;
+            av.ahead[i] = o.ahead[0];
         }
     }
     *s.t = t + dt;

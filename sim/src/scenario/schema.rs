@@ -107,6 +107,32 @@ pub(super) struct RawModel {
     pub(super) order: Option<i64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) noise: Option<RawNoise>,
+    /// The downstream end of an open road (`transparent` or `free`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) exit: Option<ArzExit>,
+}
+
+/// `[model] exit`: the downstream end of an open ARZ road.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ArzExit {
+    /// The ghost beyond the exit copies the last cell (the default): a congested state that
+    /// reaches the exit passes only its own flux, and stays.
+    #[default]
+    Transparent,
+    /// The road beyond the exit is empty: the exit passes the last cell's demand on its own
+    /// w-curve (its flux when free; a congested state discharges at its curve's capacity).
+    Free,
+}
+
+impl ArzExit {
+    /// "transparent" or "free", as written in `[model] exit`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ArzExit::Transparent => "transparent",
+            ArzExit::Free => "free",
+        }
+    }
 }
 
 /// `[model.noise]`: the persistent forcing of the ARZ relaxation target (`sim::arz::noise`).
@@ -229,6 +255,43 @@ pub(super) struct RawProfile {
     /// density (the arriving traffic keeps arriving at the rate it had at t = 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) initial: Option<bool>,
+    /// `[inflow]` only: the share p of the admitted vehicles that are AVs (AV arrivals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_share: Option<f64>,
+    /// `[inflow]` only: which admitted vehicles are AVs (`random` or `regular`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_mode: Option<AvMode>,
+    /// `[inflow]` only: the arriving AVs' lane fraction alpha.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_alpha: Option<f64>,
+    /// `[inflow]` only: the arriving AVs' desired speed (as `[[av]] speed`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) av_speed: Option<f64>,
+    /// `[inflow]` only: the most arriving AVs on the road at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) max_avs: Option<i64>,
+}
+
+/// `[inflow] av_mode`: which admitted vehicles are AVs (`sim::arrivals`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AvMode {
+    /// Vehicle k is an AV when a hash of (episode seed, k) falls below p: each vehicle
+    /// independently with probability p, seeded per episode (the default).
+    #[default]
+    Random,
+    /// Every 1/p-th vehicle: vehicle k is an AV when floor((k + 1) p) > floor(k p).
+    Regular,
+}
+
+impl AvMode {
+    /// "random" or "regular", as written in `[inflow] av_mode`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            AvMode::Random => "random",
+            AvMode::Regular => "regular",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -114,11 +114,13 @@ pub(super) fn init_ahead(grid: &Grid, rho: &[f64], y: &[f64], avs: &mut [Av]) {
     }
 }
 
-/// Plans the AV cells of one step ([`avcell::plan`]) from the state (rho, y).
+/// Plans the AV cells of one step ([`avcell::plan`]) from the state (rho, y); `exit_cell`:
+/// `Scratch::leave_at_exit` ([`Geometry::leave_at_exit`]).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn plan_avs(
     p: &ArzParams,
     grid: &Grid,
+    exit_cell: bool,
     dt: f64,
     rho: &[f64],
     y: &[f64],
@@ -134,7 +136,14 @@ pub(super) fn plan_avs(
                 Ghost::Copy => None,
                 Ghost::State(_) => Some(ghost(p, gh, rho[j], y[j])),
             };
-            (g(left, 0), g(right, n - 1))
+            let right = match right {
+                // `Geometry::leave_at_exit`: the cluster's exit is a free outflow, the road
+                // beyond empty (vacuum, (rho, w, v) = (0, v_max, v_max)), so that the Godunov
+                // flux is the last region's demand on its own w-curve (its flux when free).
+                Ghost::Copy if exit_cell => Some((0.0, p.v_max, p.v_max)),
+                gh => g(gh, n - 1),
+            };
+            (g(left, 0), right)
         }
     };
     let road = ArzRoad { p, left, right };
@@ -151,6 +160,7 @@ pub(super) fn plan_avs(
         cells: n,
         dx: grid.dx,
         ring: matches!(grid.boundary, Boundary::Ring),
+        leave_at_exit: exit_cell,
     };
     avcell::plan(&road, g, rho, y, &[], av_in, dt, cells);
 }
