@@ -6,7 +6,11 @@
 //! - `density.csv`: header `t,c0,c1,...,queue`, one row per saved time, cell averages in the
 //!   scenario's units, and last the vehicles waiting in the entrance queue (density x length
 //!   units; 0 without an `[inflow]` demand);
-//! - `av.csv`: header `t,av,position,speed`, one row per AV per saved time;
+//! - `av.csv`: header `t,av,position,speed,id`, one row per AV present per saved time (`av` is
+//!   its index among the AVs present, upstream first; `id` is the AV's, stable over the
+//!   episode: with AVs arriving with the traffic, read trajectories by `id`);
+//! - `av_tracks.csv`: header `id,entry,exit`, each AV's entry and exit time (exit empty while
+//!   it is on the road at the end);
 //! - `vehicles.csv`: header `t,vehicle,position,queued`, one row per vehicle label
 //!   (`sim::vehicles`: Newell's cumulative count from the scheme's face fluxes) per saved time,
 //!   position wrapped onto the road, `queued` 1 for a vehicle waiting in the entrance queue;
@@ -78,7 +82,17 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
                 vec![v / scenario.v_max(); scenario.n_avs()],
             )
         }
-        None if scenario.n_avs() == 0 => ("no AV".to_string(), Vec::new()),
+        None if scenario.n_avs() == 0 => match scenario.arrival_speed() {
+            // AVs arriving with the traffic drive at their command (`[inflow] av_speed`).
+            Some(v) => (
+                format!(
+                    "{:.0}% AVs arriving at {v:.2} V_max",
+                    100.0 * scenario.av_share()
+                ),
+                Vec::new(),
+            ),
+            None => ("no AV".to_string(), Vec::new()),
+        },
         None => ("scenario speeds".to_string(), scenario.av_speeds()),
     };
     let loaded = match args

@@ -75,15 +75,17 @@ fn read_density_with_queue(dir: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     (header, rows)
 }
 
-/// av.csv as rows (t, av, position, speed).
+/// av.csv as rows (t, av, position, speed); with the `[[av]]` AVs alone, the id column is the
+/// AV's index.
 fn read_av(dir: &Path) -> Vec<(f64, usize, f64, f64)> {
     let text = std::fs::read_to_string(dir.join("av.csv")).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("t,av,position,speed"));
+    assert_eq!(lines.next(), Some("t,av,position,speed,id"));
     lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            assert_eq!(f.len(), 4, "av.csv row {l}");
+            assert_eq!(f.len(), 5, "av.csv row {l}");
+            assert_eq!(f[4], f[1], "a fixed AV's id is its index: {l}");
             (
                 f[0].parse().unwrap(),
                 f[1].parse().unwrap(),
@@ -474,4 +476,56 @@ fn vehicles_csv_has_every_vehicle_and_the_av_is_vehicle_0() {
         );
         assert!(mine.iter().all(|r| !r.3 && (0.0..1.0).contains(&r.2)));
     }
+}
+
+/// `highway-waves`: AVs arrive with the traffic and leave at the exit. av.csv reads each AV by
+/// its id (its index among the AVs present changes), av_tracks.csv has one row per AV with its
+/// entry (negative for the AVs that entered in the warm-up) and exit, and each AV's samples lie
+/// between its entry and exit, on the road, moving downstream.
+#[test]
+fn arriving_avs_have_stable_ids_and_their_entries_and_exits_in_av_tracks_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = learner()
+        .args(["simulate", "--scenario", "highway-waves", "--seed", "3", "--out"])
+        .arg(dir.path())
+        .output()
+        .expect("the learner binary runs");
+    ok(o);
+    let text = std::fs::read_to_string(dir.path().join("av_tracks.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("id,entry,exit"));
+    let tracks: Vec<(u64, f64, Option<f64>)> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), 3, "av_tracks.csv row {l}");
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                (!f[2].is_empty()).then(|| f[2].parse().unwrap()),
+            )
+        })
+        .collect();
+    assert!(tracks.len() > 5, "AVs arrived: {text}");
+    assert!(tracks.iter().any(|t| t.1 < 0.0), "some entered in the warm-up");
+    assert!(tracks.iter().any(|t| t.1 > 0.0), "some entered in the episode");
+    assert!(tracks.iter().any(|t| t.2.is_some()), "some left at the exit");
+    for w in tracks.windows(2) {
+        assert!(w[0].0 < w[1].0 && w[0].1 <= w[1].1, "ids in entry order: {w:?}");
+    }
+    let av = std::fs::read_to_string(dir.path().join("av.csv")).unwrap();
+    let mut rows = av.lines();
+    assert_eq!(rows.next(), Some("t,av,position,speed,id"));
+    let mut last: std::collections::BTreeMap<u64, (f64, f64)> = Default::default();
+    for l in rows {
+        let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+        let (t, x, id) = (f[0], f[2], f[4] as u64);
+        let tr = tracks.iter().find(|tr| tr.0 == id).expect("every sampled AV has a track");
+        assert!(t >= tr.1 - 1e-9 && tr.2.is_none_or(|e| t <= e + 1e-9), "{l}: {tr:?}");
+        assert!((0.0..=20.0).contains(&x), "{l}");
+        if let Some(&(t0, x0)) = last.get(&id) {
+            assert!(t > t0 && x >= x0 - 1e-12, "AV {id} moves downstream: {l}");
+        }
+        last.insert(id, (t, x));
+    }
+    assert!(dir.path().join("time_space.png").is_file());
 }

@@ -4,7 +4,7 @@
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use sim::{AvSample, EpisodeRecord, EpisodeSummary, Scenario};
+use sim::{AvSample, AvTrack, EpisodeRecord, EpisodeSummary, Scenario};
 
 use crate::scenario;
 
@@ -34,19 +34,38 @@ impl EnvCore {
         h.queue.push(self.env.queue());
         let l = self.scenario.length();
         let ring = self.scenario.is_ring();
-        for (i, (&y, &v)) in self
+        let ids = self.env.av_ids();
+        for (i, ((&y, &v), &id)) in self
             .env
             .av_positions()
             .iter()
             .zip(self.env.av_speeds())
+            .zip(ids)
             .enumerate()
         {
             h.avs.push(AvSample {
                 t,
                 av: i,
+                id,
                 position: if ring { y.rem_euclid(l) } else { y.min(l) },
                 speed: v,
             });
+        }
+        // Each AV's track: its exact entry time; its exit to the sample (a control step): the
+        // first sample it is missing from (`sim::run_episode` records the exact exit).
+        for (&id, &entry) in ids.iter().zip(self.env.av_entry_times()) {
+            if !h.av_tracks.iter().any(|tr| tr.id == id) {
+                h.av_tracks.push(AvTrack {
+                    id,
+                    entry,
+                    exit: None,
+                });
+            }
+        }
+        for tr in h.av_tracks.iter_mut() {
+            if tr.exit.is_none() && !ids.contains(&tr.id) {
+                tr.exit = Some(t);
+            }
         }
         // The vehicles (labels) as `sim::run_episode` records them: on the road, then queued.
         let veh = self.env.vehicles();
@@ -68,6 +87,7 @@ impl EnvCore {
             speed: Vec::new(),
             queue: Vec::new(),
             avs: Vec::new(),
+            av_tracks: Vec::new(),
             vehicle_first: Vec::new(),
             vehicle_positions: Vec::new(),
             vehicle_on_road: Vec::new(),

@@ -66,7 +66,7 @@ pub struct TimeSpace<'a> {
 /// One trajectory to draw over the field: (t, position) samples.
 pub struct Trajectory<'a> {
     /// Label in the legend, e.g. "AV 0" (the first vehicle trajectory's label stands for all of
-    /// them).
+    /// them; an empty label has no entry).
     pub label: String,
     /// Samples in time order.
     pub points: &'a [(f64, f64)],
@@ -360,7 +360,7 @@ fn draw_field<DB: DrawingBackend>(
             } else {
                 true
             };
-            if s == 0 && first_of_kind {
+            if s == 0 && first_of_kind && !traj.label.is_empty() {
                 series.label(traj.label.clone()).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(width))
                 });

@@ -55,11 +55,19 @@ pub fn write_outputs(
         )?;
     }
 
-    let mut av = String::from("t,av,position,speed\n");
+    let mut av = String::from("t,av,position,speed,id\n");
     for s in &record.avs {
-        let _ = writeln!(av, "{},{},{},{}", s.t, s.av, s.position, s.speed);
+        let _ = writeln!(av, "{},{},{},{},{}", s.t, s.av, s.position, s.speed, s.id);
     }
     write_file(&out.join("av.csv"), av.as_bytes())?;
+    // Each AV's entry and exit (the AVs of `[[av]]` enter at 0; arriving AVs when their label
+    // crossed the entrance, negative in the warm-up; the exit is empty while on the road).
+    let mut tracks = String::from("id,entry,exit\n");
+    for tr in &record.av_tracks {
+        let exit = tr.exit.map(|x| x.to_string()).unwrap_or_default();
+        let _ = writeln!(tracks, "{},{},{exit}", tr.id, tr.entry);
+    }
+    write_file(&out.join("av_tracks.csv"), tracks.as_bytes())?;
     write_file(&out.join("vehicles.csv"), vehicles_csv(record).as_bytes())?;
 
     let metrics = MetricsFile {
@@ -98,6 +106,9 @@ pub fn write_outputs(
     Ok(())
 }
 
+/// The most AVs with a legend entry of their own in a time-space figure.
+const MAX_AV_LEGEND: usize = 4;
+
 /// Width and height in pixels of `time_space.png`.
 pub const TIME_SPACE_SIZE: (u32, u32) = (900, 520);
 
@@ -129,17 +140,12 @@ fn with_time_space<R>(
     quantity: Quantity,
     draw: impl FnOnce(&TimeSpace<'_>, &[Trajectory<'_>]) -> R,
 ) -> R {
-    let n_avs = record.avs.iter().map(|s| s.av + 1).max().unwrap_or(0);
-    let paths: Vec<Vec<(f64, f64)>> = (0..n_avs)
-        .map(|k| {
-            record
-                .avs
-                .iter()
-                .filter(|s| s.av == k)
-                .map(|s| (s.t, s.position))
-                .collect()
-        })
-        .collect();
+    // One path per AV id (an AV's index among the AVs present changes as AVs enter and leave).
+    let mut by_id: std::collections::BTreeMap<u64, Vec<(f64, f64)>> = Default::default();
+    for s in &record.avs {
+        by_id.entry(s.id).or_default().push((s.t, s.position));
+    }
+    let paths: Vec<(u64, Vec<(f64, f64)>)> = by_id.into_iter().collect();
     let vehicles = vehicle_paths(record, VEHICLE_LINES);
     let every = vehicle_every(record, VEHICLE_LINES);
     let mut trajectories: Vec<Trajectory<'_>> = vehicles
@@ -154,8 +160,14 @@ fn with_time_space<R>(
             vehicle: true,
         })
         .collect();
-    trajectories.extend(paths.iter().enumerate().map(|(k, p)| Trajectory {
-        label: format!("AV {k}"),
+    // A legend entry per AV for a few; beyond that one entry stands for all of them.
+    let many = paths.len() > MAX_AV_LEGEND;
+    trajectories.extend(paths.iter().enumerate().map(|(k, (id, p))| Trajectory {
+        label: match (many, k) {
+            (false, _) => format!("AV {id}"),
+            (true, 0) => format!("AVs ({} in all)", paths.len()),
+            (true, _) => String::new(),
+        },
         points: p,
         vehicle: false,
     }));
