@@ -8,7 +8,8 @@
 //! times the AVs on the road: what a per-AV policy would be asked for), the PDE cell updates/s
 //! (warm-ups included) and the cost per cell update against the variant without AVs: the AV
 //! bookkeeping (arrivals, cut cells, exits, labels) is the difference. Beside it `ring-stopgo`
-//! (200 cells, one AV), whose cost per cell update is the reference of docs/benchmarks.md.
+//! (200 cells, one AV), whose cost per cell update is the reference of docs/benchmarks.md, and
+//! the 0% road with ring-stopgo's 4 noise modes (the built-in has 64).
 //!
 //! One call is a whole episode of every env (with its auto-reset and warm-up), so a best round
 //! cannot leave the warm-ups out. A bench binary (harness = false): it measures and prints, it
@@ -93,6 +94,16 @@ fn main() {
             )
         })
         .collect();
+    // The same road with ring-stopgo's 4 noise modes instead of 64: how much of the cost per
+    // cell update against the ring is the noise.
+    let few_modes = Scenario::from_toml_str(
+        &hw.with_av_share(0.0)
+            .to_toml_string()
+            .replace("modes = 64", "modes = 4"),
+        "highway-waves, 4 noise modes",
+    )
+    .expect("a valid variant");
+    variants.push(variant("highway-waves, 0% AVs, 4 noise modes", few_modes, n_envs));
     let ring = Scenario::load("ring-stopgo").expect("built-in");
     variants.push(variant("ring-stopgo, 1 AV", ring, 16));
     let secs = {
