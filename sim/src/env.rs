@@ -9,6 +9,7 @@
 //! Episodes end only by the time limit (`truncated = true, terminated = false`): the road has no
 //! terminal state, and the value should be bootstrapped at a truncation.
 
+use crate::agents::{AgentBuf, AgentStep, Agents};
 use crate::arrivals::Overflow;
 use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
 use crate::metrics::measure::{self, Field, StepInputs};
@@ -39,11 +40,28 @@ pub enum ActionError {
     NotFinite {
         /// Environment index.
         env: usize,
-        /// AV index.
+        /// AV index (`step`: the fixed AV's index, its id; `step_agents`: the agent's AV id).
         av: usize,
         /// The value.
         value: f32,
     },
+    /// `step_agents` with an action count other than the rows of `agents()`.
+    #[error(
+        "expected {expected} agent actions (one per row of agents(), the agents present before \
+         the step), got {got}"
+    )]
+    WrongAgentCount {
+        /// Rows of the agents view.
+        expected: usize,
+        /// What was passed.
+        got: usize,
+    },
+    /// `step_agents` on a scenario with the road observation.
+    #[error(
+        "step_agents needs control.observation = \"agent\" in the scenario (this one observes \
+         the road: use step)"
+    )]
+    NotAgentMode,
     /// `Env::step` after the episode's time limit; call `reset` first.
     #[error("the episode has ended (time limit); call reset before stepping again")]
     EpisodeOver,
@@ -441,6 +459,8 @@ pub struct Env {
     obs: Vec<f32>,
     acc: EpisodeAcc,
     steps: u32,
+    /// The agents view and the last `step_agents` rows (`[control] observation = "agent"`).
+    agents: AgentBuf,
 }
 
 impl Env {
@@ -453,6 +473,7 @@ impl Env {
             obs: vec![0.0; scenario.obs_dim()],
             acc: EpisodeAcc::default(),
             steps: 0,
+            agents: AgentBuf::new(scenario.config(), 1),
         };
         env.reset(0);
         env
@@ -475,6 +496,7 @@ impl Env {
             b.av_ids(0),
             &mut self.obs,
         );
+        self.agents.collect(cfg, &self.batch);
         &self.obs
     }
 
@@ -494,6 +516,25 @@ impl Env {
             return Err(ActionError::EpisodeOver);
         }
         check_actions(actions, 1, cfg.avs.len())?;
+        let (m, reward) = self.advance(actions, hook)?;
+        self.agents.collect(self.scenario.config(), &self.batch);
+        Ok(StepOutcome {
+            obs: self.obs.clone(),
+            reward,
+            terminated: false,
+            truncated: self.steps >= self.scenario.config().episode_steps,
+            metrics: m,
+        })
+    }
+
+    /// One control step with the fixed AVs' `actions` (checked): the episode sums, the step
+    /// count and the road observation. Returns the step's metrics and reward.
+    fn advance(
+        &mut self,
+        actions: &[f32],
+        hook: impl FnMut(&Config, &EnvMut<'_>),
+    ) -> Result<(StepMetrics, f64), ActionError> {
+        let cfg = self.scenario.config();
         let m = control_step(
             cfg,
             &mut self.batch.env(cfg, 0),
@@ -514,13 +555,55 @@ impl Env {
             b.av_ids(0),
             &mut self.obs,
         );
-        Ok(StepOutcome {
-            obs: self.obs.clone(),
-            reward,
-            terminated: false,
-            truncated: self.steps >= cfg.episode_steps,
-            metrics: m,
-        })
+        Ok((m, reward))
+    }
+
+    /// Length of one agent's observation row (`[control] observation = "agent"`; 0 with the
+    /// road observation).
+    pub fn agent_obs_dim(&self) -> usize {
+        self.agents.obs_dim()
+    }
+
+    /// The most agents at once: the scenario's AV capacity (fixed + `max_avs`).
+    pub fn agent_capacity(&self) -> usize {
+        self.scenario.av_capacity()
+    }
+
+    /// The agents present (`[control] observation = "agent"`; empty with the road
+    /// observation): one row per AV on the road, in road order, with env 0, its id and its
+    /// observation (see [`crate::VecEnv::agents`]).
+    pub fn agents(&self) -> Agents<'_> {
+        self.agents.agents()
+    }
+
+    /// One control step with each agent of the current [`Env::agents`] view driving at its
+    /// action (a fraction of V_max, clamped to [0, 1]); returns one row per row of that view
+    /// (reward, terminated: the AV left the road, truncated: the time limit, final
+    /// observation). No auto-reset: after the time limit [`Env::agents`] lists the agents
+    /// still present and a further step is [`ActionError::EpisodeOver`]. Errors as
+    /// [`crate::VecEnv::step_agents`].
+    pub fn step_agents(&mut self, actions: &[f32]) -> Result<&AgentStep, ActionError> {
+        let cfg = self.scenario.config();
+        if self.agents.obs_dim() == 0 {
+            return Err(ActionError::NotAgentMode);
+        }
+        if self.steps >= cfg.episode_steps {
+            return Err(ActionError::EpisodeOver);
+        }
+        if self.batch.overflow[0].is_finite() {
+            let time = self.batch.overflow[0];
+            return Err(ActionError::overflow(cfg, 0, Overflow { time }));
+        }
+        self.agents.apply(cfg, &mut self.batch, actions)?;
+        self.agents.begin_step();
+        // The agents' commands are set: no fixed-AV action overrides them.
+        let (_, reward) = self.advance(&[], |_, _| {})?;
+        let cfg = self.scenario.config();
+        let truncated = self.steps >= cfg.episode_steps;
+        self.agents
+            .finish_env(cfg, &self.batch, 0, reward as f32, truncated);
+        self.agents.collect(cfg, &self.batch);
+        Ok(self.agents.last_step())
     }
 
     /// The current observation.

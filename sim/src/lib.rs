@@ -39,11 +39,14 @@
 //!   trajectory, speed and fuel, and travel times ([`Vehicles`]), for the per-vehicle metrics.
 //! - `scenario`: the TOML schema, validation into [`Scenario`], [`ConfigError`], built-ins.
 //! - `env`: [`Simulation`] (raw PDE access), [`Env`] (Gymnasium-like), [`ActionError`].
+//! - `agents`: the per-AV observation (`[control] observation = "agent"`) and the buffers of
+//!   environments with a variable number of agents ([`Agents`], [`AgentStep`]).
 //! - `vec_env`: [`VecEnv`], batched environments with auto-reset and no allocation per step.
 //! - `record`: [`run_episode`] and [`EpisodeRecord`] for `learner simulate`.
 //! - [`simd`]: the PDE steps' hot loops compiled for baseline x86-64, AVX2 and AVX-512 and
 //!   dispatched at run time on what the CPU has, with bit-identical results.
 
+mod agents;
 mod arrivals;
 pub mod arz;
 mod avcell;
@@ -60,10 +63,12 @@ mod solver;
 mod state;
 mod vec_env;
 
+pub use agents::{AgentStep, Agents};
 pub use arrivals::ARRIVAL_STREAM;
 pub use env::{ActionError, Env, Simulation, StepOutcome};
 pub use metrics::{
-    Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, Physical, RewardSpec, StepMetrics,
+    AgentReward, Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, ObsKind, Physical,
+    RewardSpec, StepMetrics,
 };
 pub use record::{AvSample, AvTrack, EpisodeRecord, run_episode};
 pub use scenario::{

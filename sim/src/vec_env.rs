@@ -7,6 +7,7 @@
 //! Seeds: episode k of env e starts from `episode_seed(seed, e, k)`, a SplitMix64 mix, so a
 //! `VecEnv` built with the same seed and fed the same actions is bit-identical.
 
+use crate::agents::{AgentBuf, AgentStep, Agents};
 use crate::arrivals::Overflow;
 use crate::env::{self, ActionError};
 use crate::metrics::episode::{EpisodeAcc, EpisodeSummary};
@@ -72,6 +73,8 @@ pub struct VecEnv {
     steps: Vec<u32>,
     /// `[n_envs]` index of the current episode of each env.
     episode: Vec<u64>,
+    /// The agents view and the last `step_agents` rows (`[control] observation = "agent"`).
+    agents: AgentBuf,
 }
 
 impl VecEnv {
@@ -97,10 +100,12 @@ impl VecEnv {
             acc: vec![EpisodeAcc::default(); n_envs],
             steps: vec![0; n_envs],
             episode: vec![0; n_envs],
+            agents: AgentBuf::new(cfg, n_envs),
         };
         for e in 0..n_envs {
             v.reset_env(e);
         }
+        v.agents.collect(cfg, &v.batch);
         v
     }
 
@@ -150,6 +155,7 @@ impl VecEnv {
         self.finished.clear();
         self.terminated.fill(false);
         self.truncated.fill(false);
+        self.agents.collect(self.scenario.config(), &self.batch);
         &self.obs
     }
 
@@ -165,6 +171,7 @@ impl VecEnv {
         self.finished.clear();
         self.terminated.fill(false);
         self.truncated.fill(false);
+        self.agents.collect(self.scenario.config(), &self.batch);
         &self.obs
     }
 
@@ -186,40 +193,106 @@ impl VecEnv {
             return Err(ActionError::overflow(cfg, e, Overflow { time }));
         }
         self.finished.clear();
-        let od = self.obs_dim;
         let ad = self.act_dim;
         for e in 0..self.batch.n {
-            let cfg = self.scenario.config();
-            let mut s = self.batch.env(cfg, e);
-            let m = env::control_step(
-                cfg,
-                &mut s,
-                &mut self.vehicles[e],
-                &actions[e * ad..(e + 1) * ad],
-                |_, _| {},
-            )
-            .map_err(|o| ActionError::overflow(cfg, e, o))?;
-            let reward = m.reward(&cfg.reward);
-            self.rewards[e] = reward as f32;
-            self.metrics[e] = m;
-            self.acc[e].add(&m, reward);
-            self.steps[e] += 1;
-            self.terminated[e] = false;
-            let obs = &mut self.obs[e * od..(e + 1) * od];
-            observe(cfg, s.rho, s.av.ys(), s.av.speeds(), s.av.ids(), obs);
-            if self.steps[e] >= cfg.episode_steps {
-                self.truncated[e] = true;
-                self.final_obs[e * od..(e + 1) * od].copy_from_slice(obs);
-                let trips = self.vehicles[e].trips();
-                self.finished
-                    .push((e, self.acc[e].summary(&cfg.units, &trips)));
-                self.episode[e] += 1;
-                self.reset_env(e);
-            } else {
-                self.truncated[e] = false;
+            let (_, done) = self.step_env(e, &actions[e * ad..(e + 1) * ad])?;
+            if done {
+                self.end_episode(e);
             }
         }
+        self.agents.collect(self.scenario.config(), &self.batch);
         Ok(())
+    }
+
+    /// One control step of env `e` with the fixed AVs' `actions` (checked): its reward,
+    /// metrics, episode sums, step count, road observation and truncation flag. Returns (the
+    /// reward, whether the episode reached its time limit); the env is not reset.
+    fn step_env(&mut self, e: usize, actions: &[f32]) -> Result<(f64, bool), ActionError> {
+        let cfg = self.scenario.config();
+        let od = self.obs_dim;
+        let mut s = self.batch.env(cfg, e);
+        let m = env::control_step(cfg, &mut s, &mut self.vehicles[e], actions, |_, _| {})
+            .map_err(|o| ActionError::overflow(cfg, e, o))?;
+        let reward = m.reward(&cfg.reward);
+        self.rewards[e] = reward as f32;
+        self.metrics[e] = m;
+        self.acc[e].add(&m, reward);
+        self.steps[e] += 1;
+        self.terminated[e] = false;
+        let obs = &mut self.obs[e * od..(e + 1) * od];
+        observe(cfg, s.rho, s.av.ys(), s.av.speeds(), s.av.ids(), obs);
+        let done = self.steps[e] >= cfg.episode_steps;
+        self.truncated[e] = done;
+        Ok((reward, done))
+    }
+
+    /// Env `e` reached its time limit: its last observation to `final_obs`, its summary to
+    /// `finished`, and its next episode started.
+    fn end_episode(&mut self, e: usize) {
+        let cfg = self.scenario.config();
+        let od = self.obs_dim;
+        self.final_obs[e * od..(e + 1) * od].copy_from_slice(&self.obs[e * od..(e + 1) * od]);
+        let trips = self.vehicles[e].trips();
+        self.finished
+            .push((e, self.acc[e].summary(&cfg.units, &trips)));
+        self.episode[e] += 1;
+        self.reset_env(e);
+    }
+
+    /// Length of one agent's observation row (`[control] observation = "agent"`; 0 with the
+    /// road observation).
+    pub fn agent_obs_dim(&self) -> usize {
+        self.agents.obs_dim()
+    }
+
+    /// The most agents at once: n_envs x the scenario's AV capacity (fixed + `max_avs`).
+    pub fn agent_capacity(&self) -> usize {
+        self.batch.n * self.scenario.av_capacity()
+    }
+
+    /// The agents present (`[control] observation = "agent"`; empty with the road
+    /// observation): one row per AV on the road, in env order then road order (upstream
+    /// first), with its env, id and observation. After a step it lists the agents present
+    /// after the auto-resets, new arrivals included.
+    pub fn agents(&self) -> Agents<'_> {
+        self.agents.agents()
+    }
+
+    /// Steps every env by one control step, each agent of the current [`VecEnv::agents`] view
+    /// driving at its action (`actions[r]`: row r's desired speed, a fraction of V_max; NaN or
+    /// infinite rejected before anything moves, out of [0, 1] clamped). AVs that are not
+    /// agents keep their commands. Returns one row per row of that view: reward, terminated
+    /// (the AV left the road), truncated (its env reached the time limit; the env then
+    /// auto-resets as in [`VecEnv::step`], with `finished`, `final_obs` and the road outputs
+    /// updated as there) and its observation after the step. Allocates nothing.
+    ///
+    /// Errors: [`ActionError::NotAgentMode`] with the road observation,
+    /// [`ActionError::WrongAgentCount`], [`ActionError::NotFinite`] (naming the env and the
+    /// AV id), [`ActionError::MaxAvsExceeded`] as in [`VecEnv::step`].
+    pub fn step_agents(&mut self, actions: &[f32]) -> Result<&AgentStep, ActionError> {
+        let cfg = self.scenario.config();
+        if self.agents.obs_dim() == 0 {
+            return Err(ActionError::NotAgentMode);
+        }
+        if let Some(e) = (0..self.batch.n).find(|&e| self.batch.overflow[e].is_finite()) {
+            let time = self.batch.overflow[e];
+            return Err(ActionError::overflow(cfg, e, Overflow { time }));
+        }
+        self.agents.apply(cfg, &mut self.batch, actions)?;
+        self.agents.begin_step();
+        self.finished.clear();
+        for e in 0..self.batch.n {
+            // The agents' commands are set: no fixed-AV action overrides them.
+            let (reward, done) = self.step_env(e, &[])?;
+            let cfg = self.scenario.config();
+            self.agents
+                .finish_env(cfg, &self.batch, e, reward as f32, done);
+            if done {
+                self.end_episode(e);
+            }
+        }
+        self.agents.collect(self.scenario.config(), &self.batch);
+        Ok(self.agents.last_step())
     }
 
     /// `[n_envs * obs_dim]` current observations.
@@ -315,6 +388,7 @@ impl VecEnv {
             + self.acc.capacity() * size_of::<EpisodeAcc>()
             + self.steps.capacity() * size_of::<u32>()
             + self.episode.capacity() * size_of::<u64>()
+            + self.agents.heap_bytes()
     }
 }
 

@@ -37,7 +37,7 @@ pub(crate) mod units;
 
 pub use episode::EpisodeSummary;
 pub use fuel::FuelModel;
-pub use observation::{OBS_RANGE, ObsFrame};
-pub use reward::{Deviation, RewardSpec};
+pub use observation::{OBS_RANGE, ObsFrame, ObsKind};
+pub use reward::{AgentReward, Deviation, RewardSpec};
 pub use step::StepMetrics;
 pub use units::Physical;

@@ -48,6 +48,27 @@ impl std::str::FromStr for Deviation {
     }
 }
 
+/// Which reward each agent gets (`[control] reward`, agent observation only).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentReward {
+    /// Every agent gets the road's step reward ([`super::StepMetrics::reward`]).
+    #[default]
+    Global,
+    /// The same terms over a window around the AV (not implemented yet: refused by validation).
+    Local,
+}
+
+impl AgentReward {
+    /// "global" or "local", as written in `[control] reward`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            AgentReward::Global => "global",
+            AgentReward::Local => "local",
+        }
+    }
+}
+
 /// Everything the reward depends on: r = w1 Phi + w2 V_ego - w3 Dev - w_delay Delay - w_fuel Fuel
 /// (eq. (7) of the paper for the first three terms; `[control]` keys `reward_weights`,
 /// `deviation`, `delay_weight`, `fuel_weight`).

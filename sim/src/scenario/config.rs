@@ -8,7 +8,7 @@ use crate::arz::noise::NoiseSpec;
 use crate::arz::params::ArzParams;
 use crate::arz::scheme::Order;
 use crate::lwr::flux::Greenshields;
-use crate::metrics::observation::ObsFrame;
+use crate::metrics::observation::{AgentSpec, ObsFrame};
 use crate::metrics::reward::RewardSpec;
 use crate::metrics::units::{Physical, Units};
 use crate::scenario::schema::AvMode;
@@ -109,6 +109,9 @@ pub(crate) struct Config {
     pub sensors: usize,
     /// The frame the observation's density bins are measured in (`[control] frame`).
     pub frame: ObsFrame,
+    /// `[control] observation = "agent"`: the per-AV observation's window (None: the road
+    /// observation).
+    pub agents: Option<AgentSpec>,
     pub weights: [f64; 3],
     /// The reward's deviation term and its optional delay / fuel terms.
     pub reward: RewardSpec,

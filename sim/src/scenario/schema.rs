@@ -5,8 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::observation::ObsFrame;
-use crate::metrics::reward::Deviation;
+use crate::metrics::observation::{ObsFrame, ObsKind};
+use crate::metrics::reward::{AgentReward, Deviation};
 
 /// Substeps per control step when `[control] interval` is not given.
 pub const DEFAULT_SUBSTEPS: usize = 10;
@@ -242,6 +242,21 @@ pub(super) struct RawControl {
     pub(super) delay_weight: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) fuel_weight: Option<f64>,
+    /// `road` (the default) or `agent` (one row per AV, in its own frame).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) observation: Option<ObsKind>,
+    /// Agent observation: the window downstream of the AV (length units).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) ahead: Option<f64>,
+    /// Agent observation: the window upstream of the AV (length units; 0: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) behind: Option<f64>,
+    /// Agent observation: bins per window.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) bins: Option<i64>,
+    /// Agent observation: each agent's reward, `global` or `local`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) reward: Option<AgentReward>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

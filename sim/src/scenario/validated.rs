@@ -150,6 +150,32 @@ impl Scenario {
         self.cfg.avs.len()
     }
 
+    /// `[control] observation`: the road's row per env, or one row per AV ("agent").
+    pub fn observation_kind(&self) -> crate::ObsKind {
+        if self.cfg.agents.is_some() {
+            crate::ObsKind::Agent
+        } else {
+            crate::ObsKind::Road
+        }
+    }
+
+    /// Length of one agent's observation row with `[control] observation = "agent"`: 2 bins
+    /// per window (density, speed) x windows (ahead, and behind when `behind` > 0) + 3 (own
+    /// speed, gap to the next AV ahead, position); 0 with the road observation.
+    pub fn agent_obs_dim(&self) -> usize {
+        self.cfg.agents.map_or(0, |a| a.obs_dim())
+    }
+
+    /// `[control] ahead`, `behind`, `bins` of the agent observation (None: road observation).
+    pub fn agent_window(&self) -> Option<(f64, f64, usize)> {
+        self.cfg.agents.map(|a| (a.ahead, a.behind, a.bins))
+    }
+
+    /// `[control] reward`: each agent's reward (global: the road's step reward).
+    pub fn agent_reward(&self) -> crate::AgentReward {
+        crate::AgentReward::Global
+    }
+
     /// Free-flow speed V_max in the scenario's units.
     pub fn v_max(&self) -> f64 {
         self.cfg.fd.v_max

@@ -10,8 +10,11 @@
 //! - `boundary`: `[inflow]`, `[outflow]`, and what ARZ does not define;
 //! - `arrivals`: `[inflow]`'s AV arrival keys (`av_share`, `av_mode`, `av_alpha`, `av_speed`,
 //!   `max_avs`);
-//! - `vehicles`: `[vehicles]`.
+//! - `vehicles`: `[vehicles]`;
+//! - `agents`: `[control]`'s per-agent observation keys (`observation`, `ahead`, `behind`,
+//!   `bins`, `reward`).
 
+mod agents;
 pub(crate) mod arrivals;
 mod av;
 mod boundary;
@@ -98,6 +101,7 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
         weights,
         reward,
     } = time::control(&c, &ctl, ring)?;
+    let agents = agents::agents(&c, &ctl, length)?;
 
     // [physical]
     let physical = time::physical(&c, raw.physical.as_ref(), length)?;
@@ -157,6 +161,7 @@ pub(super) fn validate(raw: &RawScenario, origin: &str) -> Result<Config, Config
         warmup_steps,
         sensors,
         frame,
+        agents,
         weights,
         reward,
         physical,
