@@ -1,4 +1,5 @@
-//! VecEnv::step allocates nothing, including on the steps where envs auto-reset.
+//! VecEnv::step allocates nothing, including on the steps where envs auto-reset; nor does
+//! VecEnv::step_agents (agents arriving, leaving and auto-resets) or Env::step_agents.
 //!
 //! This test binary installs a counting global allocator (stats_alloc) and runs without the
 //! libtest harness (`harness = false`): the count covers the whole process, and the harness's
@@ -50,6 +51,7 @@ fn main() {
     }
     println!("\nrunning 1 test");
     vec_env_step_allocates_nothing();
+    step_agents_allocates_nothing();
     println!("test {NAME} ... ok\n\ntest result: ok. 1 passed; 0 failed; 0 ignored\n");
 }
 
@@ -86,4 +88,72 @@ fn vec_env_step_allocates_nothing() {
             "{name}: VecEnv::step reallocated: {stats:?}"
         );
     }
+}
+
+/// `step_agents` on a short open ARZ road where AVs arrive (20%, regular) and leave, a fixed
+/// AV drives off the exit, and the envs auto-reset: no allocation once the buffers exist.
+fn step_agents_allocates_nothing() {
+    let text = r#"
+name = "agents-alloc"
+[road]
+length = 1.0
+cells = 100
+boundary = "open"
+[model]
+kind = "arz"
+order = 1
+[model.noise]
+amplitude = 0.01
+[initial]
+segments = [ { from = 0.0, to = 1.0, rho = 0.2 } ]
+[inflow]
+points = [ { t = 0.0, flux = 0.25 } ]
+av_share = 0.2
+av_mode = "regular"
+[[av]]
+position = 0.5
+alpha = 0.6
+speed = 0.9
+[time]
+horizon = 2.0
+warmup = 0.5
+cfl = 0.9
+[control]
+interval = 0.1
+observation = "agent"
+behind = 0.2
+[vehicles]
+count = 100
+"#;
+    let sc = sim::Scenario::from_toml_str(text, "agents-alloc").unwrap();
+    let n_envs = 4;
+    let mut v = sim::VecEnv::new(&sc, n_envs, 0);
+    let mut env = sim::Env::new(&sc);
+    let mut actions = vec![0.5f32; v.agent_capacity()];
+    let steps = 2 * sc.episode_steps() as usize + 3; // crosses two auto-resets
+    let n = v.agents().len();
+    v.step_agents(&actions[..n]).unwrap(); // warm up
+    let n = env.agents().len();
+    env.step_agents(&actions[..n]).unwrap();
+    let region = Region::new(GLOBAL);
+    let (mut finished, mut left, mut rows) = (0, 0, 0);
+    for k in 0..steps {
+        let n = v.agents().len();
+        for (i, a) in actions[..n].iter_mut().enumerate() {
+            *a = ((k + i) % 7) as f32 / 6.0;
+        }
+        let out = v.step_agents(&actions[..n]).unwrap();
+        left += out.terminated().iter().filter(|&&t| t).count();
+        rows += out.len();
+        finished += v.finished().len();
+        if env.steps() < sc.episode_steps() {
+            let n = env.agents().len();
+            env.step_agents(&actions[..n]).unwrap();
+        }
+    }
+    let stats = region.change();
+    assert!(finished >= 2 * n_envs, "the test must cross auto-resets");
+    assert!(left > 0 && rows > 0, "AVs must leave ({left} of {rows} rows)");
+    assert_eq!(stats.allocations, 0, "step_agents allocated: {stats:?}");
+    assert_eq!(stats.reallocations, 0, "step_agents reallocated: {stats:?}");
 }
