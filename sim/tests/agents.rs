@@ -379,3 +379,51 @@ fn bad_agent_keys_name_the_field_and_value() {
         .replace("position = 0.5", "position = 0.25");
     assert_eq!(scenario(&short).agent_window(), Some((0.5, 0.0, 10)));
 }
+
+/// `highway-waves-agents` is `highway-waves` with the agent keys: after the warm-up the AVs are
+/// spread along the road and every one is an agent.
+#[test]
+fn the_highway_waves_agents_builtin() {
+    let sc = Scenario::load("highway-waves-agents").unwrap();
+    let base = Scenario::load("highway-waves").unwrap();
+    let description = |t: &str| {
+        t.lines()
+            .find(|l| l.starts_with("description"))
+            .unwrap()
+            .to_string()
+    };
+    let text = sc.to_toml_string();
+    let want = base
+        .to_toml_string()
+        .replace(
+            "name = \"highway-waves\"",
+            "name = \"highway-waves-agents\"",
+        )
+        .replace(&description(&base.to_toml_string()), &description(&text))
+        .replace(
+            "deviation = \"std\"\n",
+            "deviation = \"std\"\nobservation = \"agent\"\nahead = 1.0\nbehind = 0.5\nbins = 10\n\
+             reward = \"global\"\n",
+        );
+    assert!(want.contains("bins = 10"), "{want}");
+    let want = Scenario::from_toml_str(&want, "want").unwrap();
+    assert_eq!(want.to_toml_string(), text);
+    assert_eq!(sc.agent_window(), Some((1.0, 0.5, 10)));
+    assert_eq!((sc.agent_obs_dim(), sc.av_share()), (43, 0.05));
+    assert_eq!((sc.obs_dim(), sc.act_dim()), (base.obs_dim(), 0));
+    let mut env = Env::new(&sc);
+    for k in 0..3 {
+        let a = env.agents();
+        assert!(a.len() >= 5, "{} agents after the warm-up", a.len());
+        assert!(in_range(a.obs()));
+        // Positions increase along the rows (road order).
+        let pos: Vec<f32> = (0..a.len()).map(|r| a.row(r)[42]).collect();
+        assert!(pos.windows(2).all(|w| w[0] <= w[1]), "{pos:?}");
+        let acts = vec![0.1 * k as f32 + 0.7; a.len()];
+        let out = env.step_agents(&acts).unwrap();
+        assert!(
+            out.rewards().windows(2).all(|w| w[0] == w[1]),
+            "global reward"
+        );
+    }
+}

@@ -153,7 +153,10 @@ count = 100
     }
     let stats = region.change();
     assert!(finished >= 2 * n_envs, "the test must cross auto-resets");
-    assert!(left > 0 && rows > 0, "AVs must leave ({left} of {rows} rows)");
+    assert!(
+        left > 0 && rows > 0,
+        "AVs must leave ({left} of {rows} rows)"
+    );
     assert_eq!(stats.allocations, 0, "step_agents allocated: {stats:?}");
     assert_eq!(stats.reallocations, 0, "step_agents reallocated: {stats:?}");
 }

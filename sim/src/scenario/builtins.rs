@@ -58,6 +58,10 @@ pub(super) const BUILTINS: &[(&str, &str)] = &[
         "highway-waves-smooth",
         include_str!("../../../scenarios/highway-waves-smooth.toml"),
     ),
+    (
+        "highway-waves-agents",
+        include_str!("../../../scenarios/highway-waves-agents.toml"),
+    ),
 ];
 
 /// The built-in names, in the order of [`BUILTINS`].
@@ -77,6 +81,7 @@ pub(super) const BUILTIN_NAMES: &[&str] = &[
     "highway-waves-5-single",
     "highway-waves-10-single",
     "highway-waves-smooth",
+    "highway-waves-agents",
 ];
 
 impl Scenario {
