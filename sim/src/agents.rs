@@ -22,6 +22,7 @@
 
 use crate::env::ActionError;
 use crate::metrics::observation::AgentSpec;
+use crate::metrics::reward::{AgentReward, Deviation};
 use crate::scenario::config::Config;
 use crate::state::Batch;
 
@@ -107,6 +108,62 @@ pub(crate) fn observe_agent(
     let l = cfg.length;
     let p = if cfg.ring { y.rem_euclid(l) / l } else { y / l };
     out[k + 2] = p.clamp(0.0, 1.0) as f32;
+}
+
+/// The local reward of the AV at `y` with actual speed `ego` (/ V_max) over the last step, on
+/// density `rho` and speed field / V_max `vel` at the end of the step:
+/// r = w1 Phi_W + w2 ego - w3 Dev_W - w_delay Delay_W over the cells J the window
+/// [y - behind, y + ahead] overlaps (on an open road only the road's cells; on a ring wrapped,
+/// at most once round). Phi_W = min_J (rho_j / rho_max) v_j; Dev_W = sum |v_{j+1} - v_j| over
+/// consecutive cells of J (`deviation = "tv"`) or the density-weighted std of v over J
+/// (`"std"`: sqrt(sum rho v^2 / sum rho - vbar^2), 0 without vehicles); Delay_W =
+/// sum_J (rho_j / rho_max)(1 - v_j) / |J| (no queue). No fuel term (refused by validation).
+pub(crate) fn local_reward(
+    cfg: &Config,
+    spec: &AgentSpec,
+    rho: &[f64],
+    vel: &[f64],
+    y: f64,
+    ego: f64,
+) -> f64 {
+    let n = cfg.cells as i64;
+    let mut j0 = ((y - spec.behind) / cfg.dx).floor() as i64;
+    let mut j1 = (((y + spec.ahead) / cfg.dx).ceil() as i64 - 1).max(j0);
+    if cfg.ring {
+        j1 = j1.min(j0 + n - 1);
+    } else {
+        j0 = j0.clamp(0, n - 1);
+        j1 = j1.clamp(j0, n - 1);
+    }
+    let inv_rm = 1.0 / cfg.fd.rho_max;
+    let (mut phi, mut tv, mut slow) = (f64::INFINITY, 0.0, 0.0);
+    let (mut sum_r, mut sum_rv, mut sum_rv2) = (0.0, 0.0, 0.0);
+    let mut prev = 0.0;
+    for j in j0..=j1 {
+        let k = j.rem_euclid(n) as usize;
+        let (rn, v) = (rho[k] * inv_rm, vel[k]);
+        // Flux f_j / (V_max rho_max), its minimum, and the sums of the weighted std.
+        phi = phi.min(rn * v);
+        sum_r += rn;
+        sum_rv += rn * v;
+        sum_rv2 += rn * v * v;
+        slow += rn * (1.0 - v).max(0.0);
+        if j > j0 {
+            tv += (v - prev).abs();
+        }
+        prev = v;
+    }
+    let dev = match cfg.reward.deviation {
+        Deviation::Tv => tv,
+        Deviation::Std if sum_r > 1e-12 => {
+            let m = sum_rv / sum_r;
+            (sum_rv2 / sum_r - m * m).max(0.0).sqrt()
+        }
+        Deviation::Std => 0.0,
+    };
+    let delay = slow / (j1 - j0 + 1) as f64;
+    let w = &cfg.reward.weights;
+    w[0] * phi + w[1] * ego.clamp(0.0, 1.0) - w[2] * dev - cfg.reward.delay * delay
 }
 
 /// The agents present in one env of `batch`: the slots (in road order) of the AVs on the road
@@ -418,11 +475,16 @@ impl AgentBuf {
         let rows = self.view.start[e]..self.view.start[e + 1];
         let ids = batch.av_ids(e);
         let exit = &batch.av_exit[batch.av_range(e)];
+        let nc = cfg.cells;
+        let (rho, vel) = (
+            &batch.rho[e * nc..(e + 1) * nc],
+            &batch.vel[e * nc..(e + 1) * nc],
+        );
+        let local = spec.reward == AgentReward::Local;
         // The AVs keep their relative order; new ones enter behind (at slot 0): walk both
         // lists in road order.
         let mut k = 0;
         for r in rows {
-            self.step.reward[r] = reward;
             self.step.truncated[r] = truncated;
             let id = self.step.rows.id[r];
             let found = (k..ids.len()).find(|&j| ids[j] == id);
@@ -434,8 +496,21 @@ impl AgentBuf {
                 None => None,
             };
             self.step.terminated[r] = present.is_none();
+            let out = &mut self.step.rows.obs[r * d..(r + 1) * d];
+            self.step.reward[r] = match (local, present) {
+                (false, _) => reward,
+                // Its window around its position, its speed over the step.
+                (true, Some(j)) => {
+                    let ego = batch.av_speeds(e)[j] / cfg.fd.v_max;
+                    local_reward(cfg, &spec, rho, vel, batch.av_ys(e)[j], ego) as f32
+                }
+                // An AV that left: the window at the exit, at the speed it last observed.
+                (true, None) => {
+                    let ego = out[d - 3] as f64;
+                    local_reward(cfg, &spec, rho, vel, cfg.length, ego) as f32
+                }
+            };
             if let Some(j) = present {
-                let out = &mut self.step.rows.obs[r * d..(r + 1) * d];
                 observe_slot(cfg, &spec, batch, e, j, out);
             }
         }

@@ -228,7 +228,12 @@ fn agents_appear_and_leave_with_stable_ids_and_the_same_seed_repeats() {
 
 #[test]
 fn vec_env_equals_env_bit_for_bit_across_auto_resets() {
-    let sc = scenario(&road(AGENT));
+    vec_env_equals_env(&scenario(&road(AGENT)));
+    vec_env_equals_env(&scenario(&road(&format!("{AGENT}\nreward = \"local\""))));
+}
+
+fn vec_env_equals_env(sc: &Scenario) {
+    let sc = sc.clone();
     let (n, seed) = (3, 11);
     let mut v = VecEnv::new(&sc, n, seed);
     assert!(v.agent_capacity() >= n * (1 + sc.max_avs()));
@@ -358,8 +363,11 @@ fn bad_agent_keys_name_the_field_and_value() {
         e.contains("`control.bins` = 0: expected an integer in [1, 10000]"),
         "{e}"
     );
-    let e = err(&road("observation = \"agent\"\nreward = \"local\""));
+    let e = err(&road(
+        "observation = \"agent\"\nreward = \"local\"\nfuel_weight = 0.1",
+    ));
     assert!(e.contains("`control.reward` = \"local\""), "{e}");
+    assert!(e.contains("fuel_weight"), "{e}");
     // Agent keys without the agent observation.
     let e = err(&road("ahead = 0.5"));
     assert!(e.contains("`control.ahead` = 0.5"), "{e}");
@@ -425,5 +433,85 @@ fn the_highway_waves_agents_builtin() {
             out.rewards().windows(2).all(|w| w[0] == w[1]),
             "global reward"
         );
+    }
+}
+
+/// The local reward recomputed from the state after a step (docs/scenarios.md, "Agents"):
+/// r = w1 min_J f + w2 ego - w3 Dev_J - w_delay Delay_J over the cells J of [y - behind,
+/// y + ahead] clipped to the open road.
+fn local_by_hand(env: &Env, y: f64, ego: f64, w: [f64; 3], tv: bool, w_delay: f64) -> f64 {
+    let sc = env.scenario();
+    let (ahead, behind, _) = sc.agent_window().unwrap();
+    let n = sc.cells() as i64;
+    let dx = sc.length() / sc.cells() as f64;
+    let j0 = (((y - behind) / dx).floor() as i64).clamp(0, n - 1);
+    let j1 = ((((y + ahead) / dx).ceil() as i64) - 1).clamp(j0, n - 1);
+    let (rho, v) = (env.density(), env.speeds());
+    let cells: Vec<(f64, f64)> = (j0..=j1)
+        .map(|j| (rho[j as usize], v[j as usize]))
+        .collect();
+    let phi = cells
+        .iter()
+        .map(|(r, v)| r * v)
+        .fold(f64::INFINITY, f64::min);
+    let dev = if tv {
+        cells
+            .windows(2)
+            .map(|p| (p[1].1 - p[0].1).abs())
+            .sum::<f64>()
+    } else {
+        let m: f64 = cells.iter().map(|(r, _)| r).sum();
+        let mean = cells.iter().map(|(r, v)| r * v).sum::<f64>() / m;
+        (cells.iter().map(|(r, v)| r * v * v).sum::<f64>() / m - mean * mean)
+            .max(0.0)
+            .sqrt()
+    };
+    let delay = cells.iter().map(|(r, v)| r * (1.0 - v)).sum::<f64>() / cells.len() as f64;
+    w[0] * phi + w[1] * ego - w[2] * dev - w_delay * delay
+}
+
+#[test]
+fn local_rewards_are_the_road_terms_over_each_agents_window() {
+    for (extra, tv, w_delay) in [
+        ("", false, 0.0),
+        ("deviation = \"tv\"\ndelay_weight = 0.5", true, 0.5),
+    ] {
+        let text = road(&format!("{AGENT}\nreward = \"local\""))
+            .replace("interval = 0.1\n", &format!("interval = 0.1\n{extra}\n"));
+        let sc = scenario(&text);
+        assert_eq!(sc.agent_reward(), sim::AgentReward::Local);
+        let w = sc.reward_weights();
+        let (lo, hi) = sc.reward_range();
+        let mut env = Env::new(&sc);
+        let mut checked = 0;
+        for k in 0..10 {
+            let acts: Vec<f32> = env.agents().ids().iter().map(|&i| action(i, k)).collect();
+            let out = env.step_agents(&acts).unwrap().clone();
+            let mut distinct = std::collections::BTreeSet::new();
+            for r in 0..out.len() {
+                let rw = out.rewards()[r];
+                assert!(
+                    (lo..=hi).contains(&(rw as f64)),
+                    "{rw} outside [{lo}, {hi}]"
+                );
+                distinct.insert(rw.to_bits());
+                if out.terminated()[r] {
+                    continue;
+                }
+                let id = out.ids()[r];
+                let i = env.av_ids().iter().position(|&x| x == id).unwrap();
+                let (y, ego) = (env.av_positions()[i], env.av_speeds()[i]);
+                let want = local_by_hand(&env, y, ego.clamp(0.0, 1.0), w, tv, w_delay);
+                assert!((rw as f64 - want).abs() < 1e-6, "{rw} vs {want}");
+                checked += 1;
+            }
+            if out.len() > 2 {
+                assert!(
+                    distinct.len() > 1,
+                    "local rewards should differ between agents"
+                );
+            }
+        }
+        assert!(checked > 10);
     }
 }

@@ -65,6 +65,8 @@ pub(crate) struct AgentSpec {
     pub behind: f64,
     /// Bins per window, >= 1.
     pub bins: usize,
+    /// Each agent's reward (`[control] reward`).
+    pub reward: super::reward::AgentReward,
 }
 
 impl AgentSpec {

@@ -55,7 +55,8 @@ pub enum AgentReward {
     /// Every agent gets the road's step reward ([`super::StepMetrics::reward`]).
     #[default]
     Global,
-    /// The same terms over a window around the AV (not implemented yet: refused by validation).
+    /// The same terms over the cells of the AV's window [y - behind, y + ahead], with its own
+    /// speed as V_ego (`crate::agents::local_reward`; no fuel term).
     Local,
 }
 

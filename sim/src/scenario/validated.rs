@@ -173,7 +173,7 @@ impl Scenario {
 
     /// `[control] reward`: each agent's reward (global: the road's step reward).
     pub fn agent_reward(&self) -> crate::AgentReward {
-        crate::AgentReward::Global
+        self.cfg.agents.map_or_else(Default::default, |a| a.reward)
     }
 
     /// Free-flow speed V_max in the scenario's units.

@@ -64,16 +64,18 @@ pub(super) fn agents(
         Some(b) if (1..=10_000).contains(&b) => b as usize,
         Some(b) => return Err(c.err("control.bins", b, "an integer in [1, 10000]")),
     };
-    if ctl.reward == Some(AgentReward::Local) {
+    let reward = ctl.reward.unwrap_or_default();
+    if reward == AgentReward::Local && ctl.fuel_weight.is_some_and(|w| w != 0.0) {
         return Err(c.err(
             "control.reward",
             "\"local\"",
-            "\"global\" (local per-agent rewards are not implemented yet)",
+            "\"global\" with control.fuel_weight != 0 (the local reward has no fuel term yet)",
         ));
     }
     Ok(Some(AgentSpec {
         ahead,
         behind,
         bins,
+        reward,
     }))
 }
