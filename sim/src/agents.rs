@@ -16,6 +16,10 @@
 //! own speed / V_max, gap to the next AV ahead / ahead (clamped to [0, 1]; 1 when there is
 //! none), position / L (wrapped on a ring)].
 //!
+//! # Rewards
+//! `[control] reward = "global"`: every row of an env gets the env's step reward;
+//! `"local"`: [`local_reward`], the same terms over the AV's window (docs/scenarios.md).
+//!
 //! # Which AVs are agents
 //! The AVs present on the road, in road order: a fixed AV that passed the exit of an open road
 //! stays in its slot (`crate::arrivals`, "Leaving") but is no longer an agent.
@@ -296,7 +300,8 @@ impl AgentStep {
     pub fn ids(&self) -> &[u64] {
         &self.rows.id[..self.rows.n]
     }
-    /// `[len]` each row's reward (`[control] reward = "global"`: the road's step reward).
+    /// `[len]` each row's reward (`[control] reward`: "global", the road's step reward;
+    /// "local", the same terms over the AV's window).
     pub fn rewards(&self) -> &[f32] {
         &self.reward[..self.rows.n]
     }
