@@ -515,3 +515,29 @@ fn local_rewards_are_the_road_terms_over_each_agents_window() {
         assert!(checked > 10);
     }
 }
+
+/// On a ring the fixed AVs are agents for the whole episode: the same rows every step, none
+/// terminated, every row truncated on the last step; `reset_with_seed` restarts the view.
+#[test]
+fn ring_agents_never_leave() {
+    let mut env = by_hand(
+        "ring",
+        &[0.125, 0.25, 0.75],
+        "ahead = 0.5\nbehind = 0.25\nbins = 2",
+    );
+    let sc = env.scenario().clone();
+    let steps = sc.episode_steps() as usize;
+    for k in 0..steps {
+        assert_eq!(env.agents().ids(), &[0, 1, 2]);
+        let out = env.step_agents(&[0.2, 0.5, 1.0]).unwrap();
+        assert_eq!(out.terminated(), &[false; 3]);
+        assert_eq!(out.truncated(), &[k + 1 == steps; 3]);
+        assert!(in_range(out.final_obs()));
+    }
+    let mut v = VecEnv::new(&sc, 2, 5);
+    let first: Vec<f32> = v.agents().obs().to_vec();
+    v.step_agents(&[0.0; 6]).unwrap();
+    assert_eq!(v.agents().envs(), &[0, 0, 0, 1, 1, 1]);
+    v.reset_with_seed(5);
+    assert_eq!(v.agents().obs(), &first[..]);
+}
