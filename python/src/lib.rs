@@ -3,6 +3,8 @@
 //! The Python layer (`python/wavebreak/*.py`) wraps these classes into Gymnasium environments;
 //! everything numerical happens here, in the same `sim` and `learner` code the CLI runs:
 //! - [`env::EnvCore`]: one `sim::Env` with the episode history `render()` draws;
+//! - [`agents::ParallelEnvCore`]: one `sim::Env` whose AVs are agents (appearing and leaving),
+//!   for the PettingZoo `ParallelEnv`;
 //! - [`vec_env::VecEnvCore`]: one `sim::VecEnv`, stepped by one call for all environments with
 //!   the GIL released; its observations, rewards and flags are NumPy views of the VecEnv's own
 //!   buffers (no copy per step);
@@ -16,6 +18,7 @@
 //! problems raise `CheckpointError`. A Rust panic becomes PyO3's `PanicException` (PyO3 catches
 //! unwinding panics at every entry point), never an abort.
 
+mod agents;
 mod env;
 mod flat;
 mod policy;
@@ -79,6 +82,7 @@ fn _wavebreak(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
     m.add("CheckpointError", py.get_type::<CheckpointError>())?;
     m.add("ResetNeeded", py.get_type::<ResetNeeded>())?;
+    m.add_class::<agents::ParallelEnvCore>()?;
     m.add_class::<env::EnvCore>()?;
     m.add_class::<vec_env::VecEnvCore>()?;
     m.add_class::<policy::PolicyCore>()?;

@@ -1,4 +1,4 @@
-"""wavebreak: the LWR traffic PDE with autonomous vehicles (AVs) as moving bottlenecks, as
+"""wavebreak: the traffic PDEs (ARZ and LWR) with autonomous vehicles (AVs) as moving bottlenecks, as
 Gymnasium environments, and the policies ``learner train`` trains, from Python.
 
 The simulator is the compiled Rust core of the wavebreak workspace (``sim``), not a Python
@@ -8,6 +8,8 @@ re-implementation: the same scenario, seed and actions give the same trajectory 
 - :func:`make` -> :class:`WavebreakEnv` (a ``gymnasium.Env``): one road.
 - :func:`make_vec` -> :class:`WavebreakVecEnv` (a ``gymnasium.vector.VectorEnv``): many roads
   stepped by one Rust call with the GIL released.
+- :func:`make_parallel` -> :class:`WavebreakParallelEnv` (a PettingZoo ``ParallelEnv``): every AV
+  of a road is an agent; AVs that arrive with the traffic appear, and leave at the exit.
 - :class:`Policy`: a trained policy loaded from a checkpoint or run directory.
 - :func:`builtin_scenarios`: the built-in scenario names (data-driven ``ngsim-*`` included).
 - :func:`instruction_sets`: the instruction set the PDE loops run with (AVX-512, AVX2 or
@@ -30,10 +32,13 @@ from ._wavebreak import (
     summary_names,
 )
 from .env import WavebreakEnv, make
+from .parallel import WavebreakParallelEnv, make_parallel
 from .policy import Policy
 from .vector import WavebreakVecEnv, make_vec
 
 __all__ = [
+    "WavebreakParallelEnv",
+    "make_parallel",
     "CheckpointError",
     "Policy",
     "ResetNeeded",
