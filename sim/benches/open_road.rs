@@ -9,7 +9,9 @@
 //! (warm-ups included) and the cost per cell update against the variant without AVs: the AV
 //! bookkeeping (arrivals, cut cells, exits, labels) is the difference. Beside it `ring-stopgo`
 //! (200 cells, one AV), whose cost per cell update is the reference of docs/benchmarks.md, and
-//! the 0% road with ring-stopgo's 4 noise modes (the built-in has 64).
+//! the 0% road with ring-stopgo's 4 noise modes (the built-in has 64), and
+//! `highway-waves-agents` stepped as agents (`VecEnv::step_agents`: every AV observes its own
+//! window and takes its own action), whose AV-steps/s are agent-steps/s.
 //!
 //! One call is a whole episode of every env (with its auto-reset and warm-up), so a best round
 //! cannot leave the warm-ups out. A bench binary (harness = false): it measures and prints, it
@@ -48,15 +50,19 @@ struct Variant {
     scenario: Scenario,
     env: VecEnv,
     av_steps: u64,
+    /// Step every AV as an agent (`step_agents`, the per-AV observation) instead of `step`.
+    agents: bool,
 }
 
 fn variant(label: &str, scenario: Scenario, n_envs: usize) -> Variant {
     let env = VecEnv::new(&scenario, n_envs, 7);
+    let agents = scenario.agent_obs_dim() > 0;
     Variant {
         label: label.to_string(),
         scenario,
         env,
         av_steps: 0,
+        agents,
     }
 }
 
@@ -65,7 +71,14 @@ fn episode(v: &mut Variant) {
     let steps = v.scenario.episode_steps();
     let actions = vec![0.9f32; v.env.n_envs() * v.scenario.act_dim()];
     let mut av_steps = 0u64;
+    let per_agent = vec![0.9f32; v.env.agent_capacity()];
     for _ in 0..steps {
+        if v.agents {
+            let n = v.env.agents().len();
+            av_steps += n as u64;
+            black_box(v.env.step_agents(&per_agent[..n]).expect("valid actions"));
+            continue;
+        }
         for e in 0..v.env.n_envs() {
             av_steps += v.env.av_ids(e).len() as u64;
         }
@@ -104,6 +117,11 @@ fn main() {
     )
     .expect("a valid variant");
     variants.push(variant("highway-waves, 0% AVs, 4 noise modes", few_modes, n_envs));
+    variants.push(variant(
+        "highway-waves-agents (5%, every AV an agent: step_agents)",
+        Scenario::load("highway-waves-agents").expect("built-in"),
+        n_envs,
+    ));
     let ring = Scenario::load("ring-stopgo").expect("built-in");
     variants.push(variant("ring-stopgo, 1 AV", ring, 16));
     let secs = {
