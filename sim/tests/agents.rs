@@ -541,3 +541,62 @@ fn ring_agents_never_leave() {
     v.reset_with_seed(5);
     assert_eq!(v.agents().obs(), &first[..]);
 }
+
+/// KNOWN BUG (issue 24 note, 2026-12-23), ignored so that it documents rather than fails the
+/// suite: many AVs on a short road with uniformly random commands in [0, 1] (what an untrained
+/// policy or PettingZoo's `parallel_api_test` sends) blow the state up. On this road (L = 2, 80
+/// cells, 20% of the admitted vehicles AVs with alpha 0.6, up to 28 AVs at once) some episodes
+/// reach rewards of -1e34 within 7 time units and then panic in the vehicle lattice (an
+/// overflow of a non-finite label; run as a test it is killed for memory, the lattice sizing a
+/// buffer from a non-finite count). `cargo test -p sim --test agents -- --ignored` shows it.
+#[test]
+#[ignore = "known bug: the AV cut cells blow up with many slow AVs close together"]
+fn random_commands_on_a_crowded_road_keep_the_state_finite() {
+    let text = r#"
+name = "agents-small"
+[road]
+length = 2.0
+cells = 80
+boundary = "open"
+[model]
+kind = "arz"
+exit = "free"
+[initial]
+segments = [ { from = 0.0, to = 2.0, rho = 0.3 } ]
+[time]
+horizon = 8.0
+cfl = 0.9
+[control]
+interval = 0.5
+observation = "agent"
+ahead = 0.5
+behind = 0.25
+bins = 4
+[inflow]
+points = [ { t = 0.0, flux = 0.25 } ]
+av_share = 0.2
+max_avs = 40
+"#;
+    let sc = scenario(text);
+    let mut env = Env::new(&sc);
+    let mut z = 1u64;
+    for seed in 0..20 {
+        env.reset(seed);
+        for _ in 0..sc.episode_steps() {
+            let n = env.agents().len();
+            let actions: Vec<f32> = (0..n)
+                .map(|_| {
+                    z = sim::splitmix64(z);
+                    (z >> 40) as f32 / (1u64 << 24) as f32
+                })
+                .collect();
+            let out = env.step_agents(&actions).expect("valid actions");
+            assert!(
+                out.rewards().iter().all(|r| r.is_finite() && r.abs() < 1e3),
+                "seed {seed}: rewards {:?}",
+                out.rewards()
+            );
+            assert!(env.density().iter().all(|r| r.is_finite()), "seed {seed}: a non-finite density");
+        }
+    }
+}
