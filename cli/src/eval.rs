@@ -143,7 +143,6 @@ struct EvalManifest<'a> {
     reward_source: String,
 }
 
-
 /// Runs `learner eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {

@@ -13,8 +13,8 @@ use ngsim::{GreenshieldsFit, Site, SiteSpec};
 use plotters::prelude::*;
 
 use crate::UsageError;
-use run::scenario::{BINNED_FIT_MIN_COUNT, BINNED_FIT_WIDTH};
 use run::plot::{self, PlotError};
+use run::scenario::{BINNED_FIT_MIN_COUNT, BINNED_FIT_WIDTH};
 
 /// Flags of `learner fit-fd`.
 #[derive(clap::Args, Debug, Clone)]

@@ -25,8 +25,8 @@ use serde::Serialize;
 use sim::Simulation;
 
 use crate::UsageError;
-use run::scenario::{self, DataScenarioFile, Resolved};
 use run::plot::{self, TimeSpace};
+use run::scenario::{self, DataScenarioFile, Resolved};
 
 /// Flags of `learner replay`.
 #[derive(clap::Args, Debug, Clone)]

@@ -26,7 +26,6 @@
 
 use std::path::{Path, PathBuf};
 
-
 use crate::UsageError;
 use run::progress::Progress;
 
@@ -210,4 +209,3 @@ fn parse_baseline(p: &str) -> Result<run::eval::baselines::Baseline, UsageError>
         }
     }
 }
-

@@ -486,7 +486,14 @@ fn vehicles_csv_has_every_vehicle_and_the_av_is_vehicle_0() {
 fn arriving_avs_have_stable_ids_and_their_entries_and_exits_in_av_tracks_csv() {
     let dir = tempfile::tempdir().unwrap();
     let o = learner()
-        .args(["simulate", "--scenario", "highway-waves", "--seed", "3", "--out"])
+        .args([
+            "simulate",
+            "--scenario",
+            "highway-waves",
+            "--seed",
+            "3",
+            "--out",
+        ])
         .arg(dir.path())
         .output()
         .expect("the learner binary runs");
@@ -506,11 +513,23 @@ fn arriving_avs_have_stable_ids_and_their_entries_and_exits_in_av_tracks_csv() {
         })
         .collect();
     assert!(tracks.len() > 5, "AVs arrived: {text}");
-    assert!(tracks.iter().any(|t| t.1 < 0.0), "some entered in the warm-up");
-    assert!(tracks.iter().any(|t| t.1 > 0.0), "some entered in the episode");
-    assert!(tracks.iter().any(|t| t.2.is_some()), "some left at the exit");
+    assert!(
+        tracks.iter().any(|t| t.1 < 0.0),
+        "some entered in the warm-up"
+    );
+    assert!(
+        tracks.iter().any(|t| t.1 > 0.0),
+        "some entered in the episode"
+    );
+    assert!(
+        tracks.iter().any(|t| t.2.is_some()),
+        "some left at the exit"
+    );
     for w in tracks.windows(2) {
-        assert!(w[0].0 < w[1].0 && w[0].1 <= w[1].1, "ids in entry order: {w:?}");
+        assert!(
+            w[0].0 < w[1].0 && w[0].1 <= w[1].1,
+            "ids in entry order: {w:?}"
+        );
     }
     let av = std::fs::read_to_string(dir.path().join("av.csv")).unwrap();
     let mut rows = av.lines();
@@ -519,8 +538,14 @@ fn arriving_avs_have_stable_ids_and_their_entries_and_exits_in_av_tracks_csv() {
     for l in rows {
         let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
         let (t, x, id) = (f[0], f[2], f[4] as u64);
-        let tr = tracks.iter().find(|tr| tr.0 == id).expect("every sampled AV has a track");
-        assert!(t >= tr.1 - 1e-9 && tr.2.is_none_or(|e| t <= e + 1e-9), "{l}: {tr:?}");
+        let tr = tracks
+            .iter()
+            .find(|tr| tr.0 == id)
+            .expect("every sampled AV has a track");
+        assert!(
+            t >= tr.1 - 1e-9 && tr.2.is_none_or(|e| t <= e + 1e-9),
+            "{l}: {tr:?}"
+        );
         assert!((0.0..=20.0).contains(&x), "{l}");
         if let Some(&(t0, x0)) = last.get(&id) {
             assert!(t > t0 && x >= x0 - 1e-12, "AV {id} moves downstream: {l}");

@@ -8,11 +8,11 @@
 use std::path::Path;
 
 use learner::{ActBatch, ActMode};
-use run::eval::{Select, load_policy};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use run::eval::{Select, load_policy};
 
 use crate::CheckpointError;
 

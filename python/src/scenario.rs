@@ -104,11 +104,7 @@ pub fn builtin_scenarios() -> Vec<String> {
     Scenario::builtin_names()
         .iter()
         .copied()
-        .chain(
-            run::scenario::BUILTINS
-                .iter()
-                .map(|(n, _)| *n),
-        )
+        .chain(run::scenario::BUILTINS.iter().map(|(n, _)| *n))
         .map(str::to_string)
         .collect()
 }

@@ -164,7 +164,10 @@ pub fn prepare(
     } else {
         set_aside_previous_run(run_dir)?;
     }
-    write_atomic(&run_dir.join("config.toml"), cfg.to_toml_string().as_bytes())?;
+    write_atomic(
+        &run_dir.join("config.toml"),
+        cfg.to_toml_string().as_bytes(),
+    )?;
     Ok(CheckpointStore::new(
         run_dir.join("checkpoints"),
         cfg.train.keep_checkpoints,

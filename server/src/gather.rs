@@ -25,9 +25,9 @@ use learner::{Batch, BatchRecord, BatchSource, Gathered, Policy, PolicyWeights, 
 use prost::bytes::Bytes;
 use tokio::sync::{mpsc, watch};
 
-use run::config::Mode;
 use crate::state::{Accepted, Published, Shared};
 use crate::validate::RejectReason;
+use run::config::Mode;
 
 /// The distributed batch source: accepted batches in, published versions out.
 pub struct RemoteSource {

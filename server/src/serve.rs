@@ -20,9 +20,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use learner::{CheckpointStore, FailedUpdate, Limits, PolicyWeights, TrainError, Trainer};
+use prost::bytes::Bytes;
 use run::config::RunConfig;
 use run::observer::{RunObserver, ServiceView};
-use prost::bytes::Bytes;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
 use tonic::transport::server::TcpIncoming;
@@ -157,7 +157,14 @@ pub async fn serve(
     .map_err(|_| ServeError::UpdatePanicked)??;
     let (stop_tx, stop_rx) = watch::channel(false);
     let (batch_tx, batch_rx) = mpsc::channel::<Accepted>(64);
-    let shared = shared_state(&trainer, &config, credentials.clone(), client_certs, batch_tx, stop_rx.clone())?;
+    let shared = shared_state(
+        &trainer,
+        &config,
+        credentials.clone(),
+        client_certs,
+        batch_tx,
+        stop_rx.clone(),
+    )?;
     if let Credentials::File(file) = &credentials {
         tokio::spawn(watch_tokens_file(
             file.clone(),
@@ -165,7 +172,15 @@ pub async fn serve(
             stop_rx.clone(),
         ));
     }
-    let (health_reporter, server) = start_grpc(listener, &config, &shared, credentials, client_certs, stop_rx.clone()).await?;
+    let (health_reporter, server) = start_grpc(
+        listener,
+        &config,
+        &shared,
+        credentials,
+        client_certs,
+        stop_rx.clone(),
+    )
+    .await?;
 
     // Keeps the status fresh between updates (worker last-seen, rejects).
     let status = observer.status();

@@ -35,9 +35,9 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::{BoundName, Credentials};
-use run::config::Mode;
 use crate::state::{Accepted, Published, Shared};
 use crate::validate::{Expectation, Reject, RejectReason, check_batch};
+use run::config::Mode;
 
 /// The tonic service.
 #[derive(Clone)]

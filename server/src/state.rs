@@ -20,9 +20,9 @@ use prost::bytes::Bytes;
 use tokio::sync::{mpsc, watch};
 
 use crate::auth::Credentials;
-use run::config::DistributedConfig;
 use crate::registry::Registry;
 use crate::status::Counters;
+use run::config::DistributedConfig;
 
 /// A policy version as published by the trainer (watched by every session).
 #[derive(Clone, Debug)]

@@ -149,7 +149,12 @@ async fn distributed(cfg: &TrainConfig, n_workers: usize) -> (learner::PolicyWei
     let dir = tempfile::tempdir().unwrap();
     let ran = distributed_in(dir.path(), cfg, n_workers, false).await;
     let status = ran.status.unwrap();
-    assert_eq!(status.rejects.values().sum::<u64>(), 0, "{:?}", status.rejects);
+    assert_eq!(
+        status.rejects.values().sum::<u64>(),
+        0,
+        "{:?}",
+        status.rejects
+    );
     // Every update used the run's batch (updates.jsonl, the loop's own report).
     let lines = std::fs::read_to_string(dir.path().join("updates.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 4, "{lines}");
@@ -249,7 +254,11 @@ async fn both_paths_keep_a_run_identically() {
         let (dir, cfg) = (local_dir.path().to_path_buf(), cfg.clone());
         tokio::task::spawn_blocking(move || local_in(&dir, &cfg, resume).0)
     };
-    for (step, resume) in [("first run", false), ("fresh start", false), ("resume", true)] {
+    for (step, resume) in [
+        ("first run", false),
+        ("fresh start", false),
+        ("resume", true),
+    ] {
         let remote = distributed_in(remote_dir.path(), &cfg, 2, resume).await;
         let here = local(resume).await.unwrap();
         let (r, l) = (layout(remote_dir.path()), layout(local_dir.path()));

@@ -116,7 +116,11 @@ fn main() {
         "highway-waves, 4 noise modes",
     )
     .expect("a valid variant");
-    variants.push(variant("highway-waves, 0% AVs, 4 noise modes", few_modes, n_envs));
+    variants.push(variant(
+        "highway-waves, 0% AVs, 4 noise modes",
+        few_modes,
+        n_envs,
+    ));
     variants.push(variant(
         "highway-waves-agents (5%, every AV an agent: step_agents)",
         Scenario::load("highway-waves-agents").expect("built-in"),
@@ -142,10 +146,8 @@ fn main() {
         let steps = sc.episode_steps() as f64;
         let env_steps = n * steps / s;
         let av_steps = v.av_steps as f64 / s;
-        let cell_updates = n
-            * (steps * sc.substeps() as f64 + sc.warmup_steps() as f64)
-            * sc.cells() as f64
-            / s;
+        let cell_updates =
+            n * (steps * sc.substeps() as f64 + sc.warmup_steps() as f64) * sc.cells() as f64 / s;
         let ns = 1e9 / cell_updates;
         let against = match (sc.cells(), base_ns) {
             (2000, None) => {

@@ -596,7 +596,10 @@ max_avs = 40
                 "seed {seed}: rewards {:?}",
                 out.rewards()
             );
-            assert!(env.density().iter().all(|r| r.is_finite()), "seed {seed}: a non-finite density");
+            assert!(
+                env.density().iter().all(|r| r.is_finite()),
+                "seed {seed}: a non-finite density"
+            );
         }
     }
 }

@@ -21,7 +21,12 @@ pub(super) fn draw(
 ) -> anyhow::Result<Vec<String>> {
     diagrams(plan, results, first_seed, out)?;
     let figures = out.join("figures");
-    learning_curves(&figures.join("learning_curves.png"), &plan.specs, results, true)?;
+    learning_curves(
+        &figures.join("learning_curves.png"),
+        &plan.specs,
+        results,
+        true,
+    )?;
     if plan.specs.iter().any(|s| s.table_row.is_none()) {
         learning_curves(
             &figures.join("learning_curves_other.png"),
@@ -35,12 +40,7 @@ pub(super) fn draw(
 
 /// The time-space diagrams: the benchmark's baselines, Table 1's policies (training seed 1),
 /// and every other scenario without control and under its policy.
-fn diagrams(
-    plan: &Plan,
-    results: &[RunResult],
-    first_seed: u64,
-    out: &Path,
-) -> anyhow::Result<()> {
+fn diagrams(plan: &Plan, results: &[RunResult], first_seed: u64, out: &Path) -> anyhow::Result<()> {
     let benchmark = &plan.benchmark;
     let nc = Baseline::NoControl;
     diagram(
@@ -324,4 +324,3 @@ fn stochastic_vs_deterministic(
         det.summary.episode_return
     ))
 }
-

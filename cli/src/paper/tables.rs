@@ -163,7 +163,8 @@ fn other_scenarios(
         .filter(|(s, _)| s.table_row.is_none())
     {
         let sc = &spec.scenario;
-        let mut rows = eval::evaluate_baselines_with_progress(sc, &plan.baselines, seeds, progress)?;
+        let mut rows =
+            eval::evaluate_baselines_with_progress(sc, &plan.baselines, seeds, progress)?;
         let policy = Policy::from_weights(&res.weights)?;
         let desc = format!(
             "PPO, weights {}, training seed {}",
@@ -220,7 +221,10 @@ fn evaluations_csv(rows: &[(String, Option<u64>, ControllerEval)]) -> String {
 /// One other scenario's table: every controller, its change against no control.
 fn other_scenario_md(sc: &Scenario, rows: &[ControllerEval]) -> String {
     let mut s = format!("### {}\n\nReturns under {}.\n\n", sc.name(), sc.reward());
-    let metrics = report::TABLE_COLUMNS.iter().copied().chain([Metric::Return]);
+    let metrics = report::TABLE_COLUMNS
+        .iter()
+        .copied()
+        .chain([Metric::Return]);
     s.push_str("| controller |");
     for m in metrics.clone() {
         let _ = write!(s, " {} |", m.label());
@@ -250,4 +254,3 @@ fn other_scenario_md(sc: &Scenario, rows: &[ControllerEval]) -> String {
     s.push_str("\nIn parentheses: change against no control.\n\n");
     s
 }
-

@@ -182,4 +182,3 @@ fn read_curve(path: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
         })
         .collect())
 }
-

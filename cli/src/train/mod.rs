@@ -147,7 +147,6 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     Ok(cfg)
 }
 
-
 fn parse_mode(s: &str) -> Result<Mode, String> {
     s.parse()
 }
@@ -260,7 +259,13 @@ fn train_in_process(
         ..
     } = opened;
     let feed = observer.feed();
-    let trained = run::local::train(cfg, scenario.clone(), checkpoints, args.resume, &mut observer);
+    let trained = run::local::train(
+        cfg,
+        scenario.clone(),
+        checkpoints,
+        args.resume,
+        &mut observer,
+    );
     {
         let mut feed = feed.lock().unwrap_or_else(|p| p.into_inner());
         feed.local_finished();
@@ -278,7 +283,14 @@ fn train_in_process(
         if args.no_eval || !outcome.finished {
             return Ok(());
         }
-        final_evaluation(&feed, scenario, cfg, args, &outcome.weights, outcome.env_steps)
+        final_evaluation(
+            &feed,
+            scenario,
+            cfg,
+            args,
+            &outcome.weights,
+            outcome.env_steps,
+        )
     });
     let _ = stop_tx.send(true);
     if let Some(task) = dashboard_task {
@@ -409,7 +421,6 @@ fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| usage(format!("{}: {e}", path.display())))
 }
 
-
 /// The service's TLS identity from the flags, if any.
 fn tls_identity(args: &TrainArgs) -> anyhow::Result<Option<TlsIdentity>> {
     Ok(match (&args.tls_cert, &args.tls_key) {
@@ -477,7 +488,8 @@ async fn train_distributed(
     println!("listening on {bound}");
     tracing::info!(%bound, "listening");
     let _ = std::io::stdout().flush();
-    let (stop_workers, workers) = spawn_local_workers(&cfg, args, bound, tls.as_ref(), token.clone())?;
+    let (stop_workers, workers) =
+        spawn_local_workers(&cfg, args, bound, tls.as_ref(), token.clone())?;
     let config = ServeConfig {
         scenario: scenario.clone(),
         run: cfg.clone(),
@@ -599,5 +611,12 @@ fn finish(
     if !outcome.finished || args.no_eval {
         return Ok(());
     }
-    final_evaluation(feed, scenario, cfg, args, &outcome.weights, outcome.env_steps)
+    final_evaluation(
+        feed,
+        scenario,
+        cfg,
+        args,
+        &outcome.weights,
+        outcome.env_steps,
+    )
 }

@@ -420,7 +420,10 @@ pub fn resolve_reward(
 
 /// The scenario to evaluate on: `--scenario`, else the checkpoint's training scenario, else the
 /// default benchmark.
-pub fn resolve_scenario(requested: Option<&str>, loaded: &LoadedPolicy) -> anyhow::Result<Scenario> {
+pub fn resolve_scenario(
+    requested: Option<&str>,
+    loaded: &LoadedPolicy,
+) -> anyhow::Result<Scenario> {
     if let Some(s) = requested {
         return Ok(crate::scenario::load(s)?);
     }
@@ -435,7 +438,6 @@ pub fn resolve_scenario(requested: Option<&str>, loaded: &LoadedPolicy) -> anyho
         None => Ok(Scenario::default()),
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -463,4 +465,3 @@ mod tests {
         assert!(HELD_OUT_SEED_BASE > train_eval + 1_000_000);
     }
 }
-
