@@ -84,8 +84,9 @@ impl BaselineArgs {
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
     /// A checkpoint directory (`ckpt-*`), a checkpoint store, or a training run directory.
-    #[arg(long)]
-    pub checkpoint: PathBuf,
+    /// Without it only the baselines are evaluated, on `--scenario` (required then).
+    #[arg(long, required_unless_present = "scenario")]
+    pub checkpoint: Option<PathBuf>,
     /// Which checkpoint of a store to evaluate.
     #[arg(long, value_parser = parse_select, default_value = "latest", value_name = "latest|best")]
     pub select: Select,
@@ -130,9 +131,10 @@ fn parse_deviation(s: &str) -> Result<sim::Deviation, String> {
 /// What `eval.json` records.
 #[derive(serde::Serialize)]
 struct EvalManifest<'a> {
-    checkpoint: String,
-    policy_version: u64,
-    env_steps: u64,
+    /// None: baselines only.
+    checkpoint: Option<String>,
+    policy_version: Option<u64>,
+    env_steps: Option<u64>,
     scenario: &'a str,
     mode: &'a str,
     seeds: &'a [u64],
@@ -154,17 +156,33 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if let Some(s) = &args.scenario {
         run::scenario::load(s)?;
     }
-    let loaded =
-        load_policy(&args.checkpoint, args.select).map_err(|e| UsageError(e.to_string()))?;
-    let scenario = resolve_scenario(args.scenario.as_deref(), &loaded)?;
-    check_compatible(&loaded.policy, &scenario, &loaded.checkpoint)
-        .map_err(|e| UsageError(e.to_string()))?;
-    let (scenario, reward_source) = resolve_reward(
-        scenario,
-        &loaded,
-        args.reward_weights.as_deref(),
-        args.deviation,
-    )?;
+    let loaded = match &args.checkpoint {
+        Some(c) => Some(load_policy(c, args.select).map_err(|e| UsageError(e.to_string()))?),
+        None => None,
+    };
+    let (scenario, reward_source) = match &loaded {
+        Some(loaded) => {
+            let scenario = resolve_scenario(args.scenario.as_deref(), loaded)?;
+            check_compatible(&loaded.policy, &scenario, &loaded.checkpoint)
+                .map_err(|e| UsageError(e.to_string()))?;
+            resolve_reward(
+                scenario,
+                loaded,
+                args.reward_weights.as_deref(),
+                args.deviation,
+            )?
+        }
+        None => {
+            // clap requires --scenario without --checkpoint.
+            let name = args.scenario.as_deref().unwrap_or_default();
+            run::eval::apply_reward_flags(
+                run::scenario::load(name)?,
+                "scenario".to_string(),
+                args.reward_weights.as_deref(),
+                args.deviation,
+            )?
+        }
+    };
     tracing::info!(reward = %scenario.reward(), source = %reward_source, "returns under this reward");
     let mode = if args.stochastic {
         ActMode::Stochastic
@@ -177,33 +195,52 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         "deterministic"
     };
     let seeds = held_out_seeds(args.seed, args.episodes);
-    tracing::info!(checkpoint = %loaded.checkpoint.display(), scenario = scenario.name(), episodes = seeds.len(), mode = mode_name, "evaluating");
+    let checkpoint = loaded.as_ref().map(|l| l.checkpoint.display().to_string());
+    tracing::info!(
+        checkpoint = checkpoint.as_deref().unwrap_or("none (baselines only)"),
+        scenario = scenario.name(),
+        episodes = seeds.len(),
+        mode = mode_name,
+        "evaluating"
+    );
 
     // Every baseline and the policy, one unit per episode.
-    let progress = Progress::new("eval", ((list.len() + 1) * seeds.len()) as u64, "episodes");
+    let controllers = list.len() + usize::from(loaded.is_some());
+    let progress = Progress::new("eval", (controllers * seeds.len()) as u64, "episodes");
     let mut rows = evaluate_baselines_with_progress(&scenario, &list, &seeds, &progress)?;
-    let mut controller = policy_controller(&loaded.policy, mode, args.seed);
-    let name = format!("ppo-{mode_name}");
-    let description = format!(
-        "policy v{} from {}",
-        loaded.weights.version,
-        loaded.checkpoint.display()
-    );
-    rows.push(evaluate_controller_with_progress(
-        &scenario,
-        &name,
-        &description,
-        Some(scenario.reward_weights()),
-        &mut controller,
-        &seeds,
-        &progress,
-    )?);
+    if let Some(loaded) = &loaded {
+        let mut controller = policy_controller(&loaded.policy, mode, args.seed);
+        let name = format!("ppo-{mode_name}");
+        let description = format!(
+            "policy v{} from {}",
+            loaded.weights.version,
+            loaded.checkpoint.display()
+        );
+        rows.push(evaluate_controller_with_progress(
+            &scenario,
+            &name,
+            &description,
+            Some(scenario.reward_weights()),
+            &mut controller,
+            &seeds,
+            &progress,
+        )?);
+    }
     progress.finish();
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output directory {}", args.out.display()))?;
+    let who = match &loaded {
+        Some(_) => format!("policy {mode_name}"),
+        None => "baselines only".to_string(),
+    };
+    let per_av = if run::eval::agent_baselines::per_av(&scenario) {
+        " (baselines on every AV, in its own frame)"
+    } else {
+        ""
+    };
     let title = format!(
-        "{}: {} episodes on held-out seeds {}..{}, policy {mode_name}; returns under {} ({reward_source})",
+        "{}: {} episodes on held-out seeds {}..{}, {who}{per_av}; returns under {} ({reward_source})",
         scenario.name(),
         seeds.len(),
         args.seed,
@@ -214,9 +251,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let md = report::metrics_md(&title, &rows);
     report::write(&args.out.join("metrics.md"), &md)?;
     let manifest = EvalManifest {
-        checkpoint: loaded.checkpoint.display().to_string(),
-        policy_version: loaded.meta.policy_version,
-        env_steps: loaded.meta.env_steps,
+        checkpoint,
+        policy_version: loaded.as_ref().map(|l| l.meta.policy_version),
+        env_steps: loaded.as_ref().map(|l| l.meta.env_steps),
         scenario: scenario.name(),
         mode: mode_name,
         seeds: &seeds,

@@ -108,6 +108,30 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
+    // A baseline on a road where AVs arrive with the traffic drives every AV present, each in
+    // its own frame (run::eval::agent_baselines).
+    let per_av = match (args.policy.as_deref(), &loaded) {
+        (Some(p), None) if run::eval::agent_baselines::per_av(&scenario) => {
+            Some(parse_baseline(p)?)
+        }
+        _ => None,
+    };
+    if let Some(b) = per_av {
+        let sc = run::eval::agent_baselines::agent_scenario(&scenario);
+        let mut driver = b
+            .agent_controller(&sc)
+            .expect("agent_scenario observes agents");
+        let name = format!("{} (every AV, in its own frame)", b.describe());
+        tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %name, "simulating");
+        let progress = Progress::new("simulate", u64::from(sc.episode_steps()), "control steps");
+        let mut counted = |agents: &sim::Agents<'_>, actions: &mut [f32]| {
+            driver(agents, actions);
+            progress.inc(1);
+        };
+        let record = sim::run_agent_episode(&sc, args.seed, &mut counted)?;
+        progress.finish();
+        return finish(args, &scenario, &record, &name);
+    }
     let (controller_name, mut driver): (String, run::eval::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
             (_, Some(l)) => {
@@ -156,7 +180,17 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     };
     let record = sim::run_episode(&scenario, args.seed, &mut counted)?;
     progress.finish();
-    run::render::write_outputs(&args.out, &scenario, &record, args.seed, &controller_name)?;
+    finish(args, &scenario, &record, &controller_name)
+}
+
+/// Writes the episode's outputs and prints its summary.
+fn finish(
+    args: &SimulateArgs,
+    scenario: &sim::Scenario,
+    record: &sim::EpisodeRecord,
+    controller_name: &str,
+) -> anyhow::Result<()> {
+    run::render::write_outputs(&args.out, scenario, record, args.seed, controller_name)?;
     let s = &record.summary;
     println!(
         "{}: avg flux {:.4}, min flux {:.4}, ego speed {:.4}, avg speed {:.4}, speed std {:.4} (cells {:.4}), speed TV {:.4}, throughput {:.4}",

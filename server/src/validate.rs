@@ -357,6 +357,7 @@ fn check_numbers(r: &Rollout) -> Result<(), Reject> {
             ep.vehicles_served,
             ep.queue,
             ep.queue_end,
+            ep.queue_growth,
             ep.fuel,
             ep.fuel_per_100km,
             ep.spatial_speed_std,

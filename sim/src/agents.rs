@@ -242,6 +242,24 @@ pub struct Agents<'a> {
 }
 
 impl<'a> Agents<'a> {
+    /// A view over rows built elsewhere (a controller's test, a recorded episode): `envs` and
+    /// `ids` of one length n, `obs` of n x `obs_dim`. Panics when the lengths disagree.
+    pub fn new(obs_dim: usize, envs: &'a [u32], ids: &'a [u64], obs: &'a [f32]) -> Agents<'a> {
+        assert!(
+            envs.len() == ids.len() && obs.len() == ids.len() * obs_dim,
+            "Agents::new: {} envs, {} ids and {} observation entries for obs_dim {obs_dim}",
+            envs.len(),
+            ids.len(),
+            obs.len()
+        );
+        Agents {
+            obs_dim,
+            env: envs,
+            id: ids,
+            obs,
+        }
+    }
+
     /// Number of agents (rows).
     pub fn len(&self) -> usize {
         self.env.len()

@@ -235,6 +235,30 @@ impl AvCells {
     }
 }
 
+/// The content `a - b` of what is left of `a` when `b` is taken from it (`b` part of `a` or a
+/// flux out of it), with the marker y / rho (ARZ's w; 0 for LWR) of `a` when almost nothing
+/// is left, and nothing when nothing is left.
+///
+/// When `b` is almost all of `a` (a region almost emptied by its outflow, `rho - dt q` and
+/// `y - dt q w`; a cell's content minus the ahead part of an AV at its upstream face) the two
+/// differences cancel and the round-off left in y is no longer small against what is left in
+/// rho: w = y / rho can then take any value (seen as w ~ 1e11 with several slow AVs in one
+/// cell, which the next Godunov fluxes turned into a blow-up, rewards of -1e34, and a
+/// non-finite vehicle count). Below 1e-9 of `a` the rest takes `a`'s marker: ARZ's w is
+/// transported (Aw & Rascle 2000), so the remnant of a region is of the region's own traffic,
+/// and y is conserved to 1e-9 of the content's y times the spread of w there.
+#[inline]
+fn difference(a: U, b: U) -> U {
+    let d = a[0] - b[0];
+    if d <= 0.0 {
+        [0.0, 0.0]
+    } else if d < 1e-9 * a[0] {
+        [d, d * (a[1] / a[0])]
+    } else {
+        [d, a[1] - b[1]]
+    }
+}
+
 /// The density state of a region of mass `m` over width `w` (vacuum when empty or of no width).
 #[inline]
 fn density(m: U, w: f64) -> U {
@@ -416,7 +440,7 @@ fn plan_cluster<R: AvRoad>(
     v.start(rho, y, avs, ws);
     v.speeds(road, avs, ws);
     let (f_left, mut f_right_used) = v.fluxes(road, rho, y, avs, dt, ws);
-    let (f_left_used, left_road) = v.motion(road, f_left, dt, ws);
+    let (f_left_used, left_road) = v.motion(road, avs, f_left, dt, ws);
     f_right_used[0] += left_road[0];
     f_right_used[1] += left_road[1];
     v.write_cells(rho, y, f_left_used, f_right_used, dt, ws);
@@ -528,16 +552,22 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
         for lc in 0..ncells {
             let cell = g.wrap(c.k0 + lc);
             let u = cell_state(rho, y, cell);
-            let mut rest = [u[0] * dx, u[1] * dx];
             let start_region = j;
+            let mut aheads = [0.0, 0.0];
             while j < k && self.local_cell(j, ws) == lc {
                 let a = avs[ws.index[self.rank(j)]].ahead;
                 ws.mass[j + 1][0] += a[0];
                 ws.mass[j + 1][1] += a[1];
-                rest[0] -= a[0];
-                rest[1] -= a[1];
+                aheads[0] += a[0];
+                aheads[1] += a[1];
                 j += 1;
             }
+            // The part of the cell behind its first AV (all of it without AVs).
+            let rest = if start_region == j {
+                [u[0] * dx, u[1] * dx]
+            } else {
+                difference([u[0] * dx, u[1] * dx], aheads)
+            };
             ws.mass[start_region][0] += rest[0];
             ws.mass[start_region][1] += rest[1];
         }
@@ -619,12 +649,28 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
                 f_right
             };
             let m = ws.mass[r];
+            if out[0] > 0.0 && dt * out[0] > m[0] {
+                // More leaves than the region held at the start (a region narrower than what
+                // crosses it in one step, between two AVs close together): the outflow is
+                // first the region's own vehicles, then some of those that entered during the
+                // step, each with its own marker y / rho (first in, first out). Taken all at the
+                // region's marker instead, what is left is a small difference of large terms
+                // whose marker can leave the data's range (w up to 2.3 > w_max = 1.5 seen).
+                let m0 = m[0].max(0.0);
+                let w_in = if inflow[0] > 0.0 {
+                    inflow[1] / inflow[0]
+                } else {
+                    out[1] / out[0]
+                };
+                let w_r = if m0 > 0.0 { m[1] / m[0] } else { w_in };
+                out[1] = (m0 * w_r + (dt * out[0] - m0) * w_in) / dt;
+            }
             let avail = [m[0] + dt * inflow[0], m[1] + dt * inflow[1]];
             let nm = if dt * out[0] >= avail[0] && out[0] > 0.0 {
                 out = [avail[0].max(0.0) / dt, avail[1] / dt];
                 [0.0, 0.0]
             } else {
-                [avail[0] - dt * out[0], avail[1] - dt * out[1]]
+                difference(avail, [dt * out[0], dt * out[1]])
             };
             // `mass` now holds the new mass (the start mass is no longer needed).
             ws.mass[r] = nm;
@@ -640,7 +686,14 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
     /// the regions' theta after the step. Returns the flux through the upstream face as used,
     /// and the extra flux out through the exit (the vehicles ahead of an AV that left the road
     /// with [`Geometry::leave_at_exit`]; 0 otherwise).
-    fn motion<R: AvRoad>(&self, road: &R, f_left: U, dt: f64, ws: &mut AvCells) -> (U, U) {
+    fn motion<R: AvRoad>(
+        &self,
+        road: &R,
+        avs: &[AvIn],
+        f_left: U,
+        dt: f64,
+        ws: &mut AvCells,
+    ) -> (U, U) {
         let k = self.k;
         // 3. AV motion, front to back: dt s, never into the AV ahead nor compressing the
         // vehicles ahead beyond jam (they need at least mass / (jam c_min) of road).
@@ -670,6 +723,25 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             }
             x1 = x1.max(x0);
             ws.xi_new[j] = x1;
+            // The flux through an AV that can be passed is bounded by the supply of the region
+            // ahead at the start of the step, not by the room that region has once the AVs have
+            // moved (a slow AV with little road left ahead of it, e.g. at an open exit, can
+            // overfill it): what exceeds the room, jam x its width, goes back behind the AV
+            // (the flux through it is cut by as much), before the AV behind moves. Nothing
+            // crosses an AV that cannot be passed (its flux is 0: the region ahead only lost
+            // vehicles and the motion above respects its room).
+            if avs[ws.index[self.rank(j)]].alpha > 0.0 {
+                let (w, _) = self.weighted(x1, limit);
+                let m = ws.mass[j + 1];
+                let room = (road.jam(density(m, 1.0), 1.0) * w).max(0.0);
+                if m[0] > room && m[0] > 0.0 {
+                    let f = ((m[0] - room) / m[0]).min(1.0);
+                    let back = [f * m[0], f * m[1]];
+                    ws.mass[j + 1] = [m[0] - back[0], m[1] - back[1]];
+                    ws.mass[j][0] += back[0];
+                    ws.mass[j][1] += back[1];
+                }
+            }
             limit = x1;
         }
         // With `leave_at_exit`, the part of each region beyond the exit after the motion has
@@ -706,8 +778,7 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
             if ws.mass[0][0] > room && f_left[0] > 0.0 {
                 let cut = ((ws.mass[0][0] - room) / dt).min(f_left[0]);
                 let fy = f_left[1] * cut / f_left[0];
-                ws.mass[0][0] -= dt * cut;
-                ws.mass[0][1] -= dt * fy;
+                ws.mass[0] = difference(ws.mass[0], [dt * cut, dt * fy]);
                 f_left_used = [f_left[0] - cut, f_left[1] - fy];
             }
         }
@@ -802,10 +873,31 @@ impl<C: Fn(usize) -> f64> ClusterView<'_, C> {
     fn write_avs(&self, avs: &[AvIn], dt: f64, ws: &mut AvCells) {
         let (c, g, k, dx, ncells, width) =
             (self.c, self.g, self.k, self.dx, self.ncells, self.width);
-        for j in 0..k {
+        // Front to back, so that an AV's new position can be kept behind the next one's: the
+        // local positions are ordered (the motion never moves an AV into the AV ahead), but
+        // y + (xi_new - xi) rounds, and two AVs at one point could swap by an ulp (the part
+        // ahead of the one behind would then be read as of no width).
+        let mut next_y: Option<f64> = None;
+        for j in (0..k).rev() {
             let i = ws.index[self.rank(j)];
-            let dy = ws.xi_new[j] - ws.xi[j];
-            let y_new = avs[i].y + dy;
+            let mut y_new = avs[i].y + (ws.xi_new[j] - ws.xi[j]);
+            if let Some(yn) = next_y {
+                // How far ahead the next AV is (on a ring the positions are unwrapped per AV:
+                // the nearer way round).
+                let gap = if g.ring {
+                    let l = g.length();
+                    let d = (yn - y_new).rem_euclid(l);
+                    if d > 0.5 * l { d - l } else { d }
+                } else {
+                    yn - y_new
+                };
+                if gap < 0.0 {
+                    y_new += gap;
+                }
+            }
+            let y_new = y_new.max(avs[i].y);
+            next_y = Some(y_new);
+            let dy = y_new - avs[i].y;
             if !g.active(y_new) {
                 ws.out[i] = AvOut {
                     y: y_new,

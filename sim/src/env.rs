@@ -485,7 +485,7 @@ impl Env {
         let s = &mut self.batch.env(cfg, 0);
         solver::reset(cfg, s, seed);
         self.vehicles.reset(cfg, &State::of(s));
-        self.acc = EpisodeAcc::default();
+        self.acc = EpisodeAcc::starting(*s.queue / (cfg.fd.rho_max * cfg.length));
         self.steps = 0;
         let b = &self.batch;
         observe(
@@ -583,6 +583,16 @@ impl Env {
     /// still present and a further step is [`ActionError::EpisodeOver`]. Errors as
     /// [`crate::VecEnv::step_agents`].
     pub fn step_agents(&mut self, actions: &[f32]) -> Result<&AgentStep, ActionError> {
+        self.step_agents_with(actions, |_, _| {})
+    }
+
+    /// [`Env::step_agents`] with a hook called after every PDE substep (used by
+    /// [`crate::run_agent_episode`]).
+    pub(crate) fn step_agents_with(
+        &mut self,
+        actions: &[f32],
+        hook: impl FnMut(&Config, &EnvMut<'_>),
+    ) -> Result<&AgentStep, ActionError> {
         let cfg = self.scenario.config();
         if self.agents.obs_dim() == 0 {
             return Err(ActionError::NotAgentMode);
@@ -597,7 +607,7 @@ impl Env {
         self.agents.apply(cfg, &mut self.batch, actions)?;
         self.agents.begin_step();
         // The agents' commands are set: no fixed-AV action overrides them.
-        let (_, reward) = self.advance(&[], |_, _| {})?;
+        let (_, reward) = self.advance(&[], hook)?;
         let cfg = self.scenario.config();
         let truncated = self.steps >= cfg.episode_steps;
         self.agents

@@ -70,7 +70,7 @@ pub use metrics::{
     AgentReward, Deviation, EpisodeSummary, FuelModel, OBS_RANGE, ObsFrame, ObsKind, Physical,
     RewardSpec, StepMetrics,
 };
-pub use record::{AvSample, AvTrack, EpisodeRecord, run_episode};
+pub use record::{AvSample, AvTrack, EpisodeRecord, run_agent_episode, run_episode};
 pub use scenario::{
     AvMode, BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
     MAX_PROFILE_BINS, ModelKind, Scenario,

@@ -1,6 +1,7 @@
 //! [`run_episode`]: one whole episode recorded for `learner simulate` (density.csv, av.csv), with
 //! every vehicle's trajectory (the labels of [`crate::vehicles`]).
 
+use crate::agents::Agents;
 use crate::env::{ActionError, Env};
 use crate::metrics::episode::EpisodeSummary;
 use crate::scenario::config::Config;
@@ -191,6 +192,50 @@ pub fn run_episode(
     seed: u64,
     controller: &mut dyn FnMut(&[f32], &mut [f32]),
 ) -> Result<EpisodeRecord, ActionError> {
+    let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
+    let mut actions = defaults.clone();
+    let mut obs = Vec::new();
+    record(scenario, seed, |env, hook| {
+        obs.clear();
+        obs.extend_from_slice(env.obs());
+        actions.copy_from_slice(&defaults);
+        controller(&obs, &mut actions);
+        env.step_with(&actions, hook).map(|_| ())
+    })
+}
+
+/// Runs one whole episode from `seed` of a scenario observed per AV (`[control] observation =
+/// "agent"`, [`Env::step_agents`]). Before each control step `controller(agents, actions)` is
+/// called with the agents present and `actions` (one per row of `agents`) pre-filled with the
+/// arriving AVs' command (`[inflow] av_speed`, else 1 = V_max); it may overwrite them. Returns
+/// the recording (as [`run_episode`]), or the first invalid action;
+/// [`ActionError::NotAgentMode`] for a scenario with the road observation.
+pub fn run_agent_episode(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut dyn FnMut(&Agents<'_>, &mut [f32]),
+) -> Result<EpisodeRecord, ActionError> {
+    if scenario.agent_obs_dim() == 0 {
+        return Err(ActionError::NotAgentMode);
+    }
+    let default = scenario.arrival_speed().unwrap_or(1.0) as f32;
+    let mut actions = Vec::with_capacity(scenario.av_capacity());
+    record(scenario, seed, |env, hook| {
+        let agents = env.agents();
+        actions.clear();
+        actions.resize(agents.len(), default);
+        controller(&agents, &mut actions);
+        env.step_agents_with(&actions, hook).map(|_| ())
+    })
+}
+
+/// The recording loop shared by [`run_episode`] and [`run_agent_episode`]: `step(env, hook)`
+/// makes one control step with `hook` called after every PDE substep.
+fn record(
+    scenario: &Scenario,
+    seed: u64,
+    mut step: impl FnMut(&mut Env, &mut dyn FnMut(&Config, &EnvMut<'_>)) -> Result<(), ActionError>,
+) -> Result<EpisodeRecord, ActionError> {
     let cfg = scenario.config();
     let mut env = Env::new(scenario);
     env.reset(seed);
@@ -222,15 +267,10 @@ pub fn run_episode(
         tracks.update(&s);
         save(cfg, 0.0, Frame::of(&s), &mut labels, &mut rec);
     }
-    let defaults: Vec<f32> = scenario.av_speeds().iter().map(|&v| v as f32).collect();
-    let mut actions = defaults.clone();
-    let mut obs = env.obs().to_vec();
     let mut next_save = cfg.save_every;
     let eps = 1e-9 * cfg.dt;
     for _ in 0..cfg.episode_steps {
-        actions.copy_from_slice(&defaults);
-        controller(&obs, &mut actions);
-        let out = env.step_with(&actions, |cfg: &Config, s: &EnvMut<'_>| {
+        let mut hook = |cfg: &Config, s: &EnvMut<'_>| {
             tracks.update(s);
             if *s.t >= next_save - eps {
                 save(cfg, *s.t, Frame::of(s), &mut labels, &mut rec);
@@ -238,8 +278,8 @@ pub fn run_episode(
                     next_save += cfg.save_every;
                 }
             }
-        })?;
-        obs.copy_from_slice(&out.obs);
+        };
+        step(&mut env, &mut hook)?;
     }
     rec.summary = env.summary();
     rec.av_tracks = tracks.0.into_values().collect();

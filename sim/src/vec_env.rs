@@ -123,7 +123,7 @@ impl VecEnv {
             s.av.ids(),
             &mut self.obs[e * self.obs_dim..(e + 1) * self.obs_dim],
         );
-        self.acc[e] = EpisodeAcc::default();
+        self.acc[e] = EpisodeAcc::starting(*s.queue / (cfg.fd.rho_max * cfg.length));
         self.steps[e] = 0;
     }
 

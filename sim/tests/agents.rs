@@ -542,15 +542,15 @@ fn ring_agents_never_leave() {
     assert_eq!(v.agents().obs(), &first[..]);
 }
 
-/// KNOWN BUG (issue 24 note, 2026-12-23), ignored so that it documents rather than fails the
-/// suite: many AVs on a short road with uniformly random commands in [0, 1] (what an untrained
-/// policy or PettingZoo's `parallel_api_test` sends) blow the state up. On this road (L = 2, 80
-/// cells, 20% of the admitted vehicles AVs with alpha 0.6, up to 28 AVs at once) some episodes
-/// reach rewards of -1e34 within 7 time units and then panic in the vehicle lattice (an
-/// overflow of a non-finite label; run as a test it is killed for memory, the lattice sizing a
-/// buffer from a non-finite count). `cargo test -p sim --test agents -- --ignored` shows it.
+/// Many AVs close together under uniformly random commands in [0, 1] (what an untrained policy
+/// or PettingZoo's `parallel_api_test` sends) keep the state in ARZ's invariant domain: an open
+/// road (L = 2, 80 cells) where 20% of the admitted vehicles are AVs (alpha 0.6, up to ~30 at
+/// once, several in one cell) and a ring of 80 cells with 12 fixed AVs. Until issue 24 this
+/// blew up (rewards -1e34, then an overflow in the vehicle lattice): the stale cut-cell
+/// relaxation list once the last AV had left, two AVs swapping by an ulp, the marker of a
+/// region emptied in one step, and the flux through an AV overfilling the region ahead
+/// (sim/src/avcell.rs, sim/src/arz/scheme/step.rs).
 #[test]
-#[ignore = "known bug: the AV cut cells blow up with many slow AVs close together"]
 fn random_commands_on_a_crowded_road_keep_the_state_finite() {
     let text = r#"
 name = "agents-small"
@@ -577,9 +577,45 @@ points = [ { t = 0.0, flux = 0.25 } ]
 av_share = 0.2
 max_avs = 40
 "#;
-    let sc = scenario(text);
-    let mut env = Env::new(&sc);
+    let mut ring = String::from(
+        r#"
+name = "agents-ring"
+[road]
+length = 2.0
+cells = 80
+boundary = "ring"
+[model]
+kind = "arz"
+[initial]
+segments = [ { from = 0.0, to = 2.0, rho = 0.4 } ]
+[time]
+horizon = 8.0
+cfl = 0.9
+[control]
+interval = 0.5
+observation = "agent"
+ahead = 0.5
+behind = 0.25
+bins = 4
+"#,
+    );
+    for i in 0..12 {
+        ring.push_str(&format!(
+            "[[av]]\nposition = {}\nalpha = 0.6\nspeed = 1.0\n",
+            0.1 + 0.15 * i as f64
+        ));
+    }
+    for text in [text, ring.as_str()] {
+        crowded(&scenario(text));
+    }
+}
+
+/// 20 episodes of `sc` with uniformly random commands: finite and bounded rewards, densities in
+/// [0, rho_max], speeds in [0, V_max].
+fn crowded(sc: &sim::Scenario) {
+    let mut env = Env::new(sc);
     let mut z = 1u64;
+    let name = sc.name();
     for seed in 0..20 {
         env.reset(seed);
         for _ in 0..sc.episode_steps() {
@@ -593,12 +629,20 @@ max_avs = 40
             let out = env.step_agents(&actions).expect("valid actions");
             assert!(
                 out.rewards().iter().all(|r| r.is_finite() && r.abs() < 1e3),
-                "seed {seed}: rewards {:?}",
+                "{name} seed {seed}: rewards {:?}",
                 out.rewards()
             );
             assert!(
-                env.density().iter().all(|r| r.is_finite()),
-                "seed {seed}: a non-finite density"
+                env.density()
+                    .iter()
+                    .all(|&r| (0.0..=1.0 + 1e-9).contains(&r)),
+                "{name} seed {seed}: a density outside [0, rho_max]"
+            );
+            assert!(
+                env.speeds()
+                    .iter()
+                    .all(|&v| (-1e-9..=1.0 + 1e-9).contains(&v)),
+                "{name} seed {seed}: a speed outside [0, V_max]"
             );
         }
     }

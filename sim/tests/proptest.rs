@@ -164,48 +164,70 @@ proptest! {
             0..60,
         ),
     ) {
-        let text = to_toml(&cfg);
-        TOTAL.fetch_add(1, Ordering::Relaxed);
-        let sc = match Scenario::from_toml_str(&text, "prop.toml") {
-            Ok(sc) => {
-                VALID.fetch_add(1, Ordering::Relaxed);
-                sc
+        check(&cfg, &actions)?;
+    }
+}
+
+/// The property: a valid file round-trips, non-finite actions are refused and change nothing,
+/// densities stay in [0, rho_max], observations in [0, 1], rewards finite.
+fn check(cfg: &RandomConfig, actions: &[f32]) -> Result<(), TestCaseError> {
+    let text = to_toml(cfg);
+    TOTAL.fetch_add(1, Ordering::Relaxed);
+    let sc = match Scenario::from_toml_str(&text, "prop.toml") {
+        Ok(sc) => {
+            VALID.fetch_add(1, Ordering::Relaxed);
+            sc
+        }
+        Err(e) => {
+            let m = e.to_string();
+            prop_assert!(m.contains("prop.toml"), "{}", m);
+            return Ok(());
+        }
+    };
+    // A valid scenario round-trips.
+    let back = Scenario::from_toml_str(&sc.to_toml_string(), "back.toml").unwrap();
+    prop_assert_eq!(back.obs_dim(), sc.obs_dim());
+    let n_envs = 2;
+    let ad = sc.act_dim();
+    let mut v = VecEnv::new(&sc, n_envs, 5);
+    let rho_max = sc.rho_max();
+    let steps = (sc.episode_steps() as usize + 2).min(40);
+    for k in 0..steps {
+        let a: Vec<f32> = (0..n_envs * ad)
+            .map(|i| {
+                actions
+                    .get((k * 3 + i) % actions.len().max(1))
+                    .copied()
+                    .unwrap_or(0.5)
+            })
+            .collect();
+        let before = v.obs().to_vec();
+        match v.step(&a) {
+            Ok(()) => prop_assert!(a.iter().all(|x| x.is_finite())),
+            Err(ActionError::NotFinite { .. }) => {
+                prop_assert!(a.iter().any(|x| !x.is_finite()));
+                prop_assert_eq!(v.obs(), &before[..]);
+                continue;
             }
-            Err(e) => {
-                let m = e.to_string();
-                prop_assert!(m.contains("prop.toml"), "{}", m);
-                return Ok(());
-            }
-        };
-        // A valid scenario round-trips.
-        let back = Scenario::from_toml_str(&sc.to_toml_string(), "back.toml").unwrap();
-        prop_assert_eq!(back.obs_dim(), sc.obs_dim());
-        let n_envs = 2;
-        let ad = sc.act_dim();
-        let mut v = VecEnv::new(&sc, n_envs, 5);
-        let rho_max = sc.rho_max();
-        let steps = (sc.episode_steps() as usize + 2).min(40);
-        for k in 0..steps {
-            let a: Vec<f32> = (0..n_envs * ad).map(|i| actions.get((k * 3 + i) % actions.len().max(1)).copied().unwrap_or(0.5)).collect();
-            let before = v.obs().to_vec();
-            match v.step(&a) {
-                Ok(()) => prop_assert!(a.iter().all(|x| x.is_finite())),
-                Err(ActionError::NotFinite { .. }) => {
-                    prop_assert!(a.iter().any(|x| !x.is_finite()));
-                    prop_assert_eq!(v.obs(), &before[..]);
-                    continue;
-                }
-                Err(e) => prop_assert!(false, "unexpected error {}", e),
-            }
-            prop_assert!(v.obs().iter().all(|x| (0.0..=1.0).contains(x)), "obs out of [0, 1]");
-            prop_assert!(v.rewards().iter().all(|r| r.is_finite()));
-            for e in 0..n_envs {
-                for &r in v.density(e) {
-                    prop_assert!(r >= -1e-9 * rho_max && r <= rho_max * (1.0 + 1e-9), "rho = {} (rho_max {})", r, rho_max);
-                }
+            Err(e) => prop_assert!(false, "unexpected error {}", e),
+        }
+        prop_assert!(
+            v.obs().iter().all(|x| (0.0..=1.0).contains(x)),
+            "obs out of [0, 1]"
+        );
+        prop_assert!(v.rewards().iter().all(|r| r.is_finite()));
+        for e in 0..n_envs {
+            for &r in v.density(e) {
+                prop_assert!(
+                    r >= -1e-9 * rho_max && r <= rho_max * (1.0 + 1e-9),
+                    "rho = {} (rho_max {})",
+                    r,
+                    rho_max
+                );
             }
         }
     }
+    Ok(())
 }
 
 #[test]
@@ -216,4 +238,30 @@ fn most_random_configs_are_valid() {
     let (v, t) = (VALID.load(Ordering::Relaxed), TOTAL.load(Ordering::Relaxed));
     eprintln!("{v} of {t} random configs valid");
     assert!(v * 4 >= t, "only {v} of {t} random configs were valid");
+}
+
+/// A case the property found (CI, 2026-12-23): an AV with alpha 0.5 at rest inside a block at
+/// 0.7 rho_max near an open exit, commanded to V_max (1e30, clamped) after seven steps at 0;
+/// a cell reached 1.0015 rho_max.
+#[test]
+fn a_fast_command_into_dense_traffic_near_the_exit_keeps_rho_below_rho_max() {
+    let cfg = RandomConfig {
+        ring: false,
+        length: 1.0,
+        cells: 119,
+        v_max: 1.0,
+        rho_max: 1.0,
+        breaks: vec![0.05, 0.3837684289521663],
+        rhos: vec![0.0, 0.0, 0.7006911907550816, 0.0, 0.0],
+        avs: vec![(0.9401922023655872, 0.5028540841740077, 0.0)],
+        horizon: 0.46385013742951925,
+        cfl: 0.852038566112901,
+        sensors: 50,
+        inflow: None,
+        zone: None,
+    };
+    let mut actions = vec![0.0f32; 17];
+    actions[7] = 1e30;
+    actions[13] = 0.81605273;
+    check(&cfg, &actions).unwrap();
 }

@@ -275,3 +275,46 @@ fn the_reward_uses_the_selected_deviation_and_the_delay_and_fuel_weights() {
         }
     }
 }
+
+/// Queue growth is (queue at the end - queue at the start) / the episode's duration: 0 with
+/// the AV at V_max below capacity, > 0 when a stopped AV holds the demand back; on a road with
+/// a warm-up that fills the queue before the episode, the start is the queue after the warm-up.
+#[test]
+fn queue_growth_is_the_queue_change_over_the_episode_duration() {
+    let sc = Scenario::load("shockwave").unwrap();
+    let duration = sc.episode_steps() as f64 * sc.control_interval();
+    for (speed, grows) in [(1.0f32, false), (0.0, true)] {
+        let rec = sim::run_episode(&sc, 3, &mut |_: &[f32], a: &mut [f32]| a.fill(speed)).unwrap();
+        let s = &rec.summary;
+        let want = (s.queue_end - rec.queue[0]) / duration;
+        assert!(
+            (s.queue_growth - want).abs() <= 1e-12 * want.abs().max(1.0),
+            "AV at {speed}: growth {} vs {want}",
+            s.queue_growth
+        );
+        assert_eq!(s.queue_growth > 1e-6, grows, "AV at {speed}: {s:?}");
+    }
+    // A warm-up that builds a queue (the jam's tail, a shock at speed about -0.28, reaches the
+    // entrance at t ~ 2.1 here, slowed by the AV): the growth counts only the episode's part, from the queue after the
+    // warm-up.
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/shockwave.toml");
+    let text = std::fs::read_to_string(file)
+        .unwrap()
+        .replace("[time]\n", "[time]\nwarmup = 2.4\n");
+    assert!(text.contains("warmup = 2.4"), "{text}");
+    let warm = Scenario::from_toml_str(&text, "warm.toml").unwrap();
+    let rec = sim::run_episode(&warm, 3, &mut |_: &[f32], a: &mut [f32]| a.fill(1.0)).unwrap();
+    let s = &rec.summary;
+    assert!(
+        rec.queue[0] > 1e-3,
+        "the warm-up built a queue: {:?} {s:?}",
+        rec.queue
+    );
+    let want = (s.queue_end - rec.queue[0]) / duration;
+    assert!(
+        (s.queue_growth - want).abs() <= 1e-12 * want.abs().max(1.0),
+        "{} vs {want}",
+        s.queue_growth
+    );
+    assert!(s.queue_growth * duration < s.queue_end - 1e-3, "{s:?}");
+}

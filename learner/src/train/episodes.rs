@@ -24,6 +24,8 @@ pub enum Unit {
     VehicleTime,
     /// Vehicles, in the scenario's units.
     Vehicles,
+    /// Vehicles per time unit, in the scenario's units.
+    VehiclesPerTime,
     /// Litres (the `[physical]` scales).
     Litres,
     /// Litres per 100 vehicle-km.
@@ -37,6 +39,7 @@ impl Unit {
             Unit::Reward | Unit::Flux | Unit::Speed => "",
             Unit::VehicleTime => "veh x time",
             Unit::Vehicles => "veh",
+            Unit::VehiclesPerTime => "veh / time",
             Unit::Litres => "L",
             Unit::LitresPer100Km => "L/100 km",
         }
@@ -50,6 +53,7 @@ impl Unit {
             Unit::Speed => "normalized speed (fraction of V_max)",
             Unit::VehicleTime => "vehicles x time (scenario units)",
             Unit::Vehicles => "vehicles (scenario units)",
+            Unit::VehiclesPerTime => "vehicles per time unit (scenario units)",
             Unit::Litres => "litres",
             Unit::LitresPer100Km => "litres per 100 vehicle-km",
         }
@@ -197,7 +201,7 @@ macro_rules! episode_metrics {
 episode_metrics! {
     /// The episode return: the sum of the step rewards, under the reward the run states.
     Return => episode_return {
-        key: "return", label: "Return", unit: Reward, better: Higher, column: 18,
+        key: "return", label: "Return", unit: Reward, better: Higher, column: 19,
     }
     /// Mean over steps of the spatial mean flux (Table 1's "Avg. flux").
     AvgFlux => avg_flux {
@@ -271,6 +275,13 @@ episode_metrics! {
     #[serde(default)]
     QueueEnd => queue_end {
         key: "queue_end", label: "Queue (end)", unit: Vehicles, better: Lower, column: 13,
+    }
+    /// Queue growth: (entrance queue at the end - at the start) / the episode's duration
+    /// (vehicles per time unit, scenario units).
+    #[serde(default)]
+    QueueGrowth => queue_growth {
+        key: "queue_growth", label: "Queue growth", unit: VehiclesPerTime, better: Lower,
+        column: 18,
     }
     /// `fuel` per distance travelled (litres per 100 vehicle-km, per vehicle).
     #[serde(default)]
@@ -381,6 +392,7 @@ mod tests {
             vehicles_served: 88.0,
             queue: 2.5,
             queue_end: 3.0,
+            queue_growth: 0.04,
             fuel: 0.61,
             fuel_per_100km: 7.9,
             spatial_speed_std: 0.09,
@@ -414,13 +426,14 @@ mod tests {
             spatial_speed_std: 14.0,
             throughput: 15.0,
             queue_end: 16.0,
+            queue_growth: 16.5,
             fuel_per_100km: 17.0,
             cell_fuel_per_100km: 18.0,
         };
         let json = serde_json::to_string(&m).unwrap();
         assert_eq!(
             json,
-            r#"{"episodes":3,"episode_return":1.0,"avg_flux":2.0,"min_flux":3.0,"ego_speed":4.0,"avg_speed":5.0,"speed_tv":6.0,"speed_std":7.0,"cell_speed_std":8.0,"travel_time":9.0,"delay":10.0,"vehicles_served":11.0,"fuel":12.0,"cell_fuel":13.0,"spatial_speed_std":14.0,"throughput":15.0,"queue_end":16.0,"fuel_per_100km":17.0,"cell_fuel_per_100km":18.0}"#
+            r#"{"episodes":3,"episode_return":1.0,"avg_flux":2.0,"min_flux":3.0,"ego_speed":4.0,"avg_speed":5.0,"speed_tv":6.0,"speed_std":7.0,"cell_speed_std":8.0,"travel_time":9.0,"delay":10.0,"vehicles_served":11.0,"fuel":12.0,"cell_fuel":13.0,"spatial_speed_std":14.0,"throughput":15.0,"queue_end":16.0,"queue_growth":16.5,"fuel_per_100km":17.0,"cell_fuel_per_100km":18.0}"#
         );
         assert_eq!(serde_json::from_str::<EpisodeMeans>(&json).unwrap(), m);
         // Lines of older runs: the later metrics default to 0, the old name of cell_speed_std
@@ -487,6 +500,7 @@ mod tests {
                 "fuel_per_100km",
                 "cell_fuel",
                 "cell_fuel_per_100km",
+                "queue_growth",
                 "return",
             ]
         );

@@ -29,6 +29,7 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use sim::Scenario;
 
+pub mod agent_baselines;
 pub mod baselines;
 pub mod metrics;
 pub mod report;
@@ -342,20 +343,33 @@ pub fn evaluate_baselines_with_progress(
     seeds: &[u64],
     progress: &Progress,
 ) -> Result<Vec<ControllerEval>, EvalError> {
+    // With AVs arriving with the traffic (or observed per AV) every AV present is driven by its
+    // own copy of the baseline, in its own frame (agent_baselines).
+    let agents =
+        agent_baselines::per_av(scenario).then(|| agent_baselines::agent_scenario(scenario));
     list.iter()
         .map(|b| {
             progress.set_message(&b.name());
             let mut episodes = Vec::with_capacity(seeds.len());
-            for seed in seeds {
+            for &seed in seeds {
                 // A fresh controller per episode: the PI baseline keeps per-episode memory.
-                let mut controller = b.controller(scenario);
-                let summaries =
-                    learner::evaluate(scenario, &mut controller, std::slice::from_ref(seed))
-                        .map_err(|source| EvalError::Sim {
-                            controller: b.name(),
-                            source,
-                        })?;
-                episodes.extend(summaries);
+                let summary = match &agents {
+                    Some(sc) => {
+                        let mut controller = b
+                            .agent_controller(sc)
+                            .expect("agent_scenario observes agents");
+                        sim::run_agent_episode(sc, seed, &mut controller).map(|r| r.summary)
+                    }
+                    None => {
+                        let mut controller = b.controller(scenario);
+                        sim::run_episode(scenario, seed, &mut controller).map(|r| r.summary)
+                    }
+                }
+                .map_err(|source| EvalError::Sim {
+                    controller: b.name(),
+                    source,
+                })?;
+                episodes.push(summary);
                 progress.inc(1);
             }
             Ok(ControllerEval {
@@ -382,13 +396,25 @@ pub fn resolve_reward(
         .train_config
         .as_deref()
         .and_then(|t| TrainConfig::from_toml_str(t, "meta.json train_config").ok());
-    let (mut scenario, mut source) = match train {
+    let (scenario, source) = match train {
         Some(cfg) => (
             cfg.scenario_for_training(scenario),
             "checkpoint's training run".to_string(),
         ),
         None => (scenario, "scenario".to_string()),
     };
+    apply_reward_flags(scenario, source, weights, deviation)
+}
+
+/// `--reward-weights`/`--deviation` over `scenario`'s reward (whose origin is `source`, e.g.
+/// "scenario"); returns the scenario with that reward and where it came from.
+pub fn apply_reward_flags(
+    scenario: Scenario,
+    source: String,
+    weights: Option<&[f64]>,
+    deviation: Option<sim::Deviation>,
+) -> Result<(Scenario, String), UsageError> {
+    let (mut scenario, mut source) = (scenario, source);
     let mut spec = scenario.reward();
     if let Some(w) = weights {
         let w: [f64; 3] = w.try_into().map_err(|_| {

@@ -48,6 +48,10 @@ pub struct EpisodeSummary {
     /// The entrance queue at the end of the episode (vehicles, scenario units).
     #[serde(default)]
     pub queue_end: f64,
+    /// Queue growth: (queue at the end - queue at the start) / the episode's duration
+    /// (vehicles per time unit, scenario units). > 0: demand the road does not serve.
+    #[serde(default)]
+    pub queue_growth: f64,
     /// Fuel burnt over the episode, per vehicle ([`StepMetrics::fuel`]), litres
     /// ([`super::FuelModel`], `[physical]` scales).
     #[serde(default)]
@@ -84,9 +88,21 @@ pub(crate) struct EpisodeAcc {
     n: u32,
     sums: StepMetrics,
     queue_end: f64,
+    /// The queue at the episode's start (StepMetrics units).
+    queue_start: f64,
 }
 
 impl EpisodeAcc {
+    /// The sums of an episode that starts with `queue` vehicles (StepMetrics units: / (rho_max
+    /// L)) in the entrance queue.
+    pub fn starting(queue: f64) -> EpisodeAcc {
+        EpisodeAcc {
+            queue_start: queue,
+            queue_end: queue,
+            ..EpisodeAcc::default()
+        }
+    }
+
     pub fn add(&mut self, m: &StepMetrics, reward: f64) {
         self.ret += reward;
         self.n += 1;
@@ -143,6 +159,11 @@ impl EpisodeAcc {
             vehicles_served: s.throughput * dt * u.flux,
             queue: s.queue * k * u.vehicles,
             queue_end: self.queue_end * u.vehicles,
+            queue_growth: if self.n == 0 {
+                0.0
+            } else {
+                (self.queue_end - self.queue_start) * u.vehicles / (self.n as f64 * dt)
+            },
             fuel,
             fuel_per_100km: per_100km(fuel),
             spatial_speed_std: s.spatial_speed_std * k,

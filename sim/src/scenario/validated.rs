@@ -106,6 +106,25 @@ impl Scenario {
         self.cfg.av_capacity
     }
 
+    /// The same scenario observed per AV (`[control] observation = "agent"`), as the per-AV
+    /// baselines drive every AV present: a scenario that already observes agents is kept; the
+    /// road observation becomes the agent one with `ahead`, `behind` and `bins` (the road's
+    /// length bounds the windows) and the global reward. Everything else (road, demand,
+    /// arrivals, reward terms) is kept, so the per-episode metrics are those of the scenario.
+    pub fn with_agent_observation(&self, ahead: f64, behind: f64, bins: usize) -> Scenario {
+        if self.cfg.agents.is_some() {
+            return self.clone();
+        }
+        let mut raw = self.raw.clone();
+        let ctl = raw.control.get_or_insert_with(RawControl::default);
+        let length = self.cfg.length;
+        ctl.observation = Some(crate::ObsKind::Agent);
+        ctl.ahead = Some(ahead.clamp(f64::MIN_POSITIVE, length));
+        ctl.behind = Some(behind.clamp(0.0, length));
+        ctl.bins = Some(bins.clamp(1, 10_000) as i64);
+        self.rebuilt(raw)
+    }
+
     /// The same scenario with reward weights [w1, w2, w3].
     pub fn with_reward_weights(&self, w: [f64; 3]) -> Scenario {
         let mut raw = self.raw.clone();

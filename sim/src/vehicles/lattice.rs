@@ -4,6 +4,10 @@
 use super::curve::{Curve, State};
 use crate::scenario::config::Config;
 
+/// The most labels an open road lists at once (a road of 2 000 cells holds about 150 at the
+/// default spacing; a count beyond this is a broken state, not traffic).
+pub(crate) const MAX_LABELS: i64 = 1 << 22;
+
 /// The label lattice of one episode.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Lattice {
@@ -34,9 +38,13 @@ impl Lattice {
     /// `out`: on a ring all M, unwrapped (label j's position grows with time), returning 0; on
     /// an open road the labels E < k <= mass_in, downstream first, returning the lattice index
     /// of `out[0]`.
+    ///
+    /// A state whose counts are not finite (outside the simulator's invariant domain, which
+    /// sim/tests/agents.rs and proptest.rs hold it to) reads as no labels rather than a panic,
+    /// and an open road lists at most [`MAX_LABELS`] of them.
     pub fn positions(&self, curve: &Curve, out: &mut Vec<f64>) -> i64 {
         out.clear();
-        if self.spacing <= 0.0 {
+        if self.spacing <= 0.0 || !(curve.n0().is_finite() && curve.nl().is_finite()) {
             return 0;
         }
         if self.ring {
@@ -78,8 +86,10 @@ impl Lattice {
             }
             0
         } else {
-            let first = self.floor_index(curve.nl()) + 1;
-            let last = self.floor_index(curve.n0());
+            let first = self.floor_index(curve.nl()).saturating_add(1);
+            let last = self
+                .floor_index(curve.n0())
+                .min(first.saturating_add(MAX_LABELS - 1));
             if last < first {
                 return first;
             }

@@ -169,7 +169,10 @@ pub(super) fn plan_avs(
 /// e y + (1 - e) rho (V + p(rho)), with rho, y the content (linear in them for a fixed density).
 #[inline]
 pub(super) fn relax_piece(p: &ArzParams, e: f64, piece: &Piece, eta: Option<f64>) -> f64 {
-    let r = piece.state[0];
+    // A piece's density is at most the jam density (the AV cells keep every region below it);
+    // a piece of almost no width (two AVs a round-off apart) could read as denser, and its
+    // target speed must stay that of a physical state.
+    let r = piece.state[0].min(p.rho_max);
     if r <= 0.0 {
         return piece.content[1];
     }

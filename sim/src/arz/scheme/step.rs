@@ -87,8 +87,13 @@ pub(super) fn step_body(
             if relaxing {
                 // The AV cells relax part by part (each part of a cut cell with its own
                 // density): computed before the fused pass, written after it.
+                // Without AVs there is no cut cell: the list of the last step that had AVs
+                // must not be written again (it held the y of cells that have moved on since:
+                // w up to 2.5 > w_max = 1.5 once the last AV had left a road, or after a reset).
                 if has_avs {
                     relax_cut_cells(p, grid, e, forcing, rho, y, avs, relaxed_y);
+                } else {
+                    relaxed_y.clear();
                 }
                 // The leading half relaxation, fused with the primitives of its result U0;
                 // V_eq(rho) comes from the cache when the previous step's trailing half
