@@ -97,6 +97,13 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
         "no progress\n{}",
         learner.proc.log_tail(30)
     );
+    // The newest version written before the kill: the learner may have made one more update
+    // (and sent its weights) before writing it, so the doomed worker held at most version
+    // `known + 1` when it died.
+    let known = read_updates(&run)
+        .last()
+        .and_then(|u| u["version"].as_u64())
+        .unwrap();
     b.kill();
     let killed_at = read_updates(&run).len();
     assert!(
@@ -166,14 +173,21 @@ fn killed_worker_does_not_stall_and_newcomer_gets_current_weights() {
     };
     let doomed = row("doomed")["id"].as_u64().unwrap();
     assert_eq!(row("doomed")["state"], "gone");
-    // No batch of the killed worker after the update it died in.
-    assert!(updates[killed_at + 1..].iter().all(|u| {
-        u["batches"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|b| b["worker_id"] != doomed)
-    }));
+    // No batch of the killed worker collected with weights newer than it can have held: a
+    // batch already in flight when it died may still be used, nothing after.
+    for u in &updates {
+        for b in u["batches"].as_array().unwrap() {
+            if b["worker_id"] == doomed {
+                let v = b["policy_version"].as_u64().unwrap();
+                assert!(
+                    v <= known + 1,
+                    "a batch of the killed worker from version {v}, it died at version \
+                     {known} or {}: {u}",
+                    known + 1
+                );
+            }
+        }
+    }
     // The sync barrier only takes batches of the current version, so the newcomer's used batches
     // prove it collected with the weights current when it joined (checked per batch above).
     assert!(
