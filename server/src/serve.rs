@@ -184,19 +184,7 @@ pub async fn serve(
 
     // Keeps the status fresh between updates (worker last-seen, rejects).
     let status = observer.status();
-    let refresher = {
-        let (shared, status) = (shared.clone(), status.clone());
-        let mut stop = stop_rx.clone();
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_secs(1));
-            loop {
-                tokio::select! {
-                    _ = tick.tick() => refresh_status(&shared, &status, started),
-                    _ = stop.wait_for(|s| *s) => break,
-                }
-            }
-        })
-    };
+    let refresher = spawn_refresher(shared.clone(), status.clone(), stop_rx.clone(), started);
     let (start_version, env_steps) = (trainer.learner().version(), trainer.learner().env_steps());
     status.update(|s| {
         s.policy_version = start_version;
@@ -280,6 +268,24 @@ pub async fn serve(
         updates: outcome.updates_here,
         finished: outcome.finished,
         status: snapshot,
+    })
+}
+
+/// Refreshes the status every second (worker last-seen, rejects) until the stop signal.
+fn spawn_refresher(
+    shared: Arc<Shared>,
+    status: StatusHandle,
+    mut stop: watch::Receiver<bool>,
+    started: Instant,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            tokio::select! {
+                _ = tick.tick() => refresh_status(&shared, &status, started),
+                _ = stop.wait_for(|s| *s) => break,
+            }
+        }
     })
 }
 
