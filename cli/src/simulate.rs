@@ -121,7 +121,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         let mut driver = b
             .agent_controller(&sc)
             .expect("agent_scenario observes agents");
-        let name = format!("{} (every AV, in its own frame)", b.describe());
+        let name = format!("{} on every AV, in its own frame", b.name());
         tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %name, "simulating");
         let progress = Progress::new("simulate", u64::from(sc.episode_steps()), "control steps");
         let mut counted = |agents: &sim::Agents<'_>, actions: &mut [f32]| {

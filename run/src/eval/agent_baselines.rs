@@ -122,6 +122,23 @@ impl AgentLayout {
 }
 
 impl Baseline {
+    /// A one-line description for reports of the baseline on every AV, each in its own frame.
+    pub fn describe_per_av(&self) -> String {
+        match self {
+            Baseline::NoControl => "every AV commands V_max (follows traffic)".to_string(),
+            Baseline::Constant(v) => format!("every AV commands a constant {v} V_max"),
+            Baseline::Rule(p) => format!(
+                "each AV commands {} V_max while the largest density in the first {} of its window ahead exceeds {} rho_max, else V_max",
+                p.slow, p.lookahead, p.threshold
+            ),
+            Baseline::FollowerStopper => "each AV commands V_eq(mean density of its window ahead and behind) (FollowerStopper idea, Stern et al. 2018)".to_string(),
+            Baseline::Pi(p) => format!(
+                "each AV commands a filtered running mean of its own speed over {} time units plus up to {} V_max catch-up where the road just ahead is emptier than its window (PI with saturation, Stern et al. 2018)",
+                p.window, p.catch_up
+            ),
+        }
+    }
+
     /// The controller of every AV present for a scenario observed per AV (module docs); None
     /// when `scenario` observes the road (use [`agent_scenario`] first). A stateful controller
     /// (PI) keeps per-AV memory for one episode: build one per episode.

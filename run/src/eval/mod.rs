@@ -375,7 +375,11 @@ pub fn evaluate_baselines_with_progress(
             Ok(ControllerEval {
                 name: b.name(),
                 weights: None,
-                description: b.describe(),
+                description: if agents.is_some() {
+                    b.describe_per_av()
+                } else {
+                    b.describe()
+                },
                 episodes,
             })
         })
