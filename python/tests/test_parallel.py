@@ -39,12 +39,24 @@ max_avs = 40
 """
 
 
-# parallel_api_test sends uniformly random actions. Many slow AVs close together blow the AV
-# cut cells up (a known bug, sim/tests/agents.rs::random_commands_on_a_crowded_road_keep_the_
-# state_finite, ignored there; at 10% AVs 2 of 10 seeds of this test still hit it, at 5% none):
-# the API test runs on the road with 5% AVs and the action space seeded, so that it tests the
-# API and not that bug.
+# parallel_api_test sends uniformly random actions: on this crowded road (20% AVs on 80 cells)
+# many slow AVs close together, which once blew the AV cut cells up (fixed; sim/tests/agents.rs
+# holds the regression). SPARSE is the same road at 5%.
 SPARSE = SMALL.replace("av_share = 0.2", "av_share = 0.05")
+
+# The per-AV window of the road-observed built-ins, as `learner eval` reads them
+# (run::eval::agent_baselines::BASELINE_WINDOW).
+AGENT_WINDOW = {"observation": "agent", "ahead": 1.0, "behind": 0.5, "bins": 10}
+
+VARIANTS = [
+    "highway-waves",
+    "highway-waves-2",
+    "highway-waves-10",
+    "highway-waves-2-single",
+    "highway-waves-5-single",
+    "highway-waves-10-single",
+    "highway-waves-smooth",
+]
 
 
 def _seeded(env, seed):
@@ -56,9 +68,20 @@ def test_parallel_api_test_passes_on_the_small_road():
     parallel_api_test(_seeded(wavebreak.make_parallel(SPARSE, seed=3), 3), num_cycles=100)
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_parallel_api_test_passes_on_the_crowded_road_under_random_actions(seed):
+    parallel_api_test(_seeded(wavebreak.make_parallel(SMALL, seed=seed), seed), num_cycles=100)
+
+
 @pytest.mark.parametrize("name", ["highway-waves-agents"])
 def test_parallel_api_test_passes_on_the_built_in(name):
     parallel_api_test(_seeded(wavebreak.make_parallel(name, seed=1), 1), num_cycles=6)
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_parallel_api_test_passes_on_every_highway_waves_variant(name):
+    env = wavebreak.make_parallel(name, seed=1, control=AGENT_WINDOW)
+    parallel_api_test(_seeded(env, 1), num_cycles=4)
 
 
 def test_agents_appear_and_leave_with_stable_names_and_shapes():
