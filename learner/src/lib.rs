@@ -24,6 +24,9 @@
 //!   clipping, initial mean) are documented there.
 //! - [`model`]: the trainable actor-critic on candle and the PPO loss as a function of tensors.
 //! - [`rollout`]: [`Rollout`] (one batch, `[steps, envs, ...]`) and GAE.
+//! - [`agent_gae`]: GAE over agents that enter and leave (each AV's lifetime its own
+//!   trajectory, an exit terminal, the time limit a truncation): [`compute_agent_gae`]. The
+//!   multi-agent trainer of issue 25 builds on it; nothing in the training loop calls it yet.
 //! - [`trust`]: what the learner recomputes and bounds in a rollout from the network.
 //! - [`ppo`]: [`PpoLearner`] and the update, [`UpdateStats`], [`LearnerError`].
 //! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
@@ -33,6 +36,7 @@
 //!   ([`stream_seeds`]); fixed-seed evaluation ([`evaluate`]); the per-episode metric vocabulary
 //!   ([`Metric`], [`EPISODE_METRICS`]) and [`EpisodeMeans`].
 
+pub mod agent_gae;
 pub mod checkpoint;
 pub mod collect;
 pub mod config;
@@ -47,6 +51,7 @@ pub mod train;
 pub mod trust;
 pub mod weights;
 
+pub use agent_gae::{AgentGaeError, AgentSteps, compute_agent_gae};
 pub use checkpoint::{
     CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointStore, Resumable,
 };
