@@ -10,16 +10,15 @@ use run::eval::agent_baselines::{agent_scenario, per_av};
 use run::eval::baselines::{Baseline, PiParams, RuleParams};
 use run::progress::Progress;
 
-const VARIANTS: [&str; 8] = [
-    "highway-waves",
-    "highway-waves-2",
-    "highway-waves-10",
-    "highway-waves-2-single",
-    "highway-waves-5-single",
-    "highway-waves-10-single",
-    "highway-waves-smooth",
-    "highway-waves-agents",
-];
+/// The highway-waves built-ins (2/5/10% AVs, alpha 0.6 and 0, the smooth demand, the agent
+/// observation).
+fn variants() -> Vec<&'static str> {
+    sim::Scenario::builtin_names()
+        .iter()
+        .copied()
+        .filter(|n| n.starts_with("highway-waves"))
+        .collect()
+}
 
 fn shortened(name: &str) -> sim::Scenario {
     let path = format!("{}/../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -44,21 +43,9 @@ fn baselines() -> Vec<Baseline> {
 
 #[test]
 fn every_baseline_runs_on_every_highway_waves_variant_driving_each_av() {
-    // Every highway-waves built-in is in the list.
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios");
-    let mut builtins: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(|e| {
-            let name = e.unwrap().file_name().into_string().unwrap();
-            let stem = name.strip_suffix(".toml")?;
-            stem.starts_with("highway-waves").then(|| stem.to_string())
-        })
-        .collect();
-    builtins.sort();
-    let mut listed: Vec<String> = VARIANTS.iter().map(|s| s.to_string()).collect();
-    listed.sort();
-    assert_eq!(builtins, listed);
-    for name in VARIANTS {
+    let variants = variants();
+    assert_eq!(variants.len(), 8, "{variants:?}");
+    for name in variants {
         let sc = shortened(name);
         assert!(per_av(&sc), "{name}: AVs arrive with the traffic");
         let agents = agent_scenario(&sc);
