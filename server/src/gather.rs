@@ -87,7 +87,10 @@ impl RemoteSource {
         let mut asked: BTreeMap<u64, u32> = BTreeMap::new();
         let mut tick = tokio::time::interval(Duration::from_millis(100));
         loop {
-            let expected = self.shared.registry().expected_for(k);
+            let (expected, pending) = {
+                let registry = self.shared.registry();
+                (registry.expected_for(k), registry.pending_for(k))
+            };
             asked.retain(|id, before| {
                 expected
                     .iter()
@@ -101,7 +104,14 @@ impl RemoteSource {
                 self.assembled = true;
                 return Some(self.gathered(got, false, began));
             }
-            let short = answered && asked.is_empty() && !got.is_empty() && !expected.is_empty();
+            // Short only when no live worker is still to be sent `k`: a session that has not
+            // forwarded the new version yet (a loaded machine) would otherwise make the others
+            // collect again, and the update one batch larger than the run file says.
+            let short = answered
+                && asked.is_empty()
+                && pending == 0
+                && !got.is_empty()
+                && !expected.is_empty();
             let out_of_time = round_at.is_some_and(|t| t.elapsed() >= timeout);
             // Before the first update the fleet may still be joining: wait for it (up to the
             // time-out) rather than ask the first workers for more.

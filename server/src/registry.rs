@@ -246,6 +246,15 @@ impl Registry {
             .collect()
     }
 
+    /// Live workers whose session has not sent them `version` yet (just joined, or still
+    /// forwarding the newest weights): the sync barrier does not call the fleet short while
+    /// any is pending, since each is about to be sent `version` and to collect a batch of it.
+    pub fn pending_for(&self, version: u64) -> usize {
+        self.live()
+            .filter(|(_, w)| w.sent_version != Some(version))
+            .count()
+    }
+
     /// Forgets workers gone for longer than [`KEEP_GONE`].
     pub fn prune(&mut self, now: Instant) {
         self.workers
@@ -293,6 +302,25 @@ impl Registry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_live_worker_not_yet_sent_the_version_is_pending() {
+        let now = Instant::now();
+        let mut reg = Registry::new(3);
+        let (a, _) = reg.join("a".into(), None, 4, now).unwrap();
+        let (b, _) = reg.join("b".into(), None, 4, now).unwrap();
+        // Just joined: nothing sent yet.
+        assert_eq!(reg.pending_for(0), 2);
+        reg.sent(a, 0);
+        assert_eq!(reg.pending_for(0), 1);
+        reg.sent(b, 0);
+        assert_eq!(reg.pending_for(0), 0);
+        // A new version: pending until each session forwards it; a worker that left is not.
+        reg.sent(a, 1);
+        assert_eq!(reg.pending_for(1), 1);
+        reg.leave(b, now);
+        assert_eq!(reg.pending_for(1), 0);
+    }
 
     #[test]
     fn joins_get_fresh_ids_and_the_barrier_tracks_versions() {
