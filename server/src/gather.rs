@@ -67,8 +67,9 @@ impl RemoteSource {
 
     /// Sync barrier: one batch of version `k` per time it was sent to each live worker, and
     /// at least `batches_per_update` of them. When every worker has answered, every live worker
-    /// has been sent `k`, and there are still fewer (a fleet smaller than the run's batch, say after a worker died), the version
-    /// goes out again and each live worker collects another batch of it: the update is as large
+    /// has been sent `k`, and there are still fewer (a fleet smaller than the run's batch, say
+    /// after a worker died), the version goes out again and each live worker collects another
+    /// batch of it: the update is as large
     /// as the run file says, however few workers are left. Before the first update that happens
     /// only after `sync_timeout` (the fleet may still be joining). Once a round's first batch
     /// is in (or it was asked for), at most `sync_timeout` for the rest.
