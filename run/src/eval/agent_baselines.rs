@@ -34,7 +34,7 @@ use std::collections::HashMap;
 
 use sim::{Agents, Scenario};
 
-use super::baselines::{Baseline, PiParams};
+use super::baselines::{Baseline, PiMemory, PiParams, openness, pi_window};
 
 /// A controller of every agent present, as `sim::run_agent_episode` calls it:
 /// `(agents, actions)`, one action per row of `agents`.
@@ -178,25 +178,15 @@ impl Baseline {
     }
 }
 
-/// One AV's memory in the PI controller.
-struct PiMemory {
-    /// Its speeds over the window (ring buffer), its running sum and how many it has seen.
-    speeds: Vec<f64>,
-    sum: f64,
-    seen: usize,
-    /// The filtered command.
-    command: f64,
-    /// The call at which it was last present.
-    last: u64,
-}
-
-/// The PI controller with saturation on every AV, each with its own memory (module docs).
+/// The PI controller with saturation on every AV, each with its own memory (module docs),
+/// the law of the road controller ([`PiMemory`]).
 struct AgentPi {
     p: PiParams,
     layout: AgentLayout,
     /// Control steps in the window (at least 1).
     window: usize,
-    memory: HashMap<u64, PiMemory>,
+    /// Per AV id: its memory and the call at which it was last present.
+    memory: HashMap<u64, (PiMemory, u64)>,
     calls: u64,
 }
 
@@ -205,7 +195,7 @@ impl AgentPi {
         AgentPi {
             p,
             layout,
-            window: ((p.window / scenario.control_interval()).round() as usize).max(1),
+            window: pi_window(scenario, &p),
             memory: HashMap::new(),
             calls: 0,
         }
@@ -216,38 +206,18 @@ impl AgentPi {
         let (calls, window, layout, p) = (self.calls, self.window, self.layout, self.p);
         for (r, a) in actions.iter_mut().enumerate() {
             let row = agents.row(r);
-            let own = layout.own_speed(row);
-            let m = self
-                .memory
-                .entry(agents.ids()[r])
-                .or_insert_with(|| PiMemory {
-                    speeds: vec![0.0; window],
-                    sum: 0.0,
-                    seen: 0,
-                    // The first command continues the AV's current speed.
-                    command: own,
-                    last: calls,
-                });
-            m.last = calls;
-            let slot = m.seen % window;
-            m.sum += own - m.speeds[slot];
-            m.speeds[slot] = own;
-            m.seen += 1;
-            let mean = m.sum / m.seen.min(window) as f64;
-            let rho_loc = layout.local_density(row);
             let near = layout.near_ahead(row, p.lookahead);
             let ahead = near.iter().map(|&x| x as f64).sum::<f64>() / near.len() as f64;
-            let open = if rho_loc > 0.0 {
-                ((rho_loc - ahead) / rho_loc).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            let target = mean + p.catch_up * open;
-            m.command = (m.command + p.gain * (target - m.command)).clamp(0.0, 1.0);
-            *a = m.command as f32;
+            let open = openness(layout.local_density(row), ahead);
+            let (m, last) = self
+                .memory
+                .entry(agents.ids()[r])
+                .or_insert_with(|| (PiMemory::new(window), calls));
+            *last = calls;
+            *a = m.command(&p, layout.own_speed(row), open) as f32;
         }
         // The AVs that left: their memory goes.
-        self.memory.retain(|_, m| m.last == calls);
+        self.memory.retain(|_, (_, last)| *last == calls);
     }
 }
 

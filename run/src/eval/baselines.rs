@@ -363,66 +363,92 @@ pub fn mean_density_ahead(obs: &[f32], layout: &ObsLayout, av: usize, lookahead:
 struct PiController {
     p: PiParams,
     layout: ObsLayout,
-    /// Control steps in the window (at least 1).
-    window: usize,
-    /// `[av][window]` the AV's speeds (fractions of V_max), oldest overwritten first.
-    speeds: Vec<f64>,
-    /// `[av]` running sums of `speeds`.
-    sums: Vec<f64>,
-    /// Samples seen so far (the mean is over min(seen, window) of them).
-    seen: usize,
-    /// `[av]` the filtered command.
-    command: Vec<f64>,
+    /// `[av]` each AV's memory.
+    memory: Vec<PiMemory>,
 }
 
 impl PiController {
     fn new(scenario: &Scenario, p: PiParams) -> PiController {
-        let n = scenario.n_avs();
-        let window = ((p.window / scenario.control_interval()).round() as usize).max(1);
+        let window = pi_window(scenario, &p);
         PiController {
             p,
             layout: ObsLayout::of(scenario),
-            window,
-            speeds: vec![0.0; n * window],
-            sums: vec![0.0; n],
-            seen: 0,
-            command: vec![1.0; n],
+            memory: (0..scenario.n_avs())
+                .map(|_| PiMemory::new(window))
+                .collect(),
         }
     }
 
     fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
-        let slot = self.seen % self.window;
         let sensors = self.layout.sensors;
         let rho_bar = mean_density(obs, sensors);
-        for (i, a) in actions.iter_mut().enumerate() {
+        for (i, (a, m)) in actions.iter_mut().zip(&mut self.memory).enumerate() {
             let Some(&own) = obs.get(sensors + 2 * i + 1) else {
                 continue;
             };
-            let k = i * self.window + slot;
-            self.sums[i] += own as f64 - self.speeds[k];
-            self.speeds[k] = own as f64;
-            let count = (self.seen + 1).min(self.window) as f64;
-            let mean = self.sums[i] / count;
             let ahead = mean_density_ahead(obs, &self.layout, i, self.p.lookahead);
-            let open = if rho_bar > 0.0 {
-                ((rho_bar - ahead) / rho_bar).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            let target = mean + self.p.catch_up * open;
-            let c = &mut self.command[i];
-            if self.seen == 0 {
-                // The first command continues the AV's current speed.
-                *c = own as f64;
-            }
-            *c = (*c + self.p.gain * (target - *c)).clamp(0.0, 1.0);
-            *a = *c as f32;
+            *a = m.command(&self.p, own as f64, openness(rho_bar, ahead)) as f32;
         }
-        self.seen += 1;
     }
 
     fn into_fn(mut self) -> impl FnMut(&[f32], &mut [f32]) + Send + 'static {
         move |obs: &[f32], actions: &mut [f32]| self.act(obs, actions)
+    }
+}
+
+/// Control steps in the PI controller's window (at least 1).
+pub(crate) fn pi_window(scenario: &Scenario, p: &PiParams) -> usize {
+    ((p.window / scenario.control_interval()).round() as usize).max(1)
+}
+
+/// How open the road just ahead is against the AV's surroundings, in [0, 1]: (rho_around -
+/// rho_ahead) / rho_around, 1 on an empty road (the PI controller's catch-up factor).
+pub(crate) fn openness(rho_around: f64, rho_ahead: f64) -> f64 {
+    if rho_around > 0.0 {
+        ((rho_around - rho_ahead) / rho_around).clamp(0.0, 1.0)
+    } else {
+        1.0
+    }
+}
+
+/// One AV's memory in the PI controller with saturation (Stern et al. 2018): its speeds over
+/// the window and the filtered command.
+pub(crate) struct PiMemory {
+    /// Its speeds (fractions of V_max), oldest overwritten first, and their running sum.
+    speeds: Vec<f64>,
+    sum: f64,
+    /// Samples seen so far (the mean is over min(seen, window) of them).
+    seen: usize,
+    /// The filtered command.
+    command: f64,
+}
+
+impl PiMemory {
+    pub(crate) fn new(window: usize) -> PiMemory {
+        PiMemory {
+            speeds: vec![0.0; window.max(1)],
+            sum: 0.0,
+            seen: 0,
+            command: 1.0,
+        }
+    }
+
+    /// The next command from the AV's speed `own` and how open the road ahead is (`open`):
+    /// the running mean of its speed plus up to `catch_up` times `open`, filtered with `gain`;
+    /// the first command continues the AV's current speed.
+    pub(crate) fn command(&mut self, p: &PiParams, own: f64, open: f64) -> f64 {
+        let window = self.speeds.len();
+        let slot = self.seen % window;
+        self.sum += own - self.speeds[slot];
+        self.speeds[slot] = own;
+        self.seen += 1;
+        let mean = self.sum / self.seen.min(window) as f64;
+        let target = mean + p.catch_up * open;
+        if self.seen == 1 {
+            self.command = own;
+        }
+        self.command = (self.command + p.gain * (target - self.command)).clamp(0.0, 1.0);
+        self.command
     }
 }
 
