@@ -17,8 +17,8 @@ use learner::ActMode;
 use run::eval::baselines::{self, Baseline, PiParams, RuleParams};
 use run::eval::{
     DEFAULT_EPISODES, HELD_OUT_SEED_BASE, Select, check_compatible,
-    evaluate_baselines_with_progress, evaluate_controller_with_progress, held_out_seeds,
-    load_policy, policy_controller, report, resolve_reward, resolve_scenario,
+    evaluate_baselines_with_progress, evaluate_policy_with_progress, held_out_seeds, load_policy,
+    report, resolve_reward, resolve_scenario,
 };
 use run::progress::Progress;
 
@@ -209,19 +209,24 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let progress = Progress::new("eval", (controllers * seeds.len()) as u64, "episodes");
     let mut rows = evaluate_baselines_with_progress(&scenario, &list, &seeds, &progress)?;
     if let Some(loaded) = &loaded {
-        let mut controller = policy_controller(&loaded.policy, mode, args.seed);
         let name = format!("ppo-{mode_name}");
+        let per_av = if scenario.for_control().is_agent_mode() {
+            ", shared by every AV"
+        } else {
+            ""
+        };
         let description = format!(
-            "policy v{} from {}",
+            "policy v{} from {}{per_av}",
             loaded.weights.version,
             loaded.checkpoint.display()
         );
-        rows.push(evaluate_controller_with_progress(
+        rows.push(evaluate_policy_with_progress(
             &scenario,
             &name,
             &description,
-            Some(scenario.reward_weights()),
-            &mut controller,
+            &loaded.policy,
+            mode,
+            args.seed,
             &seeds,
             &progress,
         )?);

@@ -45,6 +45,9 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
         truncated: (0..n).map(|i| i / ENVS % 40 == 39).collect(),
         truncation_values: vec![0.1; n],
         last_values: vec![0.0; ENVS],
+        agent_counts: vec![],
+        agent_envs: vec![],
+        agent_ids: vec![],
         episodes: vec![],
         obs_stats: stats,
     }

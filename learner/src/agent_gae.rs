@@ -45,14 +45,6 @@ pub enum AgentGaeError {
         /// The number of agent-steps (`keys.len()`).
         expected: usize,
     },
-    /// An agent-step is both terminated and truncated.
-    #[error("agent-step {index} (agent {key}) is both terminated and truncated")]
-    BothEnds {
-        /// The agent-step.
-        index: usize,
-        /// Its agent key.
-        key: u64,
-    },
 }
 
 /// The agent-steps of one rollout, in collection order (module docs).
@@ -72,7 +64,8 @@ pub struct AgentSteps<'a> {
 }
 
 impl AgentSteps<'_> {
-    /// Checks the buffers' lengths and flags.
+    /// Checks the buffers' lengths. An agent-step both terminated and truncated (the AV left
+    /// during the step at which its env hit the time limit) is terminal: no bootstrap.
     pub fn validate(&self) -> Result<(), AgentGaeError> {
         let n = self.keys.len();
         for (field, len) in [
@@ -88,12 +81,6 @@ impl AgentSteps<'_> {
                     expected: n,
                 });
             }
-        }
-        if let Some(index) = (0..n).find(|&i| self.terminated[i] && self.truncated[i]) {
-            return Err(AgentGaeError::BothEnds {
-                index,
-                key: self.keys[index],
-            });
         }
         Ok(())
     }
@@ -269,13 +256,8 @@ mod tests {
         );
         let steps = AgentSteps {
             values: &[0.0, 0.0],
-            terminated: &[false, true],
-            truncated: &[false, true],
             ..steps
         };
-        let e = steps.validate().unwrap_err();
-        assert_eq!(e, AgentGaeError::BothEnds { index: 1, key: 2 });
-        assert!(e.to_string().contains("agent-step 1 (agent 2)"), "{e}");
         let (mut a, mut r) = (vec![0.0; 2], vec![0.0; 1]);
         let ok = AgentSteps {
             terminated: &[false, false],

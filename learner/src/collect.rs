@@ -68,13 +68,14 @@ impl Collector {
     pub fn n_envs(&self) -> usize {
         self.env.n_envs()
     }
-    /// Observation length of one env.
+    /// Observation length of one policy row: of one env, or of one agent over agents
+    /// (`sim::Scenario::policy_obs_dim`).
     pub fn obs_dim(&self) -> usize {
-        self.env.obs_dim()
+        self.env.scenario().policy_obs_dim()
     }
-    /// Action length of one env.
+    /// Action length of one policy row (`sim::Scenario::policy_act_dim`).
     pub fn act_dim(&self) -> usize {
-        self.env.act_dim()
+        self.env.scenario().policy_act_dim()
     }
 
     /// Runs `n_steps` control steps of every env with `policy` (stochastic) into `out`.
@@ -85,7 +86,7 @@ impl Collector {
         rng: &mut impl Rng,
         out: &mut Rollout,
     ) -> Result<(), CollectError> {
-        let (ne, od, ad) = (self.env.n_envs(), self.env.obs_dim(), self.env.act_dim());
+        let (ne, od, ad) = (self.env.n_envs(), self.obs_dim(), self.act_dim());
         if policy.obs_dim() != od || policy.act_dim() != ad {
             return Err(CollectError::Mismatch {
                 policy_obs: policy.obs_dim(),
@@ -97,6 +98,12 @@ impl Collector {
         if n_steps == 0 {
             return Err(CollectError::NoSteps);
         }
+        if self.env.scenario().is_agent_mode() {
+            return self.collect_agents(policy, n_steps, rng, out);
+        }
+        out.agent_counts.clear();
+        out.agent_envs.clear();
+        out.agent_ids.clear();
         let n = n_steps * ne;
         out.policy_version = policy.version();
         out.n_steps = n_steps;
@@ -158,6 +165,83 @@ impl Collector {
         // The observation statistics the learner merges, from the normalised observations by
         // the same inversion the learner applies to a batch from the network
         // (`trust::recompute`), so both paths train on the same normaliser, bit for bit.
+        policy.observation_stats(&out.obs, &mut out.obs_stats)?;
+        Ok(())
+    }
+
+    /// [`Collector::collect`] over agents (`[control] observation = "agent"`): at every
+    /// decision, every AV on the road acts on its own row with the one shared policy, and each
+    /// agent-step becomes a sample (the layout over agents of [`Rollout`]). The bootstrap of a
+    /// truncated agent-step, and of one whose AV is still on the road after the last decision,
+    /// is the critic's value of its observation after the step (`sim::AgentStep::final_obs`);
+    /// an exit is terminal (no bootstrap, [`crate::agent_gae`]).
+    fn collect_agents(
+        &mut self,
+        policy: &Policy,
+        n_steps: usize,
+        rng: &mut impl Rng,
+        out: &mut Rollout,
+    ) -> Result<(), CollectError> {
+        let (ne, od) = (self.env.n_envs(), self.obs_dim());
+        out.policy_version = policy.version();
+        out.n_steps = n_steps;
+        out.n_envs = ne;
+        out.obs_dim = od;
+        out.act_dim = 1;
+        for v in [
+            &mut out.obs,
+            &mut out.actions,
+            &mut out.logprobs,
+            &mut out.values,
+            &mut out.rewards,
+            &mut out.truncation_values,
+            &mut out.last_values,
+        ] {
+            v.clear();
+        }
+        out.terminated.clear();
+        out.truncated.clear();
+        out.agent_counts.clear();
+        out.agent_envs.clear();
+        out.agent_ids.clear();
+        out.episodes.clear();
+        for t in 0..n_steps {
+            let agents = self.env.agents();
+            let start = out.agent_ids.len();
+            out.agent_counts.push(agents.len() as u32);
+            out.agent_envs.extend_from_slice(agents.envs());
+            out.agent_ids.extend_from_slice(agents.ids());
+            policy.act(agents.obs(), ActMode::Stochastic, rng, &mut self.act)?;
+            out.obs.extend_from_slice(&self.act.obs_scaled);
+            out.actions.extend_from_slice(&self.act.actions);
+            out.logprobs.extend_from_slice(&self.act.logprobs);
+            out.values.extend_from_slice(&self.act.values);
+
+            let step = self.env.step_agents(&self.act.env_actions)?;
+            out.rewards.extend_from_slice(step.rewards());
+            out.terminated.extend_from_slice(step.terminated());
+            out.truncated.extend_from_slice(step.truncated());
+            out.truncation_values.resize(out.agent_ids.len(), 0.0);
+            // V(final obs) where GAE bootstraps: a truncation, or the last decision's open
+            // lifetimes; batched.
+            let last = t + 1 == n_steps;
+            self.final_idx.clear();
+            self.final_rows.clear();
+            for (r, (&te, &tr)) in step.terminated().iter().zip(step.truncated()).enumerate() {
+                if !te && (tr || last) {
+                    self.final_idx.push(start + r);
+                    self.final_rows.extend_from_slice(step.final_row(r));
+                }
+            }
+            if !self.final_idx.is_empty() {
+                policy.values(&self.final_rows, &mut self.val)?;
+                for (k, &i) in self.final_idx.iter().enumerate() {
+                    out.truncation_values[i] = self.val.values[k];
+                }
+            }
+            out.episodes
+                .extend(self.env.finished().iter().map(|(_, s)| *s));
+        }
         policy.observation_stats(&out.obs, &mut out.obs_stats)?;
         Ok(())
     }

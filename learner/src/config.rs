@@ -528,8 +528,11 @@ impl TrainConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
-    /// The scenario this run trains on: `scenario` with `reward_weights` applied when set. Every
-    /// training path (in-process, the learner service and what it sends to workers) uses this.
+    /// The scenario this run trains on: `scenario` with `reward_weights` (and the other reward
+    /// fields) applied when set, observed per AV when AVs arrive with the traffic on a
+    /// road-observed scenario (`sim::Scenario::for_control`: one policy shared by every AV).
+    /// Every training path (in-process, the learner service and what it sends to workers) uses
+    /// this.
     pub fn scenario_for_training(&self, loaded: sim::Scenario) -> sim::Scenario {
         let mut spec = loaded.reward();
         if let Some(w) = self.reward_weights {
@@ -544,11 +547,13 @@ impl TrainConfig {
         if let Some(w) = self.fuel_weight {
             spec.fuel = w;
         }
-        if spec == loaded.reward() {
+        let scenario = if spec == loaded.reward() {
             loaded
         } else {
             loaded.with_reward(&spec)
-        }
+        };
+        // A road where AVs arrive with the traffic is trained per AV, one shared policy.
+        scenario.for_control()
     }
 
     /// Writes the whole reward `spec` into this configuration's reward fields, so that the

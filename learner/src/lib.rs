@@ -25,8 +25,9 @@
 //! - [`model`]: the trainable actor-critic on candle and the PPO loss as a function of tensors.
 //! - [`rollout`]: [`Rollout`] (one batch, `[steps, envs, ...]`) and GAE.
 //! - [`agent_gae`]: GAE over agents that enter and leave (each AV's lifetime its own
-//!   trajectory, an exit terminal, the time limit a truncation): [`compute_agent_gae`]. The
-//!   multi-agent trainer of issue 25 builds on it; nothing in the training loop calls it yet.
+//!   trajectory, an exit terminal, the time limit a truncation): [`compute_agent_gae`], which
+//!   the update runs on a [`Rollout`] over agents (one shared policy for every AV; its agent
+//!   layout and lifetimes are checked in `lifetime.rs`, [`Rollout::check_lifetimes`]).
 //! - [`trust`]: what the learner recomputes and bounds in a rollout from the network.
 //! - [`ppo`]: [`PpoLearner`] and the update, [`UpdateStats`], [`LearnerError`].
 //! - [`checkpoint`]: atomic checkpoint directories, retention, fallback past corrupt ones.
@@ -41,6 +42,7 @@ pub mod checkpoint;
 pub mod collect;
 pub mod config;
 pub mod init;
+mod lifetime;
 pub mod model;
 pub mod normalize;
 pub mod optim;
@@ -65,6 +67,7 @@ pub use rollout::{Rollout, RolloutError, compute_gae};
 pub use train::{
     Batch, BatchRecord, BatchSource, Better, EPISODE_METRICS, EpisodeMeans, FailedUpdate, Gathered,
     Limits, LocalSource, Metric, Observer, TrainError, TrainOutcome, Trainer, Unit, UpdateReport,
-    deterministic_controller, evaluate, mean_return, stream_seeds, train_local_with,
+    deterministic_agent_controller, deterministic_controller, evaluate, evaluate_agents,
+    evaluate_no_control, evaluate_policy, mean_return, stream_seeds, train_local_with,
 };
 pub use weights::{PolicyArch, PolicyWeights, WEIGHTS_FORMAT_VERSION, WeightsError};

@@ -17,6 +17,7 @@
 //! single-threaded figure is also what the benchmark reports. The other cores are left to the
 //! simulator. The pool confines candle regardless of `RAYON_NUM_THREADS`.
 
+use crate::agent_gae::{AgentSteps, compute_agent_gae};
 use crate::config::{ConfigError, PpoConfig};
 use crate::model::{
     ActorCritic, LossCoefs, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss,
@@ -30,6 +31,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::sync::Arc;
 
 /// Anything that can go wrong while learning.
@@ -330,7 +332,7 @@ impl PpoLearner {
             values: b_values,
             advantages: b_advantages,
             returns: b_returns,
-        } = self.flat_batch(batches, n);
+        } = self.flat_batch(batches, n)?;
         let explained_variance = explained_variance(&b_values, &b_returns);
 
         // 3. Learning rate for this update.
@@ -459,7 +461,7 @@ impl PpoLearner {
 
     /// Steps 1-2 of the update: the rewards (scaled), GAE per rollout, and the batches laid end
     /// to end ([`FlatBatch`], `n` samples).
-    fn flat_batch(&mut self, batches: &[Rollout], n: usize) -> FlatBatch {
+    fn flat_batch(&mut self, batches: &[Rollout], n: usize) -> Result<FlatBatch, LearnerError> {
         let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
         let (gamma, gae_lambda) = (self.cfg.gamma, self.cfg.gae_lambda);
         let mut b_obs = Vec::with_capacity(n * od); // [N, obs_dim]
@@ -469,17 +471,35 @@ impl PpoLearner {
         let mut b_advantages = vec![0.0f32; n]; // [N]
         let mut b_returns = vec![0.0f32; n]; // [N]
         let mut offset = 0;
-        for b in batches {
+        for (index, b) in batches.iter().enumerate() {
             let rewards = self.scale_rewards(b);
             let m = b.samples();
-            compute_gae(
-                b,
-                &rewards,
-                gamma,
-                gae_lambda,
+            let (adv, ret) = (
                 &mut b_advantages[offset..offset + m],
                 &mut b_returns[offset..offset + m],
             );
+            if b.is_agents() {
+                // Each AV's lifetime is its own trajectory (crate::agent_gae).
+                let keys: Vec<u64> = (0..m).map(|i| b.agent_key(i)).collect();
+                let steps = AgentSteps {
+                    keys: &keys,
+                    values: &b.values,
+                    terminated: &b.terminated,
+                    truncated: &b.truncated,
+                    bootstrap: &b.truncation_values,
+                };
+                compute_agent_gae(&steps, &rewards, gamma, gae_lambda, adv, ret).map_err(|e| {
+                    LearnerError::Rollout {
+                        index,
+                        source: RolloutError::Lifetime {
+                            field: "agent_ids",
+                            detail: e.to_string(),
+                        },
+                    }
+                })?;
+            } else {
+                compute_gae(b, &rewards, gamma, gae_lambda, adv, ret);
+            }
             // What the networks saw: a rollout stores its observations before the clip.
             let clip = self.arch.obs_clip;
             b_obs.extend(b.obs.iter().map(|z| z.clamp(-clip, clip)));
@@ -488,41 +508,61 @@ impl PpoLearner {
             b_values.extend_from_slice(&b.values);
             offset += m;
         }
-        FlatBatch {
+        Ok(FlatBatch {
             obs: b_obs,
             actions: b_actions,
             logprobs: b_logprobs,
             values: b_values,
             advantages: b_advantages,
             returns: b_returns,
-        }
+        })
     }
 
-    /// Rewards as the update sees them, `[steps, envs]`.
+    /// Rewards as the update sees them, one per sample.
     ///
     /// With `normalize_rewards`, CleanRL's `NormalizeReward`: a discounted return
     /// `G_t = gamma G_{t-1} (1 - ended_{t-1}) + r_t` runs forward through the rollout per env, its
     /// running variance is updated, and every reward is divided by `sqrt(var + 1e-8)` and clipped.
+    /// Over agents the return runs per agent along its lifetime (reset at its exit and at the
+    /// time limit), and an agent's first agent-step in the rollout starts it at 0.
     /// Unlike the gym wrapper, `G` starts at 0 at the beginning of each rollout (rollouts from
     /// different workers have no common past); with rollouts of ~100+ steps this hardly matters.
     fn scale_rewards(&mut self, b: &Rollout) -> Vec<f32> {
         if !self.cfg.normalize_rewards {
             return b.rewards.clone();
         }
-        let (t_len, n_envs) = (b.n_steps, b.n_envs);
         let gamma = self.cfg.gamma as f32;
-        let mut g = vec![0.0f32; n_envs]; // [envs]
-        let mut returns = vec![0.0f32; t_len * n_envs]; // [steps, envs]
-        for t in 0..t_len {
-            for (e, g) in g.iter_mut().enumerate() {
-                let i = t * n_envs + e;
-                *g = gamma * *g + b.rewards[i];
-                returns[i] = *g;
+        let returns = if b.is_agents() {
+            // The same running return per agent, along its lifetime (samples are time-major).
+            let mut g: HashMap<u64, f32> = HashMap::new();
+            let mut returns = vec![0.0f32; b.samples()];
+            for (i, ret) in returns.iter_mut().enumerate() {
+                let key = b.agent_key(i);
+                let gi = gamma * g.get(&key).copied().unwrap_or(0.0) + b.rewards[i];
+                *ret = gi;
                 if b.terminated[i] || b.truncated[i] {
-                    *g = 0.0;
+                    g.remove(&key);
+                } else {
+                    g.insert(key, gi);
                 }
             }
-        }
+            returns
+        } else {
+            let (t_len, n_envs) = (b.n_steps, b.n_envs);
+            let mut g = vec![0.0f32; n_envs]; // [envs]
+            let mut returns = vec![0.0f32; t_len * n_envs]; // [steps, envs]
+            for t in 0..t_len {
+                for (e, g) in g.iter_mut().enumerate() {
+                    let i = t * n_envs + e;
+                    *g = gamma * *g + b.rewards[i];
+                    returns[i] = *g;
+                    if b.terminated[i] || b.truncated[i] {
+                        *g = 0.0;
+                    }
+                }
+            }
+            returns
+        };
         self.ret_rms.update(&returns);
         let scale = 1.0 / (self.ret_rms.var[0] + 1e-8).sqrt();
         let clip = self.cfg.reward_clip;

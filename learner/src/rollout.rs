@@ -43,6 +43,17 @@ pub enum RolloutError {
         /// `n_steps * n_envs`.
         samples: usize,
     },
+    /// The agent layout contradicts itself: an agent-step of an env the batch does not have,
+    /// an agent twice in one decision, an AV that vanishes without an exit or acts after its
+    /// exit, rows of one env that disagree on its time limit.
+    #[error("rollout agent layout: `{field}`: {detail}")]
+    Lifetime {
+        /// The field that says what cannot be (`agent_envs`, `agent_ids`, `terminated`,
+        /// `truncated`).
+        field: &'static str,
+        /// What exactly.
+        detail: String,
+    },
     /// The batch was made for other dimensions than the learner's.
     #[error(
         "rollout has obs_dim {obs_dim}, act_dim {act_dim}; the learner expects {want_obs}, {want_act}"
@@ -59,7 +70,22 @@ pub enum RolloutError {
     },
 }
 
-/// One batch of experience, `[steps, envs, ...]` row-major, struct of arrays.
+/// One batch of experience, struct of arrays, in one of two layouts.
+///
+/// - **Over envs** (the road observation, a fixed set of AVs per env and one joint action):
+///   every per-sample buffer is `[steps, envs, ...]` row-major, `last_values` is `[envs]`, and
+///   the three `agent_*` buffers are empty.
+/// - **Over agents** (`[control] observation = "agent"`: AVs that enter and leave, one policy
+///   row per AV, [`crate::agent_gae`]): a sample is an agent-step. `agent_counts[t]` agent-steps
+///   belong to decision t, laid out decision after decision (time-major) in the env's row order
+///   (`sim::VecEnv::agents`: env, then road order); `agent_envs` and `agent_ids` say whose
+///   each one is. An agent's *lifetime* is the run of consecutive decisions its (env, id) acts
+///   at: it starts at the batch's first decision or when the AV enters, and ends when the AV
+///   leaves the road (`terminated`: its exit, terminal), when its env reaches the time limit
+///   (`truncated`: bootstrapped from `truncation_values`, the value of its final observation),
+///   or at the batch's last decision (bootstrapped from `truncation_values` too, the value of
+///   its observation after that decision). [`Rollout::validate`] refuses a layout in which a
+///   lifetime contradicts the steps. `last_values` is empty.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Rollout {
     /// Version of the policy that acted.
@@ -91,8 +117,17 @@ pub struct Rollout {
     pub truncated: Vec<bool>,
     /// `[steps, envs]` V(final obs) where truncated, else 0.
     pub truncation_values: Vec<f32>,
-    /// `[envs]` V(obs after the last step).
+    /// `[envs]` V(obs after the last step); empty over agents (`truncation_values` holds
+    /// each open lifetime's bootstrap).
     pub last_values: Vec<f32>,
+    /// Over agents: `[steps]` the number of agent-steps of each decision (the agents on the
+    /// road then). Empty over envs.
+    pub agent_counts: Vec<u32>,
+    /// Over agents: `[samples]` the env of each agent-step (< `n_envs`). Empty over envs.
+    pub agent_envs: Vec<u32>,
+    /// Over agents: `[samples]` the AV id of each agent-step (unique within its env's episode,
+    /// `sim::Agents::ids`). Empty over envs.
+    pub agent_ids: Vec<u64>,
     /// Episodes that ended during the batch.
     pub episodes: Vec<EpisodeSummary>,
     /// Statistics of the raw observations behind `obs`, derived from them by inverting the
@@ -105,12 +140,43 @@ pub struct Rollout {
 }
 
 const MAX_DIM: usize = 1 << 20;
-const MAX_SAMPLES: usize = 1 << 26;
+pub(crate) const MAX_SAMPLES: usize = 1 << 26;
 
 impl Rollout {
-    /// Number of (step, env) samples.
+    /// Number of samples: (step, env) pairs over envs, agent-steps over agents.
     pub fn samples(&self) -> usize {
-        self.n_steps * self.n_envs
+        if self.is_agents() {
+            self.agent_ids.len()
+        } else {
+            self.n_steps * self.n_envs
+        }
+    }
+
+    /// Whether the batch is laid out over agents (its `agent_counts` are set).
+    pub fn is_agents(&self) -> bool {
+        !self.agent_counts.is_empty()
+    }
+
+    /// The key of agent-step `i` in [`crate::agent_gae`]: its env and AV id, `env << 32 | id`
+    /// (ids are below 2^32 within an episode: an env admits far fewer AVs).
+    pub fn agent_key(&self, i: usize) -> u64 {
+        (u64::from(self.agent_envs[i]) << 32) | (self.agent_ids[i] & 0xffff_ffff)
+    }
+
+    /// Whether sample `i` reads `truncation_values[i]`: it was truncated by the time limit
+    /// (and not terminated), or, over agents, its lifetime is still open at the batch's last
+    /// decision. The learner bounds exactly these ([`crate::trust::recompute`]).
+    pub fn reads_bootstrap(&self, i: usize) -> bool {
+        if self.terminated[i] {
+            return false;
+        }
+        if self.truncated[i] {
+            return true;
+        }
+        self.is_agents()
+            && i >= self
+                .samples()
+                .saturating_sub(*self.agent_counts.last().unwrap_or(&0) as usize)
     }
 
     /// Checks shapes and finiteness of everything the update reads.
@@ -125,14 +191,30 @@ impl Rollout {
                 return Err(RolloutError::Dimension { field, value });
             }
         }
-        let n = self
-            .n_steps
-            .checked_mul(self.n_envs)
-            .filter(|&n| n <= MAX_SAMPLES)
-            .ok_or(RolloutError::Dimension {
-                field: "n_steps * n_envs",
-                value: usize::MAX,
-            })?;
+        let n = if self.is_agents() {
+            self.check_agent_lengths()?
+        } else {
+            for (field, found) in [
+                ("agent_envs", self.agent_envs.len()),
+                ("agent_ids", self.agent_ids.len()),
+            ] {
+                if found != 0 {
+                    return Err(RolloutError::Length {
+                        field,
+                        found,
+                        expected: 0,
+                    });
+                }
+            }
+            self.n_steps
+                .checked_mul(self.n_envs)
+                .filter(|&n| n <= MAX_SAMPLES)
+                .ok_or(RolloutError::Dimension {
+                    field: "n_steps * n_envs",
+                    value: usize::MAX,
+                })?
+        };
+        let n_last = if self.is_agents() { 0 } else { self.n_envs };
         let lens = [
             ("obs", self.obs.len(), n * self.obs_dim),
             ("actions", self.actions.len(), n * self.act_dim),
@@ -142,7 +224,7 @@ impl Rollout {
             ("terminated", self.terminated.len(), n),
             ("truncated", self.truncated.len(), n),
             ("truncation_values", self.truncation_values.len(), n),
-            ("last_values", self.last_values.len(), self.n_envs),
+            ("last_values", self.last_values.len(), n_last),
         ];
         for (field, found, expected) in lens {
             if found != expected {
@@ -165,6 +247,9 @@ impl Rollout {
             if let Some(index) = buf.iter().position(|x| !x.is_finite()) {
                 return Err(RolloutError::NonFinite { field, index });
             }
+        }
+        if self.is_agents() {
+            self.check_lifetimes(None)?;
         }
         // Statistics not derived yet (a batch from the network before its recomputation) are
         // empty; once there, they must fit the observations.
@@ -281,6 +366,9 @@ pub(crate) mod tests {
             truncated: trunc.to_vec(),
             truncation_values: trunc_v.to_vec(),
             last_values: vec![last],
+            agent_counts: vec![],
+            agent_envs: vec![],
+            agent_ids: vec![],
             episodes: vec![],
             obs_stats: RunningMeanStd::new(1),
         }

@@ -12,9 +12,10 @@
 //!    [`LOGPROB_TOLERANCE`] / [`VALUE_TOLERANCE`] (absolute plus relative) the rollout is
 //!    [`Distrust::Inconsistent`]; within, the recomputed numbers replace the reported ones, so
 //!    the update only ever sees the learner's own arithmetic;
-//! 4. bounds the values it cannot recompute (`truncation_values`, `last_values`: the critic on
-//!    observations the rollout does not carry) by the critic's range over every observation the
-//!    version can see ([`Policy::value_range`]);
+//! 4. bounds the values it cannot recompute (`truncation_values` where GAE reads them
+//!    ([`Rollout::reads_bootstrap`]: a truncation, or over agents a lifetime still open at the
+//!    batch's end), `last_values`: the critic on observations the rollout does not carry) by
+//!    the critic's range over every observation the version can see ([`Policy::value_range`]);
 //! 5. derives the observation statistics the update merges into the normaliser from the batch's
 //!    own observations, by inverting the version's normaliser ([`Policy::observation_stats`]):
 //!    a worker reports no statistics (the protocol has no such field since version 2), so there
@@ -134,7 +135,7 @@ pub fn recompute(
     let slack = 1e-3 * (1.0 + vlo.abs().max(vhi.abs()));
     let within = |v: f32| (vlo - slack..=vhi + slack).contains(&(v as f64));
     for (k, &v) in r.truncation_values.iter().enumerate() {
-        if r.truncated[k] && !within(v) {
+        if r.reads_bootstrap(k) && !within(v) {
             return Err(Distrust::OutOfRange(format!(
                 "truncation_values[{k}] = {v}: the critic of version {} only outputs values in [{vlo:.4}, {vhi:.4}]",
                 policy.version()

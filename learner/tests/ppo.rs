@@ -54,6 +54,9 @@ fn bandit_rollout(policy: &Policy, rng: &mut ChaCha8Rng, n_steps: usize, n_envs:
         truncated: vec![false; n],
         truncation_values: vec![0.0; n],
         last_values: vec![0.0; n_envs],
+        agent_counts: vec![],
+        agent_envs: vec![],
+        agent_ids: vec![],
         episodes: vec![],
         obs_stats: stats,
     }

@@ -153,6 +153,9 @@ impl From<TaggedRollout> for v1::RolloutBatch {
             truncated: r.truncated,
             truncation_values: r.truncation_values,
             last_values: r.last_values,
+            agent_counts: r.agent_counts,
+            agent_envs: r.agent_envs,
+            agent_ids: r.agent_ids,
             episodes: r
                 .episodes
                 .into_iter()
@@ -181,6 +184,9 @@ impl TryFrom<v1::RolloutBatch> for TaggedRollout {
             truncated: b.truncated,
             truncation_values: b.truncation_values,
             last_values: b.last_values,
+            agent_counts: b.agent_counts,
+            agent_envs: b.agent_envs,
+            agent_ids: b.agent_ids,
             episodes: b.episodes.into_iter().map(EpisodeSummary::from).collect(),
             // Not on the wire: derived from `obs` by the learner (`learner::trust::recompute`).
             obs_stats: RunningMeanStd::default(),
@@ -218,6 +224,9 @@ mod tests {
             truncated: vec![false, true],
             truncation_values: vec![0.0, 0.7],
             last_values: vec![0.8],
+            agent_counts: vec![],
+            agent_envs: vec![],
+            agent_ids: vec![],
             episodes: vec![EpisodeSummary {
                 episode_return: 1.0,
                 length: 2,

@@ -173,6 +173,9 @@ mod tests {
                 truncated: vec![true],
                 truncation_values: vec![0.7],
                 last_values: vec![0.8],
+                agent_counts: vec![],
+                agent_envs: vec![],
+                agent_ids: vec![],
                 // The statistics are not on the wire (protocol 2): they arrive empty anyway.
                 ..Rollout::default()
             },

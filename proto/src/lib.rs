@@ -49,7 +49,12 @@ pub mod v1 {
 ///
 /// 2: `RolloutBatch.obs_stats` (field 18) is gone; the learner derives the statistics from the
 /// batch's observations. A worker or learner of version 1 is refused at Join.
-pub const PROTOCOL_VERSION: u32 = 2;
+///
+/// 3: batches over agents (`RolloutBatch.agent_counts`, `agent_envs`, `agent_ids`, fields
+/// 19-21) for scenarios observed per AV. A version-2 worker would send a batch over agents
+/// without them (or not parse the scenario), so it is refused at Join, as is a version-2
+/// learner by a version-3 worker.
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Default limit on one encoded gRPC message, both directions, both sides: 64 MiB.
 ///

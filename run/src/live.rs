@@ -503,8 +503,13 @@ pub fn evaluate_for_dashboard(
     run_dir: &Path,
 ) -> anyhow::Result<(EvalRow, Vec<u8>)> {
     let policy = learner::Policy::from_weights(weights)?;
-    let mut controller = learner::deterministic_controller(&policy);
-    let record = sim::run_episode(scenario, seed, &mut controller)?;
+    let record = if scenario.is_agent_mode() {
+        let mut controller = learner::deterministic_agent_controller(&policy);
+        sim::run_agent_episode(scenario, seed, &mut controller)?
+    } else {
+        let mut controller = learner::deterministic_controller(&policy);
+        sim::run_episode(scenario, seed, &mut controller)?
+    };
     let out = run_dir.join("eval");
     let name = format!("policy v{}", weights.version);
     crate::render::write_outputs(&out, scenario, &record, seed, &name)?;

@@ -57,11 +57,10 @@ pub fn compare(
 ) -> anyhow::Result<Summary> {
     // Held-out seeds, disjoint from training episodes and checkpoint evaluations (eval.rs).
     let seeds = crate::eval::held_out_seeds(crate::eval::HELD_OUT_SEED_BASE, SUMMARY_EPISODES);
-    let mut full_speed = |_: &[f32], actions: &mut [f32]| actions.fill(1.0);
-    let baseline = learner::evaluate(scenario, &mut full_speed, &seeds)?;
+    let baseline = learner::evaluate_no_control(scenario, &seeds)?;
     let policy = Policy::from_weights(weights)?;
-    let mut controller = learner::deterministic_controller(&policy);
-    let trained = learner::evaluate(scenario, &mut controller, &seeds)?;
+    // One row per env, or every AV with the shared policy (a scenario observed per AV).
+    let trained = learner::evaluate_policy(scenario, &policy, &seeds)?;
     Ok(Summary {
         scenario: scenario.name().to_string(),
         seeds,

@@ -480,6 +480,7 @@ impl Session {
                 n_envs: w.envs,
                 obs_dim: self.shared.template.obs_dim,
                 act_dim: self.shared.template.act_dim,
+                agents: self.shared.template.agents,
                 current_version: self.shared.published.borrow().version,
                 sent_version: w.sent_version,
                 max_lag: self.shared.dist.effective_max_lag(),

@@ -57,10 +57,13 @@ pub struct AssignmentTemplate {
     pub rollout_steps: usize,
     /// Fewest environments a worker must host for its batch to fill an update's minibatches.
     pub min_envs: usize,
-    /// The scenario's observation length.
+    /// The policy's input length (`sim::Scenario::policy_obs_dim`: of one env, or of one AV
+    /// over agents).
     pub obs_dim: usize,
-    /// The scenario's action length.
+    /// The policy's output length (`sim::Scenario::policy_act_dim`).
     pub act_dim: usize,
+    /// Batches are over agents (`sim::Scenario::is_agent_mode`).
+    pub agents: bool,
     /// Master seed; worker seeds derive from it, `start_version` and the join index
     /// (`learner::stream_seeds`, as `learner train --local` seeds its collectors).
     pub seed: u64,

@@ -185,6 +185,8 @@ pub struct Expectation {
     pub obs_dim: usize,
     /// The scenario's action length.
     pub act_dim: usize,
+    /// Batches are over agents (the scenario is observed per AV): `Rollout`'s agent layout.
+    pub agents: bool,
     /// The newest version published.
     pub current_version: u64,
     /// The newest version sent to this worker (a batch cannot be newer).
@@ -284,18 +286,53 @@ fn check_shape(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
             return Err(shape(format!("{name} = {got}, assigned {want}")));
         }
     }
+    if r.is_agents() != e.agents {
+        return Err(shape(if e.agents {
+            format!(
+                "agent_counts has {} elements: this run's batches are over agents (a scenario observed per AV), one count per decision ({})",
+                r.agent_counts.len(),
+                e.n_steps
+            )
+        } else {
+            format!(
+                "agent_counts has {} elements: this run's batches are over envs, without an agent layout",
+                r.agent_counts.len()
+            )
+        }));
+    }
     // The expected sizes come from our own assignment, so they cannot overflow once equal.
     let se = e.n_steps * e.n_envs;
+    // Samples: (step, env) pairs, or the agent-steps the counts add up to.
+    let (n, n_last) = if e.agents {
+        let n = r
+            .check_agent_lengths()
+            .map_err(|err| shape(err.to_string()))?;
+        (n, 0)
+    } else {
+        for (name, got) in [
+            ("agent_envs", r.agent_envs.len()),
+            ("agent_ids", r.agent_ids.len()),
+        ] {
+            if got != 0 {
+                return Err(shape(format!(
+                    "{name} has {got} elements: this run's batches are over envs, without an agent layout"
+                )));
+            }
+        }
+        (se, e.n_envs)
+    };
+    let od = e.obs_dim;
+    let ad = e.act_dim;
     let lens: [(&str, usize, usize); 9] = [
-        ("obs", r.obs.len(), se * e.obs_dim),
-        ("actions", r.actions.len(), se * e.act_dim),
-        ("logprobs", r.logprobs.len(), se),
-        ("values", r.values.len(), se),
-        ("rewards", r.rewards.len(), se),
-        ("terminated", r.terminated.len(), se),
-        ("truncated", r.truncated.len(), se),
-        ("truncation_values", r.truncation_values.len(), se),
-        ("last_values", r.last_values.len(), e.n_envs),
+        ("obs", r.obs.len(), n.saturating_mul(od)),
+        ("actions", r.actions.len(), n.saturating_mul(ad)),
+        ("logprobs", r.logprobs.len(), n),
+        ("values", r.values.len(), n),
+        ("rewards", r.rewards.len(), n),
+        ("terminated", r.terminated.len(), n),
+        ("truncated", r.truncated.len(), n),
+        ("truncation_values", r.truncation_values.len(), n),
+        ("last_values", r.last_values.len(), n_last),
     ];
     for (name, got, want) in lens {
         if got != want {
@@ -429,10 +466,33 @@ fn check_bounds(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
 /// other step for step, so the learner knows, from the steps it has judged on the stream, at
 /// which step of the batch every environment's episode ends: `truncated` must say exactly that,
 /// and `episodes` hold one full-length episode per truncation.
+///
+/// Over agents the same holds per env, and an AV may also leave the road (`terminated`, its
+/// exit): the agent layout's lifetimes are checked against these episode ends
+/// (`learner::Rollout::check_lifetimes`).
 fn check_episodes(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
     let reject = |detail: String| Reject::new(RejectReason::Episode, detail);
     let limit = u64::from(e.episode_steps.max(1));
     let ne = r.n_envs;
+    // The batch's step t is control step (steps_before + t) % limit + 1 of its episode.
+    let start = e.steps_before % limit;
+    if e.agents {
+        let ends: Vec<bool> = (0..r.n_steps as u64)
+            .map(|t| (start + t) % limit + 1 == limit)
+            .collect();
+        r.check_lifetimes(Some(&ends)).map_err(|err| {
+            let reason = match &err {
+                learner::RolloutError::Lifetime {
+                    field: "agent_envs",
+                    ..
+                } => RejectReason::Shape,
+                _ => RejectReason::Episode,
+            };
+            Reject::new(reason, err.to_string())
+        })?;
+        let finished = ends.iter().filter(|&&d| d).count() * ne;
+        return check_finished(r, e, finished);
+    }
     if let Some(k) = r.terminated.iter().position(|&t| t) {
         return Err(reject(format!(
             "terminated[{k}] = true (step {} of env {}): the scenario has no terminal state, its episodes end only at their time limit of {limit} control steps (truncated)",
@@ -440,8 +500,6 @@ fn check_episodes(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
             k % ne
         )));
     }
-    // The batch's step t is control step (steps_before + t) % limit + 1 of its episode.
-    let start = e.steps_before % limit;
     let mut finished = 0usize;
     for t in 0..r.n_steps {
         let of_episode = (start + t as u64) % limit + 1;
@@ -463,6 +521,12 @@ fn check_episodes(r: &Rollout, e: &Expectation) -> Result<(), Reject> {
             finished += ne;
         }
     }
+    check_finished(r, e, finished)
+}
+
+/// `episodes` holds `finished` full-length episodes.
+fn check_finished(r: &Rollout, e: &Expectation, finished: usize) -> Result<(), Reject> {
+    let reject = |detail: String| Reject::new(RejectReason::Episode, detail);
     if let Some((i, ep)) = r
         .episodes
         .iter()
@@ -495,6 +559,7 @@ mod tests {
             n_envs: 3,
             obs_dim: 4,
             act_dim: 1,
+            agents: false,
             current_version: 5,
             sent_version: Some(5),
             max_lag: 0,
@@ -521,6 +586,9 @@ mod tests {
             truncated: vec![false; t * e],
             truncation_values: vec![0.0; t * e],
             last_values: vec![0.0; e],
+            agent_counts: vec![],
+            agent_envs: vec![],
+            agent_ids: vec![],
             episodes: vec![],
             obs_stats: Default::default(),
         }
@@ -662,5 +730,124 @@ mod tests {
         r.truncated[2] = true;
         assert_eq!(judge(&r, &expectation()), Err(R::Episode));
         assert_eq!(judge(&good(), &expectation()), Ok(()));
+    }
+
+    /// A batch over agents: 2 decisions x 3 envs; env 0 has AVs 1 and 2 (AV 1 leaves during
+    /// decision 0, AV 3 enters for decision 1), env 1 none, env 2 AV 0 throughout.
+    fn good_agents() -> Rollout {
+        let envs = vec![0, 0, 2, 0, 0, 2];
+        let ids = vec![1, 2, 0, 2, 3, 0];
+        let n = ids.len();
+        let mut terminated = vec![false; n];
+        terminated[0] = true;
+        Rollout {
+            policy_version: 5,
+            n_steps: 2,
+            n_envs: 3,
+            obs_dim: 4,
+            act_dim: 1,
+            obs: vec![0.1; n * 4],
+            actions: vec![0.7; n],
+            logprobs: vec![-1.0; n],
+            values: vec![0.0; n],
+            rewards: vec![0.5; n],
+            terminated,
+            truncated: vec![false; n],
+            truncation_values: vec![0.0; n],
+            last_values: vec![],
+            agent_counts: vec![3, 3],
+            agent_envs: envs,
+            agent_ids: ids,
+            episodes: vec![],
+            obs_stats: Default::default(),
+        }
+    }
+
+    #[test]
+    fn agent_layouts_are_judged_against_the_assignment_and_the_time_limit() {
+        use RejectReason as R;
+        let e = Expectation {
+            agents: true,
+            ..expectation()
+        };
+        let judge = |r: &Rollout, e: &Expectation| {
+            check_batch(7, 4, r, e).map_err(|j| (j.reason, j.detail))
+        };
+        assert_eq!(judge(&good_agents(), &e), Ok(()));
+        // A batch over agents where envs are expected, and the reverse.
+        let (why, detail) = judge(&good_agents(), &expectation()).unwrap_err();
+        assert_eq!(why, R::Shape);
+        assert!(
+            detail.starts_with("agent_counts has 2 elements"),
+            "{detail}"
+        );
+        let (why, detail) = judge(&good(), &e).unwrap_err();
+        assert_eq!(why, R::Shape);
+        assert!(detail.contains("over agents"), "{detail}");
+        // Lengths: counts that do not add up to the per-sample buffers, one count missing.
+        let mut r = good_agents();
+        r.agent_counts[1] = 4;
+        let (why, detail) = judge(&r, &e).unwrap_err();
+        assert_eq!(why, R::Shape);
+        assert!(detail.contains("agent_envs"), "{detail}");
+        let mut r = good_agents();
+        r.agent_counts.pop();
+        assert_eq!(judge(&r, &e).unwrap_err().0, R::Shape);
+        let mut r = good_agents();
+        r.rewards.push(0.0);
+        assert_eq!(judge(&r, &e).unwrap_err().0, R::Shape);
+        // An env the batch does not have.
+        let mut r = good_agents();
+        r.agent_envs[2] = 3;
+        let (why, detail) = judge(&r, &e).unwrap_err();
+        assert_eq!(why, R::Shape);
+        assert!(detail.contains("agent_envs[2] = 3"), "{detail}");
+        // Lifetimes: an AV that vanishes, one twice in a decision, one back after its exit.
+        for (what, mutate) in [
+            (
+                "vanishes",
+                Box::new(|r: &mut Rollout| r.agent_ids[3] = 4) as Box<dyn Fn(&mut Rollout)>,
+            ),
+            ("twice", Box::new(|r: &mut Rollout| r.agent_ids[4] = 2)),
+            (
+                "back after its exit",
+                Box::new(|r: &mut Rollout| r.agent_ids[4] = 1),
+            ),
+        ] {
+            let mut r = good_agents();
+            mutate(&mut r);
+            let (why, detail) = judge(&r, &e).unwrap_err();
+            assert_eq!(why, R::Episode, "{what}: {detail}");
+        }
+        // The time limit: the stream's batch that ends every episode at its second decision.
+        let end = Expectation {
+            steps_before: 8,
+            ..e.clone()
+        };
+        let episode = sim::EpisodeSummary {
+            episode_return: 1.0,
+            length: 10,
+            ..Default::default()
+        };
+        let mut r = good_agents();
+        r.truncated[3..6].fill(true);
+        r.episodes = vec![episode; 3];
+        assert_eq!(judge(&r, &end), Ok(()));
+        // Every env finishes an episode, agents or not: three summaries, not one per agent.
+        let mut short = r.clone();
+        short.episodes.pop();
+        assert_eq!(judge(&short, &end).unwrap_err().0, R::Episode);
+        // The same flags one step early, or a row that misses the limit.
+        assert_eq!(judge(&r, &e).unwrap_err().0, R::Episode);
+        let mut r2 = r.clone();
+        r2.truncated[4] = false;
+        let (why, detail) = judge(&r2, &end).unwrap_err();
+        assert_eq!(why, R::Episode);
+        assert!(detail.contains("truncated[4]"), "{detail}");
+        // An exit is not refused (an AV leaves through the exit), a value beyond the critic's
+        // range is the recomputation's business (learner::trust).
+        let mut r3 = good_agents();
+        r3.terminated[5] = true;
+        assert_eq!(judge(&r3, &e), Ok(()));
     }
 }

@@ -46,6 +46,7 @@ async fn learner() -> Learner {
             min_envs: 1,
             obs_dim: 3,
             act_dim: 1,
+            agents: false,
             seed: 1,
             start_version: 0,
             reward_range: (-1.0, 0.0),

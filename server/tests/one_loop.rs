@@ -298,3 +298,59 @@ async fn both_paths_keep_a_run_identically() {
         assert!(err.contains("updates.jsonl"), "{path}: {err}");
     }
 }
+
+/// Over agents (issue 25): on `highway-waves`, AVs that enter with the demand and leave at the
+/// exit, each an agent of one shared policy (the road-observed built-in is trained per AV,
+/// `sim::Scenario::for_control`), the service with two workers and the in-process loop train
+/// the same weights bit for bit: the batches carry the agent layout over the wire, the learner
+/// re-derives and re-checks it, and GAE runs per AV lifetime on both paths.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_agents_on_highway_waves_both_paths_give_the_same_weights() {
+    let cfg = TrainConfig {
+        scenario: "highway-waves".into(),
+        n_envs: 1,
+        rollout_steps: 8,
+        // About 2 x 8 x 40 agent-steps per update: three updates.
+        total_env_steps: 1_500,
+        checkpoint_every: 0,
+        eval_episodes: 0,
+        ..run_file()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let remote = distributed_in(dir.path(), &cfg, 2, false).await;
+    let status = remote.status.unwrap();
+    assert_eq!(
+        status.rejects.values().sum::<u64>(),
+        0,
+        "{:?}",
+        status.rejects
+    );
+    let remote = remote.weights.unwrap();
+    let local_cfg = cfg.clone();
+    let (local, reports) = tokio::task::spawn_blocking(move || {
+        let dir = tempfile::tempdir().unwrap();
+        local_in(dir.path(), &local_cfg, false)
+    })
+    .await
+    .unwrap();
+    let local = local.weights.unwrap();
+    assert!(local.version >= 2, "{}", local.version);
+    assert_eq!(local.version, remote.version);
+    // A per-AV policy: the agent row of sim::AGENT_WINDOW in, one desired speed out.
+    let want = sim::Scenario::load("highway-waves")
+        .unwrap()
+        .for_control()
+        .agent_obs_dim();
+    assert_eq!((local.arch.obs_dim, local.arch.act_dim), (want, 1));
+    // Samples are agent-steps: more than one per (env, decision) with 5% of AVs on the road.
+    assert!(
+        reports.iter().all(|r| r.stats.samples > 2 * 8),
+        "{:?}",
+        reports.iter().map(|r| r.stats.samples).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        local.to_bytes(),
+        remote.to_bytes(),
+        "the same run file trains the same shared policy on both paths"
+    );
+}

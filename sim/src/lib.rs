@@ -72,8 +72,8 @@ pub use metrics::{
 };
 pub use record::{AvSample, AvTrack, EpisodeRecord, run_agent_episode, run_episode};
 pub use scenario::{
-    AvMode, BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS, DEFAULT_SUBSTEPS,
-    MAX_PROFILE_BINS, ModelKind, Scenario,
+    AGENT_WINDOW, AvMode, BoundaryKind, ConfigError, DEFAULT_REWARD_WEIGHTS, DEFAULT_SENSORS,
+    DEFAULT_SUBSTEPS, MAX_PROFILE_BINS, ModelKind, Scenario,
 };
 pub use vec_env::{SPLITMIX64_GAMMA, VecEnv, episode_seed, splitmix64, splitmix64_mix};
 pub use vehicles::{Trips, Vehicles};

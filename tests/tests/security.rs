@@ -115,6 +115,9 @@ fn good_batch(s: &RawSession, obs_dim: usize, act_dim: usize) -> v1::RolloutBatc
         truncated: vec![false; n],
         truncation_values: vec![0.0; n],
         last_values: vec![0.0; e],
+        agent_counts: vec![],
+        agent_envs: vec![],
+        agent_ids: vec![],
         episodes: vec![],
     }
 }
@@ -127,7 +130,11 @@ async fn answer_to(
 ) -> (Code, String) {
     let mut s = join(url).await;
     let scenario = sim::Scenario::from_toml_str(&s.assignment.scenario_toml, "assignment").unwrap();
-    let mut batch = good_batch(&s, scenario.obs_dim(), scenario.act_dim());
+    let mut batch = if scenario.is_agent_mode() {
+        good_agent_batch(&s, scenario.policy_obs_dim())
+    } else {
+        good_batch(&s, scenario.obs_dim(), scenario.act_dim())
+    };
     mutate(&mut batch, &s);
     s.tx.send(v1::WorkerMessage {
         kind: Some(worker_message::Kind::Batch(batch)),
@@ -581,6 +588,139 @@ async fn fake_statistics_leave_the_normaliser_where_the_observations_put_it() {
         Some(a.worker_id),
         "the update used the batch: {:?}",
         updates.first()
+    );
+    learner.proc.kill();
+}
+
+/// A batch over agents that passes every structural check, shaped after an assignment on a
+/// scenario observed per AV: one agent per env (AV 0) at every decision, none leaving, the
+/// stream's first batch (no episode ends within it).
+fn good_agent_batch(s: &RawSession, obs_dim: usize) -> v1::RolloutBatch {
+    let (t, e) = (
+        s.assignment.rollout_steps as usize,
+        s.assignment.n_envs as usize,
+    );
+    let n = t * e;
+    v1::RolloutBatch {
+        agent_counts: vec![e as u32; t],
+        agent_envs: (0..n).map(|i| (i % e) as u32).collect(),
+        agent_ids: vec![0; n],
+        last_values: vec![],
+        ..good_batch(s, obs_dim, 1)
+    }
+}
+
+/// (issue 25) Hostile agent fields on a run over agents (`highway-waves`, one policy shared by
+/// the AVs that enter and leave): counts that do not add up, a missing layout, an env that does
+/// not exist, an AV twice in one decision, one that vanishes without its exit, one back after
+/// its exit, a truncation before the time limit, an id beyond 2^32. Each is refused with
+/// INVALID_ARGUMENT and the field named (reasons `shape` and `episode`), and the run goes on
+/// training on the honest worker's batches.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_agent_fields_are_refused_and_training_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let cfg = tiny_config(0, "", "sync_timeout_secs = 1.0\nquarantine_after = 0\n")
+        .replace("scenario = \"shockwave\"", "scenario = \"highway-waves\"");
+    let mut learner = start_learner(&run, &cfg, None, &["--token", TOKEN]);
+    let url = learner.url();
+    let good = start_worker(dir.path(), &url, "good", &["--token", TOKEN]);
+
+    type AgentMutation = Box<dyn FnOnce(&mut v1::RolloutBatch)>;
+    let cases: Vec<(&str, &str, AgentMutation)> = vec![
+        (
+            "no agent layout",
+            "agent_counts has 0 elements",
+            Box::new(|b| b.agent_counts.clear()),
+        ),
+        (
+            "counts that do not add up",
+            "agent_envs",
+            Box::new(|b| b.agent_counts[0] += 1),
+        ),
+        (
+            "an env the batch does not have",
+            "agent_envs[1] = 9",
+            Box::new(|b| b.agent_envs[1] = 9),
+        ),
+        (
+            "an AV twice in a decision",
+            "two agent-steps at decision 0",
+            Box::new(|b| b.agent_envs[1] = 0),
+        ),
+        (
+            "an AV that vanishes",
+            "no agent-step at decision 1",
+            Box::new(|b| {
+                let e = b.n_envs as usize;
+                b.agent_ids[e] = 7;
+            }),
+        ),
+        (
+            "an AV back after its exit",
+            "after leaving the road",
+            Box::new(|b| {
+                // AV 0 of env 0 leaves at decision 0, AV 1 enters for decision 1, and AV 0 is
+                // back at decision 2 (in the row the batch gives env 0 there).
+                let e = b.n_envs as usize;
+                b.terminated[0] = true;
+                b.agent_ids[e] = 1;
+            }),
+        ),
+        (
+            "a truncation before the time limit",
+            "truncated[0] = true",
+            Box::new(|b| {
+                let e = b.n_envs as usize;
+                b.truncated[..e].fill(true);
+            }),
+        ),
+        (
+            "an id beyond 2^32",
+            "agent_ids[0] = 4294967296",
+            Box::new(|b| b.agent_ids[0] = 1 << 32),
+        ),
+    ];
+    for (what, detail, mutate) in cases {
+        let (code, msg) = answer_to(&url, |b, _| mutate(b)).await;
+        assert_eq!(code, Code::InvalidArgument, "{what}: got {code:?} ({msg})");
+        assert!(msg.contains(detail), "{what}: {msg}");
+    }
+
+    // Training goes on: two more updates on the honest worker's batches.
+    let after_attack = read_updates(&run).len();
+    let run2 = run.clone();
+    let progressed = tokio::task::spawn_blocking(move || {
+        wait_until(Duration::from_secs(60), || {
+            read_updates(&run2).len() >= after_attack + 2
+        })
+    })
+    .await
+    .unwrap();
+    assert!(
+        progressed,
+        "training stalled after the hostile agent fields\n{}\n{}",
+        learner.proc.log_tail(40),
+        good.log_tail(20)
+    );
+    let status = read_status(&run).unwrap();
+    assert!(rejects(&status, "shape") >= 3, "{status}");
+    assert!(rejects(&status, "episode") >= 5, "{status}");
+    let updates = read_updates(&run);
+    let hostile_ids: Vec<u64> = status["workers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|w| w["name"] == "hostile")
+        .map(|w| w["id"].as_u64().unwrap())
+        .collect();
+    assert!(
+        updates.iter().all(|u| u["batches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|b| !hostile_ids.contains(&b["worker_id"].as_u64().unwrap()))),
+        "no hostile batch reached the model"
     );
     learner.proc.kill();
 }

@@ -34,8 +34,9 @@
 //!   failure policy;
 //! - [`local`]: the in-process source [`LocalSource`] and [`train_local_with`];
 //! - [`seeds`]: [`stream_seeds`], the seeds of each collection stream;
-//! - [`eval`]: fixed-seed evaluation ([`evaluate`], [`deterministic_controller`],
-//!   [`mean_return`]);
+//! - [`eval`]: fixed-seed evaluation ([`evaluate`], [`deterministic_controller`], and over
+//!   agents [`evaluate_agents`], [`deterministic_agent_controller`]; [`evaluate_policy`] and
+//!   [`evaluate_no_control`] pick the layout; [`mean_return`]);
 //! - [`episodes`]: the per-episode metric vocabulary ([`Metric`], [`EPISODE_METRICS`]) and
 //!   [`EpisodeMeans`], generated from one list.
 
@@ -46,7 +47,10 @@ pub mod seeds;
 pub mod trainer;
 
 pub use episodes::{Better, EPISODE_METRICS, EpisodeMeans, Metric, Unit};
-pub use eval::{deterministic_controller, evaluate, mean_return};
+pub use eval::{
+    deterministic_agent_controller, deterministic_controller, evaluate, evaluate_agents,
+    evaluate_no_control, evaluate_policy, mean_return,
+};
 pub use local::{LocalSource, train_local_with};
 pub use seeds::stream_seeds;
 pub use trainer::{

@@ -4,7 +4,7 @@
 //! in a row stop the run with a checkpoint of the last good version).
 
 use super::episodes::EpisodeMeans;
-use super::eval::{deterministic_controller, evaluate, mean_return};
+use super::eval::{evaluate_policy, mean_return};
 use crate::checkpoint::{CheckpointError, CheckpointMeta, CheckpointStore};
 use crate::collect::CollectError;
 use crate::config::TrainConfig;
@@ -286,22 +286,24 @@ impl Trainer {
                 (
                     PpoLearner::new(
                         cfg.resolved_ppo(),
-                        scenario.obs_dim(),
-                        scenario.act_dim(),
+                        scenario.policy_obs_dim(),
+                        scenario.policy_act_dim(),
                         cfg.seed,
                     )?,
                     0.0,
                 )
             }
         };
-        if learner.obs_dim() != scenario.obs_dim() || learner.act_dim() != scenario.act_dim() {
+        if learner.obs_dim() != scenario.policy_obs_dim()
+            || learner.act_dim() != scenario.policy_act_dim()
+        {
             return Err(WeightsError::Mismatch(format!(
                 "checkpoint has obs_dim {}, act_dim {}; scenario `{}` has {}, {}",
                 learner.obs_dim(),
                 learner.act_dim(),
                 scenario.name(),
-                scenario.obs_dim(),
-                scenario.act_dim()
+                scenario.policy_obs_dim(),
+                scenario.policy_act_dim()
             ))
             .into());
         }
@@ -331,12 +333,8 @@ impl Trainer {
     /// Deterministic evaluation of `weights` on the run's evaluation seeds.
     fn evaluate(&self, weights: &PolicyWeights) -> Result<Vec<EpisodeSummary>, TrainError> {
         let policy = Policy::from_weights(weights)?;
-        evaluate(
-            &self.scenario,
-            &mut deterministic_controller(&policy),
-            &self.eval_seeds,
-        )
-        .map_err(|e| TrainError::Sim(e.to_string()))
+        evaluate_policy(&self.scenario, &policy, &self.eval_seeds)
+            .map_err(|e| TrainError::Sim(e.to_string()))
     }
 
     /// Saves a checkpoint scored `score`; `None` without a store.

@@ -41,9 +41,9 @@ use super::baselines::{Baseline, PiMemory, PiParams, openness, pi_window};
 pub type AgentController<'a> = Box<dyn FnMut(&Agents<'_>, &mut [f32]) + Send + 'a>;
 
 /// The window the per-AV baselines read on a scenario that observes the road (a scenario with
-/// arriving AVs and the road observation, e.g. `highway-waves-5`): 1 length unit ahead, 0.5
-/// behind, 10 bins per window, the window of `highway-waves-agents`.
-pub const BASELINE_WINDOW: (f64, f64, usize) = (1.0, 0.5, 10);
+/// arriving AVs and the road observation, e.g. `highway-waves-5`): `sim::AGENT_WINDOW`, the
+/// window a trained policy reads there too (`sim::Scenario::for_control`).
+pub const BASELINE_WINDOW: (f64, f64, usize) = sim::AGENT_WINDOW;
 
 /// Whether the baselines drive `scenario` per AV: it observes agents, or AVs arrive with the
 /// traffic (no fixed-AV action reaches those).
@@ -55,8 +55,12 @@ pub fn per_av(scenario: &Scenario) -> bool {
 /// the same scenario with the agent observation of [`BASELINE_WINDOW`] (road, demand, arrivals
 /// and reward unchanged: the metrics are the scenario's).
 pub fn agent_scenario(scenario: &Scenario) -> Scenario {
-    let (ahead, behind, bins) = BASELINE_WINDOW;
-    scenario.with_agent_observation(ahead, behind, bins)
+    if scenario.agent_obs_dim() > 0 {
+        scenario.clone()
+    } else {
+        let (ahead, behind, bins) = BASELINE_WINDOW;
+        scenario.with_agent_observation(ahead, behind, bins)
+    }
 }
 
 /// Where the entries of an agent's row are (sim::agents docs).

@@ -241,17 +241,87 @@ pub fn check_compatible(
     scenario: &Scenario,
     path: &Path,
 ) -> Result<(), EvalError> {
-    if policy.obs_dim() != scenario.obs_dim() || policy.act_dim() != scenario.act_dim() {
+    // What a policy drives on it: one row per env, or per AV (sim::Scenario::for_control).
+    let controlled = scenario.for_control();
+    let (obs, act) = (controlled.policy_obs_dim(), controlled.policy_act_dim());
+    if policy.obs_dim() != obs || policy.act_dim() != act {
         return Err(EvalError::Shape {
             path: path.to_path_buf(),
             scenario: scenario.name().to_string(),
             policy_obs: policy.obs_dim(),
             policy_act: policy.act_dim(),
-            scenario_obs: scenario.obs_dim(),
-            scenario_act: scenario.act_dim(),
+            scenario_obs: obs,
+            scenario_act: act,
         });
     }
     Ok(())
+}
+
+/// [`policy_controller`] for a scenario observed per AV: every AV present acts on its own row
+/// with the one shared policy (the mean, or a sample from it), as `sim::run_agent_episode`
+/// calls it. Rows the policy refuses keep the pre-filled arrival speed.
+pub fn policy_agent_controller(
+    policy: &Policy,
+    mode: ActMode,
+    seed: u64,
+) -> impl FnMut(&sim::Agents<'_>, &mut [f32]) + '_ {
+    let mut buf = ActBatch::new();
+    let mut rng = StdRng::seed_from_u64(seed);
+    move |agents, actions| {
+        if policy.act(agents.obs(), mode, &mut rng, &mut buf).is_ok() {
+            actions.copy_from_slice(&buf.env_actions);
+        }
+    }
+}
+
+/// `policy`'s episodes on `seeds` (one unit of `progress` each) as the row `name`: on a
+/// scenario observed per AV every AV present acts on its own row ([`policy_agent_controller`],
+/// `scenario` as [`sim::Scenario::for_control`] makes it), else one row per env
+/// ([`policy_controller`], [`evaluate_controller_with_progress`]).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_policy_with_progress(
+    scenario: &Scenario,
+    name: &str,
+    description: &str,
+    policy: &Policy,
+    mode: ActMode,
+    action_seed: u64,
+    seeds: &[u64],
+    progress: &Progress,
+) -> Result<ControllerEval, EvalError> {
+    let weights = Some(scenario.reward_weights());
+    let controlled = scenario.for_control();
+    if !controlled.is_agent_mode() {
+        let mut controller = policy_controller(policy, mode, action_seed);
+        return evaluate_controller_with_progress(
+            scenario,
+            name,
+            description,
+            weights,
+            &mut controller,
+            seeds,
+            progress,
+        );
+    }
+    progress.set_message(name);
+    let mut controller = policy_agent_controller(policy, mode, action_seed);
+    let mut episodes = Vec::with_capacity(seeds.len());
+    for &seed in seeds {
+        let rec = sim::run_agent_episode(&controlled, seed, &mut controller).map_err(|source| {
+            EvalError::Sim {
+                controller: name.to_string(),
+                source,
+            }
+        })?;
+        episodes.push(rec.summary);
+        progress.inc(1);
+    }
+    Ok(ControllerEval {
+        name: name.to_string(),
+        weights,
+        description: description.to_string(),
+        episodes,
+    })
 }
 
 /// A controller driven by `policy`: the Gaussian's mean (deterministic:

@@ -31,6 +31,6 @@ pub(crate) mod validated;
 pub use error::ConfigError;
 pub use schema::{AvMode, BoundaryKind, DEFAULT_SENSORS, DEFAULT_SUBSTEPS, ModelKind};
 pub use validate::MAX_PROFILE_BINS;
-pub use validated::Scenario;
+pub use validated::{AGENT_WINDOW, Scenario};
 
 pub use crate::metrics::reward::DEFAULT_REWARD_WEIGHTS;

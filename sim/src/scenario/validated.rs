@@ -13,6 +13,12 @@ use crate::scenario::error::ConfigError;
 use crate::scenario::schema::{ModelKind, RawControl, RawScenario};
 use crate::scenario::validate::validate;
 
+/// The window `(ahead, behind, bins)` an AV reads on a road-observed scenario where AVs arrive
+/// with the traffic ([`Scenario::for_control`]): 1 length unit ahead, 0.5 behind, 10 bins per
+/// window, the window of `highway-waves-agents` (a car's sensors and a connected vehicle's
+/// short-range view of the platoons around it).
+pub const AGENT_WINDOW: (f64, f64, usize) = (1.0, 0.5, 10);
+
 /// A validated scenario (cheap to clone: the configuration is shared).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -123,6 +129,46 @@ impl Scenario {
         ctl.behind = Some(behind.clamp(0.0, length));
         ctl.bins = Some(bins.clamp(1, 10_000) as i64);
         self.rebuilt(raw)
+    }
+
+    /// The scenario a policy or a per-AV controller acts on: this one, unless AVs arrive with
+    /// the traffic (`[inflow] av_share` > 0) on a road-observed scenario, where no fixed-AV
+    /// action reaches them: then the same scenario observed per AV in [`AGENT_WINDOW`]
+    /// ([`Scenario::with_agent_observation`]). Training, evaluation and the per-AV baselines
+    /// all go through it, so every controller of such a road reads the same window.
+    pub fn for_control(&self) -> Scenario {
+        if self.cfg.agents.is_none() && self.av_share() > 0.0 {
+            let (ahead, behind, bins) = AGENT_WINDOW;
+            self.with_agent_observation(ahead, behind, bins)
+        } else {
+            self.clone()
+        }
+    }
+
+    /// Whether one policy row is one AV (`[control] observation = "agent"`: a variable number
+    /// of agents per env) rather than one env (the road observation, a fixed joint action).
+    pub fn is_agent_mode(&self) -> bool {
+        self.cfg.agents.is_some()
+    }
+
+    /// Input length of a policy for this scenario: [`Scenario::agent_obs_dim`] with the agent
+    /// observation (one row per AV), else [`Scenario::obs_dim`] (one row per env).
+    pub fn policy_obs_dim(&self) -> usize {
+        if self.is_agent_mode() {
+            self.agent_obs_dim()
+        } else {
+            self.obs_dim()
+        }
+    }
+
+    /// Output length of a policy for this scenario: 1 (the AV's own desired speed) with the
+    /// agent observation, else [`Scenario::act_dim`] (one desired speed per fixed AV).
+    pub fn policy_act_dim(&self) -> usize {
+        if self.is_agent_mode() {
+            1
+        } else {
+            self.act_dim()
+        }
     }
 
     /// The same scenario with reward weights [w1, w2, w3].
