@@ -372,6 +372,13 @@ pub struct TrainConfig {
     /// Weight of the fuel term, replacing the scenario's `[control] fuel_weight`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fuel_weight: Option<f64>,
+    /// Each agent's reward on a scenario observed per AV (`[control] reward`: `"global"`, the
+    /// road's step reward for every AV, or `"local"`, the same terms over the AV's own window),
+    /// replacing the scenario's (None: the scenario's own; `for_control` makes a road-observed
+    /// scenario's agents global). Ignored on a scenario with the road observation; `"local"`
+    /// with a fuel weight is refused.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub agent_reward: Option<sim::AgentReward>,
     /// Master seed: network init, minibatch order, env seeds and action noise derive from it.
     pub seed: u64,
     /// Environments per collector (per worker in the distributed path).
@@ -407,6 +414,7 @@ impl Default for TrainConfig {
             deviation: None,
             delay_weight: None,
             fuel_weight: None,
+            agent_reward: None,
             seed: 1,
             n_envs: 16,
             rollout_steps: 128,
@@ -500,6 +508,16 @@ impl TrainConfig {
                 return Err(invalid(origin, field, w, "a finite weight"));
             }
         }
+        if self.agent_reward == Some(sim::AgentReward::Local)
+            && self.fuel_weight.is_some_and(|w| w != 0.0)
+        {
+            return Err(invalid(
+                origin,
+                "agent_reward",
+                "\"local\"",
+                "\"global\" with a fuel_weight (the local reward has no fuel term)",
+            ));
+        }
         self.ppo.validate_in(origin, "ppo.")
     }
 
@@ -553,7 +571,11 @@ impl TrainConfig {
             loaded.with_reward(&spec)
         };
         // A road where AVs arrive with the traffic is trained per AV, one shared policy.
-        scenario.for_control()
+        let scenario = scenario.for_control();
+        match self.agent_reward {
+            Some(kind) if kind != scenario.agent_reward() => scenario.with_agent_reward(kind),
+            _ => scenario,
+        }
     }
 
     /// Writes the whole reward `spec` into this configuration's reward fields, so that the

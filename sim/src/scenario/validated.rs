@@ -171,6 +171,18 @@ impl Scenario {
         }
     }
 
+    /// The same scenario with each agent's reward `kind` (`[control] reward`; a scenario with the
+    /// road observation is returned unchanged, and so is one the change would make invalid:
+    /// `"local"` with a fuel weight).
+    pub fn with_agent_reward(&self, kind: crate::AgentReward) -> Scenario {
+        if self.cfg.agents.is_none() {
+            return self.clone();
+        }
+        let mut raw = self.raw.clone();
+        raw.control.get_or_insert_with(RawControl::default).reward = Some(kind);
+        self.rebuilt(raw)
+    }
+
     /// The same scenario with reward weights [w1, w2, w3].
     pub fn with_reward_weights(&self, w: [f64; 3]) -> Scenario {
         let mut raw = self.raw.clone();
