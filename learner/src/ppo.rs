@@ -18,14 +18,13 @@
 //! simulator. The pool confines candle regardless of `RAYON_NUM_THREADS`.
 
 use crate::config::{ConfigError, PpoConfig};
-use crate::model::{
-    ActorCritic, LossCoefs, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss,
-};
+use crate::model::{ActorCritic, LossCoefs};
 use crate::normalize::RunningMeanStd;
 use crate::optim::{Adam, clip_grad_norm};
 use crate::rollout::{Rollout, RolloutError, compute_gae};
+use crate::step::{self, Minibatch};
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -319,111 +318,17 @@ impl PpoLearner {
         batches: &[Rollout],
         n: usize,
     ) -> Result<UpdateStats, LearnerError> {
-        let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
-        let cfg = self.cfg.clone();
-
         // 1-2. Rewards (scaled), GAE per rollout, and the flat batch [N, ...].
-        let FlatBatch {
-            obs: b_obs,
-            actions: b_actions,
-            logprobs: b_logprobs,
-            values: b_values,
-            advantages: b_advantages,
-            returns: b_returns,
-        } = self.flat_batch(batches, n);
-        let explained_variance = explained_variance(&b_values, &b_returns);
+        let flat = self.flat_batch(batches, n);
+        let explained_variance = explained_variance(&flat.values, &flat.returns);
 
         // 3. Learning rate for this update.
         let lr = self.learning_rate();
 
         // 4. Epochs x minibatches.
-        let dev = &self.device;
-        let obs_t = Tensor::from_vec(b_obs, (n, od), dev)?;
-        let act_t = Tensor::from_vec(b_actions, (n, ad), dev)?;
-        let logp_t = Tensor::from_vec(b_logprobs, n, dev)?;
-        let val_t = Tensor::from_vec(b_values, n, dev)?;
-        let adv_t = Tensor::from_vec(b_advantages, n, dev)?;
-        let ret_t = Tensor::from_vec(b_returns, n, dev)?;
-        let coefs = LossCoefs {
-            clip_coef: cfg.clip_coef,
-            clip_vloss: cfg.clip_vloss,
-            ent_coef: cfg.ent_coef,
-            vf_coef: cfg.vf_coef,
-            norm_adv: cfg.norm_adv,
-        };
-        let k = cfg.n_minibatches;
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
-        let mut n_mb = 0usize;
-        let mut epochs_run = 0;
-        for epoch in 0..cfg.update_epochs {
-            order.shuffle(&mut self.rng);
-            let (mut start, mut epoch_kl) = (0usize, 0.0f64);
-            for mb in 0..k {
-                let size = n / k + usize::from(mb < n % k);
-                let idx = Tensor::from_slice(&order[start..start + size], size, dev)?;
-                start += size;
-
-                let fwd = self.model.forward(&obs_t.index_select(&idx, 0)?)?;
-                let new_logprob =
-                    gaussian_log_prob(&act_t.index_select(&idx, 0)?, &fwd.mean, &fwd.log_std)?;
-                let entropy = gaussian_entropy(&fwd.log_std)?;
-                let losses = ppo_loss(
-                    &coefs,
-                    &LossInputs {
-                        new_logprob: &new_logprob,
-                        old_logprob: &logp_t.index_select(&idx, 0)?,
-                        advantages: &adv_t.index_select(&idx, 0)?,
-                        new_value: &fwd.value,
-                        old_value: &val_t.index_select(&idx, 0)?,
-                        returns: &ret_t.index_select(&idx, 0)?,
-                        entropy: &entropy,
-                    },
-                )?;
-                let total = losses.total.to_scalar::<f32>()?;
-                if !total.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "loss",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                copy_grads(
-                    &mut self.grads,
-                    self.model.vars(),
-                    &losses.total.backward()?,
-                )?;
-                let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
-                if !grad_norm.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "gradient norm",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                self.adam.step(&mut self.params, &self.grads, lr);
-                self.model.set(&self.params)?;
-
-                // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
-                let log_ratio = losses.log_ratio.to_vec1::<f32>()?;
-                let (mut kl, clipped) = kl_and_clipped(&log_ratio, cfg.clip_coef);
-                kl /= size as f64;
-                epoch_kl += kl;
-                sums[0] += losses.pg_loss.to_scalar::<f32>()? as f64;
-                sums[1] += losses.v_loss.to_scalar::<f32>()? as f64;
-                sums[2] += entropy.to_scalar::<f32>()? as f64;
-                sums[3] += kl;
-                sums[4] += clipped as f64 / size as f64;
-                sums[5] += grad_norm;
-                n_mb += 1;
-            }
-            epochs_run = epoch + 1;
-            if let Some(target) = cfg.target_kl
-                && epoch_kl / k as f64 > target
-            {
-                break;
-            }
-        }
+        let (epochs_run, sums, n_mb) = self.epochs(&flat, n, lr)?;
+        // The candle network follows the host parameters (it is not read during the epochs).
+        self.model.set(&self.params)?;
 
         // 6. Normaliser (merged into a copy, kept only if it could summarise real observations)
         // and version.
@@ -455,6 +360,87 @@ impl PpoLearner {
             version: self.version,
             action_std,
         })
+    }
+
+    /// Step 4 of the update: `update_epochs` epochs of shuffled minibatches, each a forward,
+    /// loss and backward ([`step::step`], the actor's and the critic's halves on the pool's
+    /// threads), global grad-norm clipping and an Adam step. Returns the epochs run, the sums
+    /// over minibatches of (pg loss, value loss, entropy, approximate KL, clip fraction, grad
+    /// norm) and the number of minibatches.
+    fn epochs(
+        &mut self,
+        flat: &FlatBatch,
+        n: usize,
+        lr: f64,
+    ) -> Result<(usize, [f64; 6], usize), LearnerError> {
+        let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
+        let cfg = &self.cfg;
+        let coefs = LossCoefs {
+            clip_coef: cfg.clip_coef,
+            clip_vloss: cfg.clip_vloss,
+            ent_coef: cfg.ent_coef,
+            vf_coef: cfg.vf_coef,
+            norm_adv: cfg.norm_adv,
+        };
+        let k = cfg.n_minibatches;
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
+        let mut n_mb = 0usize;
+        let mut epochs_run = 0;
+        for epoch in 0..cfg.update_epochs {
+            order.shuffle(&mut self.rng);
+            let (mut start, mut epoch_kl) = (0usize, 0.0f64);
+            for mb in 0..k {
+                let size = n / k + usize::from(mb < n % k);
+                let batch = Minibatch::gather(
+                    &order[start..start + size],
+                    (&flat.obs, od),
+                    (&flat.actions, ad),
+                    &flat.logprobs,
+                    &flat.advantages,
+                    &flat.values,
+                    &flat.returns,
+                    &self.device,
+                )?;
+                start += size;
+                let out = step::step(&self.arch, &coefs, &self.params, &batch, &mut self.grads)?;
+                if !out.total.is_finite() {
+                    return Err(LearnerError::NonFinite {
+                        what: "loss",
+                        epoch,
+                        minibatch: mb,
+                    });
+                }
+                let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
+                if !grad_norm.is_finite() {
+                    return Err(LearnerError::NonFinite {
+                        what: "gradient norm",
+                        epoch,
+                        minibatch: mb,
+                    });
+                }
+                self.adam.step(&mut self.params, &self.grads, lr);
+
+                // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
+                let (mut kl, clipped) = kl_and_clipped(&out.actor.log_ratio, cfg.clip_coef);
+                kl /= size as f64;
+                epoch_kl += kl;
+                sums[0] += out.actor.pg_loss as f64;
+                sums[1] += out.v_loss as f64;
+                sums[2] += out.actor.entropy as f64;
+                sums[3] += kl;
+                sums[4] += clipped as f64 / size as f64;
+                sums[5] += grad_norm;
+                n_mb += 1;
+            }
+            epochs_run = epoch + 1;
+            if let Some(target) = cfg.target_kl
+                && epoch_kl / k as f64 > target
+            {
+                break;
+            }
+        }
+        Ok((epochs_run, sums, n_mb))
     }
 
     /// Steps 1-2 of the update: the rewards (scaled), GAE per rollout, and the batches laid end
@@ -540,25 +526,6 @@ impl PpoLearner {
             1.0
         }
     }
-}
-
-/// Copies the gradient of each of `vars` into its buffer of `bufs` (zeros for a variable the loss
-/// does not depend on).
-fn copy_grads(
-    bufs: &mut [Vec<f32>],
-    vars: &[candle_core::Var],
-    grads: &candle_core::backprop::GradStore,
-) -> Result<(), LearnerError> {
-    for (buf, var) in bufs.iter_mut().zip(vars) {
-        match grads.get(var) {
-            Some(g) => {
-                buf.clear();
-                buf.extend(g.flatten_all()?.to_vec1::<f32>()?);
-            }
-            None => buf.iter_mut().for_each(|x| *x = 0.0),
-        }
-    }
-    Ok(())
 }
 
 /// CleanRL's diagnostics of one minibatch from its log probability ratios `ln r`: the sum of
