@@ -6,7 +6,9 @@
 //! Also the recomputation of a batch's log-probabilities and values (`learner::trust::recompute`)
 //! and, within it, the derivation of its observation statistics from its observations
 //! (`Policy::observation_stats`), each as a fraction of the update.
-//! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` to try a 2-thread pool).
+//! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` for a 2-thread pool,
+//! `-- --only update|act|digest` for one part; `digest` prints what five updates compute, to
+//! compare two builds bit for bit).
 //! The PyTorch figure for the same shapes comes from `benches/ppo_torch.py`.
 
 use learner::*;
@@ -50,6 +52,31 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
     }
 }
 
+/// FNV-1a, 64 bits.
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// `--only digest`: what the update computes, to compare two builds bit for bit: five updates
+/// of a fresh learner (seed 0) on five batches of the benchmark's shapes, each collected with the
+/// current policy, printing every `UpdateStats` and a hash of the weights' bytes.
+fn digest(cfg: PpoConfig) {
+    let threads = cfg.threads;
+    let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    println!("digest  5 updates, batch 4096, {threads} thread(s)");
+    for u in 0..5 {
+        let policy = Policy::from_weights(&learner.weights()).unwrap();
+        let batch = rollout(&policy, &mut rng);
+        let s = learner.update(std::slice::from_ref(&batch)).unwrap();
+        println!("  update {u}: {s:?}");
+        let h = fnv1a64(&learner.weights().to_bytes());
+        println!("  update {u}: weights fnv1a64 {h:016x}");
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let threads = args
@@ -69,6 +96,10 @@ fn main() {
         anneal_lr: false,
         ..PpoConfig::default()
     };
+    if only == "digest" {
+        digest(cfg);
+        return;
+    }
     let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
 

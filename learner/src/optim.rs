@@ -60,10 +60,15 @@ impl Adam {
             .zip(&mut self.m)
             .zip(&mut self.v)
         {
-            for i in 0..p.len() {
-                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                p[i] -= step_size * m[i] / (v[i].sqrt() / sqrt_bc2 + eps);
+            // Zipped slices, not indices: without bounds checks the loop runs on SIMD lanes
+            // (the same f32 operations per element, so the same bits).
+            let (p, m, v) = (&mut p[..], &mut m[..], &mut v[..]);
+            let n = p.len();
+            let (g, m, v) = (&g[..n], &mut m[..n], &mut v[..n]);
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                *p -= step_size * *m / (v.sqrt() / sqrt_bc2 + eps);
             }
         }
     }
