@@ -52,6 +52,17 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
     }
 }
 
+/// CPU time of every thread of this process so far (Linux `/proc/self/task/*/schedstat`, ns),
+/// to tell the update's work from the machine's load; `None` elsewhere.
+fn cpu_ns() -> Option<u64> {
+    let mut total = 0;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
+}
+
 /// FNV-1a, 64 bits.
 fn fnv1a64(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
@@ -110,13 +121,18 @@ fn main() {
         learner.update(std::slice::from_ref(&batch)).unwrap(); // warm-up
         let reps = 5;
         let mut times = Vec::new();
+        let mut cpu = Vec::new();
         for _ in 0..reps {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), cpu_ns());
             let s = learner.update(std::slice::from_ref(&batch)).unwrap();
             times.push(t.elapsed().as_secs_f64());
+            if let (Some(a), Some(b)) = (c, cpu_ns()) {
+                cpu.push((b - a) as f64 * 1e-9);
+            }
             assert_eq!(s.epochs_run, 10);
         }
         times.sort_by(|a, b| a.total_cmp(b));
+        cpu.sort_by(|a, b| a.total_cmp(b));
         let median = times[reps / 2];
         let n = (ENVS * STEPS) as f64;
         println!(
@@ -137,6 +153,14 @@ fn main() {
             "  {:.0} us per minibatch step (forward + backward + clip + Adam)",
             median / 320.0 * 1e6
         );
+        if cpu.len() == reps {
+            println!(
+                "  CPU time (all threads) median {:.1} ms/update (min {:.1}): {:.0} samples per CPU-second",
+                cpu[reps / 2] * 1e3,
+                cpu[0] * 1e3,
+                n / cpu[reps / 2]
+            );
+        }
 
         // What the distributed learner adds per batch before an update: re-scoring it with the
         // weights of its version (bounds, actor and critic forward, comparison, value range).

@@ -45,27 +45,69 @@ impl Adam {
 
     /// One Adam step over every parameter with learning rate `lr`.
     pub fn step(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>], lr: f64) {
+        let s = self.begin_step(lr, None);
+        s.apply(params, grads, &mut self.m, &mut self.v);
+    }
+
+    /// Counts one step and returns what applying it needs, so that it can be applied to disjoint
+    /// parts of the parameters (with their gradients and moments) separately, on different
+    /// threads: [`AdamStep::apply`] on every part is [`Adam::step`]. `clip` is a gradient scale
+    /// ([`clip_scale`]) applied first, as [`clip_grad_norm`] would have.
+    pub fn begin_step(&mut self, lr: f64, clip: Option<f32>) -> AdamStep {
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
-        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        // PyTorch's arrangement: step = lr / bc1, denom = sqrt(v) / sqrt(bc2) + eps.
-        let step_size = (lr / bc1) as f32;
-        let sqrt_bc2 = bc2.sqrt() as f32;
-        let eps = self.eps as f32;
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
+        AdamStep {
+            b1: self.beta1 as f32,
+            b2: self.beta2 as f32,
+            // PyTorch's arrangement: step = lr / bc1, denom = sqrt(v) / sqrt(bc2) + eps.
+            step_size: (lr / bc1) as f32,
+            sqrt_bc2: bc2.sqrt() as f32,
+            eps: self.eps as f32,
+            clip,
+        }
+    }
+}
+
+/// One Adam step's constants (from [`Adam::begin_step`]).
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    b1: f32,
+    b2: f32,
+    step_size: f32,
+    sqrt_bc2: f32,
+    eps: f32,
+    clip: Option<f32>,
+}
+
+impl AdamStep {
+    /// Applies the step to `params` with their `grads` and moments `m`, `v` (the same parts of
+    /// [`Adam::m`] and [`Adam::v`]), each gradient scaled by the clip, if any, first.
+    pub fn apply(
+        &self,
+        params: &mut [Vec<f32>],
+        grads: &[Vec<f32>],
+        m: &mut [Vec<f32>],
+        v: &mut [Vec<f32>],
+    ) {
+        let AdamStep {
+            b1,
+            b2,
+            step_size,
+            sqrt_bc2,
+            eps,
+            clip,
+        } = *self;
+        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
             // Zipped slices, not indices: without bounds checks the loop runs on SIMD lanes
             // (the same f32 operations per element, so the same bits).
-            let (p, m, v) = (&mut p[..], &mut m[..], &mut v[..]);
             let n = p.len();
             let (g, m, v) = (&g[..n], &mut m[..n], &mut v[..n]);
+            // x * 1 is x exactly: without clipping the gradients are used as they are.
+            let c = clip.unwrap_or(1.0);
             for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = g * c;
                 *m = b1 * *m + (1.0 - b1) * g;
                 *v = b2 * *v + (1.0 - b2) * g * g;
                 *p -= step_size * *m / (v.sqrt() / sqrt_bc2 + eps);
@@ -84,13 +126,17 @@ pub fn global_grad_norm(grads: &[Vec<f32>]) -> f64 {
         .sqrt()
 }
 
-/// Scales all gradients by `max_norm / (norm + 1e-6)` when their global norm exceeds `max_norm`
-/// (`torch.nn.utils.clip_grad_norm_`). Returns the norm before clipping.
+/// The scale `max_norm / (norm + 1e-6)` that clipping applies to every gradient, when the global
+/// `norm` exceeds `max_norm` (`torch.nn.utils.clip_grad_norm_`), as an f32.
+pub fn clip_scale(norm: f64, max_norm: f64) -> Option<f32> {
+    let coef = max_norm / (norm + 1e-6);
+    (coef < 1.0).then_some(coef as f32)
+}
+
+/// Scales all gradients by [`clip_scale`]. Returns the norm before clipping.
 pub fn clip_grad_norm(grads: &mut [Vec<f32>], max_norm: f64) -> f64 {
     let norm = global_grad_norm(grads);
-    let coef = max_norm / (norm + 1e-6);
-    if coef < 1.0 {
-        let c = coef as f32;
+    if let Some(c) = clip_scale(norm, max_norm) {
         grads
             .iter_mut()
             .flat_map(|g| g.iter_mut())

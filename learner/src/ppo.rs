@@ -20,9 +20,9 @@
 use crate::config::{ConfigError, PpoConfig};
 use crate::model::{ActorCritic, LossCoefs};
 use crate::normalize::RunningMeanStd;
-use crate::optim::{Adam, clip_grad_norm};
+use crate::optim::{Adam, clip_scale, global_grad_norm};
 use crate::rollout::{Rollout, RolloutError, compute_gae};
-use crate::step::{self, Minibatch};
+use crate::step::{self, Minibatch, Part};
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
 use candle_core::{DType, Device};
 use rand::SeedableRng;
@@ -364,7 +364,8 @@ impl PpoLearner {
 
     /// Step 4 of the update: `update_epochs` epochs of shuffled minibatches, each a forward,
     /// loss and backward ([`step::step`], the actor's and the critic's halves on the pool's
-    /// threads), global grad-norm clipping and an Adam step. Returns the epochs run, the sums
+    /// threads), global grad-norm clipping and an Adam step (applied, half by half, at the start
+    /// of the next minibatch's step, or after the last minibatch). Returns the epochs run, the sums
     /// over minibatches of (pg loss, value loss, entropy, approximate KL, clip fraction, grad
     /// norm) and the number of minibatches.
     fn epochs(
@@ -387,6 +388,7 @@ impl PpoLearner {
         let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
         let mut n_mb = 0usize;
         let mut epochs_run = 0;
+        let mut pending = None; // the last minibatch's Adam step, not applied yet
         for epoch in 0..cfg.update_epochs {
             order.shuffle(&mut self.rng);
             let (mut start, mut epoch_kl) = (0usize, 0.0f64);
@@ -403,7 +405,13 @@ impl PpoLearner {
                     &self.device,
                 )?;
                 start += size;
-                let out = step::step(&self.arch, &coefs, &self.params, &batch, &mut self.grads)?;
+                let parts = Part::split(
+                    &self.arch,
+                    &mut self.params,
+                    &mut self.grads,
+                    &mut self.adam,
+                );
+                let out = step::step(&self.arch, &coefs, &batch, parts, pending.take().as_ref())?;
                 if !out.total.is_finite() {
                     return Err(LearnerError::NonFinite {
                         what: "loss",
@@ -411,7 +419,7 @@ impl PpoLearner {
                         minibatch: mb,
                     });
                 }
-                let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
+                let grad_norm = global_grad_norm(&self.grads);
                 if !grad_norm.is_finite() {
                     return Err(LearnerError::NonFinite {
                         what: "gradient norm",
@@ -419,7 +427,11 @@ impl PpoLearner {
                         minibatch: mb,
                     });
                 }
-                self.adam.step(&mut self.params, &self.grads, lr);
+                // Applied by the next step (or below, after the last).
+                pending = Some(
+                    self.adam
+                        .begin_step(lr, clip_scale(grad_norm, cfg.max_grad_norm)),
+                );
 
                 // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
                 let (mut kl, clipped) = kl_and_clipped(&out.actor.log_ratio, cfg.clip_coef);
@@ -439,6 +451,14 @@ impl PpoLearner {
             {
                 break;
             }
+        }
+        if let Some(s) = pending {
+            s.apply(
+                &mut self.params,
+                &self.grads,
+                &mut self.adam.m,
+                &mut self.adam.v,
+            );
         }
         Ok((epochs_run, sums, n_mb))
     }

@@ -14,10 +14,14 @@
 //! value loss) share no parameter and no intermediate value: `total = pg - ent_coef * entropy +
 //! vf_coef * v_loss`, and d total / d pg and d total / d v_loss are constants. So the two halves
 //! of a step are independent computations, which [`step`] runs with `rayon::join`: on two
-//! threads in parallel, on one in sequence, with the same results either way.
+//! threads in parallel, on one in sequence, with the same results either way. Each half also
+//! applies its share of the previous minibatch's Adam step first (Adam is element-wise; only the
+//! global gradient norm, between two joins, needs both halves), so the threads meet once per
+//! minibatch.
 
 use crate::config::Activation;
 use crate::model::{HALF_LN_2PI, LossCoefs, tanh_f32};
+use crate::optim::{Adam, AdamStep};
 use crate::weights::PolicyArch;
 use candle_core::{CpuStorage, Device, Result, Storage, Tensor};
 
@@ -94,22 +98,76 @@ pub(crate) struct StepOut {
     pub total: f32,
 }
 
-/// Forward, loss and backward of one minibatch: the gradient of the total loss with respect to
-/// every parameter (`params` and `grads` in [`PolicyArch::param_specs`] order), the actor's
-/// half and the critic's half run through `rayon::join`.
+/// The actor's or the critic's tensors ([`PolicyArch::param_specs`] order), with their gradient
+/// buffers and Adam moments.
+pub(crate) struct Part<'a> {
+    /// Parameters.
+    pub params: &'a mut [Vec<f32>],
+    /// Gradient buffers, written by the step.
+    pub grads: &'a mut [Vec<f32>],
+    /// Adam's first moments.
+    pub m: &'a mut [Vec<f32>],
+    /// Adam's second moments.
+    pub v: &'a mut [Vec<f32>],
+}
+
+impl<'a> Part<'a> {
+    /// The actor's part (its layers and `actor.log_std`) and the critic's.
+    pub fn split(
+        arch: &PolicyArch,
+        params: &'a mut [Vec<f32>],
+        grads: &'a mut [Vec<f32>],
+        adam: &'a mut Adam,
+    ) -> (Part<'a>, Part<'a>) {
+        let at = arch.log_std_index() + 1;
+        let (pa, pc) = params.split_at_mut(at);
+        let (ga, gc) = grads.split_at_mut(at);
+        let (ma, mc) = adam.m.split_at_mut(at);
+        let (va, vc) = adam.v.split_at_mut(at);
+        let actor = Part {
+            params: pa,
+            grads: ga,
+            m: ma,
+            v: va,
+        };
+        let critic = Part {
+            params: pc,
+            grads: gc,
+            m: mc,
+            v: vc,
+        };
+        (actor, critic)
+    }
+
+    /// Applies `pending` (the previous minibatch's Adam step, with its gradients still in the
+    /// buffers) to this part.
+    fn catch_up(&mut self, pending: Option<&AdamStep>) {
+        if let Some(s) = pending {
+            s.apply(self.params, self.grads, self.m, self.v);
+        }
+    }
+}
+
+/// One minibatch: first the previous minibatch's Adam step, if `pending`, then forward, loss and
+/// backward, which leave the gradient of the total loss with respect to every parameter in the
+/// parts' buffers. The actor's part and the critic's run through `rayon::join`, so a 2-thread
+/// pool meets once per minibatch.
 pub(crate) fn step(
     arch: &PolicyArch,
     coefs: &LossCoefs,
-    params: &[Vec<f32>],
     mb: &Minibatch,
-    grads: &mut [Vec<f32>],
+    (mut actor, mut critic): (Part<'_>, Part<'_>),
+    pending: Option<&AdamStep>,
 ) -> Result<StepOut> {
-    let split = arch.log_std_index() + 1;
-    let (p_actor, p_critic) = params.split_at(split);
-    let (g_actor, g_critic) = grads.split_at_mut(split);
     let (actor, critic) = rayon::join(
-        || actor_step(arch, coefs, p_actor, mb, g_actor),
-        || critic_step(arch, coefs, p_critic, mb, g_critic),
+        || {
+            actor.catch_up(pending);
+            actor_step(arch, coefs, actor.params, mb, actor.grads)
+        },
+        || {
+            critic.catch_up(pending);
+            critic_step(arch, coefs, critic.params, mb, critic.grads)
+        },
     );
     let (actor, v_loss) = (actor?, critic?);
     // total = (pg_loss - entropy * ent_coef) + v_loss * vf_coef, each `* f64` an affine op.
@@ -568,6 +626,21 @@ mod tests {
         (g, scalars, l.log_ratio.to_vec1().unwrap())
     }
 
+    /// [`step`] without a pending Adam step.
+    fn run_step(
+        arch: &PolicyArch,
+        c: &LossCoefs,
+        params: &[Vec<f32>],
+        mb: &Minibatch,
+        grads: &mut [Vec<f32>],
+    ) -> StepOut {
+        let mut params = params.to_vec();
+        let sizes: Vec<usize> = params.iter().map(|p| p.len()).collect();
+        let mut adam = Adam::new(&sizes, 0.9, 0.999, 1e-5);
+        let parts = Part::split(arch, &mut params, grads, &mut adam);
+        step(arch, c, mb, parts, None).unwrap()
+    }
+
     /// Equal as f32 values (a zero's sign may differ, which nothing downstream can see).
     fn same(a: &[f32], b: &[f32]) -> bool {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x == y)
@@ -592,7 +665,7 @@ mod tests {
                         let (want, s, want_lr) = graph_step(&arch, &c, &params, &mb);
                         let mut grads: Vec<Vec<f32>> =
                             params.iter().map(|p| vec![f32::NAN; p.len()]).collect();
-                        let got = step(&arch, &c, &params, &mb, &mut grads).unwrap();
+                        let got = run_step(&arch, &c, &params, &mb, &mut grads);
                         let what = format!("{activation:?} act {act_dim} {c:?} b {b}");
                         assert_eq!(got.actor.pg_loss.to_bits(), s[0].to_bits(), "pg {what}");
                         assert_eq!(got.v_loss.to_bits(), s[1].to_bits(), "v {what}");
@@ -622,7 +695,7 @@ mod tests {
             norm_adv: true,
         };
         let mut grads: Vec<Vec<f32>> = params.iter().map(|p| vec![0.0; p.len()]).collect();
-        let out = step(&arch, &c, &params, &mb, &mut grads).unwrap();
+        let out = run_step(&arch, &c, &params, &mb, &mut grads);
         let r: Vec<f32> = out.actor.log_ratio.iter().map(|l| l.exp()).collect();
         assert!(r.iter().any(|r| *r > 1.2) && r.iter().any(|r| *r < 0.8));
         assert!(r.iter().any(|r| (0.8..1.2).contains(r)));
