@@ -451,3 +451,75 @@ fn resume_falls_back_past_unreadable_checkpoints_and_refuses_when_none_loads() {
     assert!(text.contains("--fresh"), "{text}");
     assert!(matches!(e, CheckpointError::NoneReadable { ref failures, .. } if failures.len() == 2));
 }
+
+/// A safetensors file as a sorted map: metadata, then every tensor's dtype, shape and bytes (the
+/// header's key order is a `HashMap`'s, so the files' bytes may differ where their contents
+/// do not).
+fn safetensors_contents(bytes: &[u8]) -> Vec<(String, String)> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let mut out: Vec<(String, String)> = header
+        .metadata()
+        .iter()
+        .flatten()
+        .map(|(k, v)| (format!("meta {k}"), v.clone()))
+        .collect();
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    for (name, t) in st.tensors() {
+        let data: Vec<String> = t.data().iter().map(|b| format!("{b:02x}")).collect();
+        out.push((
+            name,
+            format!("{:?} {:?} {}", t.dtype(), t.shape(), data.concat()),
+        ));
+    }
+    out.sort();
+    out
+}
+
+/// The update's minibatch step runs the actor's half and the critic's half on the pool's
+/// threads: with 1 thread, 2 or 3 the same seed and batches give the same numbers, bit for bit
+/// (weights, Adam moments, step and RNG state, statistics), whatever the threads' timing.
+#[test]
+fn thread_count_does_not_change_the_update_bit_for_bit() {
+    let with = |threads| PpoConfig {
+        threads,
+        ..small_cfg()
+    };
+    let mut learners: Vec<PpoLearner> = [1, 2, 2, 3]
+        .iter()
+        .map(|&t| PpoLearner::new(with(t), OBS, ACT, 13).unwrap())
+        .collect();
+    let stats: Vec<Vec<UpdateStats>> = learners.iter_mut().map(|l| run(l, 4, 800)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let saved: Vec<(Vec<u8>, Vec<(String, String)>)> = learners
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let store = CheckpointStore::new(dir.path().join(i.to_string()), 1).unwrap();
+            let meta = CheckpointMeta::new(l.env_steps(), vec![13], 0.0, None, None);
+            let path = l.save_checkpoint(&store, &meta).unwrap();
+            let read = |f: &str| std::fs::read(path.join(f)).unwrap();
+            let optimizer = safetensors_contents(&read("optimizer.safetensors"));
+            (read("weights.safetensors"), optimizer)
+        })
+        .collect();
+    assert!(
+        saved[0]
+            .1
+            .iter()
+            .any(|(k, _)| k.starts_with("adam.v.critic"))
+    );
+    for i in 1..learners.len() {
+        let t = learners[i].config().threads;
+        assert_eq!(stats[i], stats[0], "{t} threads: statistics");
+        assert!(saved[i].0 == saved[0].0, "{t} threads: weights bytes");
+        assert!(
+            saved[i].1 == saved[0].1,
+            "{t} threads: Adam moments, step and RNG"
+        );
+    }
+    assert!(
+        stats[0]
+            .iter()
+            .all(|s| s.grad_norm > 0.0 && s.approx_kl > 0.0)
+    );
+}
