@@ -55,18 +55,7 @@ impl Adam {
     /// ([`clip_scale`]) applied first, as [`clip_grad_norm`] would have.
     pub fn begin_step(&mut self, lr: f64, clip: Option<f32>) -> AdamStep {
         self.step += 1;
-        let t = self.step as i32;
-        let bc1 = 1.0 - self.beta1.powi(t);
-        let bc2 = 1.0 - self.beta2.powi(t);
-        AdamStep {
-            b1: self.beta1 as f32,
-            b2: self.beta2 as f32,
-            // PyTorch's arrangement: step = lr / bc1, denom = sqrt(v) / sqrt(bc2) + eps.
-            step_size: (lr / bc1) as f32,
-            sqrt_bc2: bc2.sqrt() as f32,
-            eps: self.eps as f32,
-            clip,
-        }
+        AdamStep::new((self.beta1, self.beta2, self.eps), self.step, lr, clip)
     }
 }
 
@@ -82,6 +71,27 @@ pub struct AdamStep {
 }
 
 impl AdamStep {
+    /// The constants of step `t` (counted from 1) with decays and eps `(beta1, beta2, eps)`.
+    pub(crate) fn new(
+        (beta1, beta2, eps): (f64, f64, f64),
+        t: u64,
+        lr: f64,
+        clip: Option<f32>,
+    ) -> Self {
+        let t = t as i32;
+        let bc1 = 1.0 - beta1.powi(t);
+        let bc2 = 1.0 - beta2.powi(t);
+        AdamStep {
+            b1: beta1 as f32,
+            b2: beta2 as f32,
+            // PyTorch's arrangement: step = lr / bc1, denom = sqrt(v) / sqrt(bc2) + eps.
+            step_size: (lr / bc1) as f32,
+            sqrt_bc2: bc2.sqrt() as f32,
+            eps: eps as f32,
+            clip,
+        }
+    }
+
     /// Applies the step to `params` with their `grads` and moments `m`, `v` (the same parts of
     /// [`Adam::m`] and [`Adam::v`]), each gradient scaled by the clip, if any, first.
     pub fn apply(

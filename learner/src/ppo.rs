@@ -20,7 +20,7 @@
 use crate::config::{ConfigError, PpoConfig};
 use crate::model::{ActorCritic, LossCoefs};
 use crate::normalize::RunningMeanStd;
-use crate::optim::{Adam, clip_scale, global_grad_norm};
+use crate::optim::{Adam, AdamStep, clip_scale};
 use crate::rollout::{Rollout, RolloutError, compute_gae};
 use crate::step::{self, Minibatch, Part};
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
@@ -374,8 +374,18 @@ impl PpoLearner {
         n: usize,
         lr: f64,
     ) -> Result<(usize, [f64; 6], usize), LearnerError> {
-        let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
-        let cfg = &self.cfg;
+        let PpoLearner {
+            cfg,
+            arch,
+            device,
+            params,
+            grads,
+            adam,
+            rng,
+            ..
+        } = self;
+        let (cfg, arch, device) = (&*cfg, &*arch, &*device);
+        let (od, ad) = (arch.obs_dim, arch.act_dim);
         let coefs = LossCoefs {
             clip_coef: cfg.clip_coef,
             clip_vloss: cfg.clip_vloss,
@@ -383,84 +393,86 @@ impl PpoLearner {
             vf_coef: cfg.vf_coef,
             norm_adv: cfg.norm_adv,
         };
-        let k = cfg.n_minibatches;
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
-        let mut n_mb = 0usize;
-        let mut epochs_run = 0;
-        let mut pending = None; // the last minibatch's Adam step, not applied yet
-        for epoch in 0..cfg.update_epochs {
-            order.shuffle(&mut self.rng);
-            let (mut start, mut epoch_kl) = (0usize, 0.0f64);
-            for mb in 0..k {
-                let size = n / k + usize::from(mb < n % k);
-                let batch = Minibatch::gather(
-                    &order[start..start + size],
-                    (&flat.obs, od),
-                    (&flat.actions, ad),
-                    &flat.logprobs,
-                    &flat.advantages,
-                    &flat.values,
-                    &flat.returns,
-                    &self.device,
-                )?;
-                start += size;
-                let parts = Part::split(
-                    &self.arch,
-                    &mut self.params,
-                    &mut self.grads,
-                    &mut self.adam,
-                );
-                let out = step::step(&self.arch, &coefs, &batch, parts, pending.take().as_ref())?;
-                if !out.total.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "loss",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                let grad_norm = global_grad_norm(&self.grads);
-                if !grad_norm.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "gradient norm",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                // Applied by the next step (or below, after the last).
-                pending = Some(
-                    self.adam
-                        .begin_step(lr, clip_scale(grad_norm, cfg.max_grad_norm)),
-                );
+        let Adam {
+            beta1,
+            beta2,
+            eps,
+            step: adam_t,
+            m,
+            v,
+        } = adam;
+        let betas_eps = (*beta1, *beta2, *eps);
+        let (mut actor, critic) = Part::split(arch, params, grads, (m, v));
+        let two = rayon::current_num_threads() >= 2;
+        step::with_runner(two, arch, &coefs, critic, |runner| {
+            let k = cfg.n_minibatches;
+            let mut order: Vec<u32> = (0..n as u32).collect();
+            let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
+            let mut n_mb = 0usize;
+            let mut epochs_run = 0;
+            let mut pending = None; // the last minibatch's Adam step, not applied yet
+            for epoch in 0..cfg.update_epochs {
+                order.shuffle(rng);
+                let (mut start, mut epoch_kl) = (0usize, 0.0f64);
+                for mb in 0..k {
+                    let size = n / k + usize::from(mb < n % k);
+                    let batch = Arc::new(Minibatch::gather(
+                        &order[start..start + size],
+                        (&flat.obs, od),
+                        (&flat.actions, ad),
+                        &flat.logprobs,
+                        &flat.advantages,
+                        &flat.values,
+                        &flat.returns,
+                        device,
+                    )?);
+                    start += size;
+                    let prev = pending.take();
+                    let out = runner.step(arch, &coefs, &batch, &mut actor, prev.as_ref())?;
+                    if !out.total.is_finite() {
+                        return Err(LearnerError::NonFinite {
+                            what: "loss",
+                            epoch,
+                            minibatch: mb,
+                        });
+                    }
+                    let grad_norm = runner.grad_norm(&actor);
+                    if !grad_norm.is_finite() {
+                        return Err(LearnerError::NonFinite {
+                            what: "gradient norm",
+                            epoch,
+                            minibatch: mb,
+                        });
+                    }
+                    // Applied by the next step (or below, after the last).
+                    *adam_t += 1;
+                    let clip = clip_scale(grad_norm, cfg.max_grad_norm);
+                    pending = Some(AdamStep::new(betas_eps, *adam_t, lr, clip));
 
-                // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
-                let (mut kl, clipped) = kl_and_clipped(&out.actor.log_ratio, cfg.clip_coef);
-                kl /= size as f64;
-                epoch_kl += kl;
-                sums[0] += out.actor.pg_loss as f64;
-                sums[1] += out.v_loss as f64;
-                sums[2] += out.actor.entropy as f64;
-                sums[3] += kl;
-                sums[4] += clipped as f64 / size as f64;
-                sums[5] += grad_norm;
-                n_mb += 1;
+                    // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
+                    let (mut kl, clipped) = kl_and_clipped(&out.actor.log_ratio, cfg.clip_coef);
+                    kl /= size as f64;
+                    epoch_kl += kl;
+                    sums[0] += out.actor.pg_loss as f64;
+                    sums[1] += out.v_loss as f64;
+                    sums[2] += out.actor.entropy as f64;
+                    sums[3] += kl;
+                    sums[4] += clipped as f64 / size as f64;
+                    sums[5] += grad_norm;
+                    n_mb += 1;
+                }
+                epochs_run = epoch + 1;
+                if let Some(target) = cfg.target_kl
+                    && epoch_kl / k as f64 > target
+                {
+                    break;
+                }
             }
-            epochs_run = epoch + 1;
-            if let Some(target) = cfg.target_kl
-                && epoch_kl / k as f64 > target
-            {
-                break;
+            if let Some(s) = pending {
+                runner.finish(&mut actor, &s);
             }
-        }
-        if let Some(s) = pending {
-            s.apply(
-                &mut self.params,
-                &self.grads,
-                &mut self.adam.m,
-                &mut self.adam.v,
-            );
-        }
-        Ok((epochs_run, sums, n_mb))
+            Ok((epochs_run, sums, n_mb))
+        })
     }
 
     /// Steps 1-2 of the update: the rewards (scaled), GAE per rollout, and the batches laid end

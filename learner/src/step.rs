@@ -21,9 +21,11 @@
 
 use crate::config::Activation;
 use crate::model::{HALF_LN_2PI, LossCoefs, tanh_f32};
-use crate::optim::{Adam, AdamStep};
+use crate::optim::AdamStep;
 use crate::weights::PolicyArch;
 use candle_core::{CpuStorage, Device, Result, Storage, Tensor};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 /// One minibatch: `B` rows gathered from the flat batch.
 pub(crate) struct Minibatch {
@@ -112,18 +114,19 @@ pub(crate) struct Part<'a> {
 }
 
 impl<'a> Part<'a> {
-    /// The actor's part (its layers and `actor.log_std`) and the critic's.
+    /// The actor's part (its layers and `actor.log_std`) and the critic's, of the parameters,
+    /// their gradients and Adam's moments `m`, `v`.
     pub fn split(
         arch: &PolicyArch,
         params: &'a mut [Vec<f32>],
         grads: &'a mut [Vec<f32>],
-        adam: &'a mut Adam,
+        (m, v): (&'a mut [Vec<f32>], &'a mut [Vec<f32>]),
     ) -> (Part<'a>, Part<'a>) {
         let at = arch.log_std_index() + 1;
         let (pa, pc) = params.split_at_mut(at);
         let (ga, gc) = grads.split_at_mut(at);
-        let (ma, mc) = adam.m.split_at_mut(at);
-        let (va, vc) = adam.v.split_at_mut(at);
+        let (ma, mc) = m.split_at_mut(at);
+        let (va, vc) = v.split_at_mut(at);
         let actor = Part {
             params: pa,
             grads: ga,
@@ -146,39 +149,214 @@ impl<'a> Part<'a> {
             s.apply(self.params, self.grads, self.m, self.v);
         }
     }
+
+    /// `pending`, then the actor's forward, loss and backward (this is the actor's part).
+    fn actor_half(
+        &mut self,
+        arch: &PolicyArch,
+        coefs: &LossCoefs,
+        mb: &Minibatch,
+        pending: Option<&AdamStep>,
+    ) -> Result<ActorOut> {
+        self.catch_up(pending);
+        actor_step(arch, coefs, self.params, mb, self.grads)
+    }
+
+    /// `pending`, then the critic's forward, loss and backward (this is the critic's part).
+    fn critic_half(
+        &mut self,
+        arch: &PolicyArch,
+        coefs: &LossCoefs,
+        mb: &Minibatch,
+        pending: Option<&AdamStep>,
+    ) -> Result<f32> {
+        self.catch_up(pending);
+        critic_step(arch, coefs, self.params, mb, self.grads)
+    }
 }
 
-/// One minibatch: first the previous minibatch's Adam step, if `pending`, then forward, loss and
-/// backward, which leave the gradient of the total loss with respect to every parameter in the
-/// parts' buffers. The actor's part and the critic's run through `rayon::join`, so a 2-thread
-/// pool meets once per minibatch.
-pub(crate) fn step(
+/// How a minibatch's two halves run: both on the calling thread, or the critic's on a partner
+/// thread of the pool that waits for each minibatch by spinning (a rayon join per minibatch
+/// mostly found the pool's other thread asleep: woken, it came too late to take the critic's
+/// half, most of all on a loaded machine). The arithmetic is the same either way.
+pub(crate) enum Runner<'p, 'a> {
+    /// Both halves in sequence on this thread.
+    Inline(&'p mut Part<'a>),
+    /// The critic's half on the partner thread.
+    Partner(&'p Partner<'a>),
+}
+
+/// Runs `f` with a [`Runner`] over the critic's part `critic`: with a partner thread when `two`
+/// (which needs a pool of at least two threads: the partner is the other half of a
+/// `rayon::join`), inline otherwise.
+pub(crate) fn with_runner<'a, R: Send>(
+    two: bool,
     arch: &PolicyArch,
     coefs: &LossCoefs,
-    mb: &Minibatch,
-    (mut actor, mut critic): (Part<'_>, Part<'_>),
-    pending: Option<&AdamStep>,
-) -> Result<StepOut> {
-    let (actor, critic) = rayon::join(
+    mut critic: Part<'a>,
+    f: impl FnOnce(&mut Runner<'_, 'a>) -> R + Send,
+) -> R {
+    if !two {
+        return f(&mut Runner::Inline(&mut critic));
+    }
+    let partner = Partner {
+        critic: Mutex::new(critic),
+        jobs: Slot::new(),
+        results: Slot::new(),
+        closed: AtomicBool::new(false),
+    };
+    let (r, ()) = rayon::join(
         || {
-            actor.catch_up(pending);
-            actor_step(arch, coefs, actor.params, mb, actor.grads)
+            let _closed = CloseOnDrop(&partner.closed);
+            let r = f(&mut Runner::Partner(&partner));
+            partner.jobs.put(None);
+            r
         },
         || {
-            critic.catch_up(pending);
-            critic_step(arch, coefs, critic.params, mb, critic.grads)
+            let _closed = CloseOnDrop(&partner.closed);
+            partner.serve(arch, coefs);
         },
     );
-    let (actor, v_loss) = (actor?, critic?);
-    // total = (pg_loss - entropy * ent_coef) + v_loss * vf_coef, each `* f64` an affine op.
-    let e = actor.entropy * coefs.ent_coef as f32 + 0.0;
-    let v = v_loss * coefs.vf_coef as f32 + 0.0;
-    let total = (actor.pg_loss - e) + v;
-    Ok(StepOut {
-        actor,
-        v_loss,
-        total,
-    })
+    r
+}
+
+impl<'a> Runner<'_, 'a> {
+    /// One minibatch: first the previous minibatch's Adam step, if `pending`, then forward, loss
+    /// and backward, which leave the gradient of the total loss with respect to every parameter
+    /// in the parts' buffers.
+    pub fn step(
+        &mut self,
+        arch: &PolicyArch,
+        coefs: &LossCoefs,
+        mb: &Arc<Minibatch>,
+        actor: &mut Part<'_>,
+        pending: Option<&AdamStep>,
+    ) -> Result<StepOut> {
+        let (out, v_loss) = match self {
+            Runner::Inline(critic) => {
+                let out = actor.actor_half(arch, coefs, mb, pending)?;
+                (out, critic.critic_half(arch, coefs, mb, pending)?)
+            }
+            Runner::Partner(p) => {
+                p.jobs.put(Some((Arc::clone(mb), pending.copied())));
+                let out = actor.actor_half(arch, coefs, mb, pending);
+                let v_loss = p.results.take(&p.closed);
+                let v_loss = v_loss.unwrap_or_else(|| {
+                    candle_core::bail!("the critic's thread of the update stopped")
+                });
+                (out?, v_loss?)
+            }
+        };
+        // total = (pg_loss - entropy * ent_coef) + v_loss * vf_coef, each `* f64` an affine op.
+        let e = out.entropy * coefs.ent_coef as f32 + 0.0;
+        let v = v_loss * coefs.vf_coef as f32 + 0.0;
+        let total = (out.pg_loss - e) + v;
+        Ok(StepOut {
+            actor: out,
+            v_loss,
+            total,
+        })
+    }
+
+    /// The global L2 norm of the gradients, [`crate::optim::global_grad_norm`] over the actor's
+    /// then the critic's buffers (one sum, in that order).
+    pub fn grad_norm(&mut self, actor: &Part<'_>) -> f64 {
+        let mut sum = 0.0f64;
+        let mut add = |grads: &[Vec<f32>]| {
+            for &x in grads.iter().flatten() {
+                sum += (x as f64) * (x as f64);
+            }
+        };
+        add(actor.grads);
+        match self {
+            Runner::Inline(critic) => add(critic.grads),
+            Runner::Partner(p) => add(lock(&p.critic).grads),
+        }
+        sum.sqrt()
+    }
+
+    /// Applies the last Adam step to both parts.
+    pub fn finish(&mut self, actor: &mut Part<'_>, pending: &AdamStep) {
+        actor.catch_up(Some(pending));
+        match self {
+            Runner::Inline(critic) => critic.catch_up(Some(pending)),
+            Runner::Partner(p) => lock(&p.critic).catch_up(Some(pending)),
+        }
+    }
+}
+
+/// The partner thread's side: the critic's part and the two mailboxes.
+pub(crate) struct Partner<'a> {
+    critic: Mutex<Part<'a>>,
+    /// A minibatch and the Adam step to apply first, or `None`: stop.
+    jobs: Slot<Option<(Arc<Minibatch>, Option<AdamStep>)>>,
+    /// The value loss of the last job.
+    results: Slot<Result<f32>>,
+    /// Set when either side has stopped (or panicked), so that the other stops waiting.
+    closed: AtomicBool,
+}
+
+impl Partner<'_> {
+    fn serve(&self, arch: &PolicyArch, coefs: &LossCoefs) {
+        while let Some(Some((mb, pending))) = self.jobs.take(&self.closed) {
+            let r = lock(&self.critic).critic_half(arch, coefs, &mb, pending.as_ref());
+            self.results.put(r);
+        }
+    }
+}
+
+fn lock<'m, T>(m: &'m Mutex<T>) -> std::sync::MutexGuard<'m, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Sets the flag when dropped, unwinding included.
+struct CloseOnDrop<'f>(&'f AtomicBool);
+
+impl Drop for CloseOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+/// A one-value mailbox between two threads; the receiver spins (about a millisecond, then
+/// yielding): the wait between two minibatches is tens of microseconds.
+struct Slot<T> {
+    ready: AtomicBool,
+    value: Mutex<Option<T>>,
+}
+
+impl<T> Slot<T> {
+    fn new() -> Self {
+        Slot {
+            ready: AtomicBool::new(false),
+            value: Mutex::new(None),
+        }
+    }
+
+    fn put(&self, v: T) {
+        *lock(&self.value) = Some(v);
+        self.ready.store(true, Ordering::Release);
+    }
+
+    /// The next value, or `None` once `closed` is set and nothing is left.
+    fn take(&self, closed: &AtomicBool) -> Option<T> {
+        let mut spins = 0u32;
+        loop {
+            if self.ready.swap(false, Ordering::Acquire) {
+                return lock(&self.value).take();
+            }
+            if closed.load(Ordering::Acquire) {
+                let last = self.ready.swap(false, Ordering::Acquire);
+                return if last { lock(&self.value).take() } else { None };
+            }
+            if spins < 1 << 15 {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
 }
 
 /// Widths of an MLP's layers: `[fan_in, hidden..., out]`.
@@ -536,6 +714,7 @@ fn critic_head(c: &LossCoefs, value: &[f32], mb: &Minibatch) -> (f32, Vec<f32>) 
 mod tests {
     use super::*;
     use crate::model::{ActorCritic, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss};
+    use crate::optim::Adam;
     use candle_core::DType;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -553,7 +732,7 @@ mod tests {
 
     /// Random parameters, and a minibatch whose ratios and value changes straddle the clip
     /// bounds (some clipped, some not), with a few exact ties.
-    fn setup(arch: &PolicyArch, b: usize, seed: u64) -> (Vec<Vec<f32>>, Minibatch) {
+    fn setup(arch: &PolicyArch, b: usize, seed: u64) -> (Vec<Vec<f32>>, Arc<Minibatch>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut u = |s: f32| (rng.random::<f32>() * 2.0 - 1.0) * s;
         let params: Vec<Vec<f32>> = arch
@@ -576,7 +755,7 @@ mod tests {
             old_value,
             returns,
         };
-        (params, mb)
+        (params, Arc::new(mb))
     }
 
     /// The old update's computation: the candle graph and its backward.
@@ -626,19 +805,89 @@ mod tests {
         (g, scalars, l.log_ratio.to_vec1().unwrap())
     }
 
-    /// [`step`] without a pending Adam step.
+    /// One step, inline, without a pending Adam step.
     fn run_step(
         arch: &PolicyArch,
         c: &LossCoefs,
         params: &[Vec<f32>],
-        mb: &Minibatch,
+        mb: &Arc<Minibatch>,
         grads: &mut [Vec<f32>],
     ) -> StepOut {
         let mut params = params.to_vec();
         let sizes: Vec<usize> = params.iter().map(|p| p.len()).collect();
         let mut adam = Adam::new(&sizes, 0.9, 0.999, 1e-5);
-        let parts = Part::split(arch, &mut params, grads, &mut adam);
-        step(arch, c, mb, parts, None).unwrap()
+        let (mut actor, critic) = Part::split(arch, &mut params, grads, (&mut adam.m, &mut adam.v));
+        with_runner(false, arch, c, critic, |r| {
+            r.step(arch, c, mb, &mut actor, None)
+        })
+        .unwrap()
+    }
+
+    /// Six minibatch steps with Adam in between, with or without the partner thread (in a
+    /// 2-thread pool): the parameters, moments and losses after them.
+    fn six_steps(two: bool) -> (Vec<Vec<f32>>, Adam, Vec<[u32; 3]>) {
+        let arch = arch(Activation::Tanh, 2);
+        let (mut params, _) = setup(&arch, 8, 9);
+        let sizes: Vec<usize> = params.iter().map(|p| p.len()).collect();
+        let mut grads: Vec<Vec<f32>> = sizes.iter().map(|&n| vec![0.0; n]).collect();
+        let mut adam = Adam::new(&sizes, 0.9, 0.999, 1e-5);
+        let c = LossCoefs {
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            norm_adv: true,
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let losses = pool.install(|| {
+            let Adam {
+                beta1,
+                beta2,
+                eps,
+                step,
+                m,
+                v,
+            } = &mut adam;
+            let (mut actor, critic) = Part::split(&arch, &mut params, &mut grads, (m, v));
+            with_runner(two, &arch, &c, critic, |r| {
+                let mut pending = None;
+                let mut losses = Vec::new();
+                for seed in 0..6 {
+                    let (_, mb) = setup(&arch, 50, 100 + seed);
+                    let out = r
+                        .step(&arch, &c, &mb, &mut actor, pending.as_ref())
+                        .unwrap();
+                    let norm = r.grad_norm(&actor);
+                    *step += 1;
+                    let clip = crate::optim::clip_scale(norm, 0.5);
+                    pending = Some(AdamStep::new((*beta1, *beta2, *eps), *step, 1e-2, clip));
+                    let l = [out.actor.pg_loss, out.v_loss, out.total];
+                    losses.push(l.map(f32::to_bits));
+                }
+                r.finish(&mut actor, pending.as_ref().unwrap());
+                losses
+            })
+        });
+        (params, adam, losses)
+    }
+
+    #[test]
+    fn the_partner_thread_gives_the_inline_steps_bit_for_bit() {
+        let (inline, partner) = (six_steps(false), six_steps(true));
+        assert_eq!(inline.2, partner.2);
+        assert_eq!(inline.1.step, 6);
+        assert_eq!(inline.1, partner.1);
+        for (a, b) in inline.0.iter().zip(&partner.0) {
+            assert_eq!(
+                a.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                b.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+        }
+        let (start, _) = setup(&arch(Activation::Tanh, 2), 8, 9);
+        assert_ne!(inline.0, start, "the steps moved the parameters");
     }
 
     /// Equal as f32 values (a zero's sign may differ, which nothing downstream can see).
