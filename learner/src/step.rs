@@ -318,42 +318,60 @@ impl Drop for CloseOnDrop<'_> {
     }
 }
 
-/// A one-value mailbox between two threads; the receiver spins (about a millisecond, then
-/// yielding): the wait between two minibatches is tens of microseconds.
+/// A one-value mailbox between two threads. The receiver spins for [`SPIN`] (the wait between
+/// two minibatches is tens of microseconds on an idle machine), then parks until the sender
+/// unparks it: on a loaded machine a spinning thread would take CPU time from its partner.
 struct Slot<T> {
     ready: AtomicBool,
     value: Mutex<Option<T>>,
+    /// The receiver, while it is parked or about to park.
+    waiter: Mutex<Option<std::thread::Thread>>,
 }
+
+/// How long a receiver spins before it parks.
+const SPIN: std::time::Duration = std::time::Duration::from_micros(200);
 
 impl<T> Slot<T> {
     fn new() -> Self {
         Slot {
             ready: AtomicBool::new(false),
             value: Mutex::new(None),
+            waiter: Mutex::new(None),
         }
     }
 
     fn put(&self, v: T) {
         *lock(&self.value) = Some(v);
         self.ready.store(true, Ordering::Release);
+        if let Some(t) = lock(&self.waiter).as_ref() {
+            t.unpark();
+        }
     }
 
-    /// The next value, or `None` once `closed` is set and nothing is left.
+    /// The next value, or `None` once `closed` is set and nothing is left. (Whoever sets
+    /// `closed` wakes nobody: a parked receiver sees it within the park timeout.)
     fn take(&self, closed: &AtomicBool) -> Option<T> {
+        let start = std::time::Instant::now();
         let mut spins = 0u32;
         loop {
             if self.ready.swap(false, Ordering::Acquire) {
+                *lock(&self.waiter) = None;
                 return lock(&self.value).take();
             }
             if closed.load(Ordering::Acquire) {
+                *lock(&self.waiter) = None;
                 let last = self.ready.swap(false, Ordering::Acquire);
                 return if last { lock(&self.value).take() } else { None };
             }
-            if spins < 1 << 15 {
-                spins += 1;
+            spins += 1;
+            if spins % 64 != 0 || start.elapsed() < SPIN {
                 std::hint::spin_loop();
             } else {
-                std::thread::yield_now();
+                // Registered before the flag is read again, so a put() after that read unparks.
+                *lock(&self.waiter) = Some(std::thread::current());
+                if !self.ready.load(Ordering::Acquire) {
+                    std::thread::park_timeout(std::time::Duration::from_millis(1));
+                }
             }
         }
     }
