@@ -2,7 +2,9 @@
 //!
 //! Shapes: batch 4 096 samples (64 envs x 64 steps), obs 52, act 1, actor and critic 64x64 tanh,
 //! 10 epochs x 32 minibatches (128 samples each). The update runs in a 1-thread rayon pool
-//! (`PpoConfig::threads`, the default); inference is plain Rust on the calling thread.
+//! (`PpoConfig::threads`, the default; `--threads 2` runs each minibatch's critic half on a second
+//! thread); inference is plain Rust on the calling thread. The update's figures include the CPU
+//! time of all threads, which tells the update's work from the machine's load.
 //! Also the recomputation of a batch's log-probabilities and values (`learner::trust::recompute`)
 //! and, within it, the derivation of its observation statistics from its observations
 //! (`Policy::observation_stats`), each as a fraction of the update.

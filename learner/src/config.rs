@@ -125,7 +125,10 @@ pub struct PpoConfig {
     pub reward_clip: f64,
     /// Clip normalised observations to [-obs_clip, obs_clip].
     pub obs_clip: f64,
-    /// Threads of the rayon pool the update runs in (candle's CPU kernels use rayon); 1 is fastest for 64-wide MLPs.
+    /// Threads of the rayon pool the update runs in. With 2 or more, each minibatch's critic half
+    /// runs on a second thread beside the actor half: the same numbers, bit for bit, ~1.3x faster
+    /// on a machine with a free core, slower on a loaded one (the halves meet every minibatch).
+    /// 1, the default, is the robust choice on a shared machine (docs/benchmarks.md, issue 25).
     pub threads: usize,
 }
 

@@ -11,11 +11,17 @@
 //!    optionally stops early when an epoch's mean approximate KL exceeds `target_kl`;
 //! 6. merges the rollouts' observation statistics into the normaliser and bumps the version.
 //!
-//! Threads: candle's CPU kernels (gemm and the element-wise ops) run on rayon. The whole update runs
-//! inside a dedicated rayon pool of `PpoConfig::threads` threads (default 1): with 64-wide layers and
-//! minibatches of ~128 rows every matmul is tiny, and waking threads costs more than it saves; the
-//! single-threaded figure is also what the benchmark reports. The other cores are left to the
-//! simulator. The pool confines candle regardless of `RAYON_NUM_THREADS`.
+//! The minibatch step is `crate::step` (private): candle's `matmul` for the products and host
+//! loops for the rest, the same arithmetic as the candle graph of [`crate::model`] and its
+//! backward, bit for bit, at about a third of its cost (docs/benchmarks.md, "PPO update on two
+//! cores (issue 25)").
+//!
+//! Threads: the whole update runs inside a dedicated rayon pool of `PpoConfig::threads` threads
+//! (default 1), which also confines candle's kernels regardless of `RAYON_NUM_THREADS`. With 2 or
+//! more, the critic's half of every minibatch runs on a second thread beside the actor's half
+//! (`step::Runner`); the numbers are the same, bit for bit, for any thread count (tested).
+//! That is about 1.3x faster when the second core is free, and slower when it is not (the two
+//! halves meet every ~300 us), hence the default.
 
 use crate::config::{ConfigError, PpoConfig};
 use crate::model::{ActorCritic, LossCoefs};
