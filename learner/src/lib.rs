@@ -25,7 +25,7 @@
 //! - [`model`]: the trainable actor-critic on candle and the PPO loss as a function of tensors.
 //! - `step` (private): the update's minibatch step, the same arithmetic as `model`'s graph and
 //!   its backward, bit for bit, without the graph (candle's `matmul` for the products, loops for
-//!   the rest), the actor's and the critic's halves on two threads.
+//!   the rest); `partner` (private): its actor's and critic's halves on one thread or two.
 //! - [`rollout`]: [`Rollout`] (one batch, `[steps, envs, ...]`) and GAE.
 //! - [`agent_gae`]: GAE over agents that enter and leave (each AV's lifetime its own
 //!   trajectory, an exit terminal, the time limit a truncation): [`compute_agent_gae`]. The
@@ -47,6 +47,7 @@ pub mod init;
 pub mod model;
 pub mod normalize;
 pub mod optim;
+mod partner;
 pub mod policy;
 pub mod ppo;
 pub mod rollout;

@@ -19,7 +19,7 @@
 //! Threads: the whole update runs inside a dedicated rayon pool of `PpoConfig::threads` threads
 //! (default 1), which also confines candle's kernels regardless of `RAYON_NUM_THREADS`. With 2 or
 //! more, the critic's half of every minibatch runs on a second thread beside the actor's half
-//! (`step::Runner`); the numbers are the same, bit for bit, for any thread count (tested).
+//! (`partner::Runner`); the numbers are the same, bit for bit, for any thread count (tested).
 //! That is about 1.3x faster when the second core is free, and slower when it is not (the two
 //! halves meet every ~300 us), hence the default.
 
@@ -27,8 +27,9 @@ use crate::config::{ConfigError, PpoConfig};
 use crate::model::{ActorCritic, LossCoefs};
 use crate::normalize::RunningMeanStd;
 use crate::optim::{Adam, AdamStep, clip_scale};
+use crate::partner;
 use crate::rollout::{Rollout, RolloutError, compute_gae};
-use crate::step::{self, Minibatch, Part};
+use crate::step::{Minibatch, Part};
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
 use candle_core::{DType, Device};
 use rand::SeedableRng;
@@ -410,7 +411,7 @@ impl PpoLearner {
         let betas_eps = (*beta1, *beta2, *eps);
         let (mut actor, critic) = Part::split(arch, params, grads, (m, v));
         let two = rayon::current_num_threads() >= 2;
-        step::with_runner(two, arch, &coefs, critic, |runner| {
+        partner::with_runner(two, arch, &coefs, critic, |runner| {
             let k = cfg.n_minibatches;
             let mut order: Vec<u32> = (0..n as u32).collect();
             let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
