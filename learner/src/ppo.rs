@@ -370,9 +370,9 @@ impl PpoLearner {
     }
 
     /// Step 4 of the update: `update_epochs` epochs of shuffled minibatches, each a forward,
-    /// loss and backward ([`step::step`], the actor's and the critic's halves on the pool's
-    /// threads), global grad-norm clipping and an Adam step (applied, half by half, at the start
-    /// of the next minibatch's step, or after the last minibatch). Returns the epochs run, the sums
+    /// loss and backward (`partner::Runner::step`: the actor's half, and the critic's on a second
+    /// thread when the pool has one), global grad-norm clipping and an Adam step (applied, half
+    /// by half, at the start of the next minibatch's step, or after the last minibatch). Returns the epochs run, the sums
     /// over minibatches of (pg loss, value loss, entropy, approximate KL, clip fraction, grad
     /// norm) and the number of minibatches.
     fn epochs(
