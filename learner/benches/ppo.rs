@@ -129,7 +129,7 @@ fn main() {
             let s = learner.update(std::slice::from_ref(&batch)).unwrap();
             times.push(t.elapsed().as_secs_f64());
             if let (Some(a), Some(b)) = (c, cpu_ns()) {
-                cpu.push((b - a) as f64 * 1e-9);
+                cpu.push(b.saturating_sub(a) as f64 * 1e-9);
             }
             assert_eq!(s.epochs_run, 10);
         }

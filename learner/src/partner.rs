@@ -197,7 +197,7 @@ impl<T> Slot<T> {
                 let last = self.ready.swap(false, Ordering::Acquire);
                 return if last { lock(&self.value).take() } else { None };
             }
-            spins += 1;
+            spins = spins.wrapping_add(1);
             if spins % 64 != 0 || start.elapsed() < SPIN {
                 std::hint::spin_loop();
             } else {
