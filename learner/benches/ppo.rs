@@ -2,11 +2,15 @@
 //!
 //! Shapes: batch 4 096 samples (64 envs x 64 steps), obs 52, act 1, actor and critic 64x64 tanh,
 //! 10 epochs x 32 minibatches (128 samples each). The update runs in a 1-thread rayon pool
-//! (`PpoConfig::threads`, the default); inference is plain Rust on the calling thread.
+//! (`PpoConfig::threads`, the default; `--threads 2` runs each minibatch's critic half on a second
+//! thread); inference is plain Rust on the calling thread. The update's figures include the CPU
+//! time of all threads, which tells the update's work from the machine's load.
 //! Also the recomputation of a batch's log-probabilities and values (`learner::trust::recompute`)
 //! and, within it, the derivation of its observation statistics from its observations
 //! (`Policy::observation_stats`), each as a fraction of the update.
-//! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` to try a 2-thread pool).
+//! Run: `cargo bench -p learner --bench ppo` (add `-- --threads 2` for a 2-thread pool,
+//! `-- --only update|act|digest` for one part; `digest` prints what five updates compute, to
+//! compare two builds bit for bit).
 //! The PyTorch figure for the same shapes comes from `benches/ppo_torch.py`.
 
 use learner::*;
@@ -53,6 +57,42 @@ fn rollout(policy: &Policy, rng: &mut ChaCha8Rng) -> Rollout {
     }
 }
 
+/// CPU time of every thread of this process so far (Linux `/proc/self/task/*/schedstat`, ns),
+/// to tell the update's work from the machine's load; `None` elsewhere.
+fn cpu_ns() -> Option<u64> {
+    let mut total = 0;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
+}
+
+/// FNV-1a, 64 bits.
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// `--only digest`: what the update computes, to compare two builds bit for bit: five updates
+/// of a fresh learner (seed 0) on five batches of the benchmark's shapes, each collected with the
+/// current policy, printing every `UpdateStats` and a hash of the weights' bytes.
+fn digest(cfg: PpoConfig) {
+    let threads = cfg.threads;
+    let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    println!("digest  5 updates, batch 4096, {threads} thread(s)");
+    for u in 0..5 {
+        let policy = Policy::from_weights(&learner.weights()).unwrap();
+        let batch = rollout(&policy, &mut rng);
+        let s = learner.update(std::slice::from_ref(&batch)).unwrap();
+        println!("  update {u}: {s:?}");
+        let h = fnv1a64(&learner.weights().to_bytes());
+        println!("  update {u}: weights fnv1a64 {h:016x}");
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let threads = args
@@ -72,6 +112,10 @@ fn main() {
         anneal_lr: false,
         ..PpoConfig::default()
     };
+    if only == "digest" {
+        digest(cfg);
+        return;
+    }
     let mut learner = PpoLearner::new(cfg, OBS, ACT, 0).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
 
@@ -82,13 +126,18 @@ fn main() {
         learner.update(std::slice::from_ref(&batch)).unwrap(); // warm-up
         let reps = 5;
         let mut times = Vec::new();
+        let mut cpu = Vec::new();
         for _ in 0..reps {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), cpu_ns());
             let s = learner.update(std::slice::from_ref(&batch)).unwrap();
             times.push(t.elapsed().as_secs_f64());
+            if let (Some(a), Some(b)) = (c, cpu_ns()) {
+                cpu.push(b.saturating_sub(a) as f64 * 1e-9);
+            }
             assert_eq!(s.epochs_run, 10);
         }
         times.sort_by(|a, b| a.total_cmp(b));
+        cpu.sort_by(|a, b| a.total_cmp(b));
         let median = times[reps / 2];
         let n = (ENVS * STEPS) as f64;
         println!(
@@ -109,6 +158,14 @@ fn main() {
             "  {:.0} us per minibatch step (forward + backward + clip + Adam)",
             median / 320.0 * 1e6
         );
+        if cpu.len() == reps {
+            println!(
+                "  CPU time (all threads) median {:.1} ms/update (min {:.1}): {:.0} samples per CPU-second",
+                cpu[reps / 2] * 1e3,
+                cpu[0] * 1e3,
+                n / cpu[reps / 2]
+            );
+        }
 
         // What the distributed learner adds per batch before an update: re-scoring it with the
         // weights of its version (bounds, actor and critic forward, comparison, value range).

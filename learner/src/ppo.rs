@@ -11,22 +11,28 @@
 //!    optionally stops early when an epoch's mean approximate KL exceeds `target_kl`;
 //! 6. merges the rollouts' observation statistics into the normaliser and bumps the version.
 //!
-//! Threads: candle's CPU kernels (gemm and the element-wise ops) run on rayon. The whole update runs
-//! inside a dedicated rayon pool of `PpoConfig::threads` threads (default 1): with 64-wide layers and
-//! minibatches of ~128 rows every matmul is tiny, and waking threads costs more than it saves; the
-//! single-threaded figure is also what the benchmark reports. The other cores are left to the
-//! simulator. The pool confines candle regardless of `RAYON_NUM_THREADS`.
+//! The minibatch step is `crate::step` (private): candle's `matmul` for the products and host
+//! loops for the rest, the same arithmetic as the candle graph of [`crate::model`] and its
+//! backward, bit for bit, at about a third of its cost (docs/benchmarks.md, "PPO update on two
+//! cores (issue 25)").
+//!
+//! Threads: the whole update runs inside a dedicated rayon pool of `PpoConfig::threads` threads
+//! (default 1), which also confines candle's kernels regardless of `RAYON_NUM_THREADS`. With 2 or
+//! more, the critic's half of every minibatch runs on a second thread beside the actor's half
+//! (`partner::Runner`); the numbers are the same, bit for bit, for any thread count (tested).
+//! That is about 1.3x faster when the second core is free, and slower when it is not (the two
+//! halves meet every ~300 us), hence the default.
 
 use crate::agent_gae::{AgentSteps, compute_agent_gae};
 use crate::config::{ConfigError, PpoConfig};
-use crate::model::{
-    ActorCritic, LossCoefs, LossInputs, gaussian_entropy, gaussian_log_prob, ppo_loss,
-};
+use crate::model::{ActorCritic, LossCoefs};
 use crate::normalize::RunningMeanStd;
-use crate::optim::{Adam, clip_grad_norm};
+use crate::optim::{Adam, AdamStep, clip_scale};
+use crate::partner;
 use crate::rollout::{Rollout, RolloutError, compute_gae};
+use crate::step::{Minibatch, Part};
 use crate::weights::{PolicyArch, PolicyWeights, WeightsError};
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -321,111 +327,17 @@ impl PpoLearner {
         batches: &[Rollout],
         n: usize,
     ) -> Result<UpdateStats, LearnerError> {
-        let (od, ad) = (self.arch.obs_dim, self.arch.act_dim);
-        let cfg = self.cfg.clone();
-
         // 1-2. Rewards (scaled), GAE per rollout, and the flat batch [N, ...].
-        let FlatBatch {
-            obs: b_obs,
-            actions: b_actions,
-            logprobs: b_logprobs,
-            values: b_values,
-            advantages: b_advantages,
-            returns: b_returns,
-        } = self.flat_batch(batches, n)?;
-        let explained_variance = explained_variance(&b_values, &b_returns);
+        let flat = self.flat_batch(batches, n)?;
+        let explained_variance = explained_variance(&flat.values, &flat.returns);
 
         // 3. Learning rate for this update.
         let lr = self.learning_rate();
 
         // 4. Epochs x minibatches.
-        let dev = &self.device;
-        let obs_t = Tensor::from_vec(b_obs, (n, od), dev)?;
-        let act_t = Tensor::from_vec(b_actions, (n, ad), dev)?;
-        let logp_t = Tensor::from_vec(b_logprobs, n, dev)?;
-        let val_t = Tensor::from_vec(b_values, n, dev)?;
-        let adv_t = Tensor::from_vec(b_advantages, n, dev)?;
-        let ret_t = Tensor::from_vec(b_returns, n, dev)?;
-        let coefs = LossCoefs {
-            clip_coef: cfg.clip_coef,
-            clip_vloss: cfg.clip_vloss,
-            ent_coef: cfg.ent_coef,
-            vf_coef: cfg.vf_coef,
-            norm_adv: cfg.norm_adv,
-        };
-        let k = cfg.n_minibatches;
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
-        let mut n_mb = 0usize;
-        let mut epochs_run = 0;
-        for epoch in 0..cfg.update_epochs {
-            order.shuffle(&mut self.rng);
-            let (mut start, mut epoch_kl) = (0usize, 0.0f64);
-            for mb in 0..k {
-                let size = n / k + usize::from(mb < n % k);
-                let idx = Tensor::from_slice(&order[start..start + size], size, dev)?;
-                start += size;
-
-                let fwd = self.model.forward(&obs_t.index_select(&idx, 0)?)?;
-                let new_logprob =
-                    gaussian_log_prob(&act_t.index_select(&idx, 0)?, &fwd.mean, &fwd.log_std)?;
-                let entropy = gaussian_entropy(&fwd.log_std)?;
-                let losses = ppo_loss(
-                    &coefs,
-                    &LossInputs {
-                        new_logprob: &new_logprob,
-                        old_logprob: &logp_t.index_select(&idx, 0)?,
-                        advantages: &adv_t.index_select(&idx, 0)?,
-                        new_value: &fwd.value,
-                        old_value: &val_t.index_select(&idx, 0)?,
-                        returns: &ret_t.index_select(&idx, 0)?,
-                        entropy: &entropy,
-                    },
-                )?;
-                let total = losses.total.to_scalar::<f32>()?;
-                if !total.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "loss",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                copy_grads(
-                    &mut self.grads,
-                    self.model.vars(),
-                    &losses.total.backward()?,
-                )?;
-                let grad_norm = clip_grad_norm(&mut self.grads, cfg.max_grad_norm);
-                if !grad_norm.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "gradient norm",
-                        epoch,
-                        minibatch: mb,
-                    });
-                }
-                self.adam.step(&mut self.params, &self.grads, lr);
-                self.model.set(&self.params)?;
-
-                // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
-                let log_ratio = losses.log_ratio.to_vec1::<f32>()?;
-                let (mut kl, clipped) = kl_and_clipped(&log_ratio, cfg.clip_coef);
-                kl /= size as f64;
-                epoch_kl += kl;
-                sums[0] += losses.pg_loss.to_scalar::<f32>()? as f64;
-                sums[1] += losses.v_loss.to_scalar::<f32>()? as f64;
-                sums[2] += entropy.to_scalar::<f32>()? as f64;
-                sums[3] += kl;
-                sums[4] += clipped as f64 / size as f64;
-                sums[5] += grad_norm;
-                n_mb += 1;
-            }
-            epochs_run = epoch + 1;
-            if let Some(target) = cfg.target_kl
-                && epoch_kl / k as f64 > target
-            {
-                break;
-            }
-        }
+        let (epochs_run, sums, n_mb) = self.epochs(&flat, n, lr)?;
+        // The candle network follows the host parameters (it is not read during the epochs).
+        self.model.set(&self.params)?;
 
         // 6. Normaliser (merged into a copy, kept only if it could summarise real observations)
         // and version.
@@ -456,6 +368,119 @@ impl PpoLearner {
             epochs_run,
             version: self.version,
             action_std,
+        })
+    }
+
+    /// Step 4 of the update: `update_epochs` epochs of shuffled minibatches, each a forward,
+    /// loss and backward (`partner::Runner::step`: the actor's half, and the critic's on a second
+    /// thread when the pool has one), global grad-norm clipping and an Adam step (applied, half
+    /// by half, at the start of the next minibatch's step, or after the last minibatch). Returns the epochs run, the sums
+    /// over minibatches of (pg loss, value loss, entropy, approximate KL, clip fraction, grad
+    /// norm) and the number of minibatches.
+    fn epochs(
+        &mut self,
+        flat: &FlatBatch,
+        n: usize,
+        lr: f64,
+    ) -> Result<(usize, [f64; 6], usize), LearnerError> {
+        let PpoLearner {
+            cfg,
+            arch,
+            device,
+            params,
+            grads,
+            adam,
+            rng,
+            ..
+        } = self;
+        let (cfg, arch, device) = (&*cfg, &*arch, &*device);
+        let (od, ad) = (arch.obs_dim, arch.act_dim);
+        let coefs = LossCoefs {
+            clip_coef: cfg.clip_coef,
+            clip_vloss: cfg.clip_vloss,
+            ent_coef: cfg.ent_coef,
+            vf_coef: cfg.vf_coef,
+            norm_adv: cfg.norm_adv,
+        };
+        let Adam {
+            beta1,
+            beta2,
+            eps,
+            step: adam_t,
+            m,
+            v,
+        } = adam;
+        let betas_eps = (*beta1, *beta2, *eps);
+        let (mut actor, critic) = Part::split(arch, params, grads, (m, v));
+        let two = rayon::current_num_threads() >= 2;
+        partner::with_runner(two, arch, &coefs, critic, |runner| {
+            let k = cfg.n_minibatches;
+            let mut order: Vec<u32> = (0..n as u32).collect();
+            let mut sums = [0.0f64; 6]; // pg, v, entropy, kl, clipfrac, grad norm
+            let mut n_mb = 0usize;
+            let mut epochs_run = 0;
+            let mut pending = None; // the last minibatch's Adam step, not applied yet
+            for epoch in 0..cfg.update_epochs {
+                order.shuffle(rng);
+                let (mut start, mut epoch_kl) = (0usize, 0.0f64);
+                for mb in 0..k {
+                    let size = n / k + usize::from(mb < n % k);
+                    let batch = Arc::new(Minibatch::gather(
+                        &order[start..start + size],
+                        (&flat.obs, od),
+                        (&flat.actions, ad),
+                        &flat.logprobs,
+                        &flat.advantages,
+                        &flat.values,
+                        &flat.returns,
+                        device,
+                    )?);
+                    start += size;
+                    let prev = pending.take();
+                    let out = runner.step(arch, &coefs, &batch, &mut actor, prev.as_ref())?;
+                    if !out.total.is_finite() {
+                        return Err(LearnerError::NonFinite {
+                            what: "loss",
+                            epoch,
+                            minibatch: mb,
+                        });
+                    }
+                    let grad_norm = runner.grad_norm(&actor);
+                    if !grad_norm.is_finite() {
+                        return Err(LearnerError::NonFinite {
+                            what: "gradient norm",
+                            epoch,
+                            minibatch: mb,
+                        });
+                    }
+                    // Applied by the next step (or below, after the last).
+                    *adam_t += 1;
+                    let clip = clip_scale(grad_norm, cfg.max_grad_norm);
+                    pending = Some(AdamStep::new(betas_eps, *adam_t, lr, clip));
+
+                    // Diagnostics (CleanRL's): approx_kl = mean((r - 1) - ln r), clip fraction.
+                    let (mut kl, clipped) = kl_and_clipped(&out.actor.log_ratio, cfg.clip_coef);
+                    kl /= size as f64;
+                    epoch_kl += kl;
+                    sums[0] += out.actor.pg_loss as f64;
+                    sums[1] += out.v_loss as f64;
+                    sums[2] += out.actor.entropy as f64;
+                    sums[3] += kl;
+                    sums[4] += clipped as f64 / size as f64;
+                    sums[5] += grad_norm;
+                    n_mb += 1;
+                }
+                epochs_run = epoch + 1;
+                if let Some(target) = cfg.target_kl
+                    && epoch_kl / k as f64 > target
+                {
+                    break;
+                }
+            }
+            if let Some(s) = pending {
+                runner.finish(&mut actor, &s);
+            }
+            Ok((epochs_run, sums, n_mb))
         })
     }
 
@@ -580,25 +605,6 @@ impl PpoLearner {
             1.0
         }
     }
-}
-
-/// Copies the gradient of each of `vars` into its buffer of `bufs` (zeros for a variable the loss
-/// does not depend on).
-fn copy_grads(
-    bufs: &mut [Vec<f32>],
-    vars: &[candle_core::Var],
-    grads: &candle_core::backprop::GradStore,
-) -> Result<(), LearnerError> {
-    for (buf, var) in bufs.iter_mut().zip(vars) {
-        match grads.get(var) {
-            Some(g) => {
-                buf.clear();
-                buf.extend(g.flatten_all()?.to_vec1::<f32>()?);
-            }
-            None => buf.iter_mut().for_each(|x| *x = 0.0),
-        }
-    }
-    Ok(())
 }
 
 /// CleanRL's diagnostics of one minibatch from its log probability ratios `ln r`: the sum of
