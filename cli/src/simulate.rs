@@ -122,15 +122,30 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
             .agent_controller(&sc)
             .expect("agent_scenario observes agents");
         let name = format!("{} on every AV, in its own frame", b.name());
-        tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %name, "simulating");
-        let progress = Progress::new("simulate", u64::from(sc.episode_steps()), "control steps");
-        let mut counted = |agents: &sim::Agents<'_>, actions: &mut [f32]| {
-            driver(agents, actions);
-            progress.inc(1);
+        return per_av_episode(args, &scenario, &sc, &name, &mut driver);
+    }
+    // A shared policy on a road observed per AV (or where AVs arrive with the traffic): every
+    // AV present acts on its own row (sim::Scenario::for_control).
+    if let Some(l) = &loaded
+        && scenario.for_control().is_agent_mode()
+    {
+        let sc = scenario.for_control();
+        let mode = if args.stochastic {
+            learner::ActMode::Stochastic
+        } else {
+            learner::ActMode::Deterministic
         };
-        let record = sim::run_agent_episode(&sc, args.seed, &mut counted)?;
-        progress.finish();
-        return finish(args, &scenario, &record, &name);
+        let name = format!(
+            "policy v{} ({}) on every AV",
+            l.weights.version,
+            if args.stochastic {
+                "stochastic"
+            } else {
+                "deterministic"
+            }
+        );
+        let mut driver = run::eval::policy_agent_controller(&l.policy, mode, args.seed);
+        return per_av_episode(args, &scenario, &sc, &name, &mut driver);
     }
     let (controller_name, mut driver): (String, run::eval::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
@@ -181,6 +196,26 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let record = sim::run_episode(&scenario, args.seed, &mut counted)?;
     progress.finish();
     finish(args, &scenario, &record, &controller_name)
+}
+
+/// One episode of `sc` (`scenario` observed per AV) with `driver` on every AV present, written
+/// as `finish` writes it.
+fn per_av_episode(
+    args: &SimulateArgs,
+    scenario: &sim::Scenario,
+    sc: &sim::Scenario,
+    name: &str,
+    driver: &mut dyn FnMut(&sim::Agents<'_>, &mut [f32]),
+) -> anyhow::Result<()> {
+    tracing::info!(scenario = scenario.name(), seed = args.seed, controller = %name, "simulating");
+    let progress = Progress::new("simulate", u64::from(sc.episode_steps()), "control steps");
+    let mut counted = |agents: &sim::Agents<'_>, actions: &mut [f32]| {
+        driver(agents, actions);
+        progress.inc(1);
+    };
+    let record = sim::run_agent_episode(sc, args.seed, &mut counted)?;
+    progress.finish();
+    finish(args, scenario, &record, name)
 }
 
 /// Writes the episode's outputs and prints its summary.
