@@ -130,40 +130,15 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         && scenario.for_control().is_agent_mode()
     {
         let sc = scenario.for_control();
-        let mode = if args.stochastic {
-            learner::ActMode::Stochastic
-        } else {
-            learner::ActMode::Deterministic
-        };
-        let name = format!(
-            "policy v{} ({}) on every AV",
-            l.weights.version,
-            if args.stochastic {
-                "stochastic"
-            } else {
-                "deterministic"
-            }
-        );
+        let (mode, name) = policy_mode(args, l);
+        let name = format!("{name} on every AV");
         let mut driver = run::eval::policy_agent_controller(&l.policy, mode, args.seed);
         return per_av_episode(args, &scenario, &sc, &name, &mut driver);
     }
     let (controller_name, mut driver): (String, run::eval::baselines::Controller<'_>) =
         match (args.policy.as_deref(), &loaded) {
             (_, Some(l)) => {
-                let mode = if args.stochastic {
-                    learner::ActMode::Stochastic
-                } else {
-                    learner::ActMode::Deterministic
-                };
-                let name = format!(
-                    "policy v{} ({})",
-                    l.weights.version,
-                    if args.stochastic {
-                        "stochastic"
-                    } else {
-                        "deterministic"
-                    }
-                );
+                let (mode, name) = policy_mode(args, l);
                 (
                     name,
                     Box::new(run::eval::policy_controller(&l.policy, mode, args.seed)),
@@ -196,6 +171,16 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let record = sim::run_episode(&scenario, args.seed, &mut counted)?;
     progress.finish();
     finish(args, &scenario, &record, &controller_name)
+}
+
+/// The action mode `--stochastic` asks for and the policy's name in the outputs.
+fn policy_mode(args: &SimulateArgs, l: &run::eval::LoadedPolicy) -> (learner::ActMode, String) {
+    let (mode, word) = if args.stochastic {
+        (learner::ActMode::Stochastic, "stochastic")
+    } else {
+        (learner::ActMode::Deterministic, "deterministic")
+    };
+    (mode, format!("policy v{} ({word})", l.weights.version))
 }
 
 /// One episode of `sc` (`scenario` observed per AV) with `driver` on every AV present, written
