@@ -1,6 +1,7 @@
 //! The baselines on a road where AVs arrive with the traffic (`[inflow] av_share`), the real
 //! binary: `learner simulate --policy <baseline>` drives every AV present in its own frame, and
-//! `learner eval --scenario` without a checkpoint compares the baselines alone.
+//! `learner eval --scenario` without a checkpoint compares the baselines alone; a shared policy
+//! trained over agents is evaluated and simulated on every AV.
 //!
 //! The road is a small open ARZ highway (4 length units, 200 cells, demand 0.27 inside the
 //! unstable band) with 20% AVs that can be passed, a short warm-up that spreads the first AVs
@@ -232,4 +233,93 @@ fn eval_without_a_checkpoint_compares_the_baselines_per_av() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--checkpoint"), "{err}");
+}
+
+/// One policy shared by every AV (issue 25), the real binary end to end on the small road:
+/// `learner train --local` trains it over agents (each arriving AV an agent, observed in
+/// `sim::AGENT_WINDOW`), `learner eval --checkpoint` compares it with no control and the
+/// per-AV baselines, and `learner simulate --policy checkpoint:DIR` drives every AV with it.
+#[test]
+fn a_shared_policy_trains_evaluates_and_drives_every_arriving_av() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_road(dir.path(), 0.9);
+    let config = dir.path().join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "scenario = {sc:?}\nn_envs = 1\nrollout_steps = 6\ntotal_env_steps = 60\n\
+             checkpoint_every = 0\neval_episodes = 0\nfuel_weight = 0.5\n[ppo]\n\
+             actor_hidden = [8]\ncritic_hidden = [8]\nn_minibatches = 2\nupdate_epochs = 1\n"
+        ),
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    ok(learner()
+        .args([
+            "train",
+            "--local",
+            "--no-eval",
+            "--no-dashboard",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("--run-dir")
+        .arg(&run)
+        .output()
+        .unwrap());
+    // At least one update over agents (the eval below refuses a policy of other dimensions).
+    let updates = std::fs::read_to_string(run.join("updates.jsonl")).unwrap();
+    assert!(!updates.is_empty());
+    let out = dir.path().join("eval");
+    let o = ok(learner()
+        .args(["eval", "--checkpoint"])
+        .arg(&run)
+        .args(["--episodes", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap());
+    let md = std::fs::read_to_string(out.join("metrics.md")).unwrap();
+    assert!(md.contains("shared by every AV"), "{md}");
+    assert!(
+        md.contains("fuel=0.5"),
+        "returns under the run's reward: {md}"
+    );
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let names: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "no-control",
+            "constant-0.4",
+            "rule",
+            "follower-stopper",
+            "pi",
+            "ppo-deterministic"
+        ],
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let sim_out = dir.path().join("sim");
+    let m = simulate(
+        &sc,
+        &[
+            "--seed",
+            "3",
+            "--policy",
+            &format!("checkpoint:{}", run.display()),
+        ],
+        &sim_out,
+    );
+    assert!(
+        m["controller"].as_str().unwrap().ends_with("on every AV"),
+        "{m}"
+    );
+    let rows = av_rows(&sim_out);
+    assert!(rows.iter().all(|r| (0.0..=1.0).contains(&r.2)), "{rows:?}");
+    let ids: std::collections::BTreeSet<u64> = rows.iter().map(|r| r.1).collect();
+    assert!(ids.len() >= 3, "several AVs arrived: {ids:?}");
 }
