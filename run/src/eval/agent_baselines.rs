@@ -55,12 +55,8 @@ pub fn per_av(scenario: &Scenario) -> bool {
 /// the same scenario with the agent observation of [`BASELINE_WINDOW`] (road, demand, arrivals
 /// and reward unchanged: the metrics are the scenario's).
 pub fn agent_scenario(scenario: &Scenario) -> Scenario {
-    if scenario.agent_obs_dim() > 0 {
-        scenario.clone()
-    } else {
-        let (ahead, behind, bins) = BASELINE_WINDOW;
-        scenario.with_agent_observation(ahead, behind, bins)
-    }
+    let (ahead, behind, bins) = BASELINE_WINDOW;
+    scenario.with_agent_observation(ahead, behind, bins)
 }
 
 /// Where the entries of an agent's row are (sim::agents docs).
